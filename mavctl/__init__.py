@@ -1,0 +1,3 @@
+"""mavctl: MAVLink SITL attitude-controller bridge."""
+
+__version__ = "0.1.0"

@@ -1,0 +1,126 @@
+"""The thin asyncio UDP service around ``BridgeSession``.
+
+It sends what the session returns to the vehicle's address, feeds it what arrives, runs
+its timer, and measures telemetry-to-command latency (the time from a datagram's arrival
+to the command it caused leaving the socket).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import signal
+import time
+from dataclasses import dataclass
+from typing import cast
+
+from mavctl.link.session import BridgeSession
+
+Address = tuple[str, int]
+TIMER_S = 0.05
+
+
+class BridgeError(Exception):
+    """The run could not complete (no vehicle, refused, timed out)."""
+
+
+@dataclass(slots=True)
+class BridgeResult:
+    wall_s: float  # from the first control step to the last
+    interrupted: bool
+
+
+class BridgeProtocol(asyncio.DatagramProtocol):
+    def __init__(self, session: BridgeSession, vehicle: Address, done: asyncio.Future[None]):
+        self.session = session
+        self.vehicle = vehicle
+        self.done = done
+        self.transport: asyncio.DatagramTransport | None = None
+        self.first_step_s: float | None = None
+        self.last_step_s: float | None = None
+        self.foreign_datagrams = 0
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = cast(asyncio.DatagramTransport, transport)
+        self.send(self.session.start(time.monotonic()))
+
+    def datagram_received(self, data: bytes, addr: Address) -> None:
+        if addr != self.vehicle:
+            self.foreign_datagrams += 1
+            return
+        t_rx = time.perf_counter()
+        session = self.session
+        before = session.stats.commands_sent
+        out = session.on_datagram(data, time.monotonic())
+        self.send(out)
+        if session.stats.commands_sent != before:
+            t_tx = time.perf_counter()
+            session.record_latency(t_tx - t_rx)
+            if self.first_step_s is None:
+                self.first_step_s = t_rx
+            self.last_step_s = t_tx
+        if session.done and not self.done.done():
+            self.done.set_result(None)
+
+    def send(self, datagrams: list[bytes]) -> None:
+        if self.transport is None:
+            return
+        for d in datagrams:
+            self.transport.sendto(d, self.vehicle)
+
+    def error_received(self, exc: Exception) -> None:
+        # ICMP port unreachable while the vehicle is not up yet: keep trying.
+        pass
+
+
+async def run_bridge(
+    session: BridgeSession,
+    vehicle: Address,
+    *,
+    timeout_s: float,
+    local: Address = ("127.0.0.1", 0),
+) -> BridgeResult:
+    """Fly ``session`` against the vehicle at ``vehicle`` until it is done."""
+    loop = asyncio.get_running_loop()
+    done: asyncio.Future[None] = loop.create_future()
+    transport, proto = await loop.create_datagram_endpoint(
+        lambda: BridgeProtocol(session, vehicle, done), local_addr=local
+    )
+    interrupted = asyncio.Event()
+
+    def on_signal() -> None:
+        interrupted.set()
+        if not done.done():
+            done.set_result(None)
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+            loop.add_signal_handler(sig, on_signal)
+
+    async def timer() -> None:
+        while not done.done():
+            await asyncio.sleep(TIMER_S)
+            proto.send(session.on_timer(time.monotonic()))
+
+    ticker = asyncio.create_task(timer())
+    try:
+        await asyncio.wait_for(asyncio.shield(done), timeout_s)
+    except TimeoutError:
+        raise BridgeError(
+            f"no end within {timeout_s:g} s (state {session.state}, "
+            f"{session.stats.samples} samples): is a vehicle at {vehicle[0]}:{vehicle[1]}?"
+        ) from None
+    finally:
+        ticker.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await ticker
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+                loop.remove_signal_handler(sig)
+        transport.close()
+    if session.error:
+        raise BridgeError(session.error)
+    wall = 0.0
+    if proto.first_step_s is not None and proto.last_step_s is not None:
+        wall = proto.last_step_s - proto.first_step_s
+    return BridgeResult(wall, interrupted.is_set())

@@ -1,0 +1,227 @@
+"""Adaptive second-order quasi-continuous sliding-mode attitude controller (AQCSM).
+
+The law of the paper (Hoang et al. 2017, Eq. 16 and 18), per axis i:
+
+    e = Θd − Θ,   σ = ė + λ e
+    U = −α (σ̇ + β|σ|^½ sign σ) / (|σ̇| + β|σ|^½)                       (Eq. 16)
+    α̇ = ω̄ |σ| sign(|σ| − ε)   if α > αm,   else  α̇ = η                 (Eq. 18)
+
+does not run as printed (see docs/decisions.md). The decisions taken here:
+
+1. Sign: with e = Θd − Θ the torque enters σ̇ with a negative sign, so the law is applied
+   as U = +α Φ(σ̇, σ) with Φ = (σ̇ + β|σ|^½ sgn σ)/(|σ̇| + β|σ|^½).
+2. Relative degree: σ has relative degree one in U, so σ̇ depends on the U being computed.
+   Two ways out are implemented and selectable by name:
+   - ``integral`` (the default, registry name ``aqcsm``): the 2-sliding law drives the
+     control *derivative*, U̇ = α Φ(σ̇, σ), U = ∫U̇ dt. U is continuous; σ̇ is the finite
+     difference of σ between samples, which is smooth because U is.
+   - ``tde`` (``aqcsm-tde``): the algebraic loop U = α Φ(σ̇(U), σ) is solved exactly each
+     sample with σ̇(U) = F̂ − b U, where F̂ is a one-sample time-delay estimate of the drift,
+     F̂ = (σ_k − σ_{k−1})/dt + b U_{k−1}, and b = 1/I_ii of the nominal inertia. The map
+     U ↦ α Φ(F̂ − bU, σ) is non-increasing, so the solution is unique.
+   - ``direct`` (``aqcsm-direct``) evaluates Eq. 16 with a finite-difference σ̇, as printed
+     (only the sign fixed). It is kept to show why it fails: U switches between ±α.
+3. 0/0 at σ = σ̇ = 0: Φ is defined as 0 there.
+4. β, the hidden unit coefficient of |σ|^½ (units (rad/s)^½ / s), is the option ``beta``.
+5. Adaptation: α is integrated with a forward-Euler step at the measured sample interval
+   and then clamped to [αm, αmax], so it can never change sign; ``epsilon`` is an option.
+8. Reference steps: derivative on measurement, ė = −Θ̇ (the reference is treated as
+   piecewise constant, so a step produces no impulse).
+9. Kinematics: Θ̇ = H⁻¹ ω by default (``kinematics = "full"``); ``"small-angle"`` uses
+   the paper's ω ≈ Θ̇.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from mavctl.control.base import (
+    AxisDiagnostics,
+    Command,
+    ControllerContext,
+    Diagnostics,
+    Measurement,
+    Reference,
+)
+from mavctl.frames import Vec3, euler_rates_from_body_rates, wrap_pi
+
+VARIANTS = ("integral", "tde", "direct")
+KINEMATICS = ("full", "small-angle")
+
+
+@dataclass(frozen=True, slots=True)
+class AqcsmParams:
+    """Design parameters; defaults are the paper's Table 2 unless stated."""
+
+    lambda_: Vec3 = (4.68, 4.68, 3.84)  # Λ (1/s), Table 2
+    epsilon: Vec3 = (0.02, 0.02, 0.02)  # ε (rad/s); Table 2 says 0.7 (decision 5)
+    alpha0: Vec3 = (1.24, 1.24, 1.24)  # α(0), Table 2 (N·m, or N·m/s for ``integral``)
+    omega_bar: Vec3 = (200.0, 200.0, 200.0)  # ω̄, Table 2
+    alpha_min: Vec3 = (0.01, 0.02, 0.03)  # αm, Table 2
+    eta: Vec3 = (0.01, 0.01, 0.01)  # η, Table 2
+    alpha_max: Vec3 = (50.0, 50.0, 50.0)  # upper bound on α (not in the paper; decision 5)
+    beta: Vec3 = (4.0, 4.0, 4.0)  # unit coefficient of |σ|^½ (decision 4); the paper's is 1
+    variant: str = "integral"
+    kinematics: str = "full"
+    adapt: bool = True  # False freezes α at α0 (a plain QCSM)
+
+    def __post_init__(self) -> None:
+        if self.variant not in VARIANTS:
+            raise ValueError(f"aqcsm variant must be one of {VARIANTS}, not {self.variant!r}")
+        if self.kinematics not in KINEMATICS:
+            raise ValueError(f"kinematics must be one of {KINEMATICS}, not {self.kinematics!r}")
+        for name in ("lambda_", "omega_bar", "alpha_min", "beta", "alpha_max"):
+            if any(not (v > 0.0 and math.isfinite(v)) for v in getattr(self, name)):
+                raise ValueError(f"aqcsm {name} must be positive and finite")
+        for lo, a0, hi in zip(self.alpha_min, self.alpha0, self.alpha_max, strict=True):
+            if not lo <= a0 <= hi:
+                raise ValueError("aqcsm needs alpha_min <= alpha0 <= alpha_max on every axis")
+
+
+def qc_ratio(sigma_dot: float, sigma: float, beta: float) -> float:
+    """Φ = (σ̇ + β|σ|^½ sgn σ)/(|σ̇| + β|σ|^½) in [-1, 1]; 0 at the origin (decision 3)."""
+    root = beta * math.sqrt(abs(sigma))
+    den = abs(sigma_dot) + root
+    if den == 0.0:
+        return 0.0
+    return (sigma_dot + math.copysign(root, sigma)) / den
+
+
+def solve_tde(f_hat: float, b: float, alpha: float, sigma: float, beta: float) -> float:
+    """The unique U with U = α Φ(F̂ − bU, σ) (decision 2, ``tde``).
+
+    With y = F̂ − bU the equation is (F̂ − y)(|y| + a) = bα (y + g), g = β|σ|^½ sgn σ,
+    a = |g|: one quadratic for y ≥ 0 and one for y < 0; exactly one root is consistent.
+    """
+    g = math.copysign(beta * math.sqrt(abs(sigma)), sigma)
+    a = abs(g)
+    k = b * alpha
+    # y >= 0:  y² − (F − a − k) y − (F a − k g) = 0
+    p = f_hat - a - k
+    c = f_hat * a - k * g
+    disc = p * p + 4.0 * c
+    if disc >= 0.0:
+        y = 0.5 * (p + math.sqrt(disc))  # the larger root; the smaller is <= it
+        if y >= 0.0:
+            return (f_hat - y) / b
+        y2 = 0.5 * (p - math.sqrt(disc))
+        if y2 >= 0.0:
+            return (f_hat - y2) / b
+    # y < 0:  y² − (F + a + k) y + (F a − k g) = 0
+    p = f_hat + a + k
+    c = f_hat * a - k * g
+    disc = p * p - 4.0 * c
+    if disc >= 0.0:
+        s = math.sqrt(disc)
+        for y in (0.5 * (p - s), 0.5 * (p + s)):
+            if y < 0.0:
+                return (f_hat - y) / b
+    # Only reachable through rounding at y == 0 with a == 0: Φ(0, 0) = 0 there.
+    return 0.0
+
+
+class AqcsmController:
+    """Three decoupled AQCSM axes (roll, pitch, yaw) behind the Controller protocol."""
+
+    def __init__(self, context: ControllerContext, params: AqcsmParams | None = None) -> None:
+        self.params = params if params is not None else AqcsmParams()
+        self.context = context
+        self.name = {"integral": "aqcsm", "tde": "aqcsm-tde", "direct": "aqcsm-direct"}[
+            self.params.variant
+        ]
+        self._b = tuple(1.0 / i for i in context.inertia_kgm2)
+        self._limit = context.torque_limit_nm
+        self.reset()
+
+    def reset(self) -> None:
+        self._alpha = list(self.params.alpha0)
+        self._u = [0.0, 0.0, 0.0]
+        self._sigma_prev: list[float] | None = None
+        self._t_prev: float | None = None
+        self._e = [0.0, 0.0, 0.0]
+        self._sigma = [0.0, 0.0, 0.0]
+        self._sigma_dot = [0.0, 0.0, 0.0]
+        self._sat = [False, False, False]
+
+    def update(self, now_s: float, measurement: Measurement, reference: Reference) -> Command:
+        prm = self.params
+        m = measurement
+        if prm.kinematics == "full":
+            dtheta = euler_rates_from_body_rates(m.roll_rad, m.pitch_rad, m.rate_frd_rad_s)
+        else:
+            dtheta = m.rate_frd_rad_s
+        e = (
+            reference.roll_rad - m.roll_rad,
+            reference.pitch_rad - m.pitch_rad,
+            wrap_pi(reference.yaw_rad - m.yaw_rad),
+        )
+        dt = 0.0 if self._t_prev is None else now_s - self._t_prev
+        first = self._sigma_prev is None or dt <= 0.0
+        variant = prm.variant
+        sigma_prev = self._sigma_prev
+        sigmas = [0.0, 0.0, 0.0]
+        for i in range(3):
+            lam = prm.lambda_[i]
+            sigma = -dtheta[i] + lam * e[i]  # ė = −Θ̇ (derivative on measurement)
+            sigmas[i] = sigma
+            sigma_dot = 0.0 if first or sigma_prev is None else (sigma - sigma_prev[i]) / dt
+            alpha = self._alpha[i]
+            limit = self._limit[i]
+            beta = prm.beta[i]
+            if variant == "integral":
+                u = self._u[i]
+                if not first:
+                    u += dt * alpha * qc_ratio(sigma_dot, sigma, beta)
+            elif variant == "tde":
+                b = self._b[i]
+                if first:
+                    u = alpha * qc_ratio(0.0, sigma, beta)
+                else:
+                    f_hat = sigma_dot + b * self._u[i]
+                    u = solve_tde(f_hat, b, alpha, sigma, beta)
+            else:  # direct
+                u = alpha * qc_ratio(sigma_dot, sigma, beta)
+            if u > limit:
+                u, sat = limit, True
+            elif u < -limit:
+                u, sat = -limit, True
+            else:
+                sat = False
+            self._u[i] = u
+            self._sat[i] = sat
+            self._e[i] = e[i]
+            self._sigma[i] = sigma
+            self._sigma_dot[i] = sigma_dot
+            # Adaptation (Eq. 18), Euler step at the measured interval, then clamped.
+            if prm.adapt and not first:
+                abs_s = abs(sigma)
+                if alpha > prm.alpha_min[i]:
+                    rate = prm.omega_bar[i] * abs_s * (1.0 if abs_s > prm.epsilon[i] else -1.0)
+                else:
+                    rate = prm.eta[i]
+                alpha += dt * rate
+                lo, hi = prm.alpha_min[i], prm.alpha_max[i]
+                self._alpha[i] = lo if alpha < lo else (hi if alpha > hi else alpha)
+        self._sigma_prev = sigmas
+        self._t_prev = now_s
+        return Command((self._u[0], self._u[1], self._u[2]))
+
+    @property
+    def alpha(self) -> Vec3:
+        return (self._alpha[0], self._alpha[1], self._alpha[2])
+
+    @property
+    def diagnostics(self) -> Diagnostics:
+        axes = [
+            AxisDiagnostics(
+                self._e[i],
+                self._sigma[i],
+                self._sigma_dot[i],
+                self._alpha[i],
+                self._u[i],
+                self._sat[i],
+            )
+            for i in range(3)
+        ]
+        return Diagnostics(axes[0], axes[1], axes[2])

@@ -1,0 +1,108 @@
+"""The controller interface every attitude controller implements.
+
+A controller is pure: it takes the sample time as an argument (``now_s``, vehicle time),
+never reads clocks, opens sockets or prints. ``update`` returns body torques in N·m (FRD);
+the bridge turns those into whichever MAVLink output is selected.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+from mavctl.frames import Vec3
+
+AXES: tuple[str, str, str] = ("roll", "pitch", "yaw")
+
+
+@dataclass(frozen=True, slots=True)
+class Measurement:
+    """One attitude sample as the vehicle reported it."""
+
+    time_s: float
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    rate_frd_rad_s: Vec3  # body rates p, q, r
+
+
+@dataclass(frozen=True, slots=True)
+class Reference:
+    """Desired Euler angles (ZYX). Steps are allowed: controllers must not differentiate them."""
+
+    roll_rad: float = 0.0
+    pitch_rad: float = 0.0
+    yaw_rad: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    torque_frd_nm: Vec3
+
+
+@dataclass(frozen=True, slots=True)
+class AxisDiagnostics:
+    """Internal state of one axis after an update (NaN where a controller has no such thing)."""
+
+    error_rad: float
+    sigma: float  # sliding variable (rad/s), or the rate error for PID
+    sigma_dot: float  # its derivative (rad/s^2) as the controller used it
+    alpha: float  # adaptive gain (N·m or N·m/s by variant), NaN if none
+    torque_nm: float
+    saturated: bool  # the command hit the torque limit on this axis
+
+
+@dataclass(frozen=True, slots=True)
+class Diagnostics:
+    roll: AxisDiagnostics
+    pitch: AxisDiagnostics
+    yaw: AxisDiagnostics
+
+    def axes(self) -> tuple[AxisDiagnostics, AxisDiagnostics, AxisDiagnostics]:
+        return (self.roll, self.pitch, self.yaw)
+
+
+NAN = float("nan")
+EMPTY_AXIS = AxisDiagnostics(NAN, NAN, NAN, NAN, 0.0, False)
+EMPTY_DIAGNOSTICS = Diagnostics(EMPTY_AXIS, EMPTY_AXIS, EMPTY_AXIS)
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerContext:
+    """What a controller may know about the vehicle it flies (the *nominal* model).
+
+    inertia_kgm2: nominal diagonal inertia (Ixx, Iyy, Izz) of the paper's Table 1.
+    torque_limit_nm: the largest torque magnitude per axis the output path can deliver;
+        controllers clamp to it and report saturation.
+    control_rate_hz: the nominal control rate (controllers use measured sample times).
+    """
+
+    inertia_kgm2: Vec3 = (8.85e-3, 15.5e-3, 23.09e-3)
+    torque_limit_nm: Vec3 = (5.0, 5.0, 5.0)
+    control_rate_hz: float = 1000.0
+    options: dict[str, float | str | bool] = field(default_factory=dict)
+
+
+class Controller(Protocol):
+    name: str
+
+    def reset(self) -> None:
+        """Forget all internal state (integrators, adaptive gains, filters)."""
+
+    def update(self, now_s: float, measurement: Measurement, reference: Reference) -> Command:
+        """Compute the torque for one sample; ``now_s`` is the sample's vehicle time."""
+        ...
+
+    @property
+    def diagnostics(self) -> Diagnostics:
+        """State after the latest update."""
+        ...
+
+
+def clamp(value: float, limit: float) -> tuple[float, bool]:
+    """Clamp ``value`` to [-limit, limit]; return (clamped, saturated)."""
+    if value > limit:
+        return limit, True
+    if value < -limit:
+        return -limit, True
+    return value, False

@@ -1,0 +1,559 @@
+"""MAVLink 2 wire codec: bytes <-> small frozen dataclasses with units in their names.
+
+This is the only module of the project that imports pymavlink. pymavlink supplies the
+message metadata (wire field order, struct formats, CRC extras) of the common dialect;
+framing, CRC and the hot messages are done here with pre-built ``struct`` packers, which
+is several times cheaper than building pymavlink message objects.
+
+Everything else in the project sees only the dataclasses below.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import fastcrc
+from pymavlink.dialects.v20 import common as _dialect
+
+from mavctl.frames import Quat, Vec3
+
+_crc16 = fastcrc.crc16.mcrf4xx
+
+MAGIC_V2 = 0xFD
+MAGIC_V1 = 0xFE
+HEADER_V2_LEN = 10  # magic, len, incompat, compat, seq, sysid, compid, msgid (3)
+SIGNATURE_LEN = 13
+INCOMPAT_SIGNED = 0x01
+MAX_PAYLOAD = 255
+
+# Enumerations used by the project (values from the common dialect).
+MAV_TYPE_QUADROTOR = int(_dialect.MAV_TYPE_QUADROTOR)
+MAV_TYPE_GCS = int(_dialect.MAV_TYPE_GCS)
+MAV_TYPE_ONBOARD_CONTROLLER = int(_dialect.MAV_TYPE_ONBOARD_CONTROLLER)
+MAV_AUTOPILOT_GENERIC = int(_dialect.MAV_AUTOPILOT_GENERIC)
+MAV_AUTOPILOT_INVALID = int(_dialect.MAV_AUTOPILOT_INVALID)
+MAV_MODE_FLAG_SAFETY_ARMED = int(_dialect.MAV_MODE_FLAG_SAFETY_ARMED)
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = int(_dialect.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
+MAV_STATE_STANDBY = int(_dialect.MAV_STATE_STANDBY)
+MAV_STATE_ACTIVE = int(_dialect.MAV_STATE_ACTIVE)
+MAV_STATE_CRITICAL = int(_dialect.MAV_STATE_CRITICAL)
+MAV_CMD_SET_MESSAGE_INTERVAL = int(_dialect.MAV_CMD_SET_MESSAGE_INTERVAL)
+MAV_CMD_COMPONENT_ARM_DISARM = int(_dialect.MAV_CMD_COMPONENT_ARM_DISARM)
+MAV_RESULT_ACCEPTED = int(_dialect.MAV_RESULT_ACCEPTED)
+MAV_RESULT_DENIED = int(_dialect.MAV_RESULT_DENIED)
+MAV_RESULT_UNSUPPORTED = int(_dialect.MAV_RESULT_UNSUPPORTED)
+MAV_RESULT_FAILED = int(_dialect.MAV_RESULT_FAILED)
+MAV_SEVERITY_INFO = int(_dialect.MAV_SEVERITY_INFO)
+MAV_SEVERITY_NOTICE = int(_dialect.MAV_SEVERITY_NOTICE)
+MAV_SEVERITY_WARNING = int(_dialect.MAV_SEVERITY_WARNING)
+MAV_SEVERITY_CRITICAL = int(_dialect.MAV_SEVERITY_CRITICAL)
+# SET_ATTITUDE_TARGET type_mask bits
+ATTITUDE_TARGET_IGNORE_ROLL_RATE = 1
+ATTITUDE_TARGET_IGNORE_PITCH_RATE = 2
+ATTITUDE_TARGET_IGNORE_YAW_RATE = 4
+ATTITUDE_TARGET_IGNORE_THRUST = 64
+ATTITUDE_TARGET_IGNORE_ATTITUDE = 128
+
+
+class CodecError(Exception):
+    """A message could not be encoded (bad field value)."""
+
+
+# ---------------------------------------------------------------------------------------
+# Messages (field names carry units; angles in rad, rates in rad/s, FRD body frame)
+
+
+@dataclass(frozen=True, slots=True)
+class Heartbeat:
+    NAME: ClassVar[str] = "HEARTBEAT"
+    type: int = MAV_TYPE_GCS
+    autopilot: int = MAV_AUTOPILOT_INVALID
+    base_mode: int = 0
+    custom_mode: int = 0
+    system_status: int = MAV_STATE_ACTIVE
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
+
+
+@dataclass(frozen=True, slots=True)
+class SystemTime:
+    NAME: ClassVar[str] = "SYSTEM_TIME"
+    time_unix_usec: int
+    time_boot_ms: int
+
+
+@dataclass(frozen=True, slots=True)
+class Attitude:
+    NAME: ClassVar[str] = "ATTITUDE"
+    time_boot_ms: int
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    rollspeed_rad_s: float
+    pitchspeed_rad_s: float
+    yawspeed_rad_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class AttitudeQuaternion:
+    NAME: ClassVar[str] = "ATTITUDE_QUATERNION"
+    time_boot_ms: int
+    q_frd2ned: Quat
+    rate_frd_rad_s: Vec3
+
+
+@dataclass(frozen=True, slots=True)
+class HighresImu:
+    NAME: ClassVar[str] = "HIGHRES_IMU"
+    time_usec: int
+    accel_frd_m_s2: Vec3
+    gyro_frd_rad_s: Vec3
+    fields_updated: int = 0b111111  # accel and gyro valid
+
+
+@dataclass(frozen=True, slots=True)
+class SetActuatorControlTarget:
+    """Group 0 controls: roll, pitch, yaw in [-1, 1], throttle in [0, 1]."""
+
+    NAME: ClassVar[str] = "SET_ACTUATOR_CONTROL_TARGET"
+    time_usec: int
+    controls: tuple[float, ...]  # 8 values
+    group_mlx: int = 0
+    target_system: int = 1
+    target_component: int = 1
+
+
+@dataclass(frozen=True, slots=True)
+class HilActuatorControls:
+    NAME: ClassVar[str] = "HIL_ACTUATOR_CONTROLS"
+    time_usec: int
+    controls: tuple[float, ...]  # 16 values, motors 1..4 in [0, 1]
+    mode: int = 0
+    flags: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class SetAttitudeTarget:
+    NAME: ClassVar[str] = "SET_ATTITUDE_TARGET"
+    time_boot_ms: int
+    q_frd2ned: Quat
+    body_rate_frd_rad_s: Vec3
+    thrust: float  # normalised 0..1
+    type_mask: int = 0
+    target_system: int = 1
+    target_component: int = 1
+
+
+@dataclass(frozen=True, slots=True)
+class CommandLong:
+    NAME: ClassVar[str] = "COMMAND_LONG"
+    command: int
+    params: tuple[float, float, float, float, float, float, float]
+    target_system: int = 1
+    target_component: int = 1
+    confirmation: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class CommandAck:
+    NAME: ClassVar[str] = "COMMAND_ACK"
+    command: int
+    result: int
+    target_system: int = 0
+    target_component: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class Statustext:
+    NAME: ClassVar[str] = "STATUSTEXT"
+    severity: int
+    text: str
+
+
+@dataclass(frozen=True, slots=True)
+class RawMessage:
+    """A valid frame of a message this codec does not model."""
+
+    NAME: ClassVar[str] = "RAW"
+    msgid: int
+    payload: bytes
+
+
+Message = (
+    Heartbeat
+    | SystemTime
+    | Attitude
+    | AttitudeQuaternion
+    | HighresImu
+    | SetActuatorControlTarget
+    | HilActuatorControls
+    | SetAttitudeTarget
+    | CommandLong
+    | CommandAck
+    | Statustext
+    | RawMessage
+)
+
+
+@dataclass(frozen=True, slots=True)
+class Received:
+    """A decoded message with the link header it came with."""
+
+    msg: Message
+    sysid: int
+    compid: int
+    seq: int
+    msgid: int
+    signed: bool
+    frame: bytes  # the whole frame as received (for recording)
+
+
+# ---------------------------------------------------------------------------------------
+# Wire specifications built once from pymavlink's metadata
+
+
+@dataclass(frozen=True, slots=True)
+class _Spec:
+    msgid: int
+    crc_extra: int
+    packer: struct.Struct
+    to_wire: Callable[[Any], tuple[Any, ...]]
+    from_wire: Callable[[tuple[Any, ...]], Message]
+
+
+def _struct_of(name: str) -> tuple[int, int, struct.Struct]:
+    cls = getattr(_dialect, f"MAVLink_{name}_message")
+    return int(cls.id), int(cls.crc_extra), struct.Struct(cls.unpacker.format)
+
+
+def _text(raw: bytes) -> str:
+    return raw.split(b"\0", 1)[0].decode("utf-8", errors="replace")
+
+
+def _build_specs() -> dict[type, _Spec]:
+    specs: dict[type, _Spec] = {}
+
+    def add(
+        cls: type,
+        name: str,
+        to_wire: Callable[[Any], tuple[Any, ...]],
+        from_wire: Callable[[tuple[Any, ...]], Message],
+    ) -> None:
+        msgid, extra, packer = _struct_of(name)
+        specs[cls] = _Spec(msgid, extra, packer, to_wire, from_wire)
+
+    add(
+        Heartbeat,
+        "heartbeat",
+        lambda m: (m.custom_mode, m.type, m.autopilot, m.base_mode, m.system_status, 3),
+        lambda v: Heartbeat(v[1], v[2], v[3], v[0], v[4]),
+    )
+    add(
+        SystemTime,
+        "system_time",
+        lambda m: (m.time_unix_usec, m.time_boot_ms),
+        lambda v: SystemTime(v[0], v[1]),
+    )
+    add(
+        Attitude,
+        "attitude",
+        lambda m: (
+            m.time_boot_ms,
+            m.roll_rad,
+            m.pitch_rad,
+            m.yaw_rad,
+            m.rollspeed_rad_s,
+            m.pitchspeed_rad_s,
+            m.yawspeed_rad_s,
+        ),
+        lambda v: Attitude(*v),
+    )
+    add(
+        AttitudeQuaternion,
+        "attitude_quaternion",
+        lambda m: (m.time_boot_ms, *m.q_frd2ned, *m.rate_frd_rad_s, 0.0, 0.0, 0.0, 0.0),
+        lambda v: AttitudeQuaternion(v[0], (v[1], v[2], v[3], v[4]), (v[5], v[6], v[7])),
+    )
+    add(
+        HighresImu,
+        "highres_imu",
+        lambda m: (
+            m.time_usec,
+            *m.accel_frd_m_s2,
+            *m.gyro_frd_rad_s,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            m.fields_updated,
+            0,
+        ),
+        lambda v: HighresImu(v[0], (v[1], v[2], v[3]), (v[4], v[5], v[6]), v[14]),
+    )
+    add(
+        SetActuatorControlTarget,
+        "set_actuator_control_target",
+        lambda m: (m.time_usec, *m.controls, m.group_mlx, m.target_system, m.target_component),
+        lambda v: SetActuatorControlTarget(v[0], tuple(v[1:9]), v[9], v[10], v[11]),
+    )
+    add(
+        HilActuatorControls,
+        "hil_actuator_controls",
+        lambda m: (m.time_usec, m.flags, *m.controls, m.mode),
+        lambda v: HilActuatorControls(v[0], tuple(v[2:18]), v[18], v[1]),
+    )
+    add(
+        SetAttitudeTarget,
+        "set_attitude_target",
+        lambda m: (
+            m.time_boot_ms,
+            *m.q_frd2ned,
+            *m.body_rate_frd_rad_s,
+            m.thrust,
+            m.target_system,
+            m.target_component,
+            m.type_mask,
+        ),
+        lambda v: SetAttitudeTarget(
+            v[0], (v[1], v[2], v[3], v[4]), (v[5], v[6], v[7]), v[8], v[11], v[9], v[10]
+        ),
+    )
+    add(
+        CommandLong,
+        "command_long",
+        lambda m: (*m.params, m.command, m.target_system, m.target_component, m.confirmation),
+        lambda v: CommandLong(v[7], tuple(v[0:7]), v[8], v[9], v[10]),
+    )
+    add(
+        CommandAck,
+        "command_ack",
+        lambda m: (m.command, m.result, 0, 0, m.target_system, m.target_component),
+        lambda v: CommandAck(v[0], v[1], v[4], v[5]),
+    )
+    add(
+        Statustext,
+        "statustext",
+        lambda m: (m.severity, m.text.encode("utf-8")[:50], 0, 0),
+        lambda v: Statustext(v[0], _text(v[1])),
+    )
+    return specs
+
+
+_SPECS: dict[type, _Spec] = _build_specs()
+_BY_ID: dict[int, _Spec] = {s.msgid: s for s in _SPECS.values()}
+
+
+def _crc_extras() -> dict[int, int]:
+    return {int(msgid): int(cls.crc_extra) for msgid, cls in _dialect.mavlink_map.items()}
+
+
+_CRC_EXTRA: dict[int, int] = _crc_extras()
+
+
+def message_id(cls: type) -> int:
+    return _SPECS[cls].msgid
+
+
+def message_name(msgid: int) -> str:
+    for cls, spec in _SPECS.items():
+        if spec.msgid == msgid:
+            return str(cls.NAME)  # type: ignore[attr-defined]
+    name = _dialect.mavlink_map.get(msgid)
+    return str(name.msgname) if name is not None else f"MSG_{msgid}"
+
+
+def known_message_id(msgid: int) -> bool:
+    return msgid in _CRC_EXTRA
+
+
+# ---------------------------------------------------------------------------------------
+# Encoding
+
+
+class Encoder:
+    """Frames messages as MAVLink 2 from one system/component, with its own sequence."""
+
+    __slots__ = ("_seq", "component_id", "system_id")
+
+    def __init__(self, system_id: int, component_id: int) -> None:
+        if not (0 < system_id < 256 and 0 <= component_id < 256):
+            raise ValueError(f"bad MAVLink ids: system {system_id}, component {component_id}")
+        self.system_id = system_id
+        self.component_id = component_id
+        self._seq = 0
+
+    def encode(self, msg: Message) -> bytes:
+        if isinstance(msg, RawMessage):
+            extra = _CRC_EXTRA.get(msg.msgid)
+            if extra is None:
+                raise CodecError(f"unknown message id {msg.msgid}")
+            return self._frame(msg.msgid, extra, msg.payload)
+        spec = _SPECS[type(msg)]
+        try:
+            payload = spec.packer.pack(*spec.to_wire(msg))
+        except struct.error as exc:
+            raise CodecError(f"cannot encode {type(msg).__name__}: {exc}") from None
+        return self._frame(spec.msgid, spec.crc_extra, payload)
+
+    def _frame(self, msgid: int, crc_extra: int, payload: bytes) -> bytes:
+        # MAVLink 2 truncates trailing zero bytes of the payload (at least one byte stays).
+        n = len(payload)
+        while n > 1 and payload[n - 1] == 0:
+            n -= 1
+        seq = self._seq
+        self._seq = (seq + 1) & 0xFF
+        head = struct.pack(
+            "<BBBBBBBHB",
+            MAGIC_V2,
+            n,
+            0,
+            0,
+            seq,
+            self.system_id,
+            self.component_id,
+            msgid & 0xFFFF,
+            msgid >> 16,
+        )
+        body = head + payload[:n]
+        crc = _crc16(bytes((crc_extra,)), _crc16(body[1:]))
+        return body + struct.pack("<H", crc)
+
+
+# ---------------------------------------------------------------------------------------
+# Decoding
+
+
+@dataclass(slots=True)
+class DecodeStats:
+    """Counts of what arrived; nothing is dropped without being counted."""
+
+    datagrams: int = 0
+    frames_ok: int = 0
+    bad_crc: int = 0
+    truncated: int = 0
+    garbage_bytes: int = 0
+    mavlink1: int = 0
+    unknown_msgid: int = 0
+    bad_payload: int = 0
+    signed: int = 0
+    by_name: dict[str, int] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, int | dict[str, int]]:
+        return {
+            "datagrams": self.datagrams,
+            "frames_ok": self.frames_ok,
+            "bad_crc": self.bad_crc,
+            "truncated": self.truncated,
+            "garbage_bytes": self.garbage_bytes,
+            "mavlink1": self.mavlink1,
+            "unknown_msgid": self.unknown_msgid,
+            "bad_payload": self.bad_payload,
+            "signed": self.signed,
+            "by_name": dict(self.by_name),
+        }
+
+
+_HEADER = struct.Struct("<BBBBBBBHB")
+
+
+class Decoder:
+    """Splits datagrams into MAVLink 2 frames, checks CRCs and decodes known messages.
+
+    Never raises on input: every malformed or foreign byte is counted in ``stats``.
+    MAVLink 1 frames are counted and skipped (the project speaks MAVLink 2 only).
+    """
+
+    __slots__ = ("stats",)
+
+    def __init__(self) -> None:
+        self.stats = DecodeStats()
+
+    def feed(self, datagram: bytes) -> list[Received]:
+        stats = self.stats
+        stats.datagrams += 1
+        out: list[Received] = []
+        i = 0
+        n = len(datagram)
+        while i < n:
+            magic = datagram[i]
+            if magic == MAGIC_V1:
+                if i + 8 > n or i + datagram[i + 1] + 8 > n:
+                    stats.truncated += 1
+                    return out
+                stats.mavlink1 += 1
+                i += datagram[i + 1] + 8
+                continue
+            if magic != MAGIC_V2:
+                # resynchronise on the next magic byte
+                j = datagram.find(b"\xfd", i + 1)
+                k = datagram.find(b"\xfe", i + 1)
+                nxt = min(x for x in (j, k, n) if x >= 0)
+                stats.garbage_bytes += nxt - i
+                i = nxt
+                continue
+            if i + HEADER_V2_LEN > n:
+                stats.truncated += 1
+                stats.garbage_bytes += n - i
+                return out
+            _, plen, incompat, _compat, seq, sysid, compid, lo, hi = _HEADER.unpack_from(
+                datagram, i
+            )
+            msgid = lo | (hi << 16)
+            signed = bool(incompat & INCOMPAT_SIGNED)
+            end = i + HEADER_V2_LEN + plen + 2
+            total = end + (SIGNATURE_LEN if signed else 0)
+            if total > n:
+                # a short frame, or a corrupted length byte: count it and resynchronise
+                stats.truncated += 1
+                i += 1
+                continue
+            extra = _CRC_EXTRA.get(msgid)
+            if extra is None:
+                stats.unknown_msgid += 1
+                i = total
+                continue
+            crc_rx = datagram[end - 2] | (datagram[end - 1] << 8)
+            crc = _crc16(bytes((extra,)), _crc16(datagram[i + 1 : end - 2]))
+            if crc != crc_rx:
+                stats.bad_crc += 1
+                i += 1  # the frame boundary is not trustworthy: resynchronise
+                continue
+            payload = datagram[i + HEADER_V2_LEN : end - 2]
+            frame = datagram[i:total]
+            i = total
+            spec = _BY_ID.get(msgid)
+            msg: Message
+            if spec is None:
+                msg = RawMessage(msgid, bytes(payload))
+            else:
+                size = spec.packer.size
+                if len(payload) < size:
+                    payload = payload + bytes(size - len(payload))
+                elif len(payload) > size:
+                    payload = payload[:size]
+                try:
+                    msg = spec.from_wire(spec.packer.unpack(payload))
+                except (struct.error, ValueError, UnicodeError):
+                    stats.bad_payload += 1
+                    continue
+            stats.frames_ok += 1
+            if signed:
+                stats.signed += 1
+            name = msg.NAME if spec is not None else message_name(msgid)
+            stats.by_name[name] = stats.by_name.get(name, 0) + 1
+            out.append(Received(msg, sysid, compid, seq, msgid, signed, bytes(frame)))
+        return out
+
+
+def finite(*values: float) -> bool:
+    """True when every value is a finite float (rejects NaN and inf)."""
+    return all(math.isfinite(v) for v in values)

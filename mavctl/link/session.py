@@ -1,0 +1,356 @@
+"""The bridge's side of the link, sans I/O.
+
+``BridgeSession`` takes datagrams and times, runs the controller on each fresh telemetry
+sample, and returns the datagrams to send. It never touches sockets or clocks: ``now_s``
+is the adapter's monotonic clock (used for link timeouts and latency only); controller
+time is the vehicle's own sample time.
+
+Sequence: wait for the vehicle's HEARTBEAT -> request ATTITUDE and HIGHRES_IMU at the
+control rate (MAV_CMD_SET_MESSAGE_INTERVAL, resent until acknowledged) -> arm
+(MAV_CMD_COMPONENT_ARM_DISARM) -> fly: on each ATTITUDE + HIGHRES_IMU pair with matching
+timestamps, compute the torque and send one command stamped with that sample's time ->
+after the scenario's duration, disarm and finish.
+
+The control step uses ATTITUDE's angles and HIGHRES_IMU's gyro (body rates) and
+HIGHRES_IMU's ``time_usec`` as the sample time; with ``use_highres_imu=False`` it runs on
+ATTITUDE alone (its rates, and ``time_boot_ms``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from mavctl.airframe import (
+    Airframe,
+    mix_with_limits,
+    motor_outputs_from_thrusts,
+)
+from mavctl.control.base import Command, Controller, Measurement, Reference
+from mavctl.frames import Vec3
+from mavctl.link import codec
+
+OUTPUTS = ("torque", "motors", "attitude-target")
+ATTITUDE_ID = codec.message_id(codec.Attitude)
+HIGHRES_IMU_ID = codec.message_id(codec.HighresImu)
+
+WAIT_HEARTBEAT = "wait-heartbeat"
+CONFIGURING = "configuring"
+ARMING = "arming"
+FLYING = "flying"
+DONE = "done"
+
+
+class SessionError(Exception):
+    """The vehicle refused something the bridge needs (e.g. the control rate)."""
+
+
+@dataclass(frozen=True, slots=True)
+class SessionConfig:
+    output: str = "torque"
+    control_rate_hz: float = 1000.0
+    duration_s: float = 5.0  # stop after this much scenario time
+    system_id: int = 255
+    component_id: int = 191  # MAV_COMP_ID_ONBOARD_COMPUTER... a companion computer
+    target_system: int = 1
+    target_component: int = 1
+    stale_timeout_s: float = 0.25  # no fresh sample for this long: stop commanding
+    request_retry_s: float = 0.2  # resend unacknowledged commands this often
+    use_highres_imu: bool = True
+    torque_full_scale_nm: Vec3 = (5.0, 5.0, 5.0)  # must match the vehicle's (torque output)
+    rate_loop_bandwidth_rad_s: Vec3 = (40.0, 40.0, 20.0)  # the vehicle's (attitude-target)
+    hover_thrust_n: float | None = None  # default: nominal mass x g
+
+    def __post_init__(self) -> None:
+        if self.output not in OUTPUTS:
+            raise ValueError(f"output must be one of {OUTPUTS}, not {self.output!r}")
+        if not (0.0 < self.control_rate_hz <= 10_000.0):
+            raise ValueError("control rate must be in (0, 10000] Hz")
+        if self.duration_s <= 0.0:
+            raise ValueError("duration must be positive")
+
+
+@dataclass(slots=True)
+class Trace:
+    """What the bridge saw and did, columnar (one entry per control step)."""
+
+    time_s: list[float] = field(default_factory=list)  # scenario time of the sample
+    angle_rad: list[Vec3] = field(default_factory=list)
+    rate_rad_s: list[Vec3] = field(default_factory=list)
+    ref_rad: list[Vec3] = field(default_factory=list)
+    torque_nm: list[Vec3] = field(default_factory=list)
+    sigma: list[Vec3] = field(default_factory=list)
+    sigma_dot: list[Vec3] = field(default_factory=list)
+    alpha: list[Vec3] = field(default_factory=list)
+    saturated: list[tuple[bool, bool, bool]] = field(default_factory=list)
+    latency_s: list[float] = field(default_factory=list)
+    wall_s: list[float] = field(default_factory=list)
+
+
+@dataclass(slots=True)
+class SessionStats:
+    samples: int = 0
+    commands_sent: int = 0
+    stale_events: int = 0
+    stale_samples_skipped: int = 0  # duplicates or older than the last used sample
+    missed_periods: int = 0  # gaps in vehicle time larger than 1.5 control periods
+    rejected_values: int = 0  # non-finite fields
+    acks: dict[str, int] = field(default_factory=dict)
+    statustexts: list[str] = field(default_factory=list)
+
+
+class BridgeSession:
+    def __init__(
+        self,
+        config: SessionConfig,
+        controller: Controller,
+        reference_at: Callable[[float], Vec3],
+        airframe: Airframe,
+        torque_limit_nm: Vec3,
+    ) -> None:
+        self.config = config
+        self.controller = controller
+        self.reference_at = reference_at
+        self.airframe = airframe
+        self.torque_limit_nm = torque_limit_nm
+        self.encoder = codec.Encoder(config.system_id, config.component_id)
+        self.decoder = codec.Decoder()
+        self.state = WAIT_HEARTBEAT
+        self.stats = SessionStats()
+        self.trace = Trace()
+        self.vehicle_armed = False
+        self.stale = False
+        self.error: str | None = None
+        self._interval_us = round(1e6 / config.control_rate_hz)
+        self._pending: dict[int, tuple[codec.CommandLong, float]] = {}  # command -> last sent
+        self._intervals_needed = [ATTITUDE_ID] + (
+            [HIGHRES_IMU_ID] if config.use_highres_imu else []
+        )
+        self._last_att: codec.Attitude | None = None
+        self._last_sample_us: int | None = None
+        self._t0_us: int | None = None
+        self._last_fresh_s: float | None = None
+        self._last_heartbeat_sent_s: float | None = None
+        hover = config.hover_thrust_n
+        self._hover_thrust_n = (
+            hover if hover is not None else airframe.mass_kg * airframe.gravity_m_s2
+        )
+
+    # ----------------------------------------------------------------------------------
+
+    @property
+    def done(self) -> bool:
+        return self.state == DONE
+
+    def start(self, now_s: float) -> list[bytes]:
+        """The first datagrams: our HEARTBEAT, so that the vehicle learns our address."""
+        self._last_heartbeat_sent_s = now_s
+        return [self.encoder.encode(self._heartbeat())]
+
+    def on_timer(self, now_s: float) -> list[bytes]:
+        """Periodic work (call every ~50 ms): heartbeats, retries, stale-telemetry check."""
+        out: list[bytes] = []
+        if self._last_heartbeat_sent_s is None or now_s - self._last_heartbeat_sent_s >= 1.0:
+            self._last_heartbeat_sent_s = now_s
+            out.append(self.encoder.encode(self._heartbeat()))
+        for cmd, (msg, sent) in list(self._pending.items()):
+            if now_s - sent >= self.config.request_retry_s:
+                self._pending[cmd] = (msg, now_s)
+                out.append(self.encoder.encode(msg))
+        if (
+            self.state == FLYING
+            and not self.stale
+            and self._last_fresh_s is not None
+            and now_s - self._last_fresh_s > self.config.stale_timeout_s
+        ):
+            self.stale = True
+            self.stats.stale_events += 1
+        return out
+
+    def on_datagram(self, data: bytes, now_s: float) -> list[bytes]:
+        out: list[bytes] = []
+        for rx in self.decoder.feed(data):
+            if rx.sysid != self.config.target_system:
+                continue
+            out.extend(self._handle(rx.msg, now_s))
+        return out
+
+    # ----------------------------------------------------------------------------------
+
+    def _send_command(self, command: int, params: tuple[float, ...], now_s: float) -> bytes:
+        p = (tuple(params) + (0.0,) * 7)[:7]
+        msg = codec.CommandLong(
+            command,
+            (p[0], p[1], p[2], p[3], p[4], p[5], p[6]),
+            self.config.target_system,
+            self.config.target_component,
+        )
+        key = command if command != codec.MAV_CMD_SET_MESSAGE_INTERVAL else -int(params[0])
+        self._pending[key] = (msg, now_s)
+        return self.encoder.encode(msg)
+
+    def _handle(self, msg: codec.Message, now_s: float) -> list[bytes]:
+        if isinstance(msg, codec.Heartbeat):
+            self.vehicle_armed = msg.armed
+            if self.state == WAIT_HEARTBEAT:
+                self.state = CONFIGURING
+                return [
+                    self._send_command(
+                        codec.MAV_CMD_SET_MESSAGE_INTERVAL, (float(mid), self._interval_us), now_s
+                    )
+                    for mid in self._intervals_needed
+                ]
+            return []
+        if isinstance(msg, codec.CommandAck):
+            return self._ack(msg, now_s)
+        if isinstance(msg, codec.Statustext):
+            self.stats.statustexts.append(msg.text)
+            return []
+        if self.state != FLYING:
+            return []
+        if isinstance(msg, codec.Attitude):
+            if not codec.finite(
+                msg.roll_rad,
+                msg.pitch_rad,
+                msg.yaw_rad,
+                msg.rollspeed_rad_s,
+                msg.pitchspeed_rad_s,
+                msg.yawspeed_rad_s,
+            ):
+                self.stats.rejected_values += 1
+                return []
+            self._last_att = msg
+            if not self.config.use_highres_imu:
+                rates = (msg.rollspeed_rad_s, msg.pitchspeed_rad_s, msg.yawspeed_rad_s)
+                return self._control(msg.time_boot_ms * 1000, msg, rates, now_s)
+            return []
+        if isinstance(msg, codec.HighresImu) and self.config.use_highres_imu:
+            att = self._last_att
+            if att is None or att.time_boot_ms != msg.time_usec // 1000:
+                return []
+            if not codec.finite(*msg.gyro_frd_rad_s):
+                self.stats.rejected_values += 1
+                return []
+            return self._control(msg.time_usec, att, msg.gyro_frd_rad_s, now_s)
+        return []
+
+    def _ack(self, ack: codec.CommandAck, now_s: float) -> list[bytes]:
+        name = f"{ack.command}:{ack.result}"
+        self.stats.acks[name] = self.stats.acks.get(name, 0) + 1
+        if ack.command == codec.MAV_CMD_SET_MESSAGE_INTERVAL:
+            if self.state != CONFIGURING:
+                return []
+            if ack.result != codec.MAV_RESULT_ACCEPTED:
+                self.error = f"the vehicle refused the message interval (result {ack.result})"
+                self.state = DONE
+                return []
+            # An ACK does not say which message it was for: acknowledge the oldest request.
+            keys = [k for k in self._pending if k < 0]
+            if keys:
+                del self._pending[keys[0]]
+            if not any(k < 0 for k in self._pending):
+                self.state = ARMING
+                return [self._send_command(codec.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), now_s)]
+            return []
+        if ack.command == codec.MAV_CMD_COMPONENT_ARM_DISARM:
+            self._pending.pop(codec.MAV_CMD_COMPONENT_ARM_DISARM, None)
+            if self.state == ARMING:
+                if ack.result != codec.MAV_RESULT_ACCEPTED:
+                    self.error = f"the vehicle refused to arm (result {ack.result})"
+                    self.state = DONE
+                    return []
+                self.state = FLYING
+                self._last_fresh_s = now_s
+        return []
+
+    def _control(
+        self, stamp_us: int, att: codec.Attitude, rates: Vec3, now_s: float
+    ) -> list[bytes]:
+        last = self._last_sample_us
+        if last is not None and stamp_us <= last:
+            self.stats.stale_samples_skipped += 1  # duplicate or out of order: never go back
+            return []
+        if last is not None and stamp_us - last > 1.5 * self._interval_us:
+            self.stats.missed_periods += round((stamp_us - last) / self._interval_us) - 1
+        self._last_sample_us = stamp_us
+        if self._t0_us is None:
+            self._t0_us = stamp_us
+        self._last_fresh_s = now_s
+        self.stale = False
+        t = (stamp_us - self._t0_us) * 1e-6
+        ref = self.reference_at(t)
+        meas = Measurement(t, att.roll_rad, att.pitch_rad, att.yaw_rad, rates)
+        cmd = self.controller.update(t, meas, Reference(ref[0], ref[1], ref[2]))
+        self.stats.samples += 1
+        out = [self._encode_command(stamp_us, cmd, rates)]
+        self.stats.commands_sent += 1
+        self._record(t, meas, ref, cmd, now_s)
+        if t >= self.config.duration_s:
+            out.append(self._send_command(codec.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,), now_s))
+            self._pending.clear()
+            self.state = DONE
+        return out
+
+    def _encode_command(self, stamp_us: int, cmd: Command, rates: Vec3) -> bytes:
+        tq = cmd.torque_frd_nm
+        output = self.config.output
+        cfg = self.config
+        if output == "torque":
+            fs = cfg.torque_full_scale_nm
+            throttle = self._hover_thrust_n / (4.0 * self.airframe.motor_max_thrust_n)
+            controls = (tq[0] / fs[0], tq[1] / fs[1], tq[2] / fs[2], throttle, 0.0, 0.0, 0.0, 0.0)
+            return self.encoder.encode(
+                codec.SetActuatorControlTarget(
+                    stamp_us, controls, 0, cfg.target_system, cfg.target_component
+                )
+            )
+        if output == "motors":
+            mix = mix_with_limits(self.airframe, tq, self._hover_thrust_n)
+            outputs = motor_outputs_from_thrusts(self.airframe, mix.motor_thrust_n)
+            return self.encoder.encode(
+                codec.HilActuatorControls(stamp_us, tuple(outputs) + (0.0,) * 12, 0, 0)
+            )
+        # attitude-target: invert the vehicle's P rate loop, tau = I bw (w_sp - w)
+        inertia = self.airframe.inertia_diag()
+        bw = cfg.rate_loop_bandwidth_rad_s
+        w_sp = tuple(rates[i] + tq[i] / (inertia[i] * bw[i]) for i in range(3))
+        thrust = self._hover_thrust_n / (4.0 * self.airframe.motor_max_thrust_n)
+        return self.encoder.encode(
+            codec.SetAttitudeTarget(
+                stamp_us // 1000,
+                (1.0, 0.0, 0.0, 0.0),
+                (w_sp[0], w_sp[1], w_sp[2]),
+                thrust,
+                codec.ATTITUDE_TARGET_IGNORE_ATTITUDE,
+                cfg.target_system,
+                cfg.target_component,
+            )
+        )
+
+    def _record(self, t: float, meas: Measurement, ref: Vec3, cmd: Command, now_s: float) -> None:
+        tr = self.trace
+        d = self.controller.diagnostics
+        axes = d.axes()
+        tr.time_s.append(t)
+        tr.angle_rad.append((meas.roll_rad, meas.pitch_rad, meas.yaw_rad))
+        tr.rate_rad_s.append(meas.rate_frd_rad_s)
+        tr.ref_rad.append(ref)
+        tr.torque_nm.append(cmd.torque_frd_nm)
+        tr.sigma.append((axes[0].sigma, axes[1].sigma, axes[2].sigma))
+        tr.sigma_dot.append((axes[0].sigma_dot, axes[1].sigma_dot, axes[2].sigma_dot))
+        tr.alpha.append((axes[0].alpha, axes[1].alpha, axes[2].alpha))
+        tr.saturated.append((axes[0].saturated, axes[1].saturated, axes[2].saturated))
+        tr.wall_s.append(now_s)
+
+    def record_latency(self, latency_s: float) -> None:
+        """The adapter's measure of telemetry received -> command sent, for the last step."""
+        self.trace.latency_s.append(latency_s)
+
+    def _heartbeat(self) -> codec.Heartbeat:
+        return codec.Heartbeat(
+            codec.MAV_TYPE_ONBOARD_CONTROLLER,
+            codec.MAV_AUTOPILOT_INVALID,
+            0,
+            0,
+            codec.MAV_STATE_ACTIVE,
+        )

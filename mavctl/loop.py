@@ -1,0 +1,78 @@
+"""The closed loop in one process, without sockets.
+
+The bridge session and the simulated vehicle exchange the very datagrams they would send
+over UDP (same encoder, same float32 rounding), in the same order, so a lockstep run here
+gives the same trajectory as ``mavctl sitl`` over UDP. Used for tests, campaigns, and
+anywhere speed matters more than a real socket.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from mavctl.link.session import BridgeSession
+from mavctl.runner import RunSpec, make_session, run_metrics
+from sitl_plant.vehicle import Vehicle, VehicleConfig, plant_params_for
+
+
+@dataclass(slots=True)
+class LoopResult:
+    spec: RunSpec
+    session: BridgeSession
+    vehicle: Vehicle
+    wall_s: float
+    metrics: dict[str, Any]
+
+
+def make_vehicle(spec: RunSpec) -> Vehicle:
+    config = VehicleConfig(timing="lockstep", torque_full_scale_nm=spec.torque_full_scale_nm)
+    return Vehicle(spec.scenario, plant_params_for(spec.scenario, spec.physics_rate_hz), config)
+
+
+class LoopStalled(RuntimeError):
+    """The in-process loop stopped making progress (a protocol bug, never a timeout)."""
+
+
+def run_inprocess(spec: RunSpec, max_exchanges: int | None = None) -> LoopResult:
+    """Run a lockstep scenario to the end in this process."""
+    if spec.timing != "lockstep":
+        raise ValueError("the in-process loop runs lockstep only")
+    session = make_session(spec)
+    vehicle = make_vehicle(spec)
+    clock = 0.0  # a simulated monotonic clock for the session's link timers
+    limit = max_exchanges or int(spec.scenario.duration_s * spec.control_rate_hz * 4 + 1000)
+    wall0 = time.perf_counter()
+    to_vehicle = session.start(clock)
+    to_bridge = vehicle.greet()
+    exchanges = 0
+    while not session.done:
+        exchanges += 1
+        if exchanges > limit:
+            raise LoopStalled(f"no end after {limit} exchanges (state {session.state})")
+        for d in to_vehicle:
+            to_bridge.extend(vehicle.on_datagram(d, clock))
+        to_vehicle = []
+        while vehicle.lockstep_ready:
+            to_bridge.extend(vehicle.step_lockstep())
+            break
+        if not to_bridge:
+            # nothing in flight: let the session's timers resend what is unanswered
+            clock += 0.05
+            to_vehicle = session.on_timer(clock)
+            if not to_vehicle:
+                raise LoopStalled(f"deadlock in state {session.state}")
+            continue
+        for d in to_bridge:
+            t_rx = time.perf_counter()
+            before = session.stats.commands_sent
+            out = session.on_datagram(d, clock)
+            if session.stats.commands_sent != before:
+                session.record_latency(time.perf_counter() - t_rx)
+            to_vehicle.extend(out)
+        to_bridge = []
+    for d in to_vehicle:  # deliver the final disarm
+        vehicle.on_datagram(d, clock)
+    wall = time.perf_counter() - wall0
+    return LoopResult(spec, session, vehicle, wall, run_metrics(spec, session, wall))

@@ -1,0 +1,209 @@
+"""Assembling a run: controller, session, vehicle, and the metrics of what happened.
+
+Shared by the UDP loop (``mavctl sitl``), the in-process loop (``mavctl.loop``) and the
+bridge against any vehicle (``mavctl run``), so that all of them build the same objects
+from the same specification.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from mavctl import metrics
+from mavctl.airframe import SOLO, Airframe, torque_authority_nm
+from mavctl.control.base import AXES, ControllerContext
+from mavctl.control.registry import make_controller
+from mavctl.frames import Vec3
+from mavctl.link.session import BridgeSession, SessionConfig, Trace
+from sitl_plant.scenario import Scenario
+
+TIMINGS = ("lockstep", "realtime")
+
+
+@dataclass(frozen=True, slots=True)
+class RunSpec:
+    """Everything that defines a run (the manifest of what was asked for)."""
+
+    scenario: Scenario
+    controller: str = "aqcsm"
+    output: str = "torque"
+    timing: str = "lockstep"
+    control_rate_hz: float = 1000.0
+    physics_rate_hz: float = 1000.0
+    controller_options: dict[str, Any] = field(default_factory=dict)
+    torque_full_scale_nm: Vec3 = (5.0, 5.0, 5.0)
+    airframe: Airframe = SOLO
+
+    def __post_init__(self) -> None:
+        if self.timing not in TIMINGS:
+            raise ValueError(f"timing must be one of {TIMINGS}, not {self.timing!r}")
+        if not (0.0 < self.control_rate_hz <= 10_000.0):
+            raise ValueError("control rate must be in (0, 10000] Hz")
+        if self.physics_rate_hz < self.control_rate_hz:
+            raise ValueError("the physics rate must be at least the control rate")
+
+
+def torque_limit_for(spec: RunSpec) -> Vec3:
+    """What the output path can deliver: full scale for ideal torque, motor authority else."""
+    if spec.output == "torque":
+        return spec.torque_full_scale_nm
+    af = spec.airframe
+    return torque_authority_nm(af, af.mass_kg * af.gravity_m_s2)
+
+
+def make_session(spec: RunSpec) -> BridgeSession:
+    limit = torque_limit_for(spec)
+    context = ControllerContext(
+        inertia_kgm2=spec.airframe.inertia_diag(),
+        torque_limit_nm=limit,
+        control_rate_hz=spec.control_rate_hz,
+    )
+    controller = make_controller(spec.controller, context, spec.controller_options)
+    config = SessionConfig(
+        output=spec.output,
+        control_rate_hz=spec.control_rate_hz,
+        duration_s=spec.scenario.duration_s,
+        torque_full_scale_nm=spec.torque_full_scale_nm,
+    )
+    return BridgeSession(config, controller, spec.scenario.reference_at, spec.airframe, limit)
+
+
+def _steps(scenario: Scenario) -> list[tuple[float, float]]:
+    """(step time, step size) per axis: the largest reference change of each axis."""
+    out = []
+    for i in range(3):
+        best = (0.0, 0.0)
+        prev = scenario.initial_rad[i]
+        for step in scenario.references:
+            value = (step.roll_rad, step.pitch_rad, step.yaw_rad)[i]
+            if value is None:
+                continue
+            if abs(value - prev) > abs(best[1]):
+                best = (step.time_s, value - prev)
+            prev = value
+        out.append(best)
+    return out
+
+
+def trace_arrays(trace: Trace) -> dict[str, np.ndarray]:
+    return {
+        "time_s": np.asarray(trace.time_s, dtype=float),
+        "angle_rad": np.asarray(trace.angle_rad, dtype=float).reshape(-1, 3),
+        "rate_rad_s": np.asarray(trace.rate_rad_s, dtype=float).reshape(-1, 3),
+        "ref_rad": np.asarray(trace.ref_rad, dtype=float).reshape(-1, 3),
+        "torque_nm": np.asarray(trace.torque_nm, dtype=float).reshape(-1, 3),
+        "sigma": np.asarray(trace.sigma, dtype=float).reshape(-1, 3),
+        "sigma_dot": np.asarray(trace.sigma_dot, dtype=float).reshape(-1, 3),
+        "alpha": np.asarray(trace.alpha, dtype=float).reshape(-1, 3),
+        "saturated": np.asarray(trace.saturated, dtype=bool).reshape(-1, 3),
+    }
+
+
+def _clean(value: float | None) -> float | None:
+    if value is None or not math.isfinite(value):
+        return None
+    return float(value)
+
+
+def run_metrics(spec: RunSpec, session: BridgeSession, wall_s: float) -> dict[str, Any]:
+    """The metrics.json record of a finished run."""
+    trace = session.trace
+    arr = trace_arrays(trace)
+    n = len(trace.time_s)
+    duration = float(arr["time_s"][-1]) if n else 0.0
+    axes: dict[str, Any] = {}
+    if n >= 2:
+        for i, (name, (step_time, step_rad)) in enumerate(
+            zip(AXES, _steps(spec.scenario), strict=True)
+        ):
+            alpha = arr["alpha"][:, i]
+            axes[name] = metrics.axis_metrics(
+                arr["time_s"],
+                arr["angle_rad"][:, i],
+                arr["ref_rad"][:, i],
+                arr["torque_nm"][:, i],
+                step_time_s=step_time,
+                step_rad=step_rad,
+                sigma=arr["sigma"][:, i],
+                alpha=alpha if np.all(np.isfinite(alpha)) else None,
+                saturated=arr["saturated"][:, i],
+            )
+    lat = np.asarray(trace.latency_s, dtype=float) * 1e3
+    loop = {
+        "achieved_rate_hz": (n / wall_s) if wall_s > 0 else None,
+        "missed_periods": session.stats.missed_periods,
+        "latency_ms_p50": _clean(float(np.percentile(lat, 50))) if lat.size else None,
+        "latency_ms_p99": _clean(float(np.percentile(lat, 99))) if lat.size else None,
+        "latency_ms_max": _clean(float(lat.max())) if lat.size else None,
+    }
+    return {
+        "scenario": spec.scenario.name,
+        "controller": spec.controller,
+        "output": spec.output,
+        "timing": spec.timing,
+        "control_rate_hz": spec.control_rate_hz,
+        "duration_s": duration,
+        "steps": n,
+        "wall_s": wall_s,
+        "realtime_factor": (duration / wall_s) if wall_s > 0 else None,
+        "loop": loop,
+        "axes": axes,
+        "link": {
+            "decoder": session.decoder.stats.as_dict(),
+            "stale_events": session.stats.stale_events,
+            "samples_skipped": session.stats.stale_samples_skipped,
+            "rejected_values": session.stats.rejected_values,
+            "vehicle_messages": list(session.stats.statustexts),
+        },
+    }
+
+
+def format_table(record: dict[str, Any]) -> str:
+    """A per-axis summary table for the terminal."""
+    head = (
+        f"{record['scenario']} | {record['controller']} | output {record['output']} | "
+        f"{record['timing']} {record['control_rate_hz']:g} Hz | {record['steps']} steps in "
+        f"{record['wall_s']:.2f} s ({record['realtime_factor'] or 0:.1f}x real time)"
+    )
+    cols = [
+        ("axis", "{:<5}"),
+        ("step deg", "{:>8}"),
+        ("rise s", "{:>7}"),
+        ("settle s", "{:>8}"),
+        ("overshoot %", "{:>11}"),
+        ("sse deg", "{:>8}"),
+        ("IAE", "{:>7}"),
+        ("peak N·m", "{:>8}"),
+        ("chatter N·m/s", "{:>13}"),
+    ]
+    lines = [head, "  ".join(f.format(c) for c, f in cols)]
+
+    def fmt(v: Any, digits: int) -> str:
+        return "-" if v is None else f"{v:.{digits}f}"
+
+    for name, m in record["axes"].items():
+        row = [
+            name,
+            fmt(m["step_deg"], 1),
+            fmt(m["rise_time_s"], 3),
+            fmt(m["settling_time_s"], 3),
+            fmt(m["overshoot_pct"], 2),
+            fmt(m["steady_state_error_deg"], 4),
+            fmt(m["iae_rad_s"], 4),
+            fmt(m["peak_torque_nm"], 3),
+            fmt(m["chattering_nm_s"], 2),
+        ]
+        lines.append("  ".join(f.format(v) for v, (_, f) in zip(row, cols, strict=True)))
+    loop = record["loop"]
+    if record["timing"] == "realtime":
+        lines.append(
+            f"loop: {fmt(loop['achieved_rate_hz'], 1)} Hz achieved, "
+            f"{loop['missed_periods']} missed periods, latency p50 "
+            f"{fmt(loop['latency_ms_p50'], 3)} ms, p99 {fmt(loop['latency_ms_p99'], 3)} ms, "
+            f"max {fmt(loop['latency_ms_max'], 3)} ms"
+        )
+    return "\n".join(lines)

@@ -1,0 +1,152 @@
+"""``sitl-plant``: the bundled quadcopter, served over MAVLink 2 on UDP.
+
+Any MAVLink client can connect: send it a packet and it answers with everything it sends.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import os
+import sys
+
+from sitl_plant.scenario import ScenarioError, bundled_scenarios, load_scenario
+from sitl_plant.server import Address, serve
+from sitl_plant.vehicle import Vehicle, VehicleConfig, plant_params_for
+
+DEFAULT_LISTEN = "127.0.0.1:14560"
+
+
+def parse_address(text: str) -> Address:
+    host, sep, port = text.rpartition(":")
+    if not sep or not host:
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
+    try:
+        number = int(port)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"bad port in {text!r}") from None
+    if not 0 <= number <= 65535:
+        raise argparse.ArgumentTypeError(f"port out of range in {text!r}")
+    return (host, number)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="sitl-plant",
+        description=(
+            "Simulated 3DR Solo (attitude dynamics, motors, disturbances, sensors) speaking "
+            "MAVLink 2 over UDP. It answers every peer that sends it a packet. Scenarios: "
+            + ", ".join(bundled_scenarios())
+        ),
+    )
+    p.add_argument(
+        "--listen",
+        type=parse_address,
+        default=parse_address(DEFAULT_LISTEN),
+        help=f"UDP address to serve (default {DEFAULT_LISTEN}; port 0 picks a free one)",
+    )
+    p.add_argument("--scenario", default="paper-nominal", help="bundled name or TOML file")
+    p.add_argument(
+        "--timing",
+        choices=("lockstep", "realtime"),
+        default="lockstep",
+        help="lockstep: advance one control period per answered telemetry sample; "
+        "realtime: follow the wall clock, hold the last command",
+    )
+    p.add_argument(
+        "--push-to",
+        type=parse_address,
+        action="append",
+        default=[],
+        metavar="HOST:PORT",
+        help="also send everything to this address (e.g. a GCS on 127.0.0.1:14550); repeatable",
+    )
+    p.add_argument("--physics-hz", type=float, default=1000.0, help="RK4 rate (default 1000)")
+    p.add_argument(
+        "--failsafe-s",
+        type=float,
+        default=0.5,
+        help="realtime: level the vehicle after this long without a command (default 0.5)",
+    )
+    p.add_argument(
+        "--exit-on-stdin-eof",
+        action="store_true",
+        help="stop when standard input closes (used when started by `mavctl sitl`)",
+    )
+    return p
+
+
+def _watch_stdin(stop: asyncio.Event) -> None:
+    """Set ``stop`` when standard input reaches end of file (the parent went away)."""
+    loop = asyncio.get_running_loop()
+    fd = sys.stdin.fileno()
+
+    def readable() -> None:
+        try:
+            data = os.read(fd, 4096)
+        except OSError:
+            data = b""
+        if not data:
+            loop.remove_reader(fd)
+            stop.set()
+
+    loop.add_reader(fd, readable)
+
+
+async def _main(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario)
+    params = plant_params_for(scenario, args.physics_hz)
+    vehicle = Vehicle(
+        scenario,
+        params,
+        VehicleConfig(timing=args.timing, failsafe_timeout_s=args.failsafe_s),
+    )
+    host = args.listen[0]
+    if host not in ("127.0.0.1", "localhost", "::1"):
+        print(f"sitl-plant: warning: serving on {host}, not only this machine", file=sys.stderr)
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    ready: asyncio.Future[Address] = loop.create_future()
+    if args.exit_on_stdin_eof:
+        _watch_stdin(stop)
+    server = asyncio.create_task(
+        serve(vehicle, args.listen, push_to=args.push_to, stop=stop, ready=ready)
+    )
+    waiters: set[asyncio.Future[object]] = {server, ready}  # type: ignore[arg-type]
+    await asyncio.wait(waiters, return_when=asyncio.FIRST_COMPLETED)
+    if ready.done():
+        addr = ready.result()
+        print(
+            f"sitl-plant: {scenario.name} ({args.timing}) listening on {addr[0]}:{addr[1]}",
+            flush=True,
+        )
+    stats = await server
+    print(
+        f"sitl-plant: stopped after {vehicle.time_s:.3f} s vehicle time, "
+        f"{stats.datagrams_in} datagrams in, {stats.datagrams_out} out",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return asyncio.run(_main(args))
+    except ScenarioError as exc:
+        print(f"sitl-plant: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(
+            f"sitl-plant: cannot serve on {args.listen[0]}:{args.listen[1]}: {exc}", file=sys.stderr
+        )
+        return 2
+    except ValueError as exc:
+        print(f"sitl-plant: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,281 @@
+"""Rigid-body attitude dynamics: a pure derivative ``derivative(t, x, u, params)``.
+
+Model (body FRD, world NED):
+
+- ``I omega_dot = -omega x (I omega) + tau + tau_p - tau_a + d`` (paper Eq. 5/7, with the full
+  3x3 inertia tensor), ``tau`` either the commanded ideal torque or the motors' torque from the
+  mixer (paper Eq. 4-6, see :mod:`mavctl.airframe`);
+- ``q_dot = 0.5 q * (0, omega)`` for the attitude quaternion ``q_frd2ned`` (full kinematics,
+  no small-angle approximation);
+- motor thrust lag ``f_dot = (f_cmd - f) / T`` (motor mode).
+
+Plain float arithmetic only: this runs four times per RK4 step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+from mavctl.airframe import (
+    Thrust4,
+    motor_thrusts_from_wrench,
+    rotor_speed_rad_s,
+    thrust_coefficient_n_s2,
+)
+from mavctl.frames import Quat, Vec3, euler_zyx_from_quat, quat_from_euler_zyx
+from sitl_plant.params import PlantParams
+
+ZERO3: Vec3 = (0.0, 0.0, 0.0)
+
+
+class PlantState(NamedTuple):
+    """Plant state; also used for its time derivative (same fields, per second)."""
+
+    qw: float  # q_frd2ned, scalar part
+    qx: float
+    qy: float
+    qz: float
+    p: float  # body roll rate, rad/s (FRD x)
+    q: float  # body pitch rate, rad/s (FRD y)
+    r: float  # body yaw rate, rad/s (FRD z)
+    f1: float  # motor 1 thrust, N (state of the motor lag)
+    f2: float
+    f3: float
+    f4: float
+
+    @property
+    def quat(self) -> Quat:
+        """Attitude quaternion q_frd2ned (w, x, y, z)."""
+        return (self.qw, self.qx, self.qy, self.qz)
+
+    @property
+    def rate_frd_rad_s(self) -> Vec3:
+        """Body rates (p, q, r), rad/s."""
+        return (self.p, self.q, self.r)
+
+    @property
+    def motor_thrust_n(self) -> Thrust4:
+        """Motor thrusts (N), motors 1..4."""
+        return (self.f1, self.f2, self.f3, self.f4)
+
+    @property
+    def euler_zyx_rad(self) -> Vec3:
+        """(roll, pitch, yaw) in radians."""
+        return euler_zyx_from_quat(self.quat)
+
+
+class PlantInput(NamedTuple):
+    """Inputs held constant over one integration interval."""
+
+    torque_cmd_frd_nm: Vec3  # ideal torque applied directly (ideal-torque mode); ignored otherwise
+    motor_thrust_cmd_n: Thrust4  # motor thrust targets, N (motor mode); ignored otherwise
+    disturbance_frd_nm: Vec3  # external torque, N·m, added in both modes
+    use_motors: bool  # True: motor mode (mixer, limits, lag); False: ideal-torque mode
+
+
+def ideal_torque_input(
+    torque_frd_nm: Vec3, disturbance_frd_nm: Vec3 = ZERO3, motor_thrust_cmd_n: Thrust4 | None = None
+) -> PlantInput:
+    """Ideal-torque-mode input (the paper's setting). Motor commands are carried but unused."""
+    motors = motor_thrust_cmd_n if motor_thrust_cmd_n is not None else (0.0, 0.0, 0.0, 0.0)
+    return PlantInput(torque_frd_nm, motors, disturbance_frd_nm, False)
+
+
+def motor_input(motor_thrust_cmd_n: Thrust4, disturbance_frd_nm: Vec3 = ZERO3) -> PlantInput:
+    """Motor-mode input: torques come from the motors through the mixer."""
+    return PlantInput(ZERO3, motor_thrust_cmd_n, disturbance_frd_nm, True)
+
+
+def hover_motor_thrusts_n(params: PlantParams) -> Thrust4:
+    """Per-motor thrust holding (airframe mass + payload) * g with zero torque, N."""
+    weight = params.total_mass_kg * params.airframe.gravity_m_s2
+    return motor_thrusts_from_wrench(params.airframe, ZERO3, weight)
+
+
+def initial_state(
+    roll_rad: float = 0.0,
+    pitch_rad: float = 0.0,
+    yaw_rad: float = 0.0,
+    rate_frd_rad_s: Vec3 = ZERO3,
+    params: PlantParams | None = None,
+    motor_thrust_n: Thrust4 | None = None,
+) -> PlantState:
+    """State at the given ZYX Euler attitude and body rates; motors at hover unless given."""
+    if params is None:
+        params = PlantParams()
+    w, x, y, z = quat_from_euler_zyx(roll_rad, pitch_rad, yaw_rad)
+    p, q, r = rate_frd_rad_s
+    f1, f2, f3, f4 = motor_thrust_n if motor_thrust_n is not None else hover_motor_thrusts_n(params)
+    return PlantState(w, x, y, z, p, q, r, f1, f2, f3, f4)
+
+
+def _clamp(v: float, hi: float) -> float:
+    return 0.0 if v < 0.0 else (hi if v > hi else v)
+
+
+def derivative(t_s: float, x: PlantState, u: PlantInput, params: PlantParams) -> PlantState:
+    """Time derivative of the state. Pure; ``t_s`` is unused (time-invariant plant).
+
+    Motor commands are clamped to ``[0, motor_max_thrust_n]`` here as well as in the
+    integrator, so no caller can command beyond the limits.
+    """
+    del t_s
+    af = params.airframe
+    qw, qx, qy, qz, p, q, r, f1, f2, f3, f4 = x
+    (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = params.inertia_kgm2()
+
+    mx = my = mz = 0.0
+    if params.body_gyroscopic:
+        hx = i00 * p + i01 * q + i02 * r
+        hy = i10 * p + i11 * q + i12 * r
+        hz = i20 * p + i21 * q + i22 * r
+        mx = q * hz - r * hy
+        my = r * hx - p * hz
+        mz = p * hy - q * hx
+        mx, my, mz = -mx, -my, -mz
+
+    d = u.disturbance_frd_nm
+    mx += d[0]
+    my += d[1]
+    mz += d[2]
+
+    if u.use_motors:
+        fmax = af.motor_max_thrust_n
+        c1, c2, c3, c4 = u.motor_thrust_cmd_n
+        c1, c2, c3, c4 = _clamp(c1, fmax), _clamp(c2, fmax), _clamp(c3, fmax), _clamp(c4, fmax)
+        if params.motor_lag:
+            k = 1.0 / af.motor_time_constant_s
+            df1, df2, df3, df4 = (c1 - f1) * k, (c2 - f2) * k, (c3 - f3) * k, (c4 - f4) * k
+        else:
+            f1, f2, f3, f4 = c1, c2, c3, c4
+            df1 = df2 = df3 = df4 = 0.0
+        roll, pitch, yaw, _ = params.mixer()
+        mx += roll[0] * f1 + roll[1] * f2 + roll[2] * f3 + roll[3] * f4
+        my += pitch[0] * f1 + pitch[1] * f2 + pitch[2] * f3 + pitch[3] * f4
+        mz += yaw[0] * f1 + yaw[1] * f2 + yaw[2] * f3 + yaw[3] * f4
+        if params.propeller_gyroscopic:
+            ir_omega_r = af.rotor_inertia_kgm2 * _residual_rotor_speed(params, (f1, f2, f3, f4))
+            mx += ir_omega_r * q
+            my -= ir_omega_r * p
+    else:
+        tc = u.torque_cmd_frd_nm
+        mx += tc[0]
+        my += tc[1]
+        mz += tc[2]
+        df1 = df2 = df3 = df4 = 0.0
+
+    if params.aero_friction:
+        kx, ky, kz = params.aero_friction_nm_s2
+        mx -= kx * p * abs(p)
+        my -= ky * q * abs(q)
+        mz -= kz * r * abs(r)
+
+    (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = params.inertia_inverse()
+    return PlantState(
+        0.5 * (-qx * p - qy * q - qz * r),
+        0.5 * (qw * p + qy * r - qz * q),
+        0.5 * (qw * q + qz * p - qx * r),
+        0.5 * (qw * r + qx * q - qy * p),
+        j00 * mx + j01 * my + j02 * mz,
+        j10 * mx + j11 * my + j12 * mz,
+        j20 * mx + j21 * my + j22 * mz,
+        df1,
+        df2,
+        df3,
+        df4,
+    )
+
+
+def _residual_rotor_speed(params: PlantParams, thrusts: Thrust4) -> float:
+    """Omega_r = sum(s_i Omega_i), s_i = +1 for counter-clockwise (seen from above) rotors."""
+    inv_kf = 1.0 / thrust_coefficient_n_s2(params.airframe)
+    s = params.spin_directions()
+    total = 0.0
+    for si, fi in zip(s, thrusts, strict=True):
+        if fi > 0.0:
+            total += si * math.sqrt(fi * inv_kf)
+    return total
+
+
+@dataclass(frozen=True, slots=True)
+class PlantOutputs:
+    """The torque budget at one state and input (diagnostics; not used by the derivative)."""
+
+    thrust_torque_frd_nm: Vec3  # from the motors (motor mode) or the ideal command, N·m
+    total_thrust_n: float  # sum of motor thrusts acting now, N (motor mode; else 0)
+    body_gyroscopic_frd_nm: Vec3  # -omega x (I omega) if enabled, N·m
+    propeller_gyroscopic_frd_nm: Vec3  # (Ir Omega_r q, -Ir Omega_r p, 0) if enabled, N·m
+    aero_friction_frd_nm: Vec3  # -k omega|omega| if enabled, N·m (already signed)
+    disturbance_frd_nm: Vec3  # external, N·m
+    net_torque_frd_nm: Vec3  # sum of all the above, N·m
+    motor_thrust_n: Thrust4  # thrusts acting now, N
+    motor_cmd_saturated: tuple[bool, bool, bool, bool]  # command outside [0, Fmax] (clamped)
+    rotor_speed_rad_s: Thrust4  # |Omega_i| from F = kF Omega², rad/s
+
+
+def plant_outputs(t_s: float, x: PlantState, u: PlantInput, params: PlantParams) -> PlantOutputs:
+    """Itemised torques acting at ``(x, u)``: what :func:`derivative` sums."""
+    del t_s
+    af = params.airframe
+    w = x.rate_frd_rad_s
+    inertia = params.inertia_kgm2()
+    if params.body_gyroscopic:
+        h = tuple(
+            inertia[i][0] * w[0] + inertia[i][1] * w[1] + inertia[i][2] * w[2] for i in (0, 1, 2)
+        )
+        body: Vec3 = (
+            -(w[1] * h[2] - w[2] * h[1]),
+            -(w[2] * h[0] - w[0] * h[2]),
+            -(w[0] * h[1] - w[1] * h[0]),
+        )
+    else:
+        body = ZERO3
+    fmax = af.motor_max_thrust_n
+    cmds = u.motor_thrust_cmd_n
+    sat = tuple(c < 0.0 or c > fmax for c in cmds)
+    saturated = (sat[0], sat[1], sat[2], sat[3])
+    prop: Vec3 = ZERO3
+    if u.use_motors:
+        if params.motor_lag:
+            acting = x.motor_thrust_n
+        else:
+            cl = tuple(_clamp(c, fmax) for c in cmds)
+            acting = (cl[0], cl[1], cl[2], cl[3])
+        m = params.mixer()
+        tau = tuple(sum(m[row][i] * acting[i] for i in range(4)) for row in (0, 1, 2))
+        thrust_torque: Vec3 = (tau[0], tau[1], tau[2])
+        total = sum(acting)
+        if params.propeller_gyroscopic:
+            k = af.rotor_inertia_kgm2 * _residual_rotor_speed(params, acting)
+            prop = (k * w[1], -k * w[0], 0.0)
+    else:
+        acting = x.motor_thrust_n
+        thrust_torque = u.torque_cmd_frd_nm
+        total = 0.0
+    if params.aero_friction:
+        k3 = params.aero_friction_nm_s2
+        aero: Vec3 = (
+            -k3[0] * w[0] * abs(w[0]),
+            -k3[1] * w[1] * abs(w[1]),
+            -k3[2] * w[2] * abs(w[2]),
+        )
+    else:
+        aero = ZERO3
+    d = u.disturbance_frd_nm
+    parts = (thrust_torque, body, prop, aero, d)
+    net = tuple(sum(v[i] for v in parts) for i in (0, 1, 2))
+    speeds = tuple(rotor_speed_rad_s(af, f) for f in acting)
+    return PlantOutputs(
+        thrust_torque_frd_nm=thrust_torque,
+        total_thrust_n=total,
+        body_gyroscopic_frd_nm=body,
+        propeller_gyroscopic_frd_nm=prop,
+        aero_friction_frd_nm=aero,
+        disturbance_frd_nm=d,
+        net_torque_frd_nm=(net[0], net[1], net[2]),
+        motor_thrust_n=acting,
+        motor_cmd_saturated=saturated,
+        rotor_speed_rad_s=(speeds[0], speeds[1], speeds[2], speeds[3]),
+    )

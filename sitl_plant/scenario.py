@@ -1,0 +1,343 @@
+"""Scenarios: references, disturbances, plant changes and durations, from TOML.
+
+A scenario file is read only at the edge (``load_scenario``); everything else sees the
+frozen dataclasses. Bundled scenarios live in ``sitl_plant/scenarios/*.toml`` and are
+found by name (``paper-nominal``); any other argument is taken as a path.
+
+Scenario time starts at 0 when the vehicle is armed.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from mavctl.frames import Vec3
+
+Matrix3 = tuple[Vec3, Vec3, Vec3]
+DISTURBANCE_KINDS = ("constant", "step", "sine")
+
+
+class ScenarioError(ValueError):
+    """A scenario file is missing, malformed or inconsistent."""
+
+
+@dataclass(frozen=True, slots=True)
+class ReferenceStep:
+    """From ``time_s`` on, the given angles (None keeps the previous value)."""
+
+    time_s: float
+    roll_rad: float | None = None
+    pitch_rad: float | None = None
+    yaw_rad: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class Disturbance:
+    """External body torque (FRD, N·m).
+
+    constant: ``torque_nm`` for the whole run; step: ``torque_nm`` from ``start_s`` (until
+    ``end_s`` if set); sine: ``torque_nm * sin(2π f (t − start_s) + phase)`` from ``start_s``.
+    """
+
+    kind: str
+    torque_nm: Vec3
+    start_s: float = 0.0
+    end_s: float | None = None
+    frequency_hz: float = 0.0
+    phase_rad: float = 0.0
+
+    def torque_at(self, t_s: float) -> Vec3:
+        if self.kind == "constant":
+            return self.torque_nm
+        if t_s < self.start_s or (self.end_s is not None and t_s >= self.end_s):
+            return (0.0, 0.0, 0.0)
+        if self.kind == "step":
+            return self.torque_nm
+        s = math.sin(2.0 * math.pi * self.frequency_hz * (t_s - self.start_s) + self.phase_rad)
+        return (self.torque_nm[0] * s, self.torque_nm[1] * s, self.torque_nm[2] * s)
+
+
+@dataclass(frozen=True, slots=True)
+class PlantChanges:
+    """What the scenario changes in the plant (the controller keeps the nominal model)."""
+
+    payload_kg: float = 0.0
+    inertia_delta_kgm2: Matrix3 = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    inertia_delta_source: str = "none"
+    layout: str | None = None  # "plus" or "x"; None keeps the airframe's
+    propeller_gyroscopic: bool | None = None
+    aero_friction: bool | None = None
+    motor_lag: bool | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class SensorNoise:
+    attitude_noise_rad: float = 0.0
+    gyro_noise_rad_s: float = 0.0
+    gyro_bias_rad_s: Vec3 = (0.0, 0.0, 0.0)
+    seed: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class Scenario:
+    name: str
+    description: str
+    duration_s: float
+    initial_rad: Vec3 = (0.0, 0.0, 0.0)
+    references: tuple[ReferenceStep, ...] = ()
+    disturbances: tuple[Disturbance, ...] = ()
+    plant: PlantChanges = field(default_factory=PlantChanges)
+    sensors: SensorNoise = field(default_factory=SensorNoise)
+    output: str | None = None  # preferred output path ("torque", "motors", ...), if any
+    source: str = ""  # where it was loaded from
+
+    def reference_at(self, t_s: float) -> Vec3:
+        roll, pitch, yaw = self.initial_rad
+        for step in self.references:
+            if step.time_s > t_s:
+                break
+            if step.roll_rad is not None:
+                roll = step.roll_rad
+            if step.pitch_rad is not None:
+                pitch = step.pitch_rad
+            if step.yaw_rad is not None:
+                yaw = step.yaw_rad
+        return (roll, pitch, yaw)
+
+    def disturbance_at(self, t_s: float) -> Vec3:
+        x = y = z = 0.0
+        for d in self.disturbances:
+            a, b, c = d.torque_at(t_s)
+            x += a
+            y += b
+            z += c
+        return (x, y, z)
+
+
+# ---------------------------------------------------------------------------------------
+# Loading
+
+
+def bundled_scenarios() -> list[str]:
+    folder = resources.files("sitl_plant") / "scenarios"
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def _read(name_or_path: str) -> tuple[dict[str, Any], str]:
+    candidate = resources.files("sitl_plant") / "scenarios" / f"{name_or_path}.toml"
+    try:
+        if candidate.is_file():
+            return tomllib.loads(candidate.read_text(encoding="utf-8")), f"bundled:{name_or_path}"
+        path = Path(name_or_path)
+        if not path.is_file():
+            known = ", ".join(bundled_scenarios())
+            raise ScenarioError(
+                f"scenario {name_or_path!r} is neither a bundled scenario ({known}) nor a file"
+            )
+        return tomllib.loads(path.read_text(encoding="utf-8")), str(path)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"scenario {name_or_path}: invalid TOML: {exc}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"scenario {name_or_path}: cannot read: {exc}") from None
+
+
+def _float(table: dict[str, Any], key: str, where: str, default: float | None = None) -> float:
+    if key not in table:
+        if default is None:
+            raise ScenarioError(f"{where}: missing {key!r}")
+        return default
+    value = table[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ScenarioError(f"{where}: {key!r} must be a number, not {value!r}")
+    if not math.isfinite(value):
+        raise ScenarioError(f"{where}: {key!r} must be finite")
+    return float(value)
+
+
+def _vec3(value: Any, where: str) -> Vec3:
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        v = float(value)
+        return (v, v, v)
+    if (
+        isinstance(value, list)
+        and len(value) == 3
+        and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+    ):
+        return (float(value[0]), float(value[1]), float(value[2]))
+    raise ScenarioError(f"{where}: expected a number or a list of three numbers, not {value!r}")
+
+
+def _check_keys(table: dict[str, Any], allowed: set[str], where: str) -> None:
+    unknown = set(table) - allowed
+    if unknown:
+        raise ScenarioError(f"{where}: unknown key(s) {sorted(unknown)}; allowed {sorted(allowed)}")
+
+
+PAPER_DELTA_I: Matrix3 = (
+    (0.0, 0.0044, -0.0077),
+    (0.0044, 0.0, 0.0115),
+    (-0.0077, 0.0115, 0.0),
+)
+
+
+def _inertia_delta(value: Any, where: str) -> tuple[Matrix3, str]:
+    if value in (None, "none"):
+        return ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)), "none"
+    if value == "paper":
+        # Decision (docs/decisions.md, point 7): I0 + ΔI with the printed ΔI is not positive
+        # definite, so the paper's ΔI is applied with the opposite sign of its products of
+        # inertia, I = I0 − ΔI.
+        neg = tuple(tuple(-x for x in row) for row in PAPER_DELTA_I)
+        return neg, "paper (I0 - dI)"  # type: ignore[return-value]
+    if value == "paper-literal":
+        return PAPER_DELTA_I, "paper literal (I0 + dI)"
+    if isinstance(value, list) and len(value) == 3:
+        rows = tuple(_vec3(r, where) for r in value)
+        return (rows[0], rows[1], rows[2]), "file"
+    raise ScenarioError(
+        f"{where}: inertia_delta must be 'none', 'paper', 'paper-literal' or a 3x3 list"
+    )
+
+
+def load_scenario(name_or_path: str) -> Scenario:
+    """Load and validate a scenario by bundled name or file path (raises ScenarioError)."""
+    data, source = _read(name_or_path)
+    where = f"scenario {name_or_path}"
+    _check_keys(
+        data,
+        {
+            "name",
+            "description",
+            "duration_s",
+            "initial",
+            "reference",
+            "disturbance",
+            "plant",
+            "sensors",
+            "output",
+        },
+        where,
+    )
+    name = str(data.get("name", Path(name_or_path).stem))
+    duration = _float(data, "duration_s", where)
+    if duration <= 0.0:
+        raise ScenarioError(f"{where}: duration_s must be positive")
+    init = data.get("initial", {})
+    if not isinstance(init, dict):
+        raise ScenarioError(f"{where}: [initial] must be a table")
+    _check_keys(init, {"roll_deg", "pitch_deg", "yaw_deg"}, f"{where} [initial]")
+    initial = tuple(
+        math.radians(_float(init, k, f"{where} [initial]", 0.0))
+        for k in ("roll_deg", "pitch_deg", "yaw_deg")
+    )
+    refs: list[ReferenceStep] = []
+    for i, r in enumerate(data.get("reference", [])):
+        w = f"{where} [[reference]] #{i + 1}"
+        if not isinstance(r, dict):
+            raise ScenarioError(f"{w}: must be a table")
+        _check_keys(r, {"time_s", "roll_deg", "pitch_deg", "yaw_deg"}, w)
+        vals = [
+            math.radians(_float(r, k, w)) if k in r else None
+            for k in ("roll_deg", "pitch_deg", "yaw_deg")
+        ]
+        refs.append(ReferenceStep(_float(r, "time_s", w), vals[0], vals[1], vals[2]))
+    refs.sort(key=lambda s: s.time_s)
+    dists: list[Disturbance] = []
+    for i, d in enumerate(data.get("disturbance", [])):
+        w = f"{where} [[disturbance]] #{i + 1}"
+        if not isinstance(d, dict):
+            raise ScenarioError(f"{w}: must be a table")
+        _check_keys(d, {"kind", "torque_nm", "start_s", "end_s", "frequency_hz", "phase_deg"}, w)
+        kind = d.get("kind", "constant")
+        if kind not in DISTURBANCE_KINDS:
+            raise ScenarioError(f"{w}: kind must be one of {DISTURBANCE_KINDS}, not {kind!r}")
+        if "torque_nm" not in d:
+            raise ScenarioError(f"{w}: missing 'torque_nm'")
+        end = _float(d, "end_s", w) if "end_s" in d else None
+        freq = _float(d, "frequency_hz", w, 0.0)
+        if kind == "sine" and freq <= 0.0:
+            raise ScenarioError(f"{w}: a sine disturbance needs frequency_hz > 0")
+        dists.append(
+            Disturbance(
+                kind,
+                _vec3(d["torque_nm"], w),
+                _float(d, "start_s", w, 0.0),
+                end,
+                freq,
+                math.radians(_float(d, "phase_deg", w, 0.0)),
+            )
+        )
+    plant_t = data.get("plant", {})
+    if not isinstance(plant_t, dict):
+        raise ScenarioError(f"{where}: [plant] must be a table")
+    wp = f"{where} [plant]"
+    _check_keys(
+        plant_t,
+        {
+            "payload_kg",
+            "inertia_delta",
+            "layout",
+            "propeller_gyroscopic",
+            "aero_friction",
+            "motor_lag",
+        },
+        wp,
+    )
+    delta, delta_src = _inertia_delta(plant_t.get("inertia_delta"), wp)
+    layout = plant_t.get("layout")
+    if layout is not None and layout not in ("plus", "x"):
+        raise ScenarioError(f"{wp}: layout must be 'plus' or 'x'")
+    payload = _float(plant_t, "payload_kg", wp, 0.0)
+    if payload < 0.0:
+        raise ScenarioError(f"{wp}: payload_kg must not be negative")
+
+    def flag(key: str) -> bool | None:
+        v = plant_t.get(key)
+        if v is not None and not isinstance(v, bool):
+            raise ScenarioError(f"{wp}: {key} must be true or false")
+        return v
+
+    plant = PlantChanges(
+        payload,
+        delta,
+        delta_src,
+        layout,
+        flag("propeller_gyroscopic"),
+        flag("aero_friction"),
+        flag("motor_lag"),
+    )
+    sens_t = data.get("sensors", {})
+    if not isinstance(sens_t, dict):
+        raise ScenarioError(f"{where}: [sensors] must be a table")
+    ws = f"{where} [sensors]"
+    _check_keys(sens_t, {"attitude_noise_deg", "gyro_noise_deg_s", "gyro_bias_deg_s", "seed"}, ws)
+    bias = _vec3(sens_t.get("gyro_bias_deg_s", 0.0), ws)
+    seed = sens_t.get("seed", 0)
+    if not isinstance(seed, int) or isinstance(seed, bool):
+        raise ScenarioError(f"{ws}: seed must be an integer")
+    sensors = SensorNoise(
+        math.radians(_float(sens_t, "attitude_noise_deg", ws, 0.0)),
+        math.radians(_float(sens_t, "gyro_noise_deg_s", ws, 0.0)),
+        (math.radians(bias[0]), math.radians(bias[1]), math.radians(bias[2])),
+        seed,
+    )
+    output = data.get("output")
+    if output is not None and output not in ("torque", "motors", "attitude-target"):
+        raise ScenarioError(f"{where}: output must be torque, motors or attitude-target")
+    return Scenario(
+        name=name,
+        description=str(data.get("description", "")),
+        duration_s=duration,
+        initial_rad=(initial[0], initial[1], initial[2]),
+        references=tuple(refs),
+        disturbances=tuple(dists),
+        plant=plant,
+        sensors=sensors,
+        output=output,
+        source=source,
+    )

@@ -1,0 +1,535 @@
+"""The simulated vehicle's MAVLink behaviour, sans I/O.
+
+``Vehicle`` owns the plant state and speaks MAVLink 2 through ``mavctl.link.codec``. It
+never opens sockets or reads clocks: the adapter (``sitl_plant.server`` for UDP, or
+``mavctl.loop`` in-process) hands it datagrams and times and sends what it returns.
+
+Timing:
+- lockstep: the simulation advances one control period (the ATTITUDE stream interval)
+  only when the command answering the latest telemetry has arrived. A command answers a
+  telemetry sample when its timestamp equals the sample's (``time_usec`` of HIGHRES_IMU for
+  SET_ACTUATOR_CONTROL_TARGET and HIL_ACTUATOR_CONTROLS, ``time_boot_ms`` of ATTITUDE for
+  SET_ATTITUDE_TARGET). Time is frozen until the vehicle is armed, so scenario time and
+  vehicle time coincide.
+- realtime: the adapter calls ``advance_to`` with the wall-clock simulation time; the last
+  command is held; with no command for ``failsafe_timeout_s`` the vehicle levels itself.
+
+Command paths:
+- SET_ACTUATOR_CONTROL_TARGET group 0: controls[0..2] are roll, pitch, yaw torques
+  normalised by ``torque_full_scale_nm`` and applied directly (the paper's ideal torque
+  input); controls[3] is throttle (recorded only: the plant is attitude-only).
+- HIL_ACTUATOR_CONTROLS: controls[0..3] are motor outputs 0..1 through the motor model.
+- SET_ATTITUDE_TARGET: body rates (or an attitude quaternion) + thrust, flown by the
+  vehicle's own rate loop into the motor model, like ArduCopter GUIDED_NOGPS.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import dataclass, field, replace
+
+from mavctl.airframe import (
+    SOLO,
+    FrameLayout,
+    mix_with_limits,
+    thrusts_from_motor_outputs,
+    torque_authority_nm,
+)
+from mavctl.frames import (
+    Vec3,
+    euler_zyx_from_quat,
+    quat_conjugate,
+    quat_from_euler_zyx,
+    quat_multiply,
+    quat_rotate,
+    quat_to_rotation_vector,
+    wrap_pi,
+)
+from mavctl.link import codec
+from sitl_plant.dynamics import PlantInput, PlantState, initial_state
+from sitl_plant.integrator import integrate
+from sitl_plant.params import PlantParams
+from sitl_plant.scenario import Scenario
+from sitl_plant.sensors import SensorModel, SensorParams
+
+LOCKSTEP = "lockstep"
+REALTIME = "realtime"
+ZERO3: Vec3 = (0.0, 0.0, 0.0)
+
+# Streams the vehicle can send, with their default rates (Hz).
+DEFAULT_RATES_HZ: dict[int, float] = {
+    codec.message_id(codec.Heartbeat): 1.0,
+    codec.message_id(codec.SystemTime): 1.0,
+    codec.message_id(codec.Attitude): 50.0,
+    codec.message_id(codec.AttitudeQuaternion): 10.0,
+    codec.message_id(codec.HighresImu): 50.0,
+}
+ATTITUDE_ID = codec.message_id(codec.Attitude)
+HIGHRES_IMU_ID = codec.message_id(codec.HighresImu)
+HEARTBEAT_ID = codec.message_id(codec.Heartbeat)
+MAX_RATE_HZ = 10_000.0
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleConfig:
+    """How the simulated vehicle behaves on the link (units in names)."""
+
+    timing: str = LOCKSTEP
+    system_id: int = 1
+    component_id: int = 1
+    torque_full_scale_nm: Vec3 = (5.0, 5.0, 5.0)  # ideal torque at |control| = 1
+    failsafe_timeout_s: float = 0.5  # realtime: no command for this long -> level
+    rate_loop_bandwidth_rad_s: Vec3 = (40.0, 40.0, 20.0)  # SET_ATTITUDE_TARGET inner loop
+    angle_loop_gain_1_s: Vec3 = (6.0, 6.0, 4.0)  # attitude quaternion / failsafe levelling
+    saturation_report_interval_s: float = 1.0
+    rates_hz: dict[int, float] = field(default_factory=lambda: dict(DEFAULT_RATES_HZ))
+
+    def __post_init__(self) -> None:
+        if self.timing not in (LOCKSTEP, REALTIME):
+            raise ValueError(f"timing must be {LOCKSTEP!r} or {REALTIME!r}, not {self.timing!r}")
+        if self.failsafe_timeout_s <= 0.0:
+            raise ValueError("failsafe timeout must be positive")
+
+
+@dataclass(slots=True)
+class VehicleStats:
+    commands: int = 0
+    commands_rejected: int = 0
+    lockstep_steps: int = 0
+    torque_saturated_steps: int = 0
+    motor_saturated_steps: int = 0
+    failsafe_events: int = 0
+    statustexts: int = 0
+
+
+@dataclass(slots=True)
+class _Stream:
+    interval_us: int
+    next_due_us: int = 0
+
+
+class Vehicle:
+    """A simulated quadcopter (attitude only) that speaks MAVLink 2."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        params: PlantParams,
+        config: VehicleConfig | None = None,
+        rng: random.Random | None = None,
+    ) -> None:
+        self.scenario = scenario
+        self.params = params
+        self.config = config if config is not None else VehicleConfig()
+        self.encoder = codec.Encoder(self.config.system_id, self.config.component_id)
+        self.decoder = codec.Decoder()
+        noise = scenario.sensors
+        self.sensors = SensorModel(
+            SensorParams(
+                attitude_noise_rad=noise.attitude_noise_rad,
+                gyro_noise_rad_s=noise.gyro_noise_rad_s,
+                gyro_bias_rad_s=noise.gyro_bias_rad_s,
+                seed=noise.seed,
+            ),
+            rng if rng is not None else random.Random(noise.seed),
+        )
+        roll, pitch, yaw = scenario.initial_rad
+        self.state: PlantState = initial_state(roll, pitch, yaw, params=params)
+        self.stats = VehicleStats()
+        self.time_us = 0  # vehicle (boot) time
+        self.armed = False
+        self.arm_time_us = 0
+        self.failsafe = False
+        self.streams: dict[int, _Stream] = {
+            msgid: _Stream(round(1e6 / hz)) for msgid, hz in self.config.rates_hz.items()
+        }
+        self._hover_thrust_n = params.total_mass_kg * params.airframe.gravity_m_s2
+        # The command being flown
+        self._use_motors = False
+        self._torque_cmd: Vec3 = ZERO3
+        self._motor_cmd_n: tuple[float, float, float, float] = _hover_split(self._hover_thrust_n)
+        self._rate_target: Vec3 | None = None  # SET_ATTITUDE_TARGET / failsafe
+        self._attitude_target: tuple[float, float, float, float] | None = None
+        self._thrust_n = self._hover_thrust_n
+        self._last_command_us: int | None = None
+        # lockstep bookkeeping
+        self._awaiting_stamp_us: int | None = None
+        self._answered = False
+        self._first_telemetry_pending = False
+        self._last_saturation_report_us = -(10**12)
+        self.last_saturated = False
+        self.outbox: list[bytes] = []
+
+    # ----------------------------------------------------------------------------------
+    # Properties the adapters use
+
+    @property
+    def time_s(self) -> float:
+        return self.time_us * 1e-6
+
+    @property
+    def scenario_time_s(self) -> float:
+        return (self.time_us - self.arm_time_us) * 1e-6
+
+    @property
+    def period_us(self) -> int:
+        """The control period: the ATTITUDE stream's interval."""
+        return self.streams[ATTITUDE_ID].interval_us
+
+    @property
+    def lockstep_ready(self) -> bool:
+        """True when a lockstep step may run (armed and the latest telemetry was answered)."""
+        return (
+            self.config.timing == LOCKSTEP
+            and self.armed
+            and (self._first_telemetry_pending or self._answered)
+        )
+
+    # ----------------------------------------------------------------------------------
+    # Inputs
+
+    def on_datagram(self, data: bytes, wall_s: float) -> list[bytes]:
+        """Handle one received datagram; return the datagrams to send right away."""
+        for rx in self.decoder.feed(data):
+            self._handle(rx, wall_s)
+        out, self.outbox = self.outbox, []
+        return out
+
+    def greet(self) -> list[bytes]:
+        """A HEARTBEAT for a peer that just appeared (the adapter calls it once per peer)."""
+        return [self.encoder.encode(self._heartbeat())]
+
+    def _handle(self, rx: codec.Received, wall_s: float) -> None:
+        msg = rx.msg
+        if isinstance(msg, codec.CommandLong):
+            self._command_long(msg)
+        elif isinstance(msg, codec.SetActuatorControlTarget):
+            self._actuator_target(msg)
+        elif isinstance(msg, codec.HilActuatorControls):
+            self._hil_actuators(msg)
+        elif isinstance(msg, codec.SetAttitudeTarget):
+            self._attitude_target_msg(msg)
+
+    def _accept(self, stamp_us: int, *, ms_resolution: bool = False) -> None:
+        self.stats.commands += 1
+        self._last_command_us = self.time_us
+        if self.failsafe:
+            self.failsafe = False
+            self._say(codec.MAV_SEVERITY_NOTICE, "setpoints back: failsafe cleared")
+        awaiting = self._awaiting_stamp_us
+        if awaiting is None:
+            return
+        if (ms_resolution and stamp_us // 1000 == awaiting // 1000) or stamp_us == awaiting:
+            self._answered = True
+
+    def _reject(self) -> None:
+        self.stats.commands_rejected += 1
+
+    def _actuator_target(self, m: codec.SetActuatorControlTarget) -> None:
+        if m.group_mlx != 0 or len(m.controls) < 4 or not codec.finite(*m.controls[:4]):
+            self._reject()
+            return
+        fs = self.config.torque_full_scale_nm
+        sat = False
+        torque = []
+        for i in range(3):
+            c = m.controls[i]
+            if c > 1.0 or c < -1.0:
+                sat = True
+                c = 1.0 if c > 1.0 else -1.0
+            torque.append(c * fs[i])
+        self._torque_cmd = (torque[0], torque[1], torque[2])
+        self._use_motors = False
+        self._rate_target = None
+        self._attitude_target = None
+        if sat:
+            self.stats.torque_saturated_steps += 1
+            self._report_saturation("torque command beyond full scale: clipped to +-1")
+        self._accept(m.time_usec)
+
+    def _hil_actuators(self, m: codec.HilActuatorControls) -> None:
+        if len(m.controls) < 4 or not codec.finite(*m.controls[:4]):
+            self._reject()
+            return
+        outputs = [min(1.0, max(0.0, c)) for c in m.controls[:4]]
+        if any(o != c for o, c in zip(outputs, m.controls[:4], strict=True)):
+            self.stats.motor_saturated_steps += 1
+            self._report_saturation("motor output outside 0..1: clipped")
+        thrusts = thrusts_from_motor_outputs(self.params.airframe, tuple(outputs))
+        self._motor_cmd_n = (thrusts[0], thrusts[1], thrusts[2], thrusts[3])
+        self._use_motors = True
+        self._rate_target = None
+        self._attitude_target = None
+        self._accept(m.time_usec)
+
+    def _attitude_target_msg(self, m: codec.SetAttitudeTarget) -> None:
+        if not codec.finite(*m.q_frd2ned, *m.body_rate_frd_rad_s, m.thrust):
+            self._reject()
+            return
+        mask = m.type_mask
+        if mask & codec.ATTITUDE_TARGET_IGNORE_ATTITUDE:
+            self._attitude_target = None
+            self._rate_target = m.body_rate_frd_rad_s
+        else:
+            qn = math.sqrt(sum(v * v for v in m.q_frd2ned))
+            if abs(qn - 1.0) > 1e-3:
+                self._reject()
+                return
+            self._attitude_target = m.q_frd2ned
+            self._rate_target = None
+        if not mask & codec.ATTITUDE_TARGET_IGNORE_THRUST:
+            thrust = min(1.0, max(0.0, m.thrust))
+            fmax = self.params.airframe.motor_max_thrust_n
+            self._thrust_n = thrust * 4.0 * fmax
+        self._use_motors = True
+        self._accept(m.time_boot_ms * 1000, ms_resolution=True)
+
+    def _command_long(self, m: codec.CommandLong) -> None:
+        result = codec.MAV_RESULT_UNSUPPORTED
+        if m.command == codec.MAV_CMD_COMPONENT_ARM_DISARM:
+            arm = m.params[0] >= 0.5
+            if arm and not self.armed:
+                self._arm()
+            elif not arm and self.armed:
+                self.armed = False
+                self._say(codec.MAV_SEVERITY_INFO, "disarmed")
+            result = codec.MAV_RESULT_ACCEPTED
+        elif m.command == codec.MAV_CMD_SET_MESSAGE_INTERVAL:
+            result = self._set_interval(m.params[0], m.params[1])
+        self.outbox.append(self.encoder.encode(codec.CommandAck(m.command, result)))
+
+    def _set_interval(self, msgid_f: float, interval_us_f: float) -> int:
+        if not codec.finite(msgid_f, interval_us_f):
+            return codec.MAV_RESULT_DENIED
+        msgid = int(msgid_f)
+        if msgid not in DEFAULT_RATES_HZ:
+            return codec.MAV_RESULT_UNSUPPORTED
+        if self.armed and self.config.timing == LOCKSTEP and msgid == ATTITUDE_ID:
+            return codec.MAV_RESULT_DENIED  # the lockstep period is fixed once flying
+        if interval_us_f == 0.0:
+            interval_us = round(1e6 / DEFAULT_RATES_HZ[msgid])
+        elif interval_us_f < 0.0:
+            interval_us = 0  # disabled
+        else:
+            interval_us = round(interval_us_f)
+            if interval_us < int(1e6 / MAX_RATE_HZ):
+                return codec.MAV_RESULT_DENIED
+        if interval_us == 0 and msgid == ATTITUDE_ID:
+            return codec.MAV_RESULT_DENIED  # ATTITUDE is the loop's clock
+        self.streams[msgid] = _Stream(interval_us, self.time_us)
+        return codec.MAV_RESULT_ACCEPTED
+
+    def _arm(self) -> None:
+        self.armed = True
+        self.arm_time_us = self.time_us
+        self._last_command_us = self.time_us
+        self._first_telemetry_pending = True
+        for s in self.streams.values():
+            s.next_due_us = self.time_us
+        self._say(codec.MAV_SEVERITY_INFO, "armed")
+
+    # ----------------------------------------------------------------------------------
+    # Time
+
+    def step_lockstep(self) -> list[bytes]:
+        """Advance one control period (unless this is the first sample) and emit telemetry."""
+        if not self.lockstep_ready:
+            return []
+        if self._first_telemetry_pending:
+            self._first_telemetry_pending = False
+        else:
+            self._integrate(self.period_us)
+            self.stats.lockstep_steps += 1
+        self._answered = False
+        out = self._emit_due()
+        self._awaiting_stamp_us = self.time_us
+        return out
+
+    def advance_to(self, time_s: float) -> list[bytes]:
+        """Realtime: integrate up to ``time_s`` (vehicle time) and emit what is due."""
+        target_us = round(time_s * 1e6)
+        if target_us > self.time_us:
+            if self.armed:
+                self._check_failsafe(target_us)
+                self._integrate(target_us - self.time_us)
+            else:
+                self.time_us = target_us
+        out = self._emit_due()
+        self._awaiting_stamp_us = self.time_us
+        return out
+
+    def idle_heartbeat(self) -> list[bytes]:
+        """A heartbeat while time is frozen (lockstep before arming), on the adapter's timer."""
+        return [self.encoder.encode(self._heartbeat())]
+
+    def _check_failsafe(self, now_us: int) -> None:
+        last = self._last_command_us if self._last_command_us is not None else self.arm_time_us
+        if not self.failsafe and now_us - last > self.config.failsafe_timeout_s * 1e6:
+            self.failsafe = True
+            self.stats.failsafe_events += 1
+            self._say(codec.MAV_SEVERITY_CRITICAL, "failsafe: setpoint lost, levelling")
+
+    def _integrate(self, duration_us: int) -> None:
+        t0 = (self.time_us - self.arm_time_us) * 1e-6
+        u = self._plant_input(t0)
+        self.state = integrate(self.state, u, self.params, t0, duration_us * 1e-6)
+        self.time_us += duration_us
+
+    def _plant_input(self, t_s: float) -> PlantInput:
+        disturbance = self.scenario.disturbance_at(t_s)
+        if self.failsafe:
+            # Level: roll and pitch to zero, hold yaw, through the motors.
+            _, _, yaw = euler_zyx_from_quat(self.state.quat)
+            rates = self._rates_for_attitude(quat_from_euler_zyx(0.0, 0.0, yaw))
+            return self._motor_input(self._rate_loop(rates), self._hover_thrust_n, disturbance)
+        if not self._use_motors:
+            return PlantInput(self._torque_cmd, _hover_split(0.0), disturbance, False)
+        if self._attitude_target is not None:
+            rates = self._rates_for_attitude(self._attitude_target)
+            return self._motor_input(self._rate_loop(rates), self._thrust_n, disturbance)
+        if self._rate_target is not None:
+            return self._motor_input(
+                self._rate_loop(self._rate_target), self._thrust_n, disturbance
+            )
+        cmds = self._motor_cmd_n
+        return PlantInput(ZERO3, cmds, disturbance, True)
+
+    def _motor_input(self, torque: Vec3, thrust_n: float, disturbance: Vec3) -> PlantInput:
+        mix = mix_with_limits(self.params.airframe, torque, thrust_n)
+        if mix.saturated:
+            self.stats.motor_saturated_steps += 1
+            self._report_saturation("motor mix saturated")
+        m = mix.motor_thrust_n
+        return PlantInput(ZERO3, (m[0], m[1], m[2], m[3]), disturbance, True)
+
+    def _rates_for_attitude(self, q_target: tuple[float, float, float, float]) -> Vec3:
+        q = self.state.quat
+        q_err = quat_multiply(quat_conjugate(q), q_target)  # body-frame error rotation
+        rv = quat_to_rotation_vector(q_err)
+        k = self.config.angle_loop_gain_1_s
+        return (k[0] * rv[0], k[1] * rv[1], k[2] * rv[2])
+
+    def _rate_loop(self, rate_target: Vec3) -> Vec3:
+        """The vehicle's own rate loop: torque = I·bw·(ω_target − ω) (P, nominal inertia)."""
+        inertia = self.params.airframe.inertia_diag()
+        bw = self.config.rate_loop_bandwidth_rad_s
+        w = self.state.rate_frd_rad_s
+        return (
+            inertia[0] * bw[0] * (rate_target[0] - w[0]),
+            inertia[1] * bw[1] * (rate_target[1] - w[1]),
+            inertia[2] * bw[2] * (rate_target[2] - w[2]),
+        )
+
+    # ----------------------------------------------------------------------------------
+    # Outputs
+
+    def _emit_due(self) -> list[bytes]:
+        out = self.outbox
+        self.outbox = []
+        now = self.time_us
+        reading = None
+        # ATTITUDE first, then HIGHRES_IMU: the bridge runs its controller on the pair.
+        for msgid in (
+            HEARTBEAT_ID,
+            codec.message_id(codec.SystemTime),
+            ATTITUDE_ID,
+            HIGHRES_IMU_ID,
+            codec.message_id(codec.AttitudeQuaternion),
+        ):
+            stream = self.streams.get(msgid)
+            if stream is None or stream.interval_us <= 0 or now < stream.next_due_us:
+                continue
+            stream.next_due_us += stream.interval_us
+            if stream.next_due_us <= now:  # fell behind: do not send a burst
+                stream.next_due_us = now + stream.interval_us
+            if msgid == HEARTBEAT_ID:
+                out.append(self.encoder.encode(self._heartbeat()))
+                continue
+            if msgid == codec.message_id(codec.SystemTime):
+                out.append(self.encoder.encode(codec.SystemTime(0, now // 1000)))
+                continue
+            if reading is None:
+                reading = self.sensors.measure(self.state)
+            if msgid == ATTITUDE_ID:
+                w = reading.rate_frd_rad_s
+                out.append(
+                    self.encoder.encode(
+                        codec.Attitude(
+                            now // 1000,
+                            reading.roll_rad,
+                            reading.pitch_rad,
+                            wrap_pi(reading.yaw_rad),
+                            w[0],
+                            w[1],
+                            w[2],
+                        )
+                    )
+                )
+            elif msgid == HIGHRES_IMU_ID:
+                g = self.params.airframe.gravity_m_s2
+                accel = quat_rotate(quat_conjugate(self.state.quat), (0.0, 0.0, -g))
+                out.append(
+                    self.encoder.encode(codec.HighresImu(now, accel, reading.rate_frd_rad_s))
+                )
+            else:
+                out.append(
+                    self.encoder.encode(
+                        codec.AttitudeQuaternion(
+                            now // 1000, reading.q_frd2ned, reading.rate_frd_rad_s
+                        )
+                    )
+                )
+        out.extend(self.outbox)
+        self.outbox = []
+        return out
+
+    def _heartbeat(self) -> codec.Heartbeat:
+        base = codec.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if self.armed:
+            base |= codec.MAV_MODE_FLAG_SAFETY_ARMED
+        status = codec.MAV_STATE_ACTIVE if self.armed else codec.MAV_STATE_STANDBY
+        if self.failsafe:
+            status = codec.MAV_STATE_CRITICAL
+        return codec.Heartbeat(
+            codec.MAV_TYPE_QUADROTOR, codec.MAV_AUTOPILOT_GENERIC, base, 0, status
+        )
+
+    def _say(self, severity: int, text: str) -> None:
+        self.stats.statustexts += 1
+        self.outbox.append(self.encoder.encode(codec.Statustext(severity, text)))
+
+    def _report_saturation(self, text: str) -> None:
+        self.last_saturated = True
+        interval_us = self.config.saturation_report_interval_s * 1e6
+        if self.time_us - self._last_saturation_report_us >= interval_us:
+            self._last_saturation_report_us = self.time_us
+            self._say(codec.MAV_SEVERITY_WARNING, f"saturation: {text}")
+
+    def torque_authority_nm(self) -> Vec3:
+        return torque_authority_nm(self.params.airframe, self._hover_thrust_n)
+
+
+def plant_params_for(scenario: Scenario, physics_rate_hz: float = 1000.0) -> PlantParams:
+    """The plant of a scenario: the Solo airframe with the scenario's changes applied."""
+    airframe = SOLO
+    changes = scenario.plant
+    if changes.layout is not None:
+        airframe = replace(airframe, layout=FrameLayout(changes.layout))
+    kwargs: dict[str, object] = {}
+    for name in ("propeller_gyroscopic", "aero_friction", "motor_lag"):
+        value = getattr(changes, name)
+        if value is not None:
+            kwargs[name] = value
+    return PlantParams(
+        airframe=airframe,
+        payload_kg=changes.payload_kg,
+        inertia_delta_kgm2=changes.inertia_delta_kgm2,
+        physics_rate_hz=physics_rate_hz,
+        **kwargs,  # type: ignore[arg-type]
+    )
+
+
+def _hover_split(total_n: float) -> tuple[float, float, float, float]:
+    f = total_n / 4.0
+    return (f, f, f, f)

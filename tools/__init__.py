@@ -1,0 +1,1 @@
+"""tools: flight-log readers, manoeuvre finder, replay and comparison."""

@@ -1,0 +1,297 @@
+"""Shared types and errors of the flight-log readers.
+
+Both readers (:mod:`tools.dataflash` and :mod:`tools.tlog`) return a :class:`FlightLog`: one
+:class:`MessageTable` of numpy columns per message type, plus parameters, named flight modes,
+arming events, firmware and frame strings, and a list of :class:`Damage` records describing
+every part of the file that could not be decoded.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import numpy.typing as npt
+
+DEFAULT_MAX_BYTES = 1 << 30
+"""Default size limit of a log file, in bytes (1 GiB)."""
+
+
+class LogError(Exception):
+    """Base class of every error raised by the log readers."""
+
+
+class NotALogError(LogError):
+    """The input does not look like a log of the requested kind at all."""
+
+
+class LogTooLargeError(LogError):
+    """The input is larger than the size limit given to the reader."""
+
+
+class EmptyLogError(LogError):
+    """The input is a log, but holds no decodable message."""
+
+
+DamageKind = Literal[
+    "padding",  # a run of zero bytes between records
+    "garbage",  # bytes that are not a record of a known type
+    "truncated",  # the file ends inside a record
+    "bad_format",  # a FMT record that cannot describe a decodable message
+    "undecodable",  # records of a type whose FMT is broken or unsupported
+    "crc",  # a MAVLink frame whose checksum does not match
+    "unknown_message",  # a MAVLink frame of an id not in the dialect
+    "stale_block",  # records after time went backwards (left over from an earlier log)
+]
+
+
+@dataclass(frozen=True, slots=True)
+class Damage:
+    """One damaged region of a log file.
+
+    ``offset`` is the byte offset where the damage starts and ``bytes_skipped`` how many bytes
+    were not decoded because of it (0 where the records are kept, as for a stale block).
+    """
+
+    offset: int
+    bytes_skipped: int
+    kind: DamageKind
+    detail: str
+
+
+@dataclass(frozen=True, slots=True)
+class ModeChange:
+    """The vehicle entered flight mode ``name`` (``number`` is the firmware's mode number)."""
+
+    time_s: float
+    name: str
+    number: int
+
+
+@dataclass(frozen=True, slots=True)
+class ArmingEvent:
+    """The vehicle armed (``armed`` true) or disarmed at ``time_s``."""
+
+    time_s: float
+    armed: bool
+    source: str
+
+
+FloatArray = npt.NDArray[np.float64]
+AnyArray = npt.NDArray[Any]
+
+
+@dataclass(frozen=True, slots=True)
+class MessageTable:
+    """All records of one message type, as columns.
+
+    ``time_s`` is the log time of each record in seconds (DataFlash: time since boot; tlog:
+    Unix time of reception). ``offsets`` are the byte offsets of the records in the file and
+    ``segment`` numbers the time-continuous segment each record belongs to (0 is the main
+    log; a later segment starts where time goes backwards). ``columns`` hold the values with
+    the same meaning and scaling as pymavlink gives them, in file order.
+    """
+
+    name: str
+    time_s: FloatArray
+    offsets: npt.NDArray[np.int64]
+    segment: npt.NDArray[np.int16]
+    columns: Mapping[str, AnyArray]
+    units: Mapping[str, str] = field(default_factory=dict)
+    source_system: npt.NDArray[np.uint8] | None = None
+    """MAVLink system id of each record (tlogs only)."""
+
+    def __len__(self) -> int:
+        return int(self.time_s.shape[0])
+
+    def __getitem__(self, column: str) -> AnyArray:
+        return self.columns[column]
+
+    def __contains__(self, column: object) -> bool:
+        return column in self.columns
+
+    @property
+    def column_names(self) -> tuple[str, ...]:
+        return tuple(self.columns)
+
+    def select(self, mask: npt.NDArray[np.bool_]) -> MessageTable:
+        """The records where ``mask`` is true."""
+        return MessageTable(
+            name=self.name,
+            time_s=self.time_s[mask],
+            offsets=self.offsets[mask],
+            segment=self.segment[mask],
+            columns={k: v[mask] for k, v in self.columns.items()},
+            units=self.units,
+            source_system=None if self.source_system is None else self.source_system[mask],
+        )
+
+    def rows(self) -> Iterator[dict[str, Any]]:
+        """Records one by one as dicts of Python values (slow; for export and tests)."""
+        lists = {k: v.tolist() for k, v in self.columns.items()}
+        for i in range(len(self)):
+            yield {k: col[i] for k, col in lists.items()}
+
+
+LogKind = Literal["dataflash", "tlog"]
+
+
+@dataclass(frozen=True, slots=True)
+class FlightLog:
+    """A decoded flight log of either kind."""
+
+    kind: LogKind
+    path: str
+    size_bytes: int
+    messages: Mapping[str, MessageTable]
+    params: Mapping[str, float]
+    modes: tuple[ModeChange, ...]
+    arming: tuple[ArmingEvent, ...]
+    firmware: str | None
+    board: str | None
+    frame: str | None
+    damage: tuple[Damage, ...]
+    vehicle: str = "copter"
+
+    def __contains__(self, name: object) -> bool:
+        return name in self.messages
+
+    def __getitem__(self, name: str) -> MessageTable:
+        return self.messages[name]
+
+    def main(self, name: str) -> MessageTable:
+        """Records of type ``name`` in the main time segment (stale leftovers removed)."""
+        table = self.messages[name]
+        mask = table.segment == 0
+        return table if bool(mask.all()) else table.select(mask)
+
+    @property
+    def message_count(self) -> int:
+        return sum(len(t) for t in self.messages.values())
+
+    @property
+    def time_range_s(self) -> tuple[float, float]:
+        """First and last record time of the main segment (NaN if there is none)."""
+        lo, hi = np.inf, -np.inf
+        for table in self.messages.values():
+            t = table.time_s[(table.segment == 0) & np.isfinite(table.time_s)]
+            if t.size:
+                lo, hi = min(lo, float(t.min())), max(hi, float(t.max()))
+        if lo > hi:
+            return float("nan"), float("nan")
+        return lo, hi
+
+    @property
+    def bytes_damaged(self) -> int:
+        return sum(d.bytes_skipped for d in self.damage)
+
+
+# ArduCopter flight-mode numbers (ArduCopter/mode.h), used by both readers.
+COPTER_MODES: Mapping[int, str] = {
+    0: "STABILIZE",
+    1: "ACRO",
+    2: "ALT_HOLD",
+    3: "AUTO",
+    4: "GUIDED",
+    5: "LOITER",
+    6: "RTL",
+    7: "CIRCLE",
+    9: "LAND",
+    11: "DRIFT",
+    13: "SPORT",
+    14: "FLIP",
+    15: "AUTOTUNE",
+    16: "POSHOLD",
+    17: "BRAKE",
+    18: "THROW",
+    19: "AVOID_ADSB",
+    20: "GUIDED_NOGPS",
+    21: "SMART_RTL",
+    22: "FLOWHOLD",
+    23: "FOLLOW",
+    24: "ZIGZAG",
+    25: "SYSTEMID",
+    26: "AUTOROTATE",
+    27: "AUTO_RTL",
+}
+
+# FRAME_CLASS / FRAME_TYPE (ArduCopter 3.5+) and the older FRAME parameter.
+FRAME_CLASSES: Mapping[int, str] = {
+    0: "UNDEFINED",
+    1: "QUAD",
+    2: "HEXA",
+    3: "OCTA",
+    4: "OCTAQUAD",
+    5: "Y6",
+    6: "HELI",
+    7: "TRI",
+    8: "SINGLECOPTER",
+    9: "COAXCOPTER",
+    10: "BICOPTER",
+    11: "HELI_DUAL",
+    12: "DODECAHEXA",
+    13: "HELI_QUAD",
+    14: "DECA",
+}
+FRAME_TYPES: Mapping[int, str] = {
+    0: "PLUS",
+    1: "X",
+    2: "V",
+    3: "H",
+    4: "V_TAIL",
+    5: "A_TAIL",
+    10: "Y6B",
+    11: "Y6F",
+    12: "BF_X",
+    13: "DJI_X",
+    14: "CW_X",
+    15: "I",
+    16: "NYT_PLUS",
+    17: "NYT_X",
+    18: "BF_X_REV",
+}
+
+
+def copter_mode_name(number: int) -> str:
+    """Name of an ArduCopter mode number (``MODE_<n>`` if unknown)."""
+    return COPTER_MODES.get(number, f"MODE_{number}")
+
+
+def frame_description(params: Mapping[str, float], messages: list[str]) -> str | None:
+    """Frame string from FRAME_CLASS/FRAME_TYPE, the old FRAME parameter or a 'Frame:' text."""
+    if "FRAME_CLASS" in params:
+        cls = int(params["FRAME_CLASS"])
+        name = FRAME_CLASSES.get(cls, f"CLASS_{cls}")
+        if "FRAME_TYPE" in params:
+            typ = int(params["FRAME_TYPE"])
+            name += " " + FRAME_TYPES.get(typ, f"TYPE_{typ}")
+        return name
+    text_frame = next(
+        (m.split(":", 1)[1].strip() for m in messages if m.startswith("Frame:")), None
+    )
+    if "FRAME" in params:
+        typ = int(params["FRAME"])
+        return f"{text_frame or 'QUAD'} {FRAME_TYPES.get(typ, f'TYPE_{typ}')}"
+    return text_frame
+
+
+def read_log(path: str | Path, *, max_bytes: int = DEFAULT_MAX_BYTES) -> FlightLog:
+    """Read a DataFlash (.BIN) or MAVLink telemetry (.tlog) log, chosen by its content."""
+    from tools import dataflash, tlog  # local import: the readers import this module
+
+    p = Path(path)
+    try:
+        with p.open("rb") as fh:
+            head = fh.read(16)
+    except OSError as exc:
+        raise LogError(f"{p}: cannot read: {exc.strerror or exc}") from exc
+    if head[:2] == dataflash.HEADER:
+        return dataflash.read_dataflash(p, max_bytes=max_bytes)
+    if len(head) > 8 and head[8] in tlog.MAGICS:
+        return tlog.read_tlog(p, max_bytes=max_bytes)
+    if p.suffix.lower() == ".tlog":
+        return tlog.read_tlog(p, max_bytes=max_bytes)
+    return dataflash.read_dataflash(p, max_bytes=max_bytes)
