@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import contextlib
 import json
 import os
 import sys
@@ -25,6 +24,7 @@ from mavctl.bridge import BridgeError, run_bridge
 from mavctl.control.registry import REGISTRY
 from mavctl.link.session import OUTPUTS
 from mavctl.runner import RunSpec, format_table, make_session, run_metrics
+from mavctl.sitl import default_timeout_s, run_sitl
 from sitl_plant.scenario import ScenarioError, bundled_scenarios, load_scenario
 
 EXIT_OK = 0
@@ -176,7 +176,7 @@ def _run_folder(args: argparse.Namespace, spec: RunSpec) -> Path:
 def _timeout(args: argparse.Namespace, spec: RunSpec) -> float:
     if args.timeout is not None:
         return float(args.timeout)
-    return 60.0 + 20.0 * spec.scenario.duration_s
+    return default_timeout_s(spec)
 
 
 def _finish(args: argparse.Namespace, spec: RunSpec, record: dict[str, Any], folder: Path) -> None:
@@ -191,70 +191,11 @@ def _finish(args: argparse.Namespace, spec: RunSpec, record: dict[str, Any], fol
         print(f"metrics: {path}")
 
 
-async def _start_plant(spec: RunSpec) -> tuple[asyncio.subprocess.Process, tuple[str, int]]:
-    cmd = [
-        sys.executable,
-        "-m",
-        "sitl_plant.cli",
-        "--listen",
-        "127.0.0.1:0",
-        "--scenario",
-        spec.scenario.source.removeprefix("bundled:"),
-        "--timing",
-        spec.timing,
-        "--physics-hz",
-        str(spec.physics_rate_hz),
-        "--exit-on-stdin-eof",
-    ]
-    proc = await asyncio.create_subprocess_exec(
-        *cmd,
-        stdin=asyncio.subprocess.PIPE,
-        stdout=asyncio.subprocess.PIPE,
-        stderr=asyncio.subprocess.PIPE,
-    )
-    assert proc.stdout is not None
-    try:
-        line = await asyncio.wait_for(proc.stdout.readline(), 30.0)
-    except TimeoutError:
-        proc.kill()
-        raise CliError("the plant did not start within 30 s") from None
-    text = line.decode(errors="replace").strip()
-    if "listening on" not in text:
-        err = b""
-        if proc.stderr is not None:
-            with contextlib.suppress(TimeoutError):
-                err = await asyncio.wait_for(proc.stderr.read(), 5.0)
-        await proc.wait()
-        detail = err.decode(errors="replace").strip().splitlines()
-        raise CliError(f"the plant failed to start: {detail[-1] if detail else text}")
-    host, _, port = text.rpartition(" ")[2].rpartition(":")
-    return proc, (host, int(port))
-
-
-async def _stop_plant(proc: asyncio.subprocess.Process) -> None:
-    if proc.stdin is not None:
-        proc.stdin.close()
-    try:
-        await asyncio.wait_for(proc.wait(), 5.0)
-    except TimeoutError:
-        proc.terminate()
-        try:
-            await asyncio.wait_for(proc.wait(), 5.0)
-        except TimeoutError:
-            proc.kill()
-            await proc.wait()
-
-
 async def _sitl(args: argparse.Namespace) -> int:
     spec = _spec(args, args.timing)
     folder = _run_folder(args, spec)
-    session = make_session(spec)
-    proc, addr = await _start_plant(spec)
-    try:
-        result = await run_bridge(session, addr, timeout_s=_timeout(args, spec))
-    finally:
-        await _stop_plant(proc)
-    record = run_metrics(spec, session, result.wall_s)
+    result = await run_sitl(spec, timeout_s=_timeout(args, spec))
+    record = run_metrics(spec, result.session, result.wall_s)
     _finish(args, spec, record, folder)
     return EXIT_INTERRUPTED if result.interrupted else EXIT_OK
 

@@ -47,7 +47,8 @@ def _smc(variant: str) -> Factory:
 def _pid(context: ControllerContext, options: Mapping[str, Any]) -> Controller:
     from mavctl.control.pid import PidController, PidGains
 
-    gains = _with_options(PidGains(), options, "pid") if options else None
+    # Options are ArduCopter parameter names (ATC_RAT_YAW_P=0.6, ...), as in a log's PARM.
+    gains = PidGains.from_params({k: float(v) for k, v in options.items()}) if options else None
     return PidController(context, gains)
 
 

@@ -1,0 +1,124 @@
+"""The UDP closed loop against the bundled plant: start ``sitl-plant`` as a child process
+on 127.0.0.1, fly a session against it, stop it. Used by ``mavctl sitl`` and by every
+command that runs scenarios over the real socket path (``paper``, ``compare``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from mavctl.bridge import BridgeError, run_bridge
+from mavctl.link.session import BridgeSession
+from mavctl.runner import RunSpec, make_session
+
+PLANT_START_TIMEOUT_S = 30.0
+
+
+class PlantStartError(BridgeError):
+    """The bundled plant did not come up."""
+
+
+@dataclass(slots=True)
+class SitlResult:
+    session: BridgeSession
+    wall_s: float
+    interrupted: bool
+    plant_stderr: str
+
+
+def default_timeout_s(spec: RunSpec) -> float:
+    return 60.0 + 20.0 * spec.scenario.duration_s
+
+
+async def start_plant(
+    spec: RunSpec, scenario_arg: str | Path | None = None
+) -> tuple[asyncio.subprocess.Process, tuple[str, int]]:
+    """Start ``sitl-plant`` for ``spec`` on a free port of 127.0.0.1; return it and its address.
+
+    ``scenario_arg`` is what the child loads (a bundled name or a TOML path); by default the
+    scenario's own source.
+    """
+    arg = scenario_arg if scenario_arg is not None else spec.scenario.source
+    cmd = [
+        sys.executable,
+        "-m",
+        "sitl_plant.cli",
+        "--listen",
+        "127.0.0.1:0",
+        "--scenario",
+        str(arg).removeprefix("bundled:"),
+        "--timing",
+        spec.timing,
+        "--physics-hz",
+        str(spec.physics_rate_hz),
+        "--exit-on-stdin-eof",
+    ]
+    proc = await asyncio.create_subprocess_exec(
+        *cmd,
+        stdin=asyncio.subprocess.PIPE,
+        stdout=asyncio.subprocess.PIPE,
+        stderr=asyncio.subprocess.PIPE,
+    )
+    assert proc.stdout is not None
+    try:
+        line = await asyncio.wait_for(proc.stdout.readline(), PLANT_START_TIMEOUT_S)
+    except TimeoutError:
+        proc.kill()
+        await proc.wait()
+        raise PlantStartError(
+            f"the plant did not start within {PLANT_START_TIMEOUT_S:g} s"
+        ) from None
+    text = line.decode(errors="replace").strip()
+    if "listening on" not in text:
+        err = b""
+        if proc.stderr is not None:
+            with contextlib.suppress(TimeoutError):
+                err = await asyncio.wait_for(proc.stderr.read(), 5.0)
+        await proc.wait()
+        detail = err.decode(errors="replace").strip().splitlines()
+        raise PlantStartError(f"the plant failed to start: {detail[-1] if detail else text}")
+    host, _, port = text.rpartition(" ")[2].rpartition(":")
+    return proc, (host, int(port))
+
+
+async def stop_plant(proc: asyncio.subprocess.Process) -> str:
+    """Close the child's stdin (it exits on EOF), escalate if needed; return its stderr."""
+    if proc.stdin is not None:
+        proc.stdin.close()
+    try:
+        await asyncio.wait_for(proc.wait(), 5.0)
+    except TimeoutError:
+        proc.terminate()
+        try:
+            await asyncio.wait_for(proc.wait(), 5.0)
+        except TimeoutError:
+            proc.kill()
+            await proc.wait()
+    err = b""
+    if proc.stderr is not None:
+        with contextlib.suppress(TimeoutError):
+            err = await asyncio.wait_for(proc.stderr.read(), 2.0)
+    return err.decode(errors="replace")
+
+
+async def run_sitl(
+    spec: RunSpec,
+    *,
+    session: BridgeSession | None = None,
+    timeout_s: float | None = None,
+    scenario_arg: str | Path | None = None,
+) -> SitlResult:
+    """Fly ``spec`` against a fresh bundled plant over UDP on 127.0.0.1."""
+    session = session if session is not None else make_session(spec)
+    proc, addr = await start_plant(spec, scenario_arg)
+    try:
+        result = await run_bridge(
+            session, addr, timeout_s=timeout_s if timeout_s is not None else default_timeout_s(spec)
+        )
+    finally:
+        stderr = await stop_plant(proc)
+    return SitlResult(session, result.wall_s, result.interrupted, stderr)
