@@ -92,33 +92,33 @@ def solve_tde(f_hat: float, b: float, alpha: float, sigma: float, beta: float) -
     """The unique U with U = α Φ(F̂ − bU, σ) (decision 2, ``tde``).
 
     With y = F̂ − bU the equation is (F̂ − y)(|y| + a) = bα (y + g), g = β|σ|^½ sgn σ,
-    a = |g|: one quadratic for y ≥ 0 and one for y < 0; exactly one root is consistent.
+    a = |g|: one quadratic for y ≥ 0 and one for y < 0. Roots are checked against the law
+    itself (multiplying by the denominator adds a spurious y = 0 when σ = 0). When no root
+    exists the solution sits on the discontinuity σ = σ̇ = 0 (Filippov): y = 0, i.e.
+    U = F̂/b, which is within [−α, α] there.
     """
     g = math.copysign(beta * math.sqrt(abs(sigma)), sigma)
     a = abs(g)
     k = b * alpha
-    # y >= 0:  y² − (F − a − k) y − (F a − k g) = 0
-    p = f_hat - a - k
+    tol = 1e-9 * max(1.0, alpha)
     c = f_hat * a - k * g
+    candidates: list[float] = []
+    p = f_hat - a - k  # y >= 0:  y² − (F − a − k) y − (F a − k g) = 0
     disc = p * p + 4.0 * c
     if disc >= 0.0:
-        y = 0.5 * (p + math.sqrt(disc))  # the larger root; the smaller is <= it
-        if y >= 0.0:
-            return (f_hat - y) / b
-        y2 = 0.5 * (p - math.sqrt(disc))
-        if y2 >= 0.0:
-            return (f_hat - y2) / b
-    # y < 0:  y² − (F + a + k) y + (F a − k g) = 0
-    p = f_hat + a + k
-    c = f_hat * a - k * g
+        r = math.sqrt(disc)
+        candidates += [y for y in (0.5 * (p + r), 0.5 * (p - r)) if y >= 0.0]
+    p = f_hat + a + k  # y < 0:  y² − (F + a + k) y + (F a − k g) = 0
     disc = p * p - 4.0 * c
     if disc >= 0.0:
-        s = math.sqrt(disc)
-        for y in (0.5 * (p - s), 0.5 * (p + s)):
-            if y < 0.0:
-                return (f_hat - y) / b
-    # Only reachable through rounding at y == 0 with a == 0: Φ(0, 0) = 0 there.
-    return 0.0
+        r = math.sqrt(disc)
+        candidates += [y for y in (0.5 * (p - r), 0.5 * (p + r)) if y < 0.0]
+    for y in candidates:
+        u = (f_hat - y) / b
+        if abs(u - alpha * qc_ratio(y, sigma, beta)) <= tol:
+            return u
+    u = f_hat / b
+    return alpha if u > alpha else (-alpha if u < -alpha else u)
 
 
 class AqcsmController:

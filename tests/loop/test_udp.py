@@ -1,0 +1,131 @@
+"""The closed loop over real UDP sockets on 127.0.0.1 (plant in a child process)."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from mavctl.loop import run_inprocess
+from mavctl.runner import RunSpec, make_session, run_metrics
+from mavctl.sitl import run_sitl
+from sitl_plant.scenario import load_scenario
+
+pytestmark = pytest.mark.udp
+
+SHORT = """
+name = "short"
+description = "two seconds, one roll step"
+duration_s = 2.0
+[[reference]]
+time_s = 0.2
+roll_deg = 5.0
+"""
+
+
+@pytest.mark.parametrize("output", ["torque", "motors", "attitude-target"])
+def test_udp_lockstep_trajectory_equals_the_in_process_one(output: str) -> None:
+    spec = RunSpec(load_scenario("paper-nominal"), output=output)
+    udp = asyncio.run(run_sitl(spec, timeout_s=120.0))
+    local = run_inprocess(spec)
+    assert udp.session.trace.time_s == local.session.trace.time_s
+    assert udp.session.trace.angle_rad == local.session.trace.angle_rad
+    assert udp.session.trace.torque_nm == local.session.trace.torque_nm
+    m = run_metrics(spec, udp.session, udp.wall_s)
+    assert m["steps"] == 5001
+    assert m["link"]["decoder"]["bad_crc"] == 0
+
+
+def test_udp_realtime_closes_the_loop_and_reports_latency(tmp_path: Path) -> None:
+    path = tmp_path / "short.toml"
+    path.write_text(SHORT)
+    spec = RunSpec(load_scenario(str(path)), timing="realtime")
+    result = asyncio.run(run_sitl(spec, timeout_s=60.0))
+    m = run_metrics(spec, result.session, result.wall_s)
+    assert m["timing"] == "realtime"
+    assert m["steps"] > 1000  # about 2000 at 1 kHz; a loaded machine may skip some
+    loop = m["loop"]
+    assert loop["achieved_rate_hz"] > 0 and loop["latency_ms_p99"] is not None
+    assert loop["latency_ms_p50"] <= loop["latency_ms_p99"] <= loop["latency_ms_max"]
+    assert m["axes"]["roll"]["steady_state_error_deg"] < 0.5
+
+
+def test_a_missing_vehicle_gives_a_clear_error() -> None:
+    from mavctl.bridge import BridgeError, run_bridge
+
+    spec = RunSpec(load_scenario("paper-nominal"))
+    with pytest.raises(BridgeError, match="no end within"):
+        asyncio.run(run_bridge(make_session(spec), ("127.0.0.1", 9), timeout_s=0.5))
+
+
+def test_cli_sitl_writes_metrics_and_prints_json(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [sys.executable, "-m", "mavctl.cli", "sitl", "--out", str(out), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr
+    printed = json.loads(proc.stdout)
+    saved = json.loads((out / "metrics.json").read_text())
+    assert printed == saved
+    assert set(saved) >= {
+        "scenario",
+        "controller",
+        "output",
+        "timing",
+        "control_rate_hz",
+        "duration_s",
+        "steps",
+        "wall_s",
+        "realtime_factor",
+        "loop",
+        "axes",
+    }
+    assert set(saved["loop"]) == {
+        "achieved_rate_hz",
+        "missed_periods",
+        "latency_ms_p50",
+        "latency_ms_p99",
+        "latency_ms_max",
+    }
+    for name in ("roll", "pitch", "yaw"):
+        a = saved["axes"][name]
+        assert a["settling_time_s"] <= 2.0 and a["overshoot_pct"] <= 5.0
+        assert a["steady_state_error_deg"] <= 0.1
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["sitl", "--scenario", "no-such-scenario"], "neither a bundled scenario"),
+        (["sitl", "--rate-hz", "0"], "control rate"),
+        (["run", "--connect", "nonsense"], "HOST:PORT"),
+    ],
+)
+def test_cli_bad_input_is_one_line_and_non_zero(argv: list[str], message: str) -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "mavctl.cli", *argv], capture_output=True, text=True, timeout=60
+    )
+    assert proc.returncode == 2
+    assert message in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_plant_cli_rejects_a_bad_scenario_file(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text('duration_s = "long"\n')
+    proc = subprocess.run(
+        [sys.executable, "-m", "sitl_plant.cli", "--scenario", str(bad)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2
+    assert "duration_s" in proc.stderr and "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1

@@ -1,0 +1,159 @@
+"""The bridge session, sans I/O: handshake, sample pairing, stale telemetry, bad values."""
+
+from __future__ import annotations
+
+import math
+
+from mavctl.link import codec
+from mavctl.link.session import ARMING, CONFIGURING, FLYING, WAIT_HEARTBEAT
+from mavctl.runner import RunSpec, make_session
+from sitl_plant.scenario import load_scenario
+
+VEH = codec.Encoder(1, 1)
+
+
+def session(output: str = "torque"):  # type: ignore[no-untyped-def]
+    return make_session(RunSpec(load_scenario("paper-nominal"), output=output))
+
+
+def decode(frames: list[bytes]) -> list[codec.Message]:
+    d = codec.Decoder()
+    return [rx.msg for f in frames for rx in d.feed(f)]
+
+
+def fly(s) -> None:  # type: ignore[no-untyped-def]
+    hb = codec.Heartbeat(codec.MAV_TYPE_QUADROTOR, codec.MAV_AUTOPILOT_GENERIC)
+    s.on_datagram(VEH.encode(hb), 0.0)
+    ok = codec.MAV_RESULT_ACCEPTED
+    for _ in range(2):
+        s.on_datagram(VEH.encode(codec.CommandAck(codec.MAV_CMD_SET_MESSAGE_INTERVAL, ok)), 0.0)
+    s.on_datagram(VEH.encode(codec.CommandAck(codec.MAV_CMD_COMPONENT_ARM_DISARM, ok)), 0.0)
+    assert s.state == FLYING
+
+
+def sample(s, t_us: int, now: float = 0.0, roll: float = 0.0) -> list[codec.Message]:  # type: ignore[no-untyped-def]
+    out = s.on_datagram(
+        VEH.encode(codec.Attitude(t_us // 1000, roll, 0.0, 0.0, 0.0, 0.0, 0.0)), now
+    )
+    out += s.on_datagram(
+        VEH.encode(codec.HighresImu(t_us, (0.0, 0.0, -9.81), (0.0, 0.0, 0.0))), now
+    )
+    return decode(out)
+
+
+def test_handshake_requests_intervals_then_arms() -> None:
+    s = session()
+    (hb,) = decode(s.start(0.0))
+    assert isinstance(hb, codec.Heartbeat) and s.state == WAIT_HEARTBEAT
+    out = decode(s.on_datagram(VEH.encode(codec.Heartbeat(codec.MAV_TYPE_QUADROTOR)), 0.0))
+    reqs = [m for m in out if isinstance(m, codec.CommandLong)]
+    assert [(m.command, m.params[0], m.params[1]) for m in reqs] == [
+        (codec.MAV_CMD_SET_MESSAGE_INTERVAL, 30.0, 1000.0),
+        (codec.MAV_CMD_SET_MESSAGE_INTERVAL, 105.0, 1000.0),
+    ]
+    assert s.state == CONFIGURING
+    # unanswered requests are resent by the timer
+    again = [m for m in decode(s.on_timer(0.3)) if isinstance(m, codec.CommandLong)]
+    assert len(again) == 2
+    ok = codec.MAV_RESULT_ACCEPTED
+    s.on_datagram(VEH.encode(codec.CommandAck(codec.MAV_CMD_SET_MESSAGE_INTERVAL, ok)), 0.0)
+    out = decode(
+        s.on_datagram(VEH.encode(codec.CommandAck(codec.MAV_CMD_SET_MESSAGE_INTERVAL, ok)), 0.0)
+    )
+    assert s.state == ARMING
+    assert [m.params[0] for m in out if isinstance(m, codec.CommandLong)] == [1.0]
+
+
+def test_refused_interval_ends_the_session_with_a_reason() -> None:
+    s = session()
+    s.on_datagram(VEH.encode(codec.Heartbeat(codec.MAV_TYPE_QUADROTOR)), 0.0)
+    s.on_datagram(
+        VEH.encode(codec.CommandAck(codec.MAV_CMD_SET_MESSAGE_INTERVAL, codec.MAV_RESULT_DENIED)),
+        0.0,
+    )
+    assert s.done and s.error is not None and "refused" in s.error
+
+
+def test_one_command_per_sample_pair_stamped_with_the_sample_time() -> None:
+    s = session()
+    fly(s)
+    out = sample(s, 0)
+    (cmd,) = out
+    assert isinstance(cmd, codec.SetActuatorControlTarget) and cmd.time_usec == 0
+    (cmd,) = sample(s, 1000)
+    assert isinstance(cmd, codec.SetActuatorControlTarget) and cmd.time_usec == 1000
+    # a HIGHRES_IMU without its ATTITUDE does nothing
+    assert (
+        decode(
+            s.on_datagram(VEH.encode(codec.HighresImu(5000, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))), 0.0)
+        )
+        == []
+    )
+
+
+def test_duplicates_and_old_samples_never_move_the_state_back() -> None:
+    s = session()
+    fly(s)
+    sample(s, 0)
+    sample(s, 1000)
+    assert sample(s, 1000) == [] and sample(s, 500) == []
+    assert s.stats.stale_samples_skipped == 2
+    sample(s, 5000)  # three periods lost
+    assert s.stats.missed_periods == 3
+    assert s.trace.time_s == [0.0, 0.001, 0.005]
+
+
+def test_stale_telemetry_stops_commanding_and_is_reported() -> None:
+    s = session()
+    fly(s)
+    sample(s, 0, now=0.0)
+    s.on_timer(0.1)
+    assert not s.stale
+    s.on_timer(0.3)  # stale timeout 0.25 s
+    assert s.stale and s.stats.stale_events == 1
+    s.on_timer(0.4)
+    assert s.stats.stale_events == 1  # reported once per outage
+    sample(s, 1000, now=0.5)
+    assert not s.stale
+
+
+def test_non_finite_telemetry_is_rejected() -> None:
+    s = session()
+    fly(s)
+    assert sample(s, 0, roll=math.nan) == []
+    assert s.stats.rejected_values == 1 and s.stats.samples == 0
+
+
+def test_outputs_encode_the_three_command_paths() -> None:
+    for output, kind in [
+        ("torque", codec.SetActuatorControlTarget),
+        ("motors", codec.HilActuatorControls),
+        ("attitude-target", codec.SetAttitudeTarget),
+    ]:
+        s = session(output)
+        fly(s)
+        (cmd,) = sample(s, 0)
+        assert isinstance(cmd, kind)
+    s = session("motors")
+    fly(s)
+    (cmd,) = sample(s, 0)
+    assert isinstance(cmd, codec.HilActuatorControls)
+    assert all(0.0 <= c <= 1.0 for c in cmd.controls[:4])
+    assert sum(cmd.controls[:4]) > 0.0  # hover thrust
+
+
+def test_session_finishes_and_disarms_after_the_duration() -> None:
+    s = session()
+    fly(s)
+    out: list[codec.Message] = []
+    t = 0
+    while not s.done:
+        out = sample(s, t)
+        t += 1000
+    assert any(
+        isinstance(m, codec.CommandLong)
+        and m.command == codec.MAV_CMD_COMPONENT_ARM_DISARM
+        and m.params[0] == 0.0
+        for m in out
+    )
+    assert s.trace.time_s[-1] >= 5.0
