@@ -40,10 +40,11 @@ def test_udp_lockstep_trajectory_equals_the_in_process_one(output: str) -> None:
     assert m["link"]["decoder"]["bad_crc"] == 0
 
 
-def test_udp_realtime_closes_the_loop_and_reports_latency(tmp_path: Path) -> None:
+@pytest.mark.parametrize("output", ["torque", "motors", "attitude-target"])
+def test_udp_realtime_closes_the_loop_and_reports_latency(tmp_path: Path, output: str) -> None:
     path = tmp_path / "short.toml"
     path.write_text(SHORT)
-    spec = RunSpec(load_scenario(str(path)), timing="realtime")
+    spec = RunSpec(load_scenario(str(path)), timing="realtime", output=output)
     result = asyncio.run(run_sitl(spec, timeout_s=60.0))
     m = run_metrics(spec, result.session, result.wall_s)
     assert m["timing"] == "realtime"
