@@ -54,7 +54,7 @@ def _pymavlink(path: Path) -> int:
                 m.to_dict()
                 count += 1
         else:
-            conn = mavutil.mavlink_connection(str(path))
+            conn = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
             while (m := conn.recv_match()) is not None:
                 if m.get_type() != "BAD_DATA":
                     m.to_dict()

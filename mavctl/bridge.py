@@ -12,7 +12,7 @@ import contextlib
 import signal
 import time
 from dataclasses import dataclass
-from typing import cast
+from typing import Protocol, cast
 
 from mavctl.link.session import BridgeSession
 
@@ -30,9 +30,26 @@ class BridgeResult:
     interrupted: bool
 
 
+class LinkRecorder(Protocol):
+    """What the service tells a recorder (``mavctl.recording.Recorder``); all cheap calls."""
+
+    def on_rx(self, datagram: bytes, t_s: float) -> None: ...
+
+    def on_tx(self, datagrams: list[bytes], t_s: float) -> None: ...
+
+    def on_timer(self, session: BridgeSession) -> None: ...
+
+
 class BridgeProtocol(asyncio.DatagramProtocol):
-    def __init__(self, session: BridgeSession, vehicle: Address, done: asyncio.Future[None]):
+    def __init__(
+        self,
+        session: BridgeSession,
+        vehicle: Address,
+        done: asyncio.Future[None],
+        recorder: LinkRecorder | None = None,
+    ):
         self.session = session
+        self.recorder = recorder
         self.vehicle = vehicle
         self.done = done
         self.transport: asyncio.DatagramTransport | None = None
@@ -49,6 +66,8 @@ class BridgeProtocol(asyncio.DatagramProtocol):
             self.foreign_datagrams += 1
             return
         t_rx = time.perf_counter()
+        if self.recorder is not None:
+            self.recorder.on_rx(data, t_rx)
         session = self.session
         before = session.stats.commands_sent
         out = session.on_datagram(data, time.monotonic())
@@ -65,6 +84,8 @@ class BridgeProtocol(asyncio.DatagramProtocol):
     def send(self, datagrams: list[bytes]) -> None:
         if self.transport is None:
             return
+        if self.recorder is not None and datagrams:
+            self.recorder.on_tx(datagrams, time.perf_counter())
         for d in datagrams:
             self.transport.sendto(d, self.vehicle)
 
@@ -79,12 +100,16 @@ async def run_bridge(
     *,
     timeout_s: float,
     local: Address = ("127.0.0.1", 0),
+    recorder: LinkRecorder | None = None,
 ) -> BridgeResult:
-    """Fly ``session`` against the vehicle at ``vehicle`` until it is done."""
+    """Fly ``session`` against the vehicle at ``vehicle`` until it is done.
+
+    ``recorder`` sees every datagram in and out and is called on the service's timer.
+    """
     loop = asyncio.get_running_loop()
     done: asyncio.Future[None] = loop.create_future()
     transport, proto = await loop.create_datagram_endpoint(
-        lambda: BridgeProtocol(session, vehicle, done), local_addr=local
+        lambda: BridgeProtocol(session, vehicle, done, recorder), local_addr=local
     )
     interrupted = asyncio.Event()
 
@@ -101,6 +126,8 @@ async def run_bridge(
         while not done.done():
             await asyncio.sleep(TIMER_S)
             proto.send(session.on_timer(time.monotonic()))
+            if recorder is not None:
+                recorder.on_timer(session)
 
     ticker = asyncio.create_task(timer())
     try:

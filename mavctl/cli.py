@@ -4,6 +4,11 @@ Subcommands:
   sitl         the paper's scenario closed over UDP against the bundled plant (main job)
   run          the bridge against any MAVLink vehicle (HOST:PORT)
   log          read flight logs: info, manoeuvres, export
+  replay       play a flight log as a live MAVLink vehicle over UDP (optionally open loop)
+  compare      fly a logged manoeuvre on the plant, compare controllers with the logged PID
+  recover      rebuild a damaged run.mcap (after a crash) into a valid file
+  campaign     robustness campaign: many sampled scenarios per controller, local or Dask
+  paper        the paper's whole simulation study: runs, figures, report with verdicts
   controllers  list the controllers
   scenarios    list the bundled scenarios
 """
@@ -16,13 +21,15 @@ import json
 import os
 import sys
 import time
+from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any
 
 from mavctl import __version__
 from mavctl.bridge import BridgeError, run_bridge
 from mavctl.control.registry import REGISTRY
-from mavctl.link.session import OUTPUTS
+from mavctl.link.session import OUTPUTS, BridgeSession
+from mavctl.recording import TRUTH_RATE_HZ, Recorder, RecordingError, RunRecording, build_manifest
 from mavctl.runner import RunSpec, format_table, make_session, run_metrics
 from mavctl.sitl import default_timeout_s, run_sitl
 from sitl_plant.scenario import ScenarioError, bundled_scenarios, load_scenario
@@ -89,6 +96,21 @@ def _add_run_options(p: argparse.ArgumentParser, *, sitl: bool) -> None:
     p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<time>-...)")
     p.add_argument("--json", action="store_true", help="print metrics.json to stdout")
     p.add_argument(
+        "--no-record",
+        action="store_true",
+        help="do not write run.mcap and traffic.tlog (manifest.json and metrics.json still are)",
+    )
+    p.add_argument(
+        "--foxglove",
+        nargs="?",
+        const=8765,
+        type=int,
+        default=None,
+        metavar="PORT",
+        help="serve the recorded channels live over the Foxglove WebSocket protocol on "
+        "127.0.0.1 (default port 8765; needs mavctl[live])",
+    )
+    p.add_argument(
         "--timeout",
         type=float,
         default=None,
@@ -138,6 +160,39 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_options(pr, sitl=False)
     pl = sub.add_parser("log", help="flight logs: info, manoeuvres, export", add_help=False)
     pl.add_argument("args", nargs=argparse.REMAINDER)
+    for name, text in (
+        ("replay", "play a .tlog/.BIN as a live MAVLink vehicle over UDP"),
+        ("compare", "fly a logged manoeuvre again; compare controllers with the logged PID"),
+    ):
+        sub.add_parser(name, help=text, add_help=False).add_argument(
+            "args", nargs=argparse.REMAINDER
+        )
+    prc = sub.add_parser(
+        "recover",
+        help="rebuild a damaged run.mcap into a valid file",
+        description=(
+            "Read a run.mcap that was cut short (the process was killed, the disk filled) "
+            "record by record up to the damage and write every message found into a new, "
+            "complete MCAP file."
+        ),
+    )
+    prc.add_argument("source", type=Path, help="the damaged file (e.g. runs/.../run.mcap)")
+    prc.add_argument("target", type=Path, help="the file to write")
+    pp = sub.add_parser(
+        "paper", help="the paper's simulation study (see mavctl paper -h)", add_help=False
+    )
+    pp.add_argument("args", nargs=argparse.REMAINDER)
+    from mavctl.campaign import add_arguments as add_campaign_arguments
+
+    add_campaign_arguments(
+        sub.add_parser(
+            "campaign",
+            help="robustness campaign over sampled scenarios (local pool or Dask)",
+            description="Fly every controller of a campaign spec over scenarios sampled from "
+            "its distributions (in-process loop), resumably; write the result table, "
+            "summary.json and figures into --out.",
+        )
+    )
     sub.add_parser("controllers", help="list the controllers")
     sub.add_parser("scenarios", help="list the bundled scenarios")
     return p
@@ -191,23 +246,108 @@ def _finish(args: argparse.Namespace, spec: RunSpec, record: dict[str, Any], fol
         print(f"metrics: {path}")
 
 
+def _recording(
+    args: argparse.Namespace, command: str, spec: RunSpec, folder: Path, session: BridgeSession
+) -> RunRecording:
+    live = None
+    if args.foxglove is not None:
+        if args.no_record:
+            raise CliError("--foxglove serves what is recorded: drop --no-record")
+        from mavctl.live import FoxgloveLive, LiveUnavailable
+
+        try:
+            live = FoxgloveLive(port=args.foxglove)
+        except LiveUnavailable as exc:
+            raise CliError(str(exc)) from None
+        except RuntimeError as exc:  # the port is taken
+            raise CliError(f"cannot serve the live view on port {args.foxglove}: {exc}") from None
+        print(f"live view: {live.url}", file=sys.stderr)
+    manifest = build_manifest(
+        command=command, argv=sys.argv, spec=spec, session_config=session.config
+    )
+    run = RunRecording(folder, manifest, record=not args.no_record, live=live)
+    try:
+        run.start()
+    except RecordingError as exc:
+        if live is not None:
+            live.close()
+        raise CliError(str(exc)) from None
+    return run
+
+
+async def _fly(
+    args: argparse.Namespace,
+    command: str,
+    spec: RunSpec,
+    session: BridgeSession,
+    fly: Callable[[Recorder | None], Awaitable[tuple[float, bool]]],
+) -> int:
+    """Fly with the run folder recorded; metrics, manifest, exit code."""
+    folder = _run_folder(args, spec)
+    run = _recording(args, command, spec, folder, session)
+    try:
+        wall_s, interrupted = await fly(run.recorder)
+    except BaseException as exc:
+        run.finish(session, status="failed", exit_code=EXIT_FAILED, error=str(exc) or repr(exc))
+        raise
+    code = EXIT_INTERRUPTED if interrupted else EXIT_OK
+    try:
+        _finish(args, spec, run_metrics(spec, session, wall_s), folder)
+    except OSError as exc:
+        print(f"mavctl: cannot write metrics.json: {exc.strerror or exc}", file=sys.stderr)
+        code = code or EXIT_FAILED
+    run.finish(session, status="interrupted" if interrupted else "ok", exit_code=code)
+    if run.error:
+        print(f"mavctl: the flight completed but {run.error}", file=sys.stderr)
+        code = code or EXIT_FAILED
+    elif run.recorder is not None:
+        print(f"recording: {folder}", file=sys.stderr)
+    return code
+
+
 async def _sitl(args: argparse.Namespace) -> int:
     spec = _spec(args, args.timing)
-    folder = _run_folder(args, spec)
-    result = await run_sitl(spec, timeout_s=_timeout(args, spec))
-    record = run_metrics(spec, result.session, result.wall_s)
-    _finish(args, spec, record, folder)
-    return EXIT_INTERRUPTED if result.interrupted else EXIT_OK
+    session = make_session(spec)
+
+    async def fly(recorder: Recorder | None) -> tuple[float, bool]:
+        result = await run_sitl(
+            spec,
+            session=session,
+            timeout_s=_timeout(args, spec),
+            recorder=recorder,
+            truth_hz=TRUTH_RATE_HZ if recorder is not None else 0.0,
+        )
+        return result.wall_s, result.interrupted
+
+    return await _fly(args, "sitl", spec, session, fly)
 
 
 async def _run(args: argparse.Namespace) -> int:
     spec = _spec(args, "realtime")
-    folder = _run_folder(args, spec)
     session = make_session(spec)
-    result = await run_bridge(session, args.connect, timeout_s=_timeout(args, spec))
-    record = run_metrics(spec, session, result.wall_s)
-    _finish(args, spec, record, folder)
-    return EXIT_INTERRUPTED if result.interrupted else EXIT_OK
+
+    async def fly(recorder: Recorder | None) -> tuple[float, bool]:
+        result = await run_bridge(
+            session, args.connect, timeout_s=_timeout(args, spec), recorder=recorder
+        )
+        return result.wall_s, result.interrupted
+
+    return await _fly(args, "run", spec, session, fly)
+
+
+def _recover(args: argparse.Namespace) -> int:
+    from mavctl.recover import RecoverError, recover
+
+    try:
+        res = recover(args.source, args.target)
+    except RecoverError as exc:
+        raise CliError(str(exc)) from None
+    state = f"stopped at damage: {res.damage}" if res.damage else "the file was whole"
+    print(
+        f"recovered {res.messages} messages on {res.channels} channels from {res.chunks} "
+        f"chunks ({res.bytes_read} of {res.file_bytes} bytes; {state}) -> {args.target}"
+    )
+    return EXIT_OK
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -217,12 +357,30 @@ def main(argv: list[str] | None = None) -> int:
         from tools.logcli import main as log_main
 
         return log_main(argv[1:])
+    if argv and argv[0] == "replay":
+        from tools.replay import main as replay_main
+
+        return replay_main(argv[1:])
+    if argv and argv[0] == "paper":
+        from mavctl.paper import main as paper_main
+
+        return paper_main(argv[1:])
+    if argv and argv[0] == "compare":
+        from tools.compare import main as compare_main
+
+        return compare_main(argv[1:])
     args = parser.parse_args(argv)
     try:
         if args.command == "sitl":
             return asyncio.run(_sitl(args))
         if args.command == "run":
             return asyncio.run(_run(args))
+        if args.command == "campaign":
+            from mavctl.campaign import command as campaign_command
+
+            return campaign_command(args)
+        if args.command == "recover":
+            return _recover(args)
         if args.command == "controllers":
             for name, (_, text) in REGISTRY.items():
                 print(f"{name:<16} {text}")

@@ -11,7 +11,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from mavctl.bridge import BridgeError, run_bridge
+from mavctl.bridge import BridgeError, LinkRecorder, run_bridge
 from mavctl.link.session import BridgeSession
 from mavctl.runner import RunSpec, make_session
 
@@ -35,12 +35,12 @@ def default_timeout_s(spec: RunSpec) -> float:
 
 
 async def start_plant(
-    spec: RunSpec, scenario_arg: str | Path | None = None
+    spec: RunSpec, scenario_arg: str | Path | None = None, *, truth_hz: float = 0.0
 ) -> tuple[asyncio.subprocess.Process, tuple[str, int]]:
     """Start ``sitl-plant`` for ``spec`` on a free port of 127.0.0.1; return it and its address.
 
     ``scenario_arg`` is what the child loads (a bundled name or a TOML path); by default the
-    scenario's own source.
+    scenario's own source. ``truth_hz`` > 0 makes it stream its true state too.
     """
     arg = scenario_arg if scenario_arg is not None else spec.scenario.source
     cmd = [
@@ -57,6 +57,8 @@ async def start_plant(
         str(spec.physics_rate_hz),
         "--exit-on-stdin-eof",
     ]
+    if truth_hz > 0.0:
+        cmd += ["--truth-hz", str(truth_hz)]
     proc = await asyncio.create_subprocess_exec(
         *cmd,
         stdin=asyncio.subprocess.PIPE,
@@ -111,13 +113,22 @@ async def run_sitl(
     session: BridgeSession | None = None,
     timeout_s: float | None = None,
     scenario_arg: str | Path | None = None,
+    recorder: LinkRecorder | None = None,
+    truth_hz: float = 0.0,
 ) -> SitlResult:
-    """Fly ``spec`` against a fresh bundled plant over UDP on 127.0.0.1."""
+    """Fly ``spec`` against a fresh bundled plant over UDP on 127.0.0.1.
+
+    ``recorder`` records the link (see ``mavctl.recording``); ``truth_hz`` > 0 asks the plant
+    for its true state (HIL_STATE_QUATERNION) at that rate.
+    """
     session = session if session is not None else make_session(spec)
-    proc, addr = await start_plant(spec, scenario_arg)
+    proc, addr = await start_plant(spec, scenario_arg, truth_hz=truth_hz)
     try:
         result = await run_bridge(
-            session, addr, timeout_s=timeout_s if timeout_s is not None else default_timeout_s(spec)
+            session,
+            addr,
+            timeout_s=timeout_s if timeout_s is not None else default_timeout_s(spec),
+            recorder=recorder,
         )
     finally:
         stderr = await stop_plant(proc)

@@ -12,7 +12,14 @@ import sys
 
 from sitl_plant.scenario import ScenarioError, bundled_scenarios, load_scenario
 from sitl_plant.server import Address, serve
-from sitl_plant.vehicle import Vehicle, VehicleConfig, plant_params_for
+from sitl_plant.vehicle import (
+    DEFAULT_RATES_HZ,
+    HIL_STATE_QUATERNION_ID,
+    MAX_RATE_HZ,
+    Vehicle,
+    VehicleConfig,
+    plant_params_for,
+)
 
 DEFAULT_LISTEN = "127.0.0.1:14560"
 
@@ -69,6 +76,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="realtime: level the vehicle after this long without a command (default 0.5)",
     )
     p.add_argument(
+        "--truth-hz",
+        type=float,
+        default=0.0,
+        help="also stream the true state as HIL_STATE_QUATERNION at this rate (default off; "
+        "`mavctl sitl` asks for it when it records)",
+    )
+    p.add_argument(
         "--exit-on-stdin-eof",
         action="store_true",
         help="stop when standard input closes (used when started by `mavctl sitl`)",
@@ -96,10 +110,13 @@ def _watch_stdin(stop: asyncio.Event) -> None:
 async def _main(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     params = plant_params_for(scenario, args.physics_hz)
+    rates = dict(DEFAULT_RATES_HZ)
+    if args.truth_hz > 0.0:
+        rates[HIL_STATE_QUATERNION_ID] = min(args.truth_hz, MAX_RATE_HZ)
     vehicle = Vehicle(
         scenario,
         params,
-        VehicleConfig(timing=args.timing, failsafe_timeout_s=args.failsafe_s),
+        VehicleConfig(timing=args.timing, failsafe_timeout_s=args.failsafe_s, rates_hz=rates),
     )
     host = args.listen[0]
     if host not in ("127.0.0.1", "localhost", "::1"):

@@ -28,6 +28,8 @@ from mavctl.frames import Quat, Vec3, euler_zyx_from_quat, quat_from_euler_zyx
 from sitl_plant.params import PlantParams
 
 ZERO3: Vec3 = (0.0, 0.0, 0.0)
+# PlantState(*fields) without the NamedTuple's Python-level __new__ (same tuple, ~3x cheaper).
+_new = tuple.__new__
 
 
 class PlantState(NamedTuple):
@@ -144,7 +146,11 @@ def derivative(t_s: float, x: PlantState, u: PlantInput, params: PlantParams) ->
     if u.use_motors:
         fmax = af.motor_max_thrust_n
         c1, c2, c3, c4 = u.motor_thrust_cmd_n
-        c1, c2, c3, c4 = _clamp(c1, fmax), _clamp(c2, fmax), _clamp(c3, fmax), _clamp(c4, fmax)
+        # _clamp(c, fmax), written out (this runs four times per RK4 step)
+        c1 = 0.0 if c1 < 0.0 else (fmax if c1 > fmax else c1)
+        c2 = 0.0 if c2 < 0.0 else (fmax if c2 > fmax else c2)
+        c3 = 0.0 if c3 < 0.0 else (fmax if c3 > fmax else c3)
+        c4 = 0.0 if c4 < 0.0 else (fmax if c4 > fmax else c4)
         if params.motor_lag:
             k = 1.0 / af.motor_time_constant_s
             df1, df2, df3, df4 = (c1 - f1) * k, (c2 - f2) * k, (c3 - f3) * k, (c4 - f4) * k
@@ -173,18 +179,21 @@ def derivative(t_s: float, x: PlantState, u: PlantInput, params: PlantParams) ->
         mz -= kz * r * abs(r)
 
     (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = params.inertia_inverse()
-    return PlantState(
-        0.5 * (-qx * p - qy * q - qz * r),
-        0.5 * (qw * p + qy * r - qz * q),
-        0.5 * (qw * q + qz * p - qx * r),
-        0.5 * (qw * r + qx * q - qy * p),
-        j00 * mx + j01 * my + j02 * mz,
-        j10 * mx + j11 * my + j12 * mz,
-        j20 * mx + j21 * my + j22 * mz,
-        df1,
-        df2,
-        df3,
-        df4,
+    return _new(
+        PlantState,
+        (
+            0.5 * (-qx * p - qy * q - qz * r),
+            0.5 * (qw * p + qy * r - qz * q),
+            0.5 * (qw * q + qz * p - qx * r),
+            0.5 * (qw * r + qx * q - qy * p),
+            j00 * mx + j01 * my + j02 * mz,
+            j10 * mx + j11 * my + j12 * mz,
+            j20 * mx + j21 * my + j22 * mz,
+            df1,
+            df2,
+            df3,
+            df4,
+        ),
     )
 
 

@@ -10,6 +10,8 @@ from sitl_plant.dynamics import PlantInput, PlantState, derivative
 from sitl_plant.params import PlantParams
 
 Derivative = Callable[[float, PlantState, PlantInput, PlantParams], PlantState]
+# PlantState(*fields) without the NamedTuple's Python-level __new__ (same tuple, ~3x cheaper).
+_new = tuple.__new__
 
 # Relative slack when counting sub-steps, so that 0.003 s at 1 kHz is 3 steps (not 4 from
 # 0.003 * 1000 = 3.0000000000000004 rounding up): N = ceil(duration * rate * (1 - slack)).
@@ -53,18 +55,21 @@ def rk4_step(
     a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10 = k1
     k2 = f(
         t_s + h2,
-        PlantState(
-            x0 + h2 * a0,
-            x1 + h2 * a1,
-            x2 + h2 * a2,
-            x3 + h2 * a3,
-            x4 + h2 * a4,
-            x5 + h2 * a5,
-            x6 + h2 * a6,
-            x7 + h2 * a7,
-            x8 + h2 * a8,
-            x9 + h2 * a9,
-            x10 + h2 * a10,
+        _new(
+            PlantState,
+            (
+                x0 + h2 * a0,
+                x1 + h2 * a1,
+                x2 + h2 * a2,
+                x3 + h2 * a3,
+                x4 + h2 * a4,
+                x5 + h2 * a5,
+                x6 + h2 * a6,
+                x7 + h2 * a7,
+                x8 + h2 * a8,
+                x9 + h2 * a9,
+                x10 + h2 * a10,
+            ),
         ),
         u,
         params,
@@ -72,18 +77,21 @@ def rk4_step(
     b0, b1, b2, b3, b4, b5, b6, b7, b8, b9, b10 = k2
     k3 = f(
         t_s + h2,
-        PlantState(
-            x0 + h2 * b0,
-            x1 + h2 * b1,
-            x2 + h2 * b2,
-            x3 + h2 * b3,
-            x4 + h2 * b4,
-            x5 + h2 * b5,
-            x6 + h2 * b6,
-            x7 + h2 * b7,
-            x8 + h2 * b8,
-            x9 + h2 * b9,
-            x10 + h2 * b10,
+        _new(
+            PlantState,
+            (
+                x0 + h2 * b0,
+                x1 + h2 * b1,
+                x2 + h2 * b2,
+                x3 + h2 * b3,
+                x4 + h2 * b4,
+                x5 + h2 * b5,
+                x6 + h2 * b6,
+                x7 + h2 * b7,
+                x8 + h2 * b8,
+                x9 + h2 * b9,
+                x10 + h2 * b10,
+            ),
         ),
         u,
         params,
@@ -91,18 +99,21 @@ def rk4_step(
     c0, c1, c2, c3, c4, c5, c6, c7, c8, c9, c10 = k3
     k4 = f(
         t_s + dt_s,
-        PlantState(
-            x0 + dt_s * c0,
-            x1 + dt_s * c1,
-            x2 + dt_s * c2,
-            x3 + dt_s * c3,
-            x4 + dt_s * c4,
-            x5 + dt_s * c5,
-            x6 + dt_s * c6,
-            x7 + dt_s * c7,
-            x8 + dt_s * c8,
-            x9 + dt_s * c9,
-            x10 + dt_s * c10,
+        _new(
+            PlantState,
+            (
+                x0 + dt_s * c0,
+                x1 + dt_s * c1,
+                x2 + dt_s * c2,
+                x3 + dt_s * c3,
+                x4 + dt_s * c4,
+                x5 + dt_s * c5,
+                x6 + dt_s * c6,
+                x7 + dt_s * c7,
+                x8 + dt_s * c8,
+                x9 + dt_s * c9,
+                x10 + dt_s * c10,
+            ),
         ),
         u,
         params,
@@ -116,18 +127,21 @@ def rk4_step(
     if not (n > 0.0 and math.isfinite(n)):
         raise ValueError(f"attitude quaternion degenerated during integration (norm {n!r})")
     inv_n = 1.0 / n
-    return PlantState(
-        qw * inv_n,
-        qx * inv_n,
-        qy * inv_n,
-        qz * inv_n,
-        x4 + h6 * (a4 + 2.0 * (b4 + c4) + d4),
-        x5 + h6 * (a5 + 2.0 * (b5 + c5) + d5),
-        x6 + h6 * (a6 + 2.0 * (b6 + c6) + d6),
-        x7 + h6 * (a7 + 2.0 * (b7 + c7) + d7),
-        x8 + h6 * (a8 + 2.0 * (b8 + c8) + d8),
-        x9 + h6 * (a9 + 2.0 * (b9 + c9) + d9),
-        x10 + h6 * (a10 + 2.0 * (b10 + c10) + d10),
+    return _new(
+        PlantState,
+        (
+            qw * inv_n,
+            qx * inv_n,
+            qy * inv_n,
+            qz * inv_n,
+            x4 + h6 * (a4 + 2.0 * (b4 + c4) + d4),
+            x5 + h6 * (a5 + 2.0 * (b5 + c5) + d5),
+            x6 + h6 * (a6 + 2.0 * (b6 + c6) + d6),
+            x7 + h6 * (a7 + 2.0 * (b7 + c7) + d7),
+            x8 + h6 * (a8 + 2.0 * (b8 + c8) + d8),
+            x9 + h6 * (a9 + 2.0 * (b9 + c9) + d9),
+            x10 + h6 * (a10 + 2.0 * (b10 + c10) + d10),
+        ),
     )
 
 
@@ -159,14 +173,14 @@ def integrate(
         ("torque_cmd_frd_nm", u.torque_cmd_frd_nm),
         ("disturbance", u.disturbance_frd_nm),
     ):
-        if not all(math.isfinite(v) for v in vec):
+        if not all(map(math.isfinite, vec)):
             raise ValueError(f"{name} is not finite: {vec!r}")
     n = step_count(duration_s, params.physics_rate_hz)
     if u.use_motors:
         cmds, _ = clamp_motor_commands(params.airframe, u.motor_thrust_cmd_n)
-        u = u._replace(motor_thrust_cmd_n=cmds)
+        u = _new(PlantInput, (u[0], cmds, u[2], u[3]))  # u._replace(motor_thrust_cmd_n=cmds)
         if not params.motor_lag:
-            x = x._replace(f1=cmds[0], f2=cmds[1], f3=cmds[2], f4=cmds[3])
+            x = _new(PlantState, (*x[:7], *cmds))  # x._replace(f1=..., f4=cmds[3])
     if n == 0:
         return x
     dt = duration_s / n

@@ -73,6 +73,13 @@ class PlantChanges:
     propeller_gyroscopic: bool | None = None
     aero_friction: bool | None = None
     motor_lag: bool | None = None
+    # Airframe constants replaced in the plant, as (Airframe field, value) pairs, e.g.
+    # constants identified from a flight log ([plant.airframe] in TOML).
+    airframe_overrides: tuple[tuple[str, float], ...] = ()
+
+
+AIRFRAME_OVERRIDE_KEYS = ("yaw_torque_per_thrust_m", "motor_time_constant_s", "motor_max_thrust_n")
+"""Airframe fields a scenario may replace (all positive numbers)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -285,6 +292,7 @@ def load_scenario(name_or_path: str) -> Scenario:
             "propeller_gyroscopic",
             "aero_friction",
             "motor_lag",
+            "airframe",
         },
         wp,
     )
@@ -302,6 +310,17 @@ def load_scenario(name_or_path: str) -> Scenario:
             raise ScenarioError(f"{wp}: {key} must be true or false")
         return v
 
+    af_t = plant_t.get("airframe", {})
+    if not isinstance(af_t, dict):
+        raise ScenarioError(f"{wp}: [plant.airframe] must be a table")
+    _check_keys(af_t, set(AIRFRAME_OVERRIDE_KEYS), f"{wp}.airframe")
+    overrides = []
+    for key in AIRFRAME_OVERRIDE_KEYS:
+        if key in af_t:
+            value = _float(af_t, key, f"{wp}.airframe")
+            if value <= 0.0:
+                raise ScenarioError(f"{wp}.airframe: {key} must be positive")
+            overrides.append((key, value))
     plant = PlantChanges(
         payload,
         delta,
@@ -310,6 +329,7 @@ def load_scenario(name_or_path: str) -> Scenario:
         flag("propeller_gyroscopic"),
         flag("aero_friction"),
         flag("motor_lag"),
+        tuple(overrides),
     )
     sens_t = data.get("sensors", {})
     if not isinstance(sens_t, dict):

@@ -68,6 +68,10 @@ DEFAULT_RATES_HZ: dict[int, float] = {
 ATTITUDE_ID = codec.message_id(codec.Attitude)
 HIGHRES_IMU_ID = codec.message_id(codec.HighresImu)
 HEARTBEAT_ID = codec.message_id(codec.Heartbeat)
+SYSTEM_TIME_ID = codec.message_id(codec.SystemTime)
+ATTITUDE_QUATERNION_ID = codec.message_id(codec.AttitudeQuaternion)
+# Ground truth for recordings: not streamed unless ``VehicleConfig.rates_hz`` lists it.
+HIL_STATE_QUATERNION_ID = codec.message_id(codec.HilStateQuaternion)
 MAX_RATE_HZ = 10_000.0
 
 
@@ -256,6 +260,9 @@ class Vehicle:
         if any(o != c for o, c in zip(outputs, m.controls[:4], strict=True)):
             self.stats.motor_saturated_steps += 1
             self._report_saturation("motor output outside 0..1: clipped")
+        elif any(o >= 1.0 or o <= 0.0 for o in outputs):
+            self.stats.motor_saturated_steps += 1
+            self._report_saturation("motor at its limit (0 or 1)")
         thrusts = thrusts_from_motor_outputs(self.params.airframe, tuple(outputs))
         self._motor_cmd_n = (thrusts[0], thrusts[1], thrusts[2], thrusts[3])
         self._use_motors = True
@@ -432,10 +439,11 @@ class Vehicle:
         # ATTITUDE first, then HIGHRES_IMU: the bridge runs its controller on the pair.
         for msgid in (
             HEARTBEAT_ID,
-            codec.message_id(codec.SystemTime),
+            SYSTEM_TIME_ID,
             ATTITUDE_ID,
             HIGHRES_IMU_ID,
-            codec.message_id(codec.AttitudeQuaternion),
+            ATTITUDE_QUATERNION_ID,
+            HIL_STATE_QUATERNION_ID,
         ):
             stream = self.streams.get(msgid)
             if stream is None or stream.interval_us <= 0 or now < stream.next_due_us:
@@ -446,32 +454,34 @@ class Vehicle:
             if msgid == HEARTBEAT_ID:
                 out.append(self.encoder.encode(self._heartbeat()))
                 continue
-            if msgid == codec.message_id(codec.SystemTime):
+            if msgid == SYSTEM_TIME_ID:
                 out.append(self.encoder.encode(codec.SystemTime(0, now // 1000)))
+                continue
+            if msgid == HIL_STATE_QUATERNION_ID:
+                st = self.state
+                truth = codec.HilStateQuaternion(now, st.quat, st.rate_frd_rad_s)
+                out.append(self.encoder.encode(truth))
                 continue
             if reading is None:
                 reading = self.sensors.measure(self.state)
             if msgid == ATTITUDE_ID:
                 w = reading.rate_frd_rad_s
                 out.append(
-                    self.encoder.encode(
-                        codec.Attitude(
-                            now // 1000,
-                            reading.roll_rad,
-                            reading.pitch_rad,
-                            wrap_pi(reading.yaw_rad),
-                            w[0],
-                            w[1],
-                            w[2],
-                        )
+                    self.encoder.encode_attitude(  # = encode(codec.Attitude(...))
+                        now // 1000,
+                        reading.roll_rad,
+                        reading.pitch_rad,
+                        wrap_pi(reading.yaw_rad),
+                        w[0],
+                        w[1],
+                        w[2],
                     )
                 )
             elif msgid == HIGHRES_IMU_ID:
                 g = self.params.airframe.gravity_m_s2
                 accel = quat_rotate(quat_conjugate(self.state.quat), (0.0, 0.0, -g))
-                out.append(
-                    self.encoder.encode(codec.HighresImu(now, accel, reading.rate_frd_rad_s))
-                )
+                # = encode(codec.HighresImu(now, accel, reading.rate_frd_rad_s))
+                out.append(self.encoder.encode_highres_imu(now, accel, reading.rate_frd_rad_s))
             else:
                 out.append(
                     self.encoder.encode(
@@ -516,6 +526,8 @@ def plant_params_for(scenario: Scenario, physics_rate_hz: float = 1000.0) -> Pla
     changes = scenario.plant
     if changes.layout is not None:
         airframe = replace(airframe, layout=FrameLayout(changes.layout))
+    if changes.airframe_overrides:
+        airframe = replace(airframe, **dict(changes.airframe_overrides))  # type: ignore[arg-type]
     kwargs: dict[str, object] = {}
     for name in ("propeller_gyroscopic", "aero_friction", "motor_lag"):
         value = getattr(changes, name)

@@ -6,6 +6,7 @@ Where a decision is shown by the closed loop, the test runs the real in-process 
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import replace
 from typing import Any
@@ -71,7 +72,7 @@ def test_direct_law_switches_every_sample_and_fails() -> None:
         signs.append(math.copysign(1.0, u))
         omega += u / 8.85e-3 * 1e-3
         theta += omega * 1e-3
-    flips = sum(1 for a, b in zip(signs[200:], signs[201:], strict=False) if a != b)
+    flips = sum(1 for a, b in itertools.pairwise(signs[200:]) if a != b)
     assert flips > 150  # bang-bang at the sample rate: no chattering reduction at all
     m = closed("paper-nominal", "aqcsm-direct")
     assert axis(m, "roll", "settling_time_s") is None
@@ -110,13 +111,15 @@ def test_tde_is_unstable_under_the_papers_inertia_perturbation_and_integral_is_n
 def test_tde_solution_satisfies_the_implicit_law(
     f_hat: float, b: float, alpha: float, sigma: float, beta: float
 ) -> None:
+    # h(U) = U - alpha*Phi(F - bU) is increasing in U, so U is its root exactly when h
+    # changes sign across it (robust where Phi is steep near sigma = sigma-dot = 0).
     u = solve_tde(f_hat, b, alpha, sigma, beta)
-    y = f_hat - b * u
-    rhs = alpha * qc_ratio(y, sigma, beta)
-    if abs(sigma) < 1e-12 and abs(y) < 1e-9:
-        pass  # sigma = 0 and sigma-dot = 0: the law's discontinuity, any |U| <= alpha holds
-    else:
-        assert u == pytest.approx(rhs, abs=1e-6 * max(1.0, alpha))
+
+    def h(v: float) -> float:
+        return v - alpha * qc_ratio(f_hat - b * v, sigma, beta)
+
+    delta = 1e-6 * max(1.0, alpha)
+    assert h(u - delta) <= 0.0 <= h(u + delta)
     assert abs(u) <= alpha * (1 + 1e-9)
 
 

@@ -52,7 +52,7 @@ def test_every_field_and_time_equals_pymavlink() -> None:
     pos = dict.fromkeys(log.messages, 0)
     mismatches: list[str] = []
     bad_data = 0
-    conn = mavutil.mavlink_connection(str(path))
+    conn = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
     while (m := conn.recv_match()) is not None:
         t = m.get_type()
         if t == "BAD_DATA":

@@ -211,6 +211,16 @@ class AqcsmController:
     def alpha(self) -> Vec3:
         return (self._alpha[0], self._alpha[1], self._alpha[2])
 
+    def trace_row(self) -> tuple[Vec3, Vec3, Vec3, tuple[bool, bool, bool]]:
+        """(σ, σ̇, α, saturated) per axis after the latest update: ``diagnostics`` in columns."""
+        s, sd, a, sat = self._sigma, self._sigma_dot, self._alpha, self._sat
+        return (
+            (s[0], s[1], s[2]),
+            (sd[0], sd[1], sd[2]),
+            (a[0], a[1], a[2]),
+            (sat[0], sat[1], sat[2]),
+        )
+
     @property
     def diagnostics(self) -> Diagnostics:
         axes = [

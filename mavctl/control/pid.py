@@ -507,6 +507,14 @@ class PidController:
         a, b, c = self._pids
         return (a.integrator, b.integrator, c.integrator)
 
+    def trace_row(self) -> tuple[Vec3, Vec3, Vec3, tuple[bool, bool, bool]]:
+        """(σ, σ̇, α, saturated) per axis after the latest update: ``diagnostics`` in columns."""
+        nan = math.nan
+        if self._measurement is None:
+            return (nan, nan, nan), (nan, nan, nan), (nan, nan, nan), (False, False, False)
+        r, p, y = self._pids
+        return (r.error, p.error, y.error), (nan, nan, nan), (nan, nan, nan), self._saturated
+
     @property
     def diagnostics(self) -> Diagnostics:
         if self._diagnostics is None:

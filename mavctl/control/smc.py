@@ -77,6 +77,11 @@ class SmcController:
             self._e[i], self._sigma[i], self._u[i], self._sat[i] = e[i], sigma, u, sat
         return Command((self._u[0], self._u[1], self._u[2]))
 
+    def trace_row(self) -> tuple[Vec3, Vec3, Vec3, tuple[bool, bool, bool]]:
+        """(σ, σ̇, α, saturated) per axis after the latest update: ``diagnostics`` in columns."""
+        s, sat = self._sigma, self._sat
+        return (s[0], s[1], s[2]), (NAN, NAN, NAN), (NAN, NAN, NAN), (sat[0], sat[1], sat[2])
+
     @property
     def diagnostics(self) -> Diagnostics:
         axes = [

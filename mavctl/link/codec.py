@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 import struct
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import MISSING, dataclass, field, fields
 from typing import Any, ClassVar
 
 import fastcrc
@@ -22,6 +22,7 @@ from pymavlink.dialects.v20 import common as _dialect
 from mavctl.frames import Quat, Vec3
 
 _crc16 = fastcrc.crc16.mcrf4xx
+_BYTE = tuple(bytes((i,)) for i in range(256))  # the CRC extra byte, prebuilt
 
 MAGIC_V2 = 0xFD
 MAGIC_V1 = 0xFE
@@ -177,6 +178,16 @@ class Statustext:
 
 
 @dataclass(frozen=True, slots=True)
+class HilStateQuaternion:
+    """The simulator's true state (sent by the bundled plant when asked; attitude only)."""
+
+    NAME: ClassVar[str] = "HIL_STATE_QUATERNION"
+    time_usec: int
+    q_frd2ned: Quat
+    rate_frd_rad_s: Vec3
+
+
+@dataclass(frozen=True, slots=True)
 class RawMessage:
     """A valid frame of a message this codec does not model."""
 
@@ -197,6 +208,7 @@ Message = (
     | CommandLong
     | CommandAck
     | Statustext
+    | HilStateQuaternion
     | RawMessage
 )
 
@@ -345,10 +357,49 @@ def _build_specs() -> dict[type, _Spec]:
         lambda m: (m.severity, m.text.encode("utf-8")[:50], 0, 0),
         lambda v: Statustext(v[0], _text(v[1])),
     )
+    add(
+        HilStateQuaternion,
+        "hil_state_quaternion",
+        lambda m: (m.time_usec, *m.q_frd2ned, *m.rate_frd_rad_s, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0),
+        lambda v: HilStateQuaternion(v[0], (v[1], v[2], v[3], v[4]), (v[5], v[6], v[7])),
+    )
     return specs
 
 
 _SPECS: dict[type, _Spec] = _build_specs()
+
+
+def _direct_init(cls: type) -> None:
+    """Give a frozen, slotted dataclass an ``__init__`` that stores each field through its
+    slot descriptor.
+
+    The generated ``__init__`` of a frozen dataclass stores each field with
+    ``object.__setattr__``; this one calls the slot's own setter, which is what that ends in.
+    Same signature, defaults and resulting object, built in about half the time (a decoded
+    frame builds two of these objects).
+    """
+    if hasattr(cls, "__post_init__"):
+        raise TypeError(f"{cls.__name__} has a __post_init__")
+    names = [f.name for f in fields(cls)]
+    ns: dict[str, Any] = {f"_set_{n}": getattr(cls, n).__set__ for n in names}
+    params = []
+    for f in fields(cls):
+        if f.default_factory is not MISSING:
+            raise TypeError(f"{cls.__name__}.{f.name} has a default factory")
+        if f.default is MISSING:
+            params.append(f.name)
+        else:
+            ns[f"_default_{f.name}"] = f.default
+            params.append(f"{f.name}=_default_{f.name}")
+    body = "".join(f"    _set_{n}(self, {n})\n" for n in names)
+    exec(f"def __init__(self, {', '.join(params)}):\n{body}", ns)
+    init = ns["__init__"]
+    init.__qualname__ = f"{cls.__qualname__}.__init__"
+    cls.__init__ = init  # type: ignore[misc]
+
+
+for _cls in (*_SPECS, RawMessage, Received):
+    _direct_init(_cls)
 _BY_ID: dict[int, _Spec] = {s.msgid: s for s in _SPECS.values()}
 
 
@@ -375,6 +426,13 @@ def known_message_id(msgid: int) -> bool:
     return msgid in _CRC_EXTRA
 
 
+def payload_struct(msgid: int) -> struct.Struct | None:
+    """The wire struct of a message this codec models (for readers that skip the dataclass,
+    e.g. the recorder); the payload must be zero-extended to its size first."""
+    spec = _BY_ID.get(msgid)
+    return spec.packer if spec is not None else None
+
+
 # ---------------------------------------------------------------------------------------
 # Encoding
 
@@ -398,34 +456,93 @@ class Encoder:
                 raise CodecError(f"unknown message id {msg.msgid}")
             return self._frame(msg.msgid, extra, msg.payload)
         spec = _SPECS[type(msg)]
+        return self._pack(spec, spec.to_wire(msg))
+
+    # The per-step messages, framed without building their dataclass first: each is
+    # ``encode(Message(...))`` byte for byte (tests/test_fastpath.py holds them equal).
+
+    def encode_attitude(
+        self,
+        time_boot_ms: int,
+        roll_rad: float,
+        pitch_rad: float,
+        yaw_rad: float,
+        rollspeed_rad_s: float,
+        pitchspeed_rad_s: float,
+        yawspeed_rad_s: float,
+    ) -> bytes:
+        """``encode(Attitude(...))``."""
+        return self._pack(
+            _SPECS[Attitude],
+            (
+                time_boot_ms,
+                roll_rad,
+                pitch_rad,
+                yaw_rad,
+                rollspeed_rad_s,
+                pitchspeed_rad_s,
+                yawspeed_rad_s,
+            ),
+        )
+
+    def encode_highres_imu(
+        self,
+        time_usec: int,
+        accel_frd_m_s2: Vec3,
+        gyro_frd_rad_s: Vec3,
+        fields_updated: int = 0b111111,
+    ) -> bytes:
+        """``encode(HighresImu(...))``."""
+        ax, ay, az = accel_frd_m_s2
+        gx, gy, gz = gyro_frd_rad_s
+        z = 0.0
+        return self._pack(
+            _SPECS[HighresImu],
+            (time_usec, ax, ay, az, gx, gy, gz, z, z, z, z, z, z, z, fields_updated, 0),
+        )
+
+    def encode_actuator_control_target(
+        self,
+        time_usec: int,
+        controls: tuple[float, ...],
+        group_mlx: int = 0,
+        target_system: int = 1,
+        target_component: int = 1,
+    ) -> bytes:
+        """``encode(SetActuatorControlTarget(...))``."""
+        return self._pack(
+            _SPECS[SetActuatorControlTarget],
+            (time_usec, *controls, group_mlx, target_system, target_component),
+        )
+
+    def _pack(self, spec: _Spec, wire: tuple[Any, ...]) -> bytes:
         try:
-            payload = spec.packer.pack(*spec.to_wire(msg))
+            payload = spec.packer.pack(*wire)
         except struct.error as exc:
-            raise CodecError(f"cannot encode {type(msg).__name__}: {exc}") from None
+            name = next(c.__name__ for c, s in _SPECS.items() if s is spec)
+            raise CodecError(f"cannot encode {name}: {exc}") from None
         return self._frame(spec.msgid, spec.crc_extra, payload)
 
     def _frame(self, msgid: int, crc_extra: int, payload: bytes) -> bytes:
         # MAVLink 2 truncates trailing zero bytes of the payload (at least one byte stays).
-        n = len(payload)
-        while n > 1 and payload[n - 1] == 0:
-            n -= 1
+        payload = payload.rstrip(b"\0") or payload[:1]
         seq = self._seq
         self._seq = (seq + 1) & 0xFF
-        head = struct.pack(
-            "<BBBBBBBHB",
-            MAGIC_V2,
-            n,
-            0,
-            0,
-            seq,
-            self.system_id,
-            self.component_id,
-            msgid & 0xFFFF,
-            msgid >> 16,
+        body = (
+            _HEADER.pack(
+                MAGIC_V2,
+                len(payload),
+                0,
+                0,
+                seq,
+                self.system_id,
+                self.component_id,
+                msgid & 0xFFFF,
+                msgid >> 16,
+            )
+            + payload
         )
-        body = head + payload[:n]
-        crc = _crc16(bytes((crc_extra,)), _crc16(body[1:]))
-        return body + struct.pack("<H", crc)
+        return body + _CRC.pack(_crc16(_BYTE[crc_extra], _crc16(body[1:])))
 
 
 # ---------------------------------------------------------------------------------------
@@ -463,6 +580,7 @@ class DecodeStats:
 
 
 _HEADER = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
 
 
 class Decoder:
@@ -522,7 +640,7 @@ class Decoder:
                 i = total
                 continue
             crc_rx = datagram[end - 2] | (datagram[end - 1] << 8)
-            crc = _crc16(bytes((extra,)), _crc16(datagram[i + 1 : end - 2]))
+            crc = _crc16(_BYTE[extra], _crc16(datagram[i + 1 : end - 2]))
             if crc != crc_rx:
                 stats.bad_crc += 1
                 i += 1  # the frame boundary is not trustworthy: resynchronise
@@ -556,4 +674,4 @@ class Decoder:
 
 def finite(*values: float) -> bool:
     """True when every value is a finite float (rejects NaN and inf)."""
-    return all(math.isfinite(v) for v in values)
+    return all(map(math.isfinite, values))

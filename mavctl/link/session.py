@@ -31,6 +31,7 @@ from mavctl.frames import Vec3
 from mavctl.link import codec
 
 OUTPUTS = ("torque", "motors", "attitude-target")
+TraceRow = tuple[Vec3, Vec3, Vec3, tuple[bool, bool, bool]]
 ATTITUDE_ID = codec.message_id(codec.Attitude)
 HIGHRES_IMU_ID = codec.message_id(codec.HighresImu)
 
@@ -110,6 +111,9 @@ class BridgeSession:
     ) -> None:
         self.config = config
         self.controller = controller
+        # Optional: (sigma, sigma_dot, alpha, saturated) of the last update as 3-tuples, the
+        # same numbers as ``controller.diagnostics`` (see _record).
+        self._trace_row: Callable[[], TraceRow] | None = getattr(controller, "trace_row", None)
         self.reference_at = reference_at
         self.airframe = airframe
         self.torque_limit_nm = torque_limit_nm
@@ -141,6 +145,11 @@ class BridgeSession:
     @property
     def done(self) -> bool:
         return self.state == DONE
+
+    @property
+    def first_sample_us(self) -> int | None:
+        """Vehicle time of the first control step (scenario time 0), once flying."""
+        return self._t0_us
 
     def start(self, now_s: float) -> list[bytes]:
         """The first datagrams: our HEARTBEAT, so that the vehicle learns our address."""
@@ -299,10 +308,9 @@ class BridgeSession:
             fs = cfg.torque_full_scale_nm
             throttle = self._hover_thrust_n / (4.0 * self.airframe.motor_max_thrust_n)
             controls = (tq[0] / fs[0], tq[1] / fs[1], tq[2] / fs[2], throttle, 0.0, 0.0, 0.0, 0.0)
-            return self.encoder.encode(
-                codec.SetActuatorControlTarget(
-                    stamp_us, controls, 0, cfg.target_system, cfg.target_component
-                )
+            # = encode(codec.SetActuatorControlTarget(stamp_us, controls, 0, ...))
+            return self.encoder.encode_actuator_control_target(
+                stamp_us, controls, 0, cfg.target_system, cfg.target_component
             )
         if output == "motors":
             mix = mix_with_limits(self.airframe, tq, self._hover_thrust_n)
@@ -329,17 +337,26 @@ class BridgeSession:
 
     def _record(self, t: float, meas: Measurement, ref: Vec3, cmd: Command, now_s: float) -> None:
         tr = self.trace
-        d = self.controller.diagnostics
-        axes = d.axes()
         tr.time_s.append(t)
         tr.angle_rad.append((meas.roll_rad, meas.pitch_rad, meas.yaw_rad))
         tr.rate_rad_s.append(meas.rate_frd_rad_s)
         tr.ref_rad.append(ref)
         tr.torque_nm.append(cmd.torque_frd_nm)
-        tr.sigma.append((axes[0].sigma, axes[1].sigma, axes[2].sigma))
-        tr.sigma_dot.append((axes[0].sigma_dot, axes[1].sigma_dot, axes[2].sigma_dot))
-        tr.alpha.append((axes[0].alpha, axes[1].alpha, axes[2].alpha))
-        tr.saturated.append((axes[0].saturated, axes[1].saturated, axes[2].saturated))
+        row = self._trace_row
+        if row is not None:
+            # The controller's own columns: the same numbers as its diagnostics record,
+            # without building one per step (tests/test_fastpath.py holds them equal).
+            sigma, sigma_dot, alpha, saturated = row()
+        else:
+            axes = self.controller.diagnostics.axes()
+            sigma = (axes[0].sigma, axes[1].sigma, axes[2].sigma)
+            sigma_dot = (axes[0].sigma_dot, axes[1].sigma_dot, axes[2].sigma_dot)
+            alpha = (axes[0].alpha, axes[1].alpha, axes[2].alpha)
+            saturated = (axes[0].saturated, axes[1].saturated, axes[2].saturated)
+        tr.sigma.append(sigma)
+        tr.sigma_dot.append(sigma_dot)
+        tr.alpha.append(alpha)
+        tr.saturated.append(saturated)
         tr.wall_s.append(now_s)
 
     def record_latency(self, latency_s: float) -> None:

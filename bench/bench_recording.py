@@ -1,0 +1,141 @@
+"""What recording costs: the closed-loop rate with and without ``run.mcap``/``traffic.tlog``.
+
+Run as ``python -m bench.bench_recording``; writes ``bench/results_recording.json`` and
+prints a summary. Lockstep ``paper-nominal`` (5 s of vehicle time at 1 kHz) over UDP against
+the bundled plant, the way ``mavctl sitl`` flies it; runs with and without a recorder
+alternate so that a busy machine penalises both alike. The rate is control steps per wall
+second from the first step to the last (the loop's own measure).
+
+It also measures the recorder's own CPU time per control step, by feeding a recorder the
+datagrams and trace of one run in one process: this number does not depend on how loaded
+the machine is.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import platform
+import statistics
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from mavctl.link.session import BridgeSession
+from mavctl.recording import TRUTH_RATE_HZ, Recorder
+from mavctl.runner import RunSpec, make_session
+from mavctl.sitl import run_sitl
+from sitl_plant.scenario import load_scenario
+
+RESULTS = Path(__file__).resolve().parent / "results_recording.json"
+
+
+def _spec(scenario: str) -> RunSpec:
+    return RunSpec(scenario=load_scenario(scenario), timing="lockstep")
+
+
+async def _one(spec: RunSpec, record: bool, compression: str) -> tuple[float, int]:
+    session = make_session(spec)
+    with tempfile.TemporaryDirectory() as tmp:
+        recorder = Recorder(Path(tmp), compression=compression) if record else None
+        result = await run_sitl(
+            spec,
+            session=session,
+            recorder=recorder,
+            truth_hz=TRUTH_RATE_HZ if record else 0.0,
+        )
+        if recorder is not None:
+            recorder.close(session)
+    steps = len(session.trace.time_s)
+    return steps / result.wall_s, steps
+
+
+class _Tap:
+    """Keeps what a recorder would have been given, to replay it into one later."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[str, Any, float, int]] = []
+        self.session: BridgeSession | None = None
+
+    def on_rx(self, datagram: bytes, t_s: float) -> None:
+        self.calls.append(("rx", datagram, t_s, self._steps()))
+
+    def on_tx(self, datagrams: list[bytes], t_s: float) -> None:
+        self.calls.append(("tx", datagrams, t_s, self._steps()))
+
+    def on_timer(self, session: BridgeSession) -> None:
+        self.session = session
+        self.calls.append(("timer", None, 0.0, self._steps()))
+
+    def _steps(self) -> int:
+        return len(self.session.trace.time_s) if self.session is not None else 0
+
+
+def recorder_cpu_us_per_step(spec: RunSpec, compression: str) -> float:
+    """The recorder's CPU time per control step, replaying one recorded run."""
+    session = make_session(spec)
+    tap = _Tap()
+    tap.session = session
+    asyncio.run(run_sitl(spec, session=session, recorder=tap, truth_hz=TRUTH_RATE_HZ))
+    with tempfile.TemporaryDirectory() as tmp:
+        rec = Recorder(Path(tmp), compression=compression)
+        c0 = time.process_time()
+        for kind, data, t_s, _ in tap.calls:
+            if kind == "rx":
+                rec.on_rx(data, t_s)
+            elif kind == "tx":
+                rec.on_tx(data, t_s)
+            else:
+                rec.on_timer(session)
+        rec.close(session)
+        cpu = time.process_time() - c0
+    return cpu / max(1, len(session.trace.time_s)) * 1e6
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
+    p.add_argument("--scenario", default="paper-nominal")
+    p.add_argument("--repeats", type=int, default=5, help="runs of each kind (default 5)")
+    p.add_argument("--compression", default="zstd", choices=("zstd", "lz4", "none"))
+    p.add_argument("--out", type=Path, default=RESULTS)
+    args = p.parse_args(argv)
+    spec = _spec(args.scenario)
+    rates: dict[str, list[float]] = {"without": [], "with": []}
+    steps = 0
+    asyncio.run(_one(spec, False, args.compression))  # warm up (imports, page cache)
+    for _ in range(args.repeats):
+        for kind in ("without", "with"):
+            rate, steps = asyncio.run(_one(spec, kind == "with", args.compression))
+            rates[kind].append(rate)
+    cpu = recorder_cpu_us_per_step(spec, args.compression)
+    med = {k: statistics.median(v) for k, v in rates.items()}
+    best = {k: max(v) for k, v in rates.items()}
+    result = {
+        "benchmark": "recording",
+        "scenario": args.scenario,
+        "timing": "lockstep",
+        "steps_per_run": steps,
+        "repeats": args.repeats,
+        "compression": args.compression,
+        "rate_hz": {k: [round(x, 1) for x in v] for k, v in rates.items()},
+        "median_rate_hz": {k: round(v, 1) for k, v in med.items()},
+        "best_rate_hz": {k: round(v, 1) for k, v in best.items()},
+        "cost_pct_median": round(100.0 * (1.0 - med["with"] / med["without"]), 1),
+        "cost_pct_best": round(100.0 * (1.0 - best["with"] / best["without"]), 1),
+        "recorder_cpu_us_per_step": round(cpu, 2),
+        "machine": {"python": platform.python_version(), "platform": platform.platform()},
+    }
+    args.out.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+    print(
+        f"closed loop ({args.scenario}, lockstep, {steps} steps): without recording "
+        f"{med['without']:.0f} Hz, with {med['with']:.0f} Hz (median of {args.repeats}); "
+        f"cost {result['cost_pct_median']} % (best runs: {result['cost_pct_best']} %); "
+        f"recorder CPU {cpu:.1f} µs/step -> {args.out}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

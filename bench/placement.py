@@ -1,0 +1,40 @@
+"""Where the two ends of a two-process loop run: as the OS schedules them, or pinned."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterator
+
+ANY = "os-scheduled"
+SAME_CORE = "same-core"
+TWO_CORES = "two-cores"
+PLACEMENTS = (ANY, SAME_CORE, TWO_CORES)
+
+
+def available() -> tuple[str, ...]:
+    """The placements this machine supports (pinning needs sched_setaffinity, two needs 2 CPUs)."""
+    if not hasattr(os, "sched_setaffinity"):
+        return (ANY,)
+    cpus = sorted(os.sched_getaffinity(0))
+    return PLACEMENTS if len(cpus) >= 2 else (ANY, SAME_CORE)
+
+
+@contextlib.contextmanager
+def placed(place: str, child_pid: int) -> Iterator[None]:
+    """Pin this process and ``child_pid`` as ``place`` says; restore our affinity after."""
+    if place == ANY:
+        yield
+        return
+    cpus = sorted(os.sched_getaffinity(0))
+    saved = set(cpus)
+    ours = {cpus[0]}
+    theirs = ours if place == SAME_CORE else {cpus[1]}
+    os.sched_setaffinity(0, ours)
+    os.sched_setaffinity(child_pid, theirs)
+    try:
+        yield
+    finally:
+        os.sched_setaffinity(0, saved)
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(child_pid, saved)

@@ -1,0 +1,764 @@
+"""The paper's simulation study (Hoang et al. 2017, Sec. 4) on the UDP lockstep loop.
+
+``run_study`` flies every scenario × controller entry against a fresh bundled plant over
+MAVLink/UDP (``mavctl.sitl.run_sitl``), a few at a time, and keeps each run's
+``metrics.json`` record and trace. ``claim_verdicts`` and ``target_checks`` turn the
+summary (``{scenario: {label: record}}``) into a verdict per claim of the paper and a
+pass/fail per numeric target; they are pure functions of the summary.
+
+An *entry* is a controller from the registry with an option set and a label: ``aqcsm`` is
+the project's default; ``aqcsm[paper-eps]``, ``aqcsm[paper-beta]`` and
+``aqcsm[paper-table2]`` put back the paper's ε = 0.7 and/or β = 1; ``aqcsm[as-printed]`` is
+Eq. 16 exactly as printed (finite-difference σ̇, the printed sign, Table 2 values), which
+the verdicts use as the "holds without deviation" test.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import multiprocessing
+import sys
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from mavctl.airframe import mix_with_limits
+from mavctl.control.base import (
+    AXES,
+    AxisDiagnostics,
+    Command,
+    Controller,
+    Diagnostics,
+    Measurement,
+    Reference,
+)
+from mavctl.control.registry import REGISTRY
+from mavctl.runner import RunSpec, make_session, run_metrics, torque_limit_for, trace_arrays
+from mavctl.sitl import run_sitl
+from sitl_plant.scenario import PAPER_DELTA_I, Scenario, load_scenario
+
+# --- what is run --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class Entry:
+    """One row of the study: a registry controller, its options, and what it stands for."""
+
+    label: str
+    controller: str
+    options: Mapping[str, Any] = field(default_factory=dict)
+    description: str = ""
+    printed_sign: bool = False  # negate the command: the sign of Eq. 16 as printed
+
+
+PAPER_TABLE2 = {"epsilon": 0.7, "beta": 1.0}
+
+ENTRIES: tuple[Entry, ...] = (
+    Entry("aqcsm", "aqcsm", {}, "AQCSM, U̇ variant, β = 4, ε = 0.02 (project default)"),
+    Entry("aqcsm[paper-eps]", "aqcsm", {"epsilon": 0.7}, "default with the paper's ε = 0.7"),
+    Entry("aqcsm[paper-beta]", "aqcsm", {"beta": 1.0}, "default with the paper's β = 1"),
+    Entry(
+        "aqcsm[paper-table2]",
+        "aqcsm",
+        dict(PAPER_TABLE2),
+        "U̇ variant with every Table 2 value (ε = 0.7, β = 1)",
+    ),
+    Entry("aqcsm-tde", "aqcsm-tde", {}, "algebraic loop solved with a time-delay estimate"),
+    Entry("aqcsm-direct", "aqcsm-direct", {}, "Eq. 16 with finite-difference σ̇ (sign fixed)"),
+    Entry(
+        "aqcsm[as-printed]",
+        "aqcsm-direct",
+        dict(PAPER_TABLE2),
+        "Eq. 16 as printed: finite-difference σ̇, printed sign, Table 2 values",
+        printed_sign=True,
+    ),
+    Entry("smc", "smc", {}, "first-order SMC, sign (the chattering reference)"),
+    Entry("smc-bl", "smc-bl", {}, "first-order SMC, boundary layer φ = 0.05"),
+    Entry("pid", "pid", {}, "ArduCopter-style angle P + rate PID, Solo gains"),
+)
+ENTRY_BY_LABEL = {e.label: e for e in ENTRIES}
+QUICK_LABELS = ("aqcsm", "smc", "pid")
+
+IDEAL_SET = ("paper-nominal", "paper-disturbance", "paper-parametric")
+SOLO_SET = ("paper-nominal-solo", "paper-disturbance-solo", "paper-parametric-solo")
+SCENARIO_SETS: dict[str, tuple[str, str, str]] = {"ideal": IDEAL_SET, "solo": SOLO_SET}
+SET_TITLES = {
+    "ideal": "ideal torque input (the paper's setting)",
+    "solo": "real Solo actuators (X mixer, motor limits and lag, roll/pitch priority)",
+}
+DEFAULT_SCENARIOS = IDEAL_SET + SOLO_SET
+QUICK_SCENARIOS = IDEAL_SET
+
+
+def entry_for(name: str) -> Entry:
+    """An entry by label, or a plain registry controller with no options."""
+    if name in ENTRY_BY_LABEL:
+        return ENTRY_BY_LABEL[name]
+    if name in REGISTRY:
+        return Entry(name, name, {}, REGISTRY[name][1])
+    known = ", ".join(list(ENTRY_BY_LABEL) + [n for n in REGISTRY if n not in ENTRY_BY_LABEL])
+    raise ValueError(f"unknown controller or study entry {name!r}; known: {known}")
+
+
+@dataclass(frozen=True, slots=True)
+class StudyConfig:
+    scenarios: tuple[str, ...] = DEFAULT_SCENARIOS
+    entries: tuple[Entry, ...] = ENTRIES
+    jobs: int = 2
+    quick: bool = False
+    control_rate_hz: float = 1000.0
+
+    @staticmethod
+    def make(
+        scenarios: Sequence[str] | None = None,
+        controllers: Sequence[str] | None = None,
+        *,
+        quick: bool = False,
+        jobs: int = 2,
+    ) -> StudyConfig:
+        """Defaults: the whole matrix, or with ``quick`` the ideal scenarios × aqcsm/smc/pid."""
+        if jobs < 1:
+            raise ValueError("jobs must be at least 1")
+        scen = tuple(scenarios) if scenarios else (QUICK_SCENARIOS if quick else DEFAULT_SCENARIOS)
+        names = tuple(controllers) if controllers else (QUICK_LABELS if quick else None)
+        entries = tuple(entry_for(n) for n in names) if names else ENTRIES
+        if len({e.label for e in entries}) != len(entries):
+            raise ValueError("a controller is listed twice")
+        if len(set(scen)) != len(scen):
+            raise ValueError("a scenario is listed twice")
+        return StudyConfig(scen, entries, jobs, quick)
+
+
+# --- the printed sign ---------------------------------------------------------------------
+
+
+class PrintedSignController:
+    """Wraps a controller and negates its command: U = −α Φ as Eq. 16 is printed.
+
+    With e = Θd − Θ the torque enters σ̇ negatively, so this drives σ away from zero; the
+    study runs it to show that the sign had to be changed.
+    """
+
+    def __init__(self, inner: Controller) -> None:
+        self.inner = inner
+        self.name = f"{inner.name}[printed-sign]"
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def update(self, now_s: float, measurement: Measurement, reference: Reference) -> Command:
+        tq = self.inner.update(now_s, measurement, reference).torque_frd_nm
+        return Command((-tq[0], -tq[1], -tq[2]))
+
+    @property
+    def diagnostics(self) -> Diagnostics:
+        axes = self.inner.diagnostics.axes()
+
+        def neg(a: AxisDiagnostics) -> AxisDiagnostics:
+            return AxisDiagnostics(
+                a.error_rad, a.sigma, a.sigma_dot, a.alpha, -a.torque_nm, a.saturated
+            )
+
+        return Diagnostics(neg(axes[0]), neg(axes[1]), neg(axes[2]))
+
+
+# --- running ------------------------------------------------------------------------------
+
+
+@dataclass(slots=True)
+class RunResult:
+    scenario: str
+    entry: Entry
+    record: dict[str, Any]
+    arrays: dict[str, np.ndarray]
+    interrupted: bool
+
+
+@dataclass(slots=True)
+class Study:
+    config: StudyConfig
+    results: list[RunResult]
+    wall_s: float
+    interrupted: bool = False
+
+    def summary(self) -> dict[str, dict[str, dict[str, Any]]]:
+        out: dict[str, dict[str, dict[str, Any]]] = {}
+        for r in self.results:
+            out.setdefault(r.scenario, {})[r.entry.label] = r.record
+        return out
+
+    def arrays(self, scenario: str, label: str) -> dict[str, np.ndarray] | None:
+        for r in self.results:
+            if r.scenario == scenario and r.entry.label == label:
+                return r.arrays
+        return None
+
+
+def spec_for(scenario: Scenario, entry: Entry, control_rate_hz: float = 1000.0) -> RunSpec:
+    return RunSpec(
+        scenario=scenario,
+        controller=entry.controller,
+        output=scenario.output or "torque",
+        timing="lockstep",
+        control_rate_hz=control_rate_hz,
+        physics_rate_hz=max(1000.0, control_rate_hz),
+        controller_options=dict(entry.options),
+    )
+
+
+def mixer_saturation(spec: RunSpec, torque_nm: np.ndarray) -> dict[str, float] | None:
+    """Per axis, the fraction of commands the motor mixer could not deliver (motors output).
+
+    The bridge's inverse mixer (``mix_with_limits``, roll/pitch before yaw) at the hover
+    thrust the bridge sends; None for outputs that are not mixed by the bridge.
+    """
+    if spec.output != "motors" or torque_nm.size == 0:
+        return None
+    af = spec.airframe
+    hover = af.mass_kg * af.gravity_m_s2
+    counts = [0, 0, 0]
+    for row in torque_nm:
+        if not np.all(np.isfinite(row)):
+            continue
+        mix = mix_with_limits(af, (float(row[0]), float(row[1]), float(row[2])), hover)
+        for i in range(3):
+            counts[i] += bool(mix.saturated_axes[i])
+    n = float(len(torque_nm))
+    return {AXES[i]: counts[i] / n for i in range(3)}
+
+
+async def run_one(scenario: Scenario, entry: Entry, control_rate_hz: float = 1000.0) -> RunResult:
+    """Fly one entry in one scenario over UDP against a fresh plant."""
+    spec = spec_for(scenario, entry, control_rate_hz)
+    session = make_session(spec)
+    if entry.printed_sign:
+        session.controller = PrintedSignController(session.controller)
+    result = await run_sitl(spec, session=session)
+    record = run_metrics(spec, session, result.wall_s)
+    arrays = trace_arrays(session.trace)
+    record["study"] = {
+        "label": entry.label,
+        "description": entry.description,
+        "controller_options": dict(entry.options),
+        "printed_sign": entry.printed_sign,
+        "torque_limit_nm": list(torque_limit_for(spec)),
+        "mixer_saturation_fraction": mixer_saturation(spec, arrays["torque_nm"]),
+        "interrupted": result.interrupted,
+    }
+    return RunResult(scenario.name, entry, record, arrays, result.interrupted)
+
+
+class Progress:
+    """A one-line progress bar: done/total, elapsed, ETA (stderr by default)."""
+
+    WIDTH = 28
+
+    def __init__(
+        self,
+        total: int,
+        stream: TextIO | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.total = total
+        self.done = 0
+        self.stream = stream if stream is not None else sys.stderr
+        self.clock = clock
+        self.t0 = clock()
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+
+    def line(self, last: str = "") -> str:
+        elapsed = self.clock() - self.t0
+        frac = self.done / self.total if self.total else 1.0
+        fill = round(self.WIDTH * frac)
+        bar = "#" * fill + "." * (self.WIDTH - fill)
+        eta = "--" if self.done == 0 else f"{elapsed / self.done * (self.total - self.done):.0f} s"
+        tail = f"  {last}" if last else ""
+        return f"[{bar}] {self.done}/{self.total}  elapsed {elapsed:.0f} s  ETA {eta}{tail}"
+
+    def advance(self, last: str = "") -> None:
+        self.done += 1
+        text = self.line(last)
+        if self.tty:
+            end = "\n" if self.done >= self.total else ""
+            self.stream.write("\r\x1b[K" + text + end)
+        else:
+            self.stream.write(text + "\n")
+        self.stream.flush()
+
+
+def _run_one_blocking(scenario: Scenario, entry: Entry, control_rate_hz: float) -> RunResult:
+    """``run_one`` in a worker process (its own event loop)."""
+    return asyncio.run(run_one(scenario, entry, control_rate_hz))
+
+
+async def run_study(config: StudyConfig, progress: Progress | None = None) -> Study:
+    """Run the matrix, ``config.jobs`` runs at a time; stop launching after an interrupt.
+
+    With more than one job each run's bridge runs in a worker process: a lockstep run keeps
+    its bridge and its plant busy in turn, so two runs in one process would share one core.
+    """
+    scenarios = [load_scenario(name) for name in config.scenarios]
+    tasks = [(s, e) for s in scenarios for e in config.entries]
+    sem = asyncio.Semaphore(config.jobs)
+    stop = asyncio.Event()
+    t0 = time.perf_counter()
+    loop = asyncio.get_running_loop()
+    pool = (
+        ProcessPoolExecutor(config.jobs, mp_context=multiprocessing.get_context("spawn"))
+        if config.jobs > 1
+        else None
+    )
+
+    async def one(index: int, scenario: Scenario, entry: Entry) -> tuple[int, RunResult | None]:
+        async with sem:
+            if stop.is_set():
+                return index, None
+            if pool is None:
+                result = await run_one(scenario, entry, config.control_rate_hz)
+            else:
+                result = await loop.run_in_executor(
+                    pool, _run_one_blocking, scenario, entry, config.control_rate_hz
+                )
+            if result.interrupted:
+                stop.set()
+            if progress is not None:
+                progress.advance(f"{scenario.name} {entry.label}")
+            return index, result
+
+    try:
+        done = await asyncio.gather(*(one(i, s, e) for i, (s, e) in enumerate(tasks)))
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+    results = [r for _, r in sorted(done, key=lambda x: x[0]) if r is not None]
+    return Study(config, results, time.perf_counter() - t0, stop.is_set())
+
+
+# --- evidence computed from the paper's matrices ------------------------------------------
+
+
+def inertia_eigenvalues() -> dict[str, list[float]]:
+    """Eigenvalues behind the ΔI decision and the TDE stability condition."""
+    from mavctl.airframe import SOLO
+
+    i0 = np.asarray(SOLO.inertia_kgm2, dtype=float)
+    d = np.asarray(PAPER_DELTA_I, dtype=float)
+    i_true = i0 - d
+    tde = np.linalg.eigvals(np.linalg.inv(i_true) @ i0)
+    return {
+        "I0_plus_dI": sorted(float(v) for v in np.linalg.eigvalsh(i0 + d)),
+        "I0_minus_dI": sorted(float(v) for v in np.linalg.eigvalsh(i_true)),
+        "tde_gain_ratio": sorted(float(v) for v in np.real(tde)),
+    }
+
+
+# --- verdicts -----------------------------------------------------------------------------
+
+HOLDS = "holds"
+FAILS = "fails"
+DEVIATION = "holds only with a stated deviation"
+MISSING = "not evaluated"
+
+SETTLE_CLAIM_S = 2.0  # "within two seconds" (Sec. 4.1)
+SETTLE_TARGET_S = 2.5
+OVERSHOOT_MAX_PCT = 10.0
+SSE_MAX_DEG = 0.2
+PARAM_REL_TOL = 0.20
+OVERSHOOT_ABS_FLOOR_PP = 1.0  # overshoot differences below 1 point count as identical
+CHATTER_RATIO_MAX = 0.1
+
+Summary = Mapping[str, Mapping[str, Mapping[str, Any]]]
+Check = tuple[bool | None, list[str]]
+
+# The rungs from the law as printed to the project's default; the first that passes a
+# claim says how much deviation the claim needs.
+LADDER: tuple[tuple[str, str], ...] = (
+    ("aqcsm[as-printed]", "none"),
+    ("aqcsm[paper-table2]", "sign fixed, U̇ variant"),
+    ("aqcsm[paper-eps]", "sign fixed, U̇ variant, β = 4"),
+    ("aqcsm[paper-beta]", "sign fixed, U̇ variant, ε = 0.02"),
+    ("aqcsm", "sign fixed, U̇ variant, β = 4, ε = 0.02"),
+)
+
+
+def _axes(summary: Summary, scenario: str, label: str) -> Mapping[str, Any] | None:
+    rec = summary.get(scenario, {}).get(label)
+    if rec is None:
+        return None
+    axes = rec.get("axes")
+    return axes if axes else None
+
+
+def _fmt(v: float | None, unit: str, digits: int = 2) -> str:
+    return "never" if v is None else f"{v:.{digits}f}{unit}"
+
+
+def _per_axis(
+    summary: Summary,
+    scenarios: Iterable[str],
+    label: str,
+    key: str,
+    ok: Callable[[float | None], bool],
+    unit: str,
+    digits: int = 2,
+) -> Check:
+    lines: list[str] = []
+    good = True
+    for sc in scenarios:
+        axes = _axes(summary, sc, label)
+        if axes is None:
+            return None, [f"{sc} × {label} was not run"]
+        vals = [axes[a][key] for a in AXES]
+        good = good and all(ok(v) for v in vals)
+        lines.append(
+            f"{sc}: "
+            + ", ".join(f"{a} {_fmt(v, unit, digits)}" for a, v in zip(AXES, vals, strict=True))
+        )
+    return good, lines
+
+
+def check_settling(summary: Summary, sets: tuple[str, str, str], label: str) -> Check:
+    return _per_axis(
+        summary,
+        sets[:1],
+        label,
+        "settling_time_s",
+        lambda v: v is not None and v <= SETTLE_CLAIM_S,
+        " s",
+        3,
+    )
+
+
+def check_overshoot(summary: Summary, sets: tuple[str, str, str], label: str) -> Check:
+    return _per_axis(
+        summary,
+        sets[:1],
+        label,
+        "overshoot_pct",
+        lambda v: v is not None and v <= OVERSHOOT_MAX_PCT,
+        " %",
+    )
+
+
+def check_disturbance(summary: Summary, sets: tuple[str, str, str], label: str) -> Check:
+    sc = sets[1]
+    axes = _axes(summary, sc, label)
+    if axes is None:
+        return None, [f"{sc} × {label} was not run"]
+    good = True
+    lines = []
+    for a in AXES:
+        m = axes[a]
+        ts, sse, os_ = m["settling_time_s"], m["steady_state_error_deg"], m["overshoot_pct"]
+        ok = (
+            ts is not None
+            and ts <= SETTLE_TARGET_S
+            and sse is not None
+            and sse <= SSE_MAX_DEG
+            and os_ is not None
+            and os_ <= OVERSHOOT_MAX_PCT
+        )
+        good = good and ok
+        lines.append(
+            f"{sc} {a}: settles {_fmt(ts, ' s', 3)}, overshoot {_fmt(os_, ' %')}, "
+            f"steady error {_fmt(sse, '°', 3)}"
+        )
+    return good, lines
+
+
+def check_parametric(summary: Summary, sets: tuple[str, str, str], label: str) -> Check:
+    nom, par = _axes(summary, sets[0], label), _axes(summary, sets[2], label)
+    if nom is None or par is None:
+        return None, [f"{sets[0]} or {sets[2]} × {label} was not run"]
+    good = True
+    lines = []
+    for a in AXES:
+        tn, tp = nom[a]["settling_time_s"], par[a]["settling_time_s"]
+        on, op = nom[a]["overshoot_pct"], par[a]["overshoot_pct"]
+        if tn is None or tp is None or on is None or op is None:
+            good = False
+            lines.append(
+                f"{a}: settling {_fmt(tn, ' s', 3)} → {_fmt(tp, ' s', 3)}, "
+                f"overshoot {_fmt(on, ' %')} → {_fmt(op, ' %')} (does not settle)"
+            )
+            continue
+        dt_rel = abs(tp - tn) / tn if tn > 0 else math.inf
+        d_os = abs(op - on)
+        ok = dt_rel <= PARAM_REL_TOL and d_os <= max(PARAM_REL_TOL * on, OVERSHOOT_ABS_FLOOR_PP)
+        good = good and ok
+        lines.append(
+            f"{a}: settling {tn:.3f} → {tp:.3f} s ({100 * dt_rel:+.1f} %), "
+            f"overshoot {on:.2f} → {op:.2f} % ({op - on:+.2f} points)"
+        )
+    return good, lines
+
+
+def check_chattering(summary: Summary, sets: tuple[str, str, str], label: str) -> Check:
+    good = True
+    lines = []
+    for sc in sets:
+        ours, ref = _axes(summary, sc, label), _axes(summary, sc, "smc")
+        if ours is None or ref is None:
+            return None, [f"{sc} × {label} or smc was not run"]
+        parts = []
+        for a in AXES:
+            c, s = ours[a]["chattering_nm_s"], ref[a]["chattering_nm_s"]
+            ratio = c / s if s > 0 else math.inf
+            good = good and ratio <= CHATTER_RATIO_MAX
+            parts.append(f"{a} {c:.1f}/{s:.1f} = {ratio:.3f}")
+        lines.append(f"{sc} (N·m/s, {label}/smc): " + ", ".join(parts))
+    return good, lines
+
+
+@dataclass(frozen=True, slots=True)
+class Claim:
+    key: str
+    text: str  # the paper's words
+    criterion: str
+    check: Callable[[Summary, tuple[str, str, str], str], Check]
+
+
+CLAIMS: tuple[Claim, ...] = (
+    Claim(
+        "settles-2s",
+        "all angles reach the reference … within two seconds (Sec. 4.1)",
+        f"nominal: every axis settles (2 % band) within {SETTLE_CLAIM_S:g} s of its step",
+        check_settling,
+    ),
+    Claim(
+        "small-overshoot",
+        "relatively small overshoot (Sec. 4.1)",
+        f"nominal: overshoot ≤ {OVERSHOOT_MAX_PCT:g} % on every axis",
+        check_overshoot,
+    ),
+    Claim(
+        "robust-disturbance",
+        "copes with a 0.5 N·m disturbance on all axes, reaches the references (Sec. 4.2)",
+        f"disturbance: every axis settles within {SETTLE_TARGET_S:g} s, overshoot ≤ "
+        f"{OVERSHOOT_MAX_PCT:g} %, steady error ≤ {SSE_MAX_DEG:g}°",
+        check_disturbance,
+    ),
+    Claim(
+        "parametric-identical",
+        "almost identical settling time and overshoot under parametric variation (Sec. 4.3)",
+        f"parametric vs nominal: settling within {100 * PARAM_REL_TOL:g} %, overshoot within "
+        f"max({100 * PARAM_REL_TOL:g} % of nominal, {OVERSHOOT_ABS_FLOOR_PP:g} point)",
+        check_parametric,
+    ),
+    Claim(
+        "smoother-than-smc",
+        "smoother than SMC (Sec. 4.4)",
+        f"chattering index (total variation of U per second) ≤ {CHATTER_RATIO_MAX:g} × the "
+        "sign SMC's on every axis in every scenario of the set",
+        check_chattering,
+    ),
+)
+
+
+@dataclass(frozen=True, slots=True)
+class Verdict:
+    claim: Claim
+    scenario_set: str
+    status: str
+    evidence: list[str]  # the default controller's numbers
+    ladder: list[tuple[str, bool | None]]  # (rung description, passes?) as printed → default
+    deviation: str
+
+
+def claim_verdicts(summary: Summary, set_name: str) -> list[Verdict]:
+    """A verdict per claim for one scenario set (``ideal`` or ``solo``).
+
+    holds: the law as printed passes. holds only with a stated deviation: the project's
+    default passes; the deviation named is the first rung of ``LADDER`` that passes.
+    fails: the default does not pass.
+    """
+    sets = SCENARIO_SETS[set_name]
+    out = []
+    for claim in CLAIMS:
+        ladder: list[tuple[str, bool | None]] = []
+        for label, desc in LADDER:
+            ok, _ = claim.check(summary, sets, label)
+            ladder.append((desc, ok))
+        ok_default, evidence = claim.check(summary, sets, "aqcsm")
+        first = next(
+            (
+                f"{desc} (row `{lab}`)"
+                for (lab, _), (desc, ok) in zip(LADDER, ladder, strict=True)
+                if ok
+            ),
+            None,
+        )
+        if ok_default is None:
+            status, deviation = MISSING, ""
+        elif ladder[0][1]:
+            status, deviation = HOLDS, ""
+        elif ok_default:
+            status = DEVIATION
+            deviation = f"deviations needed: {first}" if first else ""
+        else:
+            status = FAILS
+            deviation = f"passes only with: {first}" if first else "no AQCSM row passes"
+        out.append(Verdict(claim, set_name, status, evidence, ladder, deviation))
+    return out
+
+
+@dataclass(frozen=True, slots=True)
+class TargetRow:
+    scenario: str
+    axis: str
+    settling_s: float | None
+    overshoot_pct: float | None
+    sse_deg: float | None
+    chatter_ratio: float | None
+    settle_vs_nominal: float | None  # relative change, parametric rows only
+    passed: bool
+
+
+def target_checks(summary: Summary, set_name: str, label: str = "aqcsm") -> list[TargetRow]:
+    """The issue's numeric targets for one controller, per scenario and axis."""
+    sets = SCENARIO_SETS[set_name]
+    rows = []
+    nominal = _axes(summary, sets[0], label)
+    for sc in sets:
+        axes = _axes(summary, sc, label)
+        ref = _axes(summary, sc, "smc")
+        if axes is None:
+            continue
+        for a in AXES:
+            m = axes[a]
+            ts, os_, sse = m["settling_time_s"], m["overshoot_pct"], m["steady_state_error_deg"]
+            ratio = None
+            if ref is not None and ref[a]["chattering_nm_s"] > 0:
+                ratio = m["chattering_nm_s"] / ref[a]["chattering_nm_s"]
+            rel = None
+            if sc == sets[2] and nominal is not None:
+                tn = nominal[a]["settling_time_s"]
+                if tn and ts is not None:
+                    rel = (ts - tn) / tn
+            ok = (
+                ts is not None
+                and ts <= SETTLE_TARGET_S
+                and os_ is not None
+                and os_ <= OVERSHOOT_MAX_PCT
+                and sse is not None
+                and sse <= SSE_MAX_DEG
+                and (ratio is None or ratio <= CHATTER_RATIO_MAX)
+                and (sc != sets[2] or (rel is not None and abs(rel) <= PARAM_REL_TOL))
+            )
+            rows.append(TargetRow(sc, a, ts, os_, sse, ratio, rel, ok))
+    return rows
+
+
+# --- output -------------------------------------------------------------------------------
+
+
+def write_json(path: Path, data: Any) -> None:
+    import json
+    import os
+
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+
+
+# --- command line -------------------------------------------------------------------------
+
+
+def default_jobs() -> int:
+    """Runs in flight at once: lockstep runs wait on the socket about half the time, so two
+    per core fill the cores (measured on 2 cores: 1 job 87 s, 2 jobs 51 s, 4 jobs 43 s)."""
+    import os
+
+    return max(1, min(4, 2 * (os.cpu_count() or 1)))
+
+
+def build_parser() -> Any:
+    import argparse
+
+    p = argparse.ArgumentParser(
+        prog="mavctl paper",
+        description=(
+            "Run the paper's simulation study (Sec. 4) over the UDP lockstep loop: every "
+            "scenario × controller against a fresh bundled plant, then write summary.json, "
+            "the figures, report.md and report.html into --out."
+        ),
+    )
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument(
+        "--controllers",
+        nargs="+",
+        metavar="NAME",
+        help="study entries or registry names (default: all of " + ", ".join(ENTRY_BY_LABEL) + ")",
+    )
+    p.add_argument(
+        "--scenarios",
+        nargs="+",
+        metavar="NAME",
+        help="bundled names or TOML files (default: " + ", ".join(DEFAULT_SCENARIOS) + ")",
+    )
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="default matrix reduced to "
+        + ", ".join(QUICK_SCENARIOS)
+        + " × "
+        + ", ".join(QUICK_LABELS)
+        + " (same rates, so the same numbers per run)",
+    )
+    p.add_argument(
+        "--jobs", type=int, default=None, help=f"runs at a time (default {default_jobs()})"
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``mavctl paper``: exit 0 when every run finished, 1 on a failed run, 2 on bad usage."""
+    from mavctl.bridge import BridgeError
+    from mavctl.report import write_report
+    from sitl_plant.scenario import ScenarioError
+
+    args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+    try:
+        config = StudyConfig.make(
+            args.scenarios,
+            args.controllers,
+            quick=args.quick,
+            jobs=args.jobs if args.jobs is not None else default_jobs(),
+        )
+        for name in config.scenarios:
+            load_scenario(name)  # fail early, with the scenario's own message
+        args.out.mkdir(parents=True, exist_ok=True)
+        total = len(config.scenarios) * len(config.entries)
+        progress = None if args.no_progress else Progress(total)
+        study = asyncio.run(run_study(config, progress))
+        command = "mavctl paper " + " ".join(
+            str(a) for a in (sys.argv[1:] if argv is None else argv)
+        )
+        t0 = time.perf_counter()
+        paths = write_report(study, args.out, command=command.strip())
+        report_s = time.perf_counter() - t0
+    except (ScenarioError, ValueError, OSError) as exc:
+        print(f"mavctl paper: {exc}", file=sys.stderr)
+        return 2
+    except BridgeError as exc:
+        print(f"mavctl paper: a run failed: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("mavctl paper: interrupted", file=sys.stderr)
+        return 130
+    print(
+        f"{len(study.results)} runs in {study.wall_s:.1f} s, report in {report_s:.1f} s; "
+        f"wrote {len(paths)} files to {args.out}"
+    )
+    for set_name in SCENARIO_SETS:
+        for v in claim_verdicts(study.summary(), set_name):
+            if v.status != MISSING:
+                print(f"  [{set_name}] {v.claim.key}: {v.status}")
+    return 130 if study.interrupted else 0

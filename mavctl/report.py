@@ -1,0 +1,709 @@
+"""Figures and reports of the paper study (``mavctl paper``).
+
+``write_figures`` draws the paper's Figs. 4–8 (plus σ and α per axis, and the σ̇ variants)
+for each scenario set with the matplotlib Agg backend; ``report_markdown`` writes the
+tables, verdicts and deviations; ``report_html`` is the same text with the figures inlined
+as base64 PNGs, so the file stands alone.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import math
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mavctl import paper
+from mavctl.control.base import AXES
+
+# Paper-style colours: the controllers keep theirs across figures.
+COLOURS = {
+    "aqcsm": "tab:blue",
+    "smc": "0.6",
+    "smc-bl": "tab:green",
+    "pid": "tab:orange",
+    "aqcsm-tde": "tab:purple",
+    "aqcsm-direct": "tab:red",
+    "aqcsm[paper-table2]": "tab:brown",
+}
+MAIN = ("aqcsm", "smc", "pid")
+
+
+@dataclass(frozen=True, slots=True)
+class Figure:
+    file: str
+    caption: str
+    set_name: str
+
+
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _suffix(set_name: str) -> str:
+    return "" if set_name == "ideal" else f"-{set_name}"
+
+
+def _available(study: paper.Study, scenario: str, labels: Sequence[str]) -> list[str]:
+    return [lab for lab in labels if study.arrays(scenario, lab) is not None]
+
+
+def _angles_rates(
+    study: paper.Study, scenario: str, labels: Sequence[str], title: str, path: Path
+) -> bool:
+    """Angles with references (left) and body rates P, Q, R (right), one row per axis."""
+    labels = _available(study, scenario, labels)
+    if not labels:
+        return False
+    plt = _plt()
+    fig, ax = plt.subplots(3, 2, figsize=(11, 7.5), sharex=True)
+    rate_names = ("P", "Q", "R")
+    for lab in labels:
+        a = study.arrays(scenario, lab)
+        assert a is not None
+        t = a["time_s"]
+        for i in range(3):
+            ax[i, 0].plot(
+                t, np.degrees(a["angle_rad"][:, i]), color=COLOURS.get(lab), lw=1.2, label=lab
+            )
+            ax[i, 1].plot(
+                t, np.degrees(a["rate_rad_s"][:, i]), color=COLOURS.get(lab), lw=1.0, label=lab
+            )
+    ref = study.arrays(scenario, labels[0])
+    assert ref is not None
+    for i in range(3):
+        ax[i, 0].plot(
+            ref["time_s"], np.degrees(ref["ref_rad"][:, i]), "k--", lw=0.9, label="reference"
+        )
+        ax[i, 0].set_ylabel(f"{AXES[i]} (°)")
+        ax[i, 1].set_ylabel(f"{rate_names[i]} (°/s)")
+        _clip_to_reference(ax[i, 0], np.degrees(ref["ref_rad"][:, i]))
+    ax[0, 0].legend(fontsize=8, loc="best")
+    ax[2, 0].set_xlabel("time (s)")
+    ax[2, 1].set_xlabel("time (s)")
+    fig.suptitle(title)
+    _save(fig, path)
+    return True
+
+
+def _clip_to_reference(axis: Any, ref_deg: np.ndarray) -> None:
+    """Keep the y range readable when a run diverges (the text says so; the plot is clipped)."""
+    lo, hi = float(np.min(ref_deg)), float(np.max(ref_deg))
+    span = max(hi - lo, 5.0)
+    y0, y1 = axis.get_ylim()
+    axis.set_ylim(max(y0, lo - 1.5 * span), min(y1, hi + 1.5 * span))
+
+
+def _save(fig: Any, path: Path) -> None:
+    for a in fig.axes:
+        a.grid(True, lw=0.3, alpha=0.6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    _plt().close(fig)
+
+
+def _torques_zoom(study: paper.Study, scenario: str, title: str, path: Path) -> bool:
+    """Fig. 5: control torques around the roll/pitch step (0.5 s) and the yaw step (2 s)."""
+    labels = _available(study, scenario, ("aqcsm", "aqcsm-tde", "pid"))
+    if not labels:
+        return False
+    plt = _plt()
+    fig, ax = plt.subplots(3, 2, figsize=(11, 7.5))
+    windows = ((0.4, 1.2), (1.9, 2.7))
+    for lab in labels:
+        a = study.arrays(scenario, lab)
+        assert a is not None
+        t = a["time_s"]
+        for c, (t0, t1) in enumerate(windows):
+            keep = (t >= t0) & (t <= t1)
+            for i in range(3):
+                ax[i, c].plot(
+                    t[keep],
+                    a["torque_nm"][keep, i],
+                    color=COLOURS.get(lab),
+                    lw=0.6 if lab == "smc" else 1.2,
+                    label=lab,
+                    alpha=0.5 if lab == "smc" else 1.0,
+                )
+    for i in range(3):
+        ax[i, 0].set_ylabel(f"u_{AXES[i]} (N·m)")
+    ax[0, 0].set_title("around the roll/pitch step (t = 0.5 s)")
+    ax[0, 1].set_title("around the yaw step (t = 2 s)")
+    ax[2, 0].set_xlabel("time (s)")
+    ax[2, 1].set_xlabel("time (s)")
+    ax[0, 1].legend(fontsize=8, loc="best")
+    fig.suptitle(title)
+    _save(fig, path)
+    return True
+
+
+def _parametric_vs_nominal(
+    study: paper.Study, nominal: str, parametric: str, title: str, path: Path
+) -> bool:
+    """Fig. 7: AQCSM angles and rates, parametric variation against nominal."""
+    a_nom, a_par = study.arrays(nominal, "aqcsm"), study.arrays(parametric, "aqcsm")
+    if a_nom is None or a_par is None:
+        return False
+    plt = _plt()
+    fig, ax = plt.subplots(3, 2, figsize=(11, 7.5), sharex=True)
+    for a, name, style in ((a_nom, "nominal", "-"), (a_par, "parametric variation", "--")):
+        for i in range(3):
+            ax[i, 0].plot(a["time_s"], np.degrees(a["angle_rad"][:, i]), style, lw=1.2, label=name)
+            ax[i, 1].plot(a["time_s"], np.degrees(a["rate_rad_s"][:, i]), style, lw=1.0, label=name)
+    for i in range(3):
+        ax[i, 0].plot(
+            a_nom["time_s"], np.degrees(a_nom["ref_rad"][:, i]), "k:", lw=0.8, label="reference"
+        )
+        ax[i, 0].set_ylabel(f"{AXES[i]} (°)")
+        ax[i, 1].set_ylabel(f"{('P', 'Q', 'R')[i]} (°/s)")
+    ax[0, 0].legend(fontsize=8)
+    ax[2, 0].set_xlabel("time (s)")
+    ax[2, 1].set_xlabel("time (s)")
+    fig.suptitle(title)
+    _save(fig, path)
+    return True
+
+
+def _alpha1(study: paper.Study, scenarios: Sequence[str], title: str, path: Path) -> bool:
+    """Fig. 8: α1(t) of AQCSM in each scenario (one panel each, as in the paper)."""
+    have = [s for s in scenarios if study.arrays(s, "aqcsm") is not None]
+    if not have:
+        return False
+    plt = _plt()
+    fig, ax = plt.subplots(len(have), 1, figsize=(8, 2.4 * len(have)), sharex=True, squeeze=False)
+    for k, sc in enumerate(have):
+        a = study.arrays(sc, "aqcsm")
+        assert a is not None
+        ax[k, 0].plot(a["time_s"], a["alpha"][:, 0], color=COLOURS["aqcsm"], lw=1.2)
+        ax[k, 0].set_ylabel("α1 (N·m/s)")
+        ax[k, 0].set_title(sc, fontsize=9)
+    ax[-1, 0].set_xlabel("time (s)")
+    fig.suptitle(title)
+    _save(fig, path)
+    return True
+
+
+def _sigma_alpha(study: paper.Study, scenarios: Sequence[str], title: str, path: Path) -> bool:
+    """σ and α per axis of AQCSM, the scenarios of a set overlaid."""
+    have = [s for s in scenarios if study.arrays(s, "aqcsm") is not None]
+    if not have:
+        return False
+    plt = _plt()
+    fig, ax = plt.subplots(3, 2, figsize=(11, 7.5), sharex=True)
+    for sc in have:
+        a = study.arrays(sc, "aqcsm")
+        assert a is not None
+        for i in range(3):
+            ax[i, 0].plot(a["time_s"], a["sigma"][:, i], lw=1.0, label=sc)
+            ax[i, 1].plot(a["time_s"], a["alpha"][:, i], lw=1.0, label=sc)
+    for i in range(3):
+        ax[i, 0].set_ylabel(f"σ {AXES[i]} (rad/s)")
+        ax[i, 1].set_ylabel(f"α {AXES[i]} (N·m/s)")
+    ax[0, 0].legend(fontsize=8)
+    ax[2, 0].set_xlabel("time (s)")
+    ax[2, 1].set_xlabel("time (s)")
+    fig.suptitle(title)
+    _save(fig, path)
+    return True
+
+
+def _variants(study: paper.Study, scenarios: Sequence[str], title: str, path: Path) -> bool:
+    """Roll angle and roll torque of the σ̇ variants in each scenario of the set."""
+    labels = ("aqcsm", "aqcsm-tde", "aqcsm-direct", "aqcsm[paper-table2]")
+    have = [s for s in scenarios if _available(study, s, labels)]
+    if not have:
+        return False
+    plt = _plt()
+    fig, ax = plt.subplots(len(have), 2, figsize=(11, 2.6 * len(have)), sharex=True, squeeze=False)
+    for k, sc in enumerate(have):
+        ref: dict[str, np.ndarray] | None = None
+        for lab in _available(study, sc, labels):
+            a = study.arrays(sc, lab)
+            assert a is not None
+            ref = a
+            ax[k, 0].plot(
+                a["time_s"],
+                np.degrees(a["angle_rad"][:, 0]),
+                color=COLOURS.get(lab),
+                lw=1.0,
+                label=lab,
+            )
+            ax[k, 1].plot(
+                a["time_s"], a["torque_nm"][:, 0], color=COLOURS.get(lab), lw=0.7, label=lab
+            )
+        assert ref is not None
+        ax[k, 0].plot(ref["time_s"], np.degrees(ref["ref_rad"][:, 0]), "k--", lw=0.8)
+        ax[k, 0].set_ylim(-40, 25)
+        ax[k, 0].set_ylabel("roll (°)")
+        ax[k, 1].set_ylabel("u_roll (N·m)")
+        ax[k, 0].set_title(sc, fontsize=9)
+    ax[0, 0].legend(fontsize=7, loc="lower left")
+    ax[-1, 0].set_xlabel("time (s)")
+    ax[-1, 1].set_xlabel("time (s)")
+    fig.suptitle(title)
+    _save(fig, path)
+    return True
+
+
+def write_figures(study: paper.Study, out: Path) -> list[Figure]:
+    """Draw every figure the study's runs allow; return them in report order."""
+    figures: list[Figure] = []
+
+    def add(set_name: str, name: str, caption: str, made: bool) -> None:
+        if made:
+            figures.append(Figure(name, caption, set_name))
+
+    for set_name, (nom, dist, par) in paper.SCENARIO_SETS.items():
+        sfx = _suffix(set_name)
+        where = paper.SET_TITLES[set_name]
+        f = f"fig4_nominal_angles_rates{sfx}.png"
+        add(
+            set_name,
+            f,
+            f"Fig. 4: nominal responses, angles and body rates P, Q, R ({where})",
+            _angles_rates(study, nom, MAIN, f"Fig. 4 — {nom}", out / f),
+        )
+        f = f"fig5_torques_zoom{sfx}.png"
+        add(
+            set_name,
+            f,
+            f"Fig. 5: control torques zoomed at the steps ({where}); the sign SMC is left out, "
+            "it switches ±1.24 N·m every sample",
+            _torques_zoom(study, nom, f"Fig. 5 — control torques, {nom}", out / f),
+        )
+        f = f"fig6_disturbance{sfx}.png"
+        add(
+            set_name,
+            f,
+            f"Fig. 6: responses with 0.5 N·m on every axis ({where})",
+            _angles_rates(study, dist, MAIN, f"Fig. 6 — {dist}", out / f),
+        )
+        f = f"fig7_parametric_vs_nominal{sfx}.png"
+        add(
+            set_name,
+            f,
+            f"Fig. 7: AQCSM, parametric variation against nominal ({where})",
+            _parametric_vs_nominal(study, nom, par, f"Fig. 7 — {par} vs {nom}", out / f),
+        )
+        f = f"fig8_alpha1{sfx}.png"
+        add(
+            set_name,
+            f,
+            f"Fig. 8: adaptive gain α1(t) of AQCSM in each scenario ({where})",
+            _alpha1(study, (nom, dist, par), "Fig. 8 — α1(t)", out / f),
+        )
+        f = f"sigma_alpha{sfx}.png"
+        add(
+            set_name,
+            f,
+            f"σ and α per axis, AQCSM ({where})",
+            _sigma_alpha(study, (nom, dist, par), "AQCSM σ and α per axis", out / f),
+        )
+        f = f"variants{sfx}.png"
+        add(
+            set_name,
+            f,
+            f"roll angle and torque of the σ̇ variants ({where}); diverging runs are clipped",
+            _variants(study, (nom, dist, par), "σ̇ variants (roll)", out / f),
+        )
+    return figures
+
+
+# --- text ---------------------------------------------------------------------------------
+
+
+def _n(v: Any, digits: int = 3) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, float) and not math.isfinite(v):
+        return "–"
+    return f"{v:.{digits}f}"
+
+
+def scenario_table(records: dict[str, dict[str, Any]]) -> list[str]:
+    head = (
+        "| controller | axis | rise s | settle s | overshoot % | sse ° | IAE rad·s | "
+        "peak N·m | ∫U² N²m²s | chatter N·m/s | sat. | mixer sat. | α min–max | reach s |"
+    )
+    lines = [head, "|" + "---|" * 14]
+    for label, rec in records.items():
+        mixer = (rec.get("study") or {}).get("mixer_saturation_fraction")
+        for axis, m in rec["axes"].items():
+            alpha = "–" if m["alpha_min"] is None else f"{m['alpha_min']:.3g}–{m['alpha_max']:.3g}"
+            lines.append(
+                f"| {label} | {axis} | {_n(m['rise_time_s'])} | {_n(m['settling_time_s'])} | "
+                f"{_n(m['overshoot_pct'], 2)} | {_n(m['steady_state_error_deg'], 3)} | "
+                f"{_n(m['iae_rad_s'], 4)} | {_n(m['peak_torque_nm'])} | "
+                f"{_n(m['control_energy_nm2_s'], 4)} | {_n(m['chattering_nm_s'], 1)} | "
+                f"{_n(m['saturation_fraction'], 3)} | "
+                f"{_n(mixer[axis], 3) if mixer else '–'} | {alpha} | "
+                f"{_n(m['reaching_time_s'])} |"
+            )
+    return lines
+
+
+def _verdict_section(summary: paper.Summary, set_name: str) -> list[str]:
+    lines = [f"### With {paper.SET_TITLES[set_name]}", ""]
+    verdicts = paper.claim_verdicts(summary, set_name)
+    lines += ["| claim (paper's words) | criterion | verdict |", "|---|---|---|"]
+    for v in verdicts:
+        lines.append(f"| {v.claim.text} | {v.claim.criterion} | **{v.status}** |")
+    lines.append("")
+    for v in verdicts:
+        lines.append(f"**{v.claim.key}: {v.status}.** Numbers of `aqcsm`:")
+        lines.append("")
+        lines += [f"- {e}" for e in v.evidence]
+        rungs = ", ".join(
+            f"`{lab}` {'passes' if ok else ('not run' if ok is None else 'fails')}"
+            for (lab, _), (_, ok) in zip(paper.LADDER, v.ladder, strict=True)
+        )
+        lines += [f"- from the law as printed to the default: {rungs}."]
+        if v.deviation:
+            lines.append(f"- {v.deviation}.")
+        lines.append("")
+    return lines
+
+
+def _targets_section(summary: paper.Summary, set_name: str) -> list[str]:
+    rows = paper.target_checks(summary, set_name)
+    if not rows:
+        return []
+    lines = [
+        f"Targets for `aqcsm` with {paper.SET_TITLES[set_name]}: settling ≤ "
+        f"{paper.SETTLE_TARGET_S:g} s, overshoot ≤ {paper.OVERSHOOT_MAX_PCT:g} %, steady "
+        f"error ≤ {paper.SSE_MAX_DEG:g}°, chattering ≤ {paper.CHATTER_RATIO_MAX:g} × sign "
+        f"SMC, parametric settling within {100 * paper.PARAM_REL_TOL:g} % of nominal.",
+        "",
+        "| scenario | axis | settle s | overshoot % | sse ° | chatter / smc | settle vs nominal "
+        "| met |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        rel = "" if r.settle_vs_nominal is None else f"{100 * r.settle_vs_nominal:+.1f} %"
+        lines.append(
+            f"| {r.scenario} | {r.axis} | {_n(r.settling_s)} | {_n(r.overshoot_pct, 2)} | "
+            f"{_n(r.sse_deg, 3)} | {_n(r.chatter_ratio, 3)} | {rel} | "
+            f"{'yes' if r.passed else '**no**'} |"
+        )
+    met = sum(r.passed for r in rows)
+    lines += ["", f"{met} of {len(rows)} scenario × axis rows meet every target.", ""]
+    return lines
+
+
+def _get(summary: paper.Summary, sc: str, label: str, axis: str, key: str) -> Any:
+    rec = summary.get(sc, {}).get(label)
+    if rec is None or not rec.get("axes"):
+        return None
+    return rec["axes"][axis][key]
+
+
+def _axes_line(summary: paper.Summary, sc: str, label: str, key: str, digits: int = 3) -> str:
+    if summary.get(sc, {}).get(label) is None:
+        return f"({sc} × {label} not run)"
+    return ", ".join(f"{a} {_n(_get(summary, sc, label, a, key), digits)}" for a in AXES)
+
+
+def _deviations_section(summary: paper.Summary) -> list[str]:
+    eig = paper.inertia_eigenvalues()
+    nom, _, par = paper.IDEAL_SET
+
+    def row(sc: str, label: str) -> str:
+        return (
+            f"`{label}` in {sc}: settling s {_axes_line(summary, sc, label, 'settling_time_s')}; "
+            f"overshoot % {_axes_line(summary, sc, label, 'overshoot_pct', 1)}; steady error ° "
+            f"{_axes_line(summary, sc, label, 'steady_state_error_deg', 2)}; chattering N·m/s "
+            f"{_axes_line(summary, sc, label, 'chattering_nm_s', 0)}; α max "
+            f"{_axes_line(summary, sc, label, 'alpha_max', 2)}"
+        )
+
+    step_alpha = 200.0 * 0.7 * 1e-3
+    return [
+        "## Deviations from the paper, and the evidence for each",
+        "",
+        "The controller is `mavctl/control/aqcsm.py`; each decision below has a row of the",
+        "study flown with the paper's value instead, so the evidence is in the tables above.",
+        "",
+        "1. **Sign.** With e = Θd − Θ the torque enters σ̇ with a negative sign, so the printed",
+        "   U = −αΦ with α > 0 pushes σ away from zero; the law is applied as U = +αΦ.",
+        f"   Evidence, the law exactly as printed: {row(nom, 'aqcsm[as-printed]')}.",
+        "2. **σ̇ (relative degree one).** Eq. 16 needs σ̇, which depends on the U being",
+        "   computed. Default (`aqcsm`, = `aqcsm-integral`): the 2-sliding law drives U̇ and U",
+        "   is its integral, so α is in N·m/s and U is continuous. Alternatives flown:",
+        f"   - `aqcsm-direct` (finite-difference σ̇, as printed but with the sign fixed) "
+        f"switches between ±α every sample and diverges: {row(nom, 'aqcsm-direct')}.",
+        f"   - `aqcsm-tde` (algebraic loop solved with a one-sample time-delay estimate) is the "
+        f"best of all in the nominal case ({row(nom, 'aqcsm-tde')}) but goes unstable under "
+        f"the paper's inertia perturbation: {row(par, 'aqcsm-tde')}. The TDE loop is stable "
+        "only if the eigenvalues of I_true⁻¹·I_nominal lie in (0, 2); with I_true = I0 − ΔI "
+        f"they are {', '.join(f'{v:.2f}' for v in eig['tde_gain_ratio'])} (computed from the "
+        "matrices), so one mode is over-corrected every sample. This is why the default is "
+        "the U̇ variant.",
+        "3. **β = 4 instead of 1.** σ̇ + |σ|^½ mixes units; the hidden coefficient β sets the "
+        "convergence speed. With the paper's β = 1: "
+        f"{row(nom, 'aqcsm[paper-beta]')}.",
+        "4. **ε = 0.02 instead of 0.7 rad/s.** A 10° step starts at σ ≈ 0.82, so with ε = 0.7 "
+        "α starts to shrink long before the error is small, and the roll/pitch responses are "
+        f"left with a large oscillation and offset: {row(nom, 'aqcsm[paper-eps]')}. With "
+        f"both Table 2 values: {row(nom, 'aqcsm[paper-table2]')}.",
+        "5. **α clamped to [αm, αmax]** (αmax = 50 N·m/s, not in the paper). Eq. 18 integrated "
+        f"with a 1 ms Euler step and ε = 0.7 can lower α by up to ω̄·ε·dt = {step_alpha:.2f} "
+        "in one step, while αm is 0.01–0.03: without the clamp α would change sign and with "
+        "it the control direction. The clamp cannot be switched off by an option, so there "
+        "is no run without it; the α columns show it active: α min = αm where ε = 0.7 "
+        "drives α down, and α max = 50 for `aqcsm-direct` and also for the default `aqcsm` "
+        f"(yaw in {nom}: {_axes_line(summary, nom, 'aqcsm', 'alpha_max', 1)}; in "
+        f"{paper.IDEAL_SET[1]}: {_axes_line(summary, paper.IDEAL_SET[1], 'aqcsm', 'alpha_max', 1)})"
+        ". So the upper bound, which the paper does not have, is an active design "
+        "parameter of the default controller, not only a safety net.",
+        "6. **ΔI applied as I0 − ΔI.** I0 + ΔI taken literally has eigenvalues "
+        f"{', '.join(f'{v:.2e}' for v in eig['I0_plus_dI'])} kg·m² (one negative: no rigid "
+        "body has it); I0 − ΔI has "
+        f"{', '.join(f'{v:.2e}' for v in eig['I0_minus_dI'])} kg·m². The payload (+0.8 kg) "
+        "is a point mass at the centre of gravity: it changes the hover thrust, not the "
+        "inertia.",
+        "7. **Other choices** (documented in the controller): derivative on measurement "
+        "(ė = −Θ̇, so a reference step gives no impulse); Φ(0, 0) = 0; the full kinematics "
+        "Θ̇ = H⁻¹ω in the controller instead of ω ≈ Θ̇; the 0.5 N·m disturbance acts from "
+        "t = 0 (the paper does not say when it starts), so the vehicle holds level against "
+        "it before the steps.",
+        "",
+    ]
+
+
+def _solo_section(study: paper.Study) -> list[str]:
+    summary = study.summary()
+    nom, dist, _ = paper.SOLO_SET
+    lim = None
+    rec = summary.get(nom, {}).get("aqcsm") or summary.get(dist, {}).get("aqcsm")
+    if rec is not None:
+        lim = (rec.get("study") or {}).get("torque_limit_nm")
+    lim_text = (
+        ""
+        if lim is None
+        else f" ({lim[0]:.2f}, {lim[1]:.2f}, {lim[2]:.3f}) N·m on roll, pitch, yaw"
+    )
+    lines = [
+        "## Real Solo actuators (`-solo` scenarios)",
+        "",
+        "The `-solo` runs go through the X mixer with motor thrust limits, first-order motor "
+        "lag and roll/pitch-before-yaw priority (`--output motors`). The controllers clamp "
+        f"to the single-axis authority at hover thrust{lim_text}. The Solo's yaw authority "
+        "is below the 0.5 N·m yaw disturbance of the second scenario, so no controller can "
+        "hold yaw there: the yaw error grows without bound and the vehicle spins up. While "
+        "it spins at thousands of °/s, roll and pitch drift off their references too "
+        "(every controller ends about 9–11° off on both), so every axis fails in "
+        "`paper-disturbance-solo` for every controller.",
+    ]
+    if summary.get(dist):
+        for label in ("aqcsm", "smc", "pid"):
+            r = summary[dist].get(label)
+            if r is None or not r.get("axes"):
+                continue
+            m = r["axes"]["yaw"]
+            mix = (r.get("study") or {}).get("mixer_saturation_fraction") or {}
+            arr = study.arrays(dist, label)
+            spin = (
+                ""
+                if arr is None
+                else f", yaw rate at the end {np.degrees(arr['rate_rad_s'][-1, 2]):.0f} °/s"
+            )
+            lines.append(
+                f"- `{label}` in {dist}: yaw controller saturated "
+                f"{100 * (m['saturation_fraction'] or 0):.0f} % of the time, mixer cut yaw in "
+                f"{100 * mix.get('yaw', 0.0):.0f} % of the commands, final yaw error "
+                f"{_n(m['steady_state_error_deg'], 1)}°{spin}; roll/pitch steady error "
+                f"{_n(r['axes']['roll']['steady_state_error_deg'], 1)}° / "
+                f"{_n(r['axes']['pitch']['steady_state_error_deg'], 1)}°."
+            )
+    lines += [
+        "",
+        '"saturation" is the controller\'s clamp at the authority; "mixer sat." is the '
+        "fraction of commands the bridge's inverse mixer could not deliver as asked "
+        "(computed from the commanded torques with the same mixer and hover thrust the "
+        "bridge used). The bridge sends the hover thrust of the unloaded Solo, also in "
+        "`paper-parametric-solo`; with the 0.8 kg payload carried by the motors the "
+        "authority would be lower still (about 1.0, 1.0, 0.11 N·m).",
+        "",
+    ]
+    return lines
+
+
+def _pid_section(summary: paper.Summary) -> list[str]:
+    nom, nom_solo = paper.IDEAL_SET[0], paper.SOLO_SET[0]
+    return [
+        "## How the PID's numbers depend on the torque mapping",
+        "",
+        "The ArduCopter rate loop outputs a normalised command; ±1 is mapped to the torque "
+        "limit the runner gives the controller (docs/pid.md). With ideal torque input that "
+        "limit is the full scale of the torque path, 5 N·m on every axis "
+        "(`runner.torque_limit_for`), so the loop gain the plant sees is "
+        "ATC_RAT_*_P × 5 N·m / I: about 2.3× the real Solo's on roll and pitch and 21× on "
+        "yaw (Solo authority ≈ 2.13 and 0.235 N·m). The ideal-torque PID rows are therefore "
+        "not the Solo's PID; the `-solo` rows, where the limit is the airframe's authority, "
+        "are the closer match.",
+        f"- `pid` in {nom}: settling s {_axes_line(summary, nom, 'pid', 'settling_time_s')}, "
+        f"overshoot % {_axes_line(summary, nom, 'pid', 'overshoot_pct', 2)}.",
+        f"- `pid` in {nom_solo}: settling s "
+        f"{_axes_line(summary, nom_solo, 'pid', 'settling_time_s')}, overshoot % "
+        f"{_axes_line(summary, nom_solo, 'pid', 'overshoot_pct', 2)}.",
+        "",
+    ]
+
+
+def report_markdown(
+    study: paper.Study, figures: Sequence[Figure], *, command: str = "mavctl paper"
+) -> str:
+    summary = study.summary()
+    cfg = study.config
+    lines = [
+        "# The paper's simulation study on the mavctl SITL loop",
+        "",
+        "Hoang, Singh, Phung, Ha, *Adaptive Second-order Sliding Mode Control of UAVs for "
+        "Civil Applications* (ISARC 2017), Sec. 4, flown over MAVLink 2/UDP in lockstep "
+        "against the bundled 3DR Solo plant (a fresh plant process per run, "
+        f"{cfg.control_rate_hz:g} Hz control and physics).",
+        "",
+        f"- command: `{command}`",
+        f"- {len(study.results)} runs ({len(cfg.scenarios)} scenarios × "
+        f"{len(cfg.entries)} controllers), {cfg.jobs} at a time, {study.wall_s:.1f} s wall "
+        "time for the runs" + (" — **interrupted, incomplete**" if study.interrupted else ""),
+        "- settling: 2 % band; overshoot in % of the step; sse: mean |error| over the last "
+        "0.5 s; chattering index: total variation of the commanded torque per second; α in "
+        "N·m/s for the U̇ variant, N·m for `-tde`/`-direct`; reach: time for |σ| to enter 2 % "
+        "of its peak for good. Each axis is measured from its own step (roll/pitch 0.5 s, "
+        "yaw 2 s).",
+        "",
+        "Controllers:",
+        "",
+    ]
+    lines += [f"- `{e.label}`: {e.description}" for e in cfg.entries]
+    lines += ["", "## Verdicts", ""]
+    lines += [
+        "A claim **holds** if the law exactly as printed (`aqcsm[as-printed]`) meets the "
+        "criterion; it **holds only with a stated deviation** if the project's default "
+        "`aqcsm` meets it, and the rows in between say which deviation it needs; it "
+        "**fails** if the default does not meet it. The criteria are fixed numbers stated "
+        "with each claim.",
+        "",
+    ]
+    for set_name, sets in paper.SCENARIO_SETS.items():
+        if any(s in summary for s in sets):
+            lines += _verdict_section(summary, set_name)
+            lines += _targets_section(summary, set_name)
+    lines += _deviations_section(summary)
+    if any(s in summary for s in paper.SOLO_SET):
+        lines += _solo_section(study)
+    lines += _pid_section(summary)
+    lines += ["## Tables", ""]
+    for sc, records in summary.items():
+        lines += [f"### {sc}", "", *scenario_table(dict(records)), ""]
+    lines += ["## Figures", ""]
+    for f in figures:
+        lines += [f"![{f.caption}]({f.file})", "", f"*{f.caption}*", ""]
+    return "\n".join(lines) + "\n"
+
+
+# --- a small Markdown subset to HTML (the report's own constructs only) --------------------
+
+_INLINE = [
+    (re.compile(r"`([^`]+)`"), r"<code>\1</code>"),
+    (re.compile(r"\*\*([^*]+)\*\*"), r"<strong>\1</strong>"),
+    (re.compile(r"(?<![\w*])\*([^*]+)\*(?![\w*])"), r"<em>\1</em>"),
+]
+
+
+def _inline(text: str) -> str:
+    out = html.escape(text, quote=False)
+    for pattern, repl in _INLINE:
+        out = pattern.sub(repl, out)
+    return out
+
+
+def report_html(markdown: str, folder: Path) -> str:
+    """The Markdown report as one HTML file, images inlined from ``folder`` as base64."""
+    body: list[str] = []
+    in_list = False
+    table: list[str] = []
+
+    def flush_table() -> None:
+        if not table:
+            return
+        rows = [r.strip().strip("|").split("|") for r in table if not re.match(r"^\|[-|]+\|$", r)]
+        body.append("<table>")
+        for k, cells in enumerate(rows):
+            tag = "th" if k == 0 else "td"
+            body.append(
+                "<tr>" + "".join(f"<{tag}>{_inline(c.strip())}</{tag}>" for c in cells) + "</tr>"
+            )
+        body.append("</table>")
+        table.clear()
+
+    for raw in markdown.splitlines():
+        line = raw.rstrip()
+        if line.startswith("|"):
+            table.append(line)
+            continue
+        flush_table()
+        item = re.match(r"^\s*(?:-|\d+\.) (.*)$", line)
+        if item:
+            if not in_list:
+                body.append("<ul>")
+                in_list = True
+            body.append(f"<li>{_inline(item.group(1))}</li>")
+            continue
+        if in_list and line.startswith("   "):
+            body[-1] = body[-1].removesuffix("</li>") + " " + _inline(line.strip()) + "</li>"
+            continue
+        if in_list:
+            body.append("</ul>")
+            in_list = False
+        img = re.match(r"^!\[(.*)\]\((.*)\)$", line)
+        if img:
+            data = base64.b64encode((folder / img.group(2)).read_bytes()).decode("ascii")
+            body.append(
+                f'<img alt="{html.escape(img.group(1))}" src="data:image/png;base64,{data}">'
+            )
+        elif line.startswith("#"):
+            level = len(line) - len(line.lstrip("#"))
+            body.append(f"<h{level}>{_inline(line[level:].strip())}</h{level}>")
+        elif line:
+            body.append(f"<p>{_inline(line)}</p>")
+    flush_table()
+    if in_list:
+        body.append("</ul>")
+    style = (
+        "body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em;line-height:1.4}"
+        "table{border-collapse:collapse;font-size:12px;margin:0.5em 0}"
+        "td,th{border:1px solid #bbb;padding:2px 6px;text-align:left}"
+        "th{background:#eee}img{max-width:100%}code{background:#f4f4f4}"
+    )
+    return (
+        '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
+        f"<title>mavctl paper study</title><style>{style}</style></head><body>\n"
+        + "\n".join(body)
+        + "\n</body></html>\n"
+    )
+
+
+def write_report(study: paper.Study, out: Path, *, command: str = "mavctl paper") -> list[Path]:
+    """summary.json, the figures, report.md and report.html into ``out``; the paths written."""
+    out.mkdir(parents=True, exist_ok=True)
+    paper.write_json(out / "summary.json", study.summary())
+    figures = write_figures(study, out)
+    md = report_markdown(study, figures, command=command)
+    (out / "report.md").write_text(md, encoding="utf-8")
+    (out / "report.html").write_text(report_html(md, out), encoding="utf-8")
+    return [out / "summary.json", out / "report.md", out / "report.html"] + [
+        out / f.file for f in figures
+    ]

@@ -1,0 +1,185 @@
+"""The paper study: verdict rules on known summaries, the progress bar, and one UDP run."""
+
+from __future__ import annotations
+
+import copy
+import io
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from mavctl import paper
+from mavctl.loop import run_inprocess
+from mavctl.runner import RunSpec
+from sitl_plant.scenario import load_scenario
+
+
+def _axis(settle: float | None, overshoot: float, sse: float, chatter: float) -> dict[str, Any]:
+    return {
+        "settling_time_s": settle,
+        "overshoot_pct": overshoot,
+        "steady_state_error_deg": sse,
+        "chattering_nm_s": chatter,
+    }
+
+
+def _record(settle: float | None, overshoot: float, sse: float, chatter: float) -> dict[str, Any]:
+    return {"axes": {a: _axis(settle, overshoot, sse, chatter) for a in ("roll", "pitch", "yaw")}}
+
+
+GOOD = _record(1.0, 0.5, 0.01, 20.0)
+BAD = _record(None, 40.0, 3.0, 9000.0)
+SMC = _record(0.9, 2.0, 0.1, 1800.0)
+
+
+def _summary(rows: dict[str, dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]:
+    return {sc: copy.deepcopy(rows) for sc in paper.IDEAL_SET}
+
+
+def _status(summary: Any) -> dict[str, str]:
+    return {v.claim.key: v.status for v in paper.claim_verdicts(summary, "ideal")}
+
+
+def test_every_claim_holds_when_the_law_as_printed_passes() -> None:
+    s = _summary({"aqcsm[as-printed]": GOOD, "aqcsm": GOOD, "smc": SMC})
+    assert set(_status(s).values()) == {paper.HOLDS}
+
+
+def test_deviation_names_the_fewest_deviations_that_pass() -> None:
+    s = _summary(
+        {
+            "aqcsm[as-printed]": BAD,
+            "aqcsm[paper-table2]": BAD,
+            "aqcsm[paper-eps]": BAD,
+            "aqcsm[paper-beta]": GOOD,
+            "aqcsm": GOOD,
+            "smc": SMC,
+        }
+    )
+    verdicts = paper.claim_verdicts(s, "ideal")
+    assert {v.status for v in verdicts} == {paper.DEVIATION}
+    assert all("ε = 0.02" in v.deviation and "β = 4" not in v.deviation for v in verdicts)
+
+
+def test_default_failing_is_a_failure_and_missing_runs_are_not_evaluated() -> None:
+    s = _summary({"aqcsm[as-printed]": BAD, "aqcsm": BAD, "smc": SMC})
+    assert set(_status(s).values()) == {paper.FAILS}
+    assert set(_status({}).values()) == {paper.MISSING}
+
+
+def test_settling_claim_uses_two_seconds_and_disturbance_uses_the_targets() -> None:
+    s = _summary({"aqcsm": _record(2.1, 0.5, 0.01, 20.0), "smc": SMC})
+    st = _status(s)
+    assert st["settles-2s"] == paper.FAILS
+    assert st["robust-disturbance"] == paper.DEVIATION  # 2.1 s <= 2.5 s
+    s["paper-disturbance"]["aqcsm"]["axes"]["yaw"]["steady_state_error_deg"] = 0.25
+    assert _status(s)["robust-disturbance"] == paper.FAILS
+
+
+def test_parametric_rule_is_twenty_percent_of_settling_and_a_point_of_overshoot() -> None:
+    s = _summary({"aqcsm": GOOD, "smc": SMC})
+    s["paper-parametric"]["aqcsm"] = _record(1.19, 1.4, 0.01, 20.0)  # +19 %, +0.9 points
+    assert _status(s)["parametric-identical"] == paper.DEVIATION
+    s["paper-parametric"]["aqcsm"] = _record(1.21, 0.5, 0.01, 20.0)  # +21 %
+    assert _status(s)["parametric-identical"] == paper.FAILS
+    s["paper-parametric"]["aqcsm"] = _record(1.0, 1.6, 0.01, 20.0)  # +1.1 points
+    assert _status(s)["parametric-identical"] == paper.FAILS
+
+
+def test_chattering_must_be_a_tenth_of_sign_smc_on_every_axis() -> None:
+    s = _summary({"aqcsm": GOOD, "smc": SMC})
+    s["paper-disturbance"]["aqcsm"]["axes"]["pitch"]["chattering_nm_s"] = 181.0
+    verdict = {v.claim.key: v for v in paper.claim_verdicts(s, "ideal")}["smoother-than-smc"]
+    assert verdict.status == paper.FAILS
+    assert any("pitch 181.0/1800.0 = 0.101" in line for line in verdict.evidence)
+
+
+def test_targets_flag_each_row() -> None:
+    s = _summary({"aqcsm": GOOD, "smc": SMC})
+    s["paper-parametric"]["aqcsm"]["axes"]["yaw"]["settling_time_s"] = 1.3
+    rows = paper.target_checks(s, "ideal")
+    assert len(rows) == 9
+    failed = [(r.scenario, r.axis) for r in rows if not r.passed]
+    assert failed == [("paper-parametric", "yaw")]
+    assert rows[-1].settle_vs_nominal == pytest.approx(0.3)
+
+
+def test_tde_stability_eigenvalues_of_the_paper_inertia() -> None:
+    eig = paper.inertia_eigenvalues()
+    assert eig["tde_gain_ratio"] == pytest.approx([0.49, 1.59, 2.85], abs=0.01)
+    assert eig["I0_plus_dI"][0] < 0.0 < eig["I0_minus_dI"][0]
+
+
+def test_progress_bar_counts_and_estimates() -> None:
+    now = [100.0]
+    out = io.StringIO()
+    bar = paper.Progress(4, out, clock=lambda: now[0])
+    assert "0/4" in bar.line() and "ETA --" in bar.line()
+    now[0] = 110.0
+    bar.advance("paper-nominal aqcsm")
+    line = out.getvalue().strip()
+    assert "1/4" in line and "elapsed 10 s" in line and "ETA 30 s" in line
+    assert line.count("#") == 7 and "paper-nominal aqcsm" in line
+
+
+def test_entries_and_config() -> None:
+    assert paper.entry_for("aqcsm[paper-eps]").options == {"epsilon": 0.7}
+    assert paper.entry_for("smc-bl").controller == "smc-bl"
+    with pytest.raises(ValueError, match="unknown controller"):
+        paper.entry_for("lqr")
+    with pytest.raises(ValueError, match="twice"):
+        paper.StudyConfig.make(controllers=["smc", "smc"])
+    quick = paper.StudyConfig.make(quick=True)
+    assert quick.scenarios == paper.IDEAL_SET
+    assert [e.label for e in quick.entries] == list(paper.QUICK_LABELS)
+    assert len(paper.StudyConfig.make().entries) == len(paper.ENTRIES)
+
+
+def test_bad_arguments_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert paper.main(["--out", str(tmp_path), "--scenarios", "nowhere"]) == 2
+    assert "nowhere" in capsys.readouterr().err
+    assert paper.main(["--out", str(tmp_path), "--controllers", "lqr"]) == 2
+
+
+@pytest.mark.udp
+@pytest.mark.slow
+def test_quick_study_over_udp_writes_everything(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "study"
+    argv = ["--out", str(out), "--quick", "--scenarios", "paper-nominal"]
+    argv += ["--controllers", "aqcsm", "aqcsm[as-printed]", "--jobs", "2"]
+    assert paper.main(argv) == 0
+    captured = capsys.readouterr()
+    assert "2/2" in captured.err  # the progress bar went to stderr
+    assert "2 runs" in captured.out
+
+    summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+    assert list(summary) == ["paper-nominal"]
+    assert list(summary["paper-nominal"]) == ["aqcsm", "aqcsm[as-printed]"]
+    rec = summary["paper-nominal"]["aqcsm"]
+    assert rec["timing"] == "lockstep" and rec["steps"] == 5001
+    assert set(rec["axes"]) == {"roll", "pitch", "yaw"}
+    assert rec["study"]["label"] == "aqcsm"
+    assert summary["paper-nominal"]["aqcsm[as-printed]"]["study"]["printed_sign"] is True
+
+    # UDP lockstep gives the in-process numbers exactly
+    spec = RunSpec(load_scenario("paper-nominal"), controller="aqcsm")
+    ref = run_inprocess(spec).metrics["axes"]
+    for axis in ("roll", "pitch", "yaw"):
+        for key in ("settling_time_s", "overshoot_pct", "chattering_nm_s", "alpha_max"):
+            assert rec["axes"][axis][key] == pytest.approx(ref[axis][key], rel=1e-12)
+    # the law as printed runs away: the sign had to change
+    printed = summary["paper-nominal"]["aqcsm[as-printed]"]["axes"]
+    assert all(m["settling_time_s"] is None for m in printed.values())
+
+    for name in ("fig4_nominal_angles_rates.png", "fig5_torques_zoom.png", "sigma_alpha.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    md = (out / "report.md").read_text(encoding="utf-8")
+    assert "## Verdicts" in md and "| aqcsm | roll |" in md
+    assert "0.49, 1.59, 2.85" in md
+    html = (out / "report.html").read_text(encoding="utf-8")
+    assert html.count("data:image/png;base64,") == md.count("![")
+    assert 'src="fig' not in html  # nothing refers to a file outside the report

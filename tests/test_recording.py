@@ -1,0 +1,435 @@
+"""Recording: every channel read back against the loop, the tlog through pymavlink, crash
+recovery after SIGKILL, disk full mid-run, an unwritable folder, the manifest."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import errno
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from io import BytesIO
+from pathlib import Path
+from typing import IO, Any
+
+import pytest
+from mcap.exceptions import EndOfFile
+from mcap.reader import make_reader
+from mcap.records import Message
+from mcap.stream_reader import StreamReader
+
+from mavctl.cli import main as cli_main
+from mavctl.link import codec
+from mavctl.link.session import BridgeSession
+from mavctl.recording import (
+    CHANNELS,
+    MCAP_NAME,
+    TLOG_NAME,
+    TRUTH_RATE_HZ,
+    Recorder,
+    RecordingError,
+)
+from mavctl.recover import recover
+from mavctl.runner import RunSpec, make_session
+from mavctl.sitl import run_sitl
+from sitl_plant.scenario import load_scenario
+
+SHORT = """
+name = "short"
+description = "a short step for recording tests"
+duration_s = {duration}
+output = "torque"
+
+[[reference]]
+time_s = 0.1
+roll_deg = -10.0
+pitch_deg = 10.0
+"""
+
+
+def _scenario(tmp: Path, duration: float) -> Path:
+    path = tmp / f"short-{duration:g}.toml"
+    path.write_text(SHORT.format(duration=duration), encoding="utf-8")
+    return path
+
+
+def _messages(path: Path) -> dict[str, list[tuple[int, dict[str, Any]]]]:
+    out: dict[str, list[tuple[int, dict[str, Any]]]] = {}
+    with open(path, "rb") as f:
+        for _, channel, message in make_reader(f).iter_messages(log_time_order=False):
+            out.setdefault(channel.topic, []).append((message.log_time, json.loads(message.data)))
+    return out
+
+
+def _fly(folder: Path, scenario: Path, recorder: Any = None) -> BridgeSession:
+    spec = RunSpec(scenario=load_scenario(str(scenario)), timing="lockstep")
+    session = make_session(spec)
+    rec = recorder if recorder is not None else Recorder(folder)
+    asyncio.run(
+        asyncio.wait_for(
+            run_sitl(spec, session=session, recorder=rec, truth_hz=TRUTH_RATE_HZ, timeout_s=30),
+            60,
+        )
+    )
+    rec.close(session)
+    return session
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, BridgeSession]:
+    tmp = tmp_path_factory.mktemp("rec")
+    session = _fly(tmp / "run", _scenario(tmp, 0.4))
+    return tmp / "run", session
+
+
+@pytest.mark.udp
+def test_every_channel_matches_the_loop(recorded: tuple[Path, BridgeSession]) -> None:
+    folder, session = recorded
+    tr = session.trace
+    n = len(tr.time_s)
+    assert 395 <= n <= 405
+    msgs = _messages(folder / MCAP_NAME)
+    assert set(msgs) == set(CHANNELS)
+    by_name = session.decoder.stats.by_name
+    # telemetry as received (some arrives before the first step), commands, steps
+    assert len(msgs["/telemetry/attitude"]) == by_name["ATTITUDE"]
+    assert len(msgs["/telemetry/imu"]) == by_name["HIGHRES_IMU"]
+    assert len(msgs["/command"]) == n
+    assert len(msgs["/controller"]) == n
+    assert len(msgs["/events"]) >= by_name["STATUSTEXT"] + by_name["COMMAND_ACK"]
+    lead = {
+        "/telemetry/attitude": by_name["ATTITUDE"] - n,
+        "/telemetry/imu": by_name["HIGHRES_IMU"] - n,
+    }
+    assert all(0 <= v <= 2 for v in lead.values())
+    t0_ns = (session.first_sample_us or 0) * 1000
+    att_at = {m["time_boot_ms"]: (t, m) for t, m in msgs["/telemetry/attitude"]}
+    imu_at = {m["time_usec"]: (t, m) for t, m in msgs["/telemetry/imu"]}
+    for k in (0, -1):
+        stamp_us = (session.first_sample_us or 0) + round(tr.time_s[k] * 1e6)
+        log_ns, att = att_at[stamp_us // 1000]
+        assert log_ns == att["time_boot_ms"] * 1_000_000
+        assert att["roll_rad"] == pytest.approx(tr.angle_rad[k][0], rel=1e-7, abs=1e-12)
+        assert att["yaw_rad"] == pytest.approx(tr.angle_rad[k][2], rel=1e-7, abs=1e-12)
+        log_ns, imu = imu_at[stamp_us]
+        assert log_ns == imu["time_usec"] * 1000
+        assert imu["gyro_frd_rad_s"]["x"] == pytest.approx(tr.rate_rad_s[k][0], rel=1e-7, abs=1e-12)
+        _, cmd = msgs["/command"][k]
+        assert cmd["message"] == "SET_ACTUATOR_CONTROL_TARGET"
+        fs = session.config.torque_full_scale_nm
+        assert cmd["controls"][0] * fs[0] == pytest.approx(tr.torque_nm[k][0], rel=1e-6, abs=1e-9)
+        log_ns, ctrl = msgs["/controller"][k]
+        assert log_ns == t0_ns + round(tr.time_s[k] * 1e6) * 1000
+        assert ctrl["t_s"] == pytest.approx(tr.time_s[k])
+        for i, axis in enumerate(("roll", "pitch", "yaw")):
+            assert ctrl[axis]["ref_rad"] == pytest.approx(tr.ref_rad[k][i], rel=1e-8)
+            assert ctrl[axis]["sigma"] == pytest.approx(tr.sigma[k][i], rel=1e-8, abs=1e-12)
+            assert ctrl[axis]["torque_nm"] == pytest.approx(tr.torque_nm[k][i], rel=1e-8)
+            alpha = tr.alpha[k][i]
+            if math.isfinite(alpha):
+                assert ctrl[axis]["alpha"] == pytest.approx(alpha, rel=1e-8)
+            else:
+                assert ctrl[axis]["alpha"] is None
+            assert ctrl[axis]["saturated"] is tr.saturated[k][i]
+            err = ctrl[axis]["error_rad"]
+            assert err == pytest.approx(tr.ref_rad[k][i] - tr.angle_rad[k][i], abs=1e-8)
+    # the step is in the reference: last roll reference -10 degrees
+    assert msgs["/controller"][-1][1]["roll"]["ref_rad"] == pytest.approx(math.radians(-10))
+    # plant truth at its rate over 0.4 s of vehicle time, close to what was measured
+    truth = msgs["/plant/truth"]
+    assert 0.4 * TRUTH_RATE_HZ - 2 <= len(truth) <= 0.4 * TRUTH_RATE_HZ + 2
+    last_truth = truth[-1][1]
+    assert abs(last_truth["roll_rad"] - tr.angle_rad[-1][0]) < 0.02
+    events = Counter(e["kind"] for _, e in msgs["/events"])
+    assert events["armed"] == 1 and events["ack"] >= 3 and events["command"] >= 3
+    assert events["state"] >= 1  # sampled on the timer: fast transitions merge
+    kinds = [e["text"] for _, e in msgs["/events"] if e["kind"] == "statustext"]
+    assert "armed" in kinds
+    assert any(m["message"] == "armed" for _, m in msgs["/log"])
+    last_stats = msgs["/link/stats"][-1][1]
+    assert last_stats["decoder"]["bad_crc"] == 0 and last_stats["seq_lost"] == 0
+    assert last_stats["decoder"]["frames_ok"] == session.decoder.stats.frames_ok
+
+
+@pytest.mark.udp
+def test_tlog_reads_with_pymavlink(recorded: tuple[Path, BridgeSession]) -> None:
+    from pymavlink import mavutil
+
+    folder, session = recorded
+    log = mavutil.mavlink_connection(str(folder / TLOG_NAME), dialect="common")
+    seen: Counter[str] = Counter()
+    from_bridge: Counter[str] = Counter()
+    try:
+        while (m := log.recv_match()) is not None:
+            if m.get_type() == "BAD_DATA":
+                continue
+            seen[m.get_type()] += 1
+            if m.get_srcSystem() == session.config.system_id:
+                from_bridge[m.get_type()] += 1
+    finally:
+        log.close()
+    received = set(session.decoder.stats.by_name)
+    assert received <= set(seen)
+    assert {"HEARTBEAT", "COMMAND_LONG", "SET_ACTUATOR_CONTROL_TARGET"} <= set(from_bridge)
+    assert from_bridge["SET_ACTUATOR_CONTROL_TARGET"] == len(session.trace.time_s)
+    assert seen["ATTITUDE"] == session.decoder.stats.by_name["ATTITUDE"]
+    # and pymavlink's own mavlogdump.py reads it unchanged
+    script = Path(sys.executable).parent / "mavlogdump.py"
+    if not script.exists():
+        pytest.skip("mavlogdump.py is not installed next to the interpreter")
+    out = subprocess.run(
+        [
+            sys.executable,
+            str(script),
+            "--types",
+            "ATTITUDE,SET_ACTUATOR_CONTROL_TARGET",
+            str(folder / TLOG_NAME),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    ).stdout
+    assert out.count("SET_ACTUATOR_CONTROL_TARGET {") == len(session.trace.time_s)
+    assert out.count("ATTITUDE {") == seen["ATTITUDE"]
+
+
+def test_a_cut_file_recovers_every_whole_chunk(
+    recorded: tuple[Path, BridgeSession], tmp_path: Path
+) -> None:
+    folder, _ = recorded
+    whole = (folder / MCAP_NAME).read_bytes()
+    total = sum(len(v) for v in _messages(folder / MCAP_NAME).values())
+    with open(folder / MCAP_NAME, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+    assert len(chunks) >= 1
+    last = chunks[-1]
+    # cut inside the last chunk: every message before it survives, none of it
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(whole[: last.chunk_start_offset + last.chunk_length // 2])
+    res = recover(cut, tmp_path / "fixed.mcap")
+    assert res.damage is not None
+    start = last.chunk_start_offset
+    expected = total - _messages_in_chunk(whole[start : start + last.chunk_length])
+    assert res.messages == expected
+    assert sum(len(v) for v in _messages(tmp_path / "fixed.mcap").values()) == expected
+    # a whole file recovers to itself
+    res = recover(folder / MCAP_NAME, tmp_path / "same.mcap")
+    assert res.damage is None and res.messages == total
+
+
+def _messages_in_chunk(data: bytes) -> int:
+    count = 0
+    with contextlib.suppress(EndOfFile):
+        for r in StreamReader(BytesIO(data), skip_magic=True).records:
+            count += isinstance(r, Message)
+    return count
+
+
+class _FullDisk:
+    """A file that accepts ``limit`` bytes, then fails every write with ENOSPC."""
+
+    def __init__(self, path: Path, limit: int) -> None:
+        self.f: IO[bytes] = open(path, "w+b", buffering=0)  # noqa: SIM115
+        self.limit = limit
+        self.written = 0
+
+    def write(self, data: Any) -> int:
+        if self.written + len(data) > self.limit:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        self.written += len(data)
+        return int(self.f.write(data) or 0)
+
+    def truncate(self, size: int) -> int:
+        return self.f.truncate(size)
+
+    def seek(self, pos: int) -> int:
+        return self.f.seek(pos)
+
+    def close(self) -> None:
+        self.f.close()
+
+
+@pytest.mark.udp
+def test_disk_full_mid_run_keeps_flying(tmp_path: Path) -> None:
+    folder = tmp_path / "run"
+
+    def opener(path: Path) -> Any:
+        return _FullDisk(path, 150_000 if path.name == MCAP_NAME else 10**9)
+
+    rec = Recorder(folder, opener=opener, flush_interval_s=0.02)
+    session = _fly(folder, _scenario(tmp_path, 2.0), rec)
+    assert session.done and len(session.trace.time_s) >= 2000  # the loop flew to the end
+    assert rec.error is not None and "No space left" in rec.error
+    size = (folder / MCAP_NAME).stat().st_size
+    assert 0 < size <= 150_000
+    res = recover(folder / MCAP_NAME, tmp_path / "fixed.mcap")
+    assert res.messages > 0
+    assert res.per_topic.get("/telemetry/attitude", 0) > 0
+
+
+def test_unwritable_folder_fails_before_flying(tmp_path: Path, capsys: Any) -> None:
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    with pytest.raises(RecordingError, match="cannot record into"):
+        Recorder(blocker / "run")
+    code = cli_main(["sitl", "--out", str(blocker / "run")])
+    assert code == 2
+    assert "cannot write the run folder" in capsys.readouterr().err
+
+
+def _wait_for_growth(
+    path: Path, proc: subprocess.Popen[bytes], timeout_s: float, growths: int = 1
+) -> int:
+    """Poll until ``path`` has grown ``growths`` times past its first write (bounded)."""
+    deadline = time.monotonic() + timeout_s
+    sizes: list[int] = []
+    while time.monotonic() < deadline and proc.poll() is None:
+        size = path.stat().st_size if path.exists() else 0
+        if size > 0 and (not sizes or size > sizes[-1]):
+            sizes.append(size)
+            if len(sizes) > growths:
+                return size
+        time.sleep(0.02)
+    raise AssertionError(f"{path} did not grow {growths} times within {timeout_s} s")
+
+
+@pytest.mark.udp
+@pytest.mark.slow
+def test_sigkill_mid_run_then_recover(tmp_path: Path) -> None:
+    folder = tmp_path / "run"
+    scenario = _scenario(tmp_path, 20.0)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "mavctl.cli",
+            "sitl",
+            "--timing",
+            "realtime",
+            "--scenario",
+            str(scenario),
+            "--out",
+            str(folder),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        _wait_for_growth(folder / MCAP_NAME, proc, 30.0, growths=3)
+        time.sleep(0.2)  # a little more flight, shorter than one flush interval
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert manifest["status"] == "running"  # the run never finished
+    damaged = folder / MCAP_NAME
+    res = recover(damaged, tmp_path / "fixed.mcap")
+    assert res.chunks >= 1 and res.messages > 0
+    msgs = _messages(tmp_path / "fixed.mcap")
+    att = msgs["/telemetry/attitude"]
+    assert len(att) > 100
+    assert len(msgs["/command"]) > 100
+    # the tlog holds at least as much flight as the recovered MCAP (both flush together)
+    data = (folder / TLOG_NAME).read_bytes()
+    assert data.count(b"\xfd") > len(att)
+    # the CLI does the same
+    assert cli_main(["recover", str(damaged), str(tmp_path / "fixed2.mcap")]) == 0
+
+
+@pytest.mark.udp
+@pytest.mark.slow
+def test_sigterm_finishes_the_files(tmp_path: Path) -> None:
+    folder = tmp_path / "run"
+    scenario = _scenario(tmp_path, 20.0)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "mavctl.cli",
+            "sitl",
+            "--timing",
+            "realtime",
+            "--scenario",
+            str(scenario),
+            "--out",
+            str(folder),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        _wait_for_growth(folder / MCAP_NAME, proc, 30.0)
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert manifest["status"] == "interrupted" and manifest["exit_code"] == 130
+    assert manifest["recording"]["complete"] is True
+    with open(folder / MCAP_NAME, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics is not None
+    assert summary.statistics.message_count == manifest["recording"]["messages"]
+    assert (folder / "metrics.json").exists()
+
+
+@pytest.mark.udp
+def test_cli_run_folder_and_manifest(tmp_path: Path) -> None:
+    folder = tmp_path / "run"
+    scenario = _scenario(tmp_path, 0.2)
+    assert cli_main(["sitl", "--scenario", str(scenario), "--out", str(folder), "--json"]) == 0
+    for name in ("run.mcap", "traffic.tlog", "manifest.json", "metrics.json"):
+        assert (folder / name).stat().st_size > 0, name
+    m = json.loads((folder / "manifest.json").read_text())
+    assert m["status"] == "ok" and m["exit_code"] == 0 and m["command"] == "sitl"
+    assert m["mavctl_version"] and m["python"]["version"]
+    assert m["dependencies"]["pymavlink"] and m["dependencies"]["mcap"]
+    assert m["scenario"]["duration_s"] == 0.2 and m["scenario_hash"].startswith("sha256:")
+    assert m["scenario_file_hash"].startswith("sha256:")
+    assert m["config"]["controller"] == "aqcsm" and m["session"]["control_rate_hz"] == 1000.0
+    assert "seeds" in m and m["recording"]["complete"] is True
+    steps = json.loads((folder / "metrics.json").read_text())["steps"]
+    assert m["recording"]["channel_messages"]["/controller"] == steps
+    assert m["git"] is None or len(m["git"]["commit"]) == 40
+    # --no-record leaves only the manifest and the metrics
+    bare = tmp_path / "bare"
+    args = ["sitl", "--scenario", str(scenario), "--out", str(bare), "--json", "--no-record"]
+    assert cli_main(args) == 0
+    assert sorted(p.name for p in bare.iterdir()) == ["manifest.json", "metrics.json"]
+
+
+def test_live_view_serves_the_channels() -> None:
+    pytest.importorskip("foxglove")
+    from mavctl.live import FoxgloveLive
+
+    live = FoxgloveLive(port=0)
+    try:
+        assert live.port > 0
+        ids = [live.add_channel(t, name, schema) for t, (name, schema) in CHANNELS.items()]
+        assert ids == list(range(len(CHANNELS)))
+        live.log(0, 1_000, b'{"time_boot_ms":1}')  # no client: dropped, never queued
+    finally:
+        live.close()
+
+
+def test_hil_state_quaternion_round_trip() -> None:
+    enc = codec.Encoder(1, 1)
+    msg = codec.HilStateQuaternion(123, (1.0, 0.0, 0.0, 0.0), (0.5, -0.25, 0.125))
+    (rx,) = codec.Decoder().feed(enc.encode(msg))
+    assert rx.msg == msg

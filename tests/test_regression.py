@@ -1,0 +1,107 @@
+"""Headline numbers of each controller on the paper's scenarios, held within tolerances.
+
+In-process lockstep loop (the same trajectory as over UDP). The numbers are what the study
+measured; a change beyond the tolerance means the behaviour changed and the report's
+verdicts must be looked at again. Tolerances: settling ±0.02 s, overshoot ±0.5 points,
+steady error ±0.01°, chattering ±10 %.
+"""
+
+from __future__ import annotations
+
+from functools import cache
+from typing import Any
+
+import pytest
+
+from mavctl.loop import run_inprocess
+from mavctl.runner import RunSpec
+from sitl_plant.scenario import load_scenario
+
+SETTLE_TOL_S = 0.02
+OVERSHOOT_TOL_PP = 0.5
+SSE_TOL_DEG = 0.01
+CHATTER_REL = 0.10
+
+
+@cache
+def _axes(scenario: str, controller: str, options: tuple[tuple[str, float], ...] = ()) -> Any:
+    s = load_scenario(scenario)
+    spec = RunSpec(
+        s, controller=controller, output=s.output or "torque", controller_options=dict(options)
+    )
+    return run_inprocess(spec).metrics["axes"]
+
+
+# (scenario, controller): settling s (roll, pitch, yaw), chattering N·m/s (roll, pitch, yaw)
+HEADLINES = {
+    ("paper-nominal", "aqcsm"): ((1.024, 1.029, 1.410), (21.8, 22.5, 22.3)),
+    ("paper-disturbance", "aqcsm"): ((1.242, 0.745, 1.390), (39.9, 41.3, 34.8)),
+    ("paper-parametric", "aqcsm"): ((1.022, 1.031, 1.406), (22.5, 22.9, 23.0)),
+    ("paper-nominal", "aqcsm-tde"): ((0.977, 0.994, 1.391), (0.63, 0.73, 0.76)),
+    ("paper-nominal", "smc-bl"): ((None, 0.839, 1.041), (2224.0, 0.78, 0.69)),
+    ("paper-nominal", "pid"): ((1.012, 0.987, 1.682), (0.03, 0.05, 0.05)),
+}
+
+
+@pytest.mark.parametrize(("scenario", "controller"), list(HEADLINES))
+def test_headline_numbers(scenario: str, controller: str) -> None:
+    settle, chatter = HEADLINES[(scenario, controller)]
+    axes = _axes(scenario, controller)
+    for i, name in enumerate(("roll", "pitch", "yaw")):
+        m = axes[name]
+        if settle[i] is None:
+            assert m["settling_time_s"] is None
+        else:
+            assert m["settling_time_s"] == pytest.approx(settle[i], abs=SETTLE_TOL_S)
+        assert m["chattering_nm_s"] == pytest.approx(chatter[i], rel=CHATTER_REL, abs=0.02)
+
+
+@pytest.mark.parametrize("scenario", ["paper-nominal", "paper-disturbance", "paper-parametric"])
+def test_aqcsm_meets_the_targets_with_ideal_torque(scenario: str) -> None:
+    smc = _axes(scenario, "smc")
+    for name, m in _axes(scenario, "aqcsm").items():
+        assert m["settling_time_s"] is not None and m["settling_time_s"] <= 2.5
+        assert m["overshoot_pct"] <= 10.0
+        assert m["steady_state_error_deg"] <= 0.2
+        assert m["chattering_nm_s"] <= 0.1 * smc[name]["chattering_nm_s"]
+
+
+def test_sign_smc_chatters_at_its_full_gain() -> None:
+    for m in _axes("paper-nominal", "smc").values():
+        assert m["chattering_nm_s"] == pytest.approx(1800.0, rel=0.1)
+        assert m["peak_torque_nm"] == pytest.approx(1.24)
+
+
+def test_paper_epsilon_leaves_roll_and_pitch_off_the_reference() -> None:
+    axes = _axes("paper-nominal", "aqcsm", (("epsilon", 0.7),))
+    for name in ("roll", "pitch"):
+        assert axes[name]["settling_time_s"] is None
+        assert axes[name]["overshoot_pct"] == pytest.approx(43.0, abs=3.0)
+        assert axes[name]["steady_state_error_deg"] == pytest.approx(3.0, abs=0.3)
+
+
+def test_paper_beta_makes_yaw_miss_the_settling_target() -> None:
+    yaw = _axes("paper-nominal", "aqcsm", (("beta", 1.0),))["yaw"]
+    assert yaw["settling_time_s"] == pytest.approx(2.748, abs=SETTLE_TOL_S)
+    assert yaw["steady_state_error_deg"] == pytest.approx(1.04, abs=0.05)
+
+
+def test_direct_variant_chatters_between_plus_and_minus_alpha() -> None:
+    for m in _axes("paper-nominal", "aqcsm-direct").values():
+        assert m["chattering_nm_s"] > 5000.0
+        assert m["peak_torque_nm"] == pytest.approx(5.0)
+        assert m["settling_time_s"] is None
+
+
+def test_tde_variant_goes_unstable_under_the_inertia_perturbation() -> None:
+    axes = _axes("paper-parametric", "aqcsm-tde")
+    assert axes["pitch"]["settling_time_s"] is None
+    assert axes["yaw"]["steady_state_error_deg"] > 10.0
+    assert all(m["chattering_nm_s"] > 1000.0 for m in axes.values())
+
+
+def test_solo_yaw_cannot_hold_the_disturbance() -> None:
+    yaw = _axes("paper-disturbance-solo", "aqcsm")["yaw"]
+    assert yaw["peak_torque_nm"] == pytest.approx(0.2354, abs=1e-3)
+    assert yaw["saturation_fraction"] > 0.9
+    assert yaw["settling_time_s"] is None
