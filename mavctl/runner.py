@@ -47,12 +47,27 @@ class RunSpec:
             raise ValueError("the physics rate must be at least the control rate")
 
 
+def hover_thrust_n(spec: RunSpec) -> float:
+    """Collective thrust the bridge commands: the vehicle's weight with its payload.
+
+    The plant is attitude-only, so the bridge stands in for an ideal altitude loop that
+    holds the (known) take-off weight; the payload therefore also shrinks the torque the
+    motors have left (decisions.md, point 6).
+    """
+    af = spec.airframe
+    return (af.mass_kg + spec.scenario.plant.payload_kg) * af.gravity_m_s2
+
+
+def authority_for(spec: RunSpec) -> Vec3:
+    """The airframe's torque authority at hover with the scenario's payload."""
+    return torque_authority_nm(spec.airframe, hover_thrust_n(spec))
+
+
 def torque_limit_for(spec: RunSpec) -> Vec3:
     """What the output path can deliver: full scale for ideal torque, motor authority else."""
     if spec.output == "torque":
         return spec.torque_full_scale_nm
-    af = spec.airframe
-    return torque_authority_nm(af, af.mass_kg * af.gravity_m_s2)
+    return authority_for(spec)
 
 
 def make_session(spec: RunSpec) -> BridgeSession:
@@ -61,6 +76,7 @@ def make_session(spec: RunSpec) -> BridgeSession:
         inertia_kgm2=spec.airframe.inertia_diag(),
         torque_limit_nm=limit,
         control_rate_hz=spec.control_rate_hz,
+        authority_nm=authority_for(spec),
     )
     controller = make_controller(spec.controller, context, spec.controller_options)
     config = SessionConfig(
@@ -68,8 +84,17 @@ def make_session(spec: RunSpec) -> BridgeSession:
         control_rate_hz=spec.control_rate_hz,
         duration_s=spec.scenario.duration_s,
         torque_full_scale_nm=spec.torque_full_scale_nm,
+        hover_thrust_n=hover_thrust_n(spec),
     )
-    return BridgeSession(config, controller, spec.scenario.reference_at, spec.airframe, limit)
+    scenario = spec.scenario
+    return BridgeSession(
+        config,
+        controller,
+        scenario.reference_at,
+        spec.airframe,
+        limit,
+        scenario.reference_rate_at if scenario.has_reference_rates else None,
+    )
 
 
 def _steps(scenario: Scenario) -> list[tuple[float, float]]:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from bisect import bisect_right
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -34,6 +35,10 @@ class ReferenceStep:
     roll_rad: float | None = None
     pitch_rad: float | None = None
     yaw_rad: float | None = None
+    # The reference's own rate from this step on (trajectories); None means 0.
+    roll_rate_rad_s: float | None = None
+    pitch_rate_rad_s: float | None = None
+    yaw_rate_rad_s: float | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -103,18 +108,55 @@ class Scenario:
     output: str | None = None  # preferred output path ("torque", "motors", ...), if any
     source: str = ""  # where it was loaded from
 
-    def reference_at(self, t_s: float) -> Vec3:
-        roll, pitch, yaw = self.initial_rad
+    # Derived: the reference as a timeline of (time, angles, rates) after each step, so
+    # that a lookup is a bisection (logged trajectories have thousands of steps).
+    _times: tuple[float, ...] = field(init=False, repr=False, compare=False)
+    _states: tuple[tuple[Vec3, Vec3], ...] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        angles = list(self.initial_rad)
+        rates = [0.0, 0.0, 0.0]
+        times: list[float] = []
+        states: list[tuple[Vec3, Vec3]] = []
         for step in self.references:
-            if step.time_s > t_s:
-                break
-            if step.roll_rad is not None:
-                roll = step.roll_rad
-            if step.pitch_rad is not None:
-                pitch = step.pitch_rad
-            if step.yaw_rad is not None:
-                yaw = step.yaw_rad
-        return (roll, pitch, yaw)
+            for i, (angle, rate) in enumerate(
+                (
+                    (step.roll_rad, step.roll_rate_rad_s),
+                    (step.pitch_rad, step.pitch_rate_rad_s),
+                    (step.yaw_rad, step.yaw_rate_rad_s),
+                )
+            ):
+                if angle is not None:
+                    angles[i] = angle
+                if angle is not None or rate is not None:
+                    rates[i] = rate if rate is not None else 0.0
+            times.append(step.time_s)
+            states.append(((angles[0], angles[1], angles[2]), (rates[0], rates[1], rates[2])))
+        object.__setattr__(self, "_times", tuple(times))
+        object.__setattr__(self, "_states", tuple(states))
+
+    def _state_at(self, t_s: float) -> tuple[Vec3, Vec3] | None:
+        k = bisect_right(self._times, t_s)
+        return self._states[k - 1] if k else None
+
+    def reference_at(self, t_s: float) -> Vec3:
+        """Θd at ``t_s``: each axis holds the value of the step that last set it."""
+        state = self._state_at(t_s)
+        return self.initial_rad if state is None else state[0]
+
+    @property
+    def has_reference_rates(self) -> bool:
+        return any(
+            s.roll_rate_rad_s is not None
+            or s.pitch_rate_rad_s is not None
+            or s.yaw_rate_rad_s is not None
+            for s in self.references
+        )
+
+    def reference_rate_at(self, t_s: float) -> Vec3:
+        """dΘd/dt at ``t_s``: the rate given by the step that last set each axis (0 if none)."""
+        state = self._state_at(t_s)
+        return (0.0, 0.0, 0.0) if state is None else state[1]
 
     def disturbance_at(self, t_s: float) -> Vec3:
         x = y = z = 0.0
@@ -247,12 +289,13 @@ def load_scenario(name_or_path: str) -> Scenario:
         w = f"{where} [[reference]] #{i + 1}"
         if not isinstance(r, dict):
             raise ScenarioError(f"{w}: must be a table")
-        _check_keys(r, {"time_s", "roll_deg", "pitch_deg", "yaw_deg"}, w)
+        rate_keys = ("roll_rate_deg_s", "pitch_rate_deg_s", "yaw_rate_deg_s")
+        _check_keys(r, {"time_s", "roll_deg", "pitch_deg", "yaw_deg", *rate_keys}, w)
         vals = [
             math.radians(_float(r, k, w)) if k in r else None
-            for k in ("roll_deg", "pitch_deg", "yaw_deg")
+            for k in ("roll_deg", "pitch_deg", "yaw_deg", *rate_keys)
         ]
-        refs.append(ReferenceStep(_float(r, "time_s", w), vals[0], vals[1], vals[2]))
+        refs.append(ReferenceStep(_float(r, "time_s", w), *vals))
     refs.sort(key=lambda s: s.time_s)
     dists: list[Disturbance] = []
     for i, d in enumerate(data.get("disturbance", [])):

@@ -39,7 +39,9 @@ HEADLINES = {
     ("paper-parametric", "aqcsm"): ((1.022, 1.031, 1.406), (22.5, 22.9, 23.0)),
     ("paper-nominal", "aqcsm-tde"): ((0.977, 0.994, 1.391), (0.63, 0.73, 0.76)),
     ("paper-nominal", "smc-bl"): ((None, 0.839, 1.041), (2224.0, 0.78, 0.69)),
-    ("paper-nominal", "pid"): ((1.012, 0.987, 1.682), (0.03, 0.05, 0.05)),
+    # PID output +-1 maps to the Solo's authority at hover (2.13, 2.13, 0.235 N·m), as on
+    # the real vehicle, not to the 5 N·m ideal-torque full scale.
+    ("paper-nominal", "pid"): ((3.271, 3.273, 1.698), (0.029, 0.047, 0.043)),
 }
 
 

@@ -281,14 +281,25 @@ def scenario_for(
     """The scenario of a window (reference steps at the control rate, plant constants)."""
     tau, ref = window.reference(kind, rate_hz)
     half = 0.5 / rate_hz
+    # The shaped (logged) reference is a trajectory: each step also carries the
+    # reference's own rate (forward difference over one control period), which AQCSM and
+    # SMC feed forward (ė = Θ̇d − Θ̇). The command reference is a true step: no rate.
+    rates = np.zeros_like(ref)
+    if kind == "shaped" and tau.size > 1:
+        rates[:-1] = np.diff(ref, axis=0) * rate_hz
     steps: list[ReferenceStep] = []
-    last: tuple[float, float, float] | None = None
+    last: tuple[float, ...] | None = None
     for k in range(tau.size):
         value = (float(ref[k, 0]), float(ref[k, 1]), float(ref[k, 2]))
-        if value == last:
+        rate = (float(rates[k, 0]), float(rates[k, 1]), float(rates[k, 2]))
+        if value + rate == last:
             continue
-        steps.append(ReferenceStep(0.0 if k == 0 else float(tau[k]) - half, *value))
-        last = value
+        t_k = 0.0 if k == 0 else float(tau[k]) - half
+        if kind == "shaped":
+            steps.append(ReferenceStep(t_k, *value, *rate))
+        else:
+            steps.append(ReferenceStep(t_k, *value))
+        last = value + rate
     m = window.manoeuvre
     return Scenario(
         name=f"log-{window.axis}-{window.index}-{kind}",
@@ -338,6 +349,13 @@ def write_scenario_toml(scenario: Scenario, path: Path, log_path: str) -> None:
                 lines.append(f"{key} = {_toml_float(math.degrees(value))}")
         if s.yaw_rad is not None:
             lines.append(f"yaw_deg = {_toml_float(math.degrees(s.yaw_rad))}")
+        for key, value in (
+            ("roll_rate_deg_s", s.roll_rate_rad_s),
+            ("pitch_rate_deg_s", s.pitch_rate_rad_s),
+            ("yaw_rate_deg_s", s.yaw_rate_rad_s),
+        ):
+            if value is not None:
+                lines.append(f"{key} = {_toml_float(math.degrees(value))}")
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 

@@ -161,9 +161,12 @@ class AqcsmController:
         variant = prm.variant
         sigma_prev = self._sigma_prev
         sigmas = [0.0, 0.0, 0.0]
+        ref_rate = reference.rate_rad_s
         for i in range(3):
             lam = prm.lambda_[i]
-            sigma = -dtheta[i] + lam * e[i]  # ė = −Θ̇ (derivative on measurement)
+            # ė = Θ̇d − Θ̇ with Θ̇d the reference's own rate (0 for steps: derivative on
+            # measurement, no impulse at a step)
+            sigma = ref_rate[i] - dtheta[i] + lam * e[i]
             sigmas[i] = sigma
             sigma_dot = 0.0 if first or sigma_prev is None else (sigma - sigma_prev[i]) / dt
             alpha = self._alpha[i]

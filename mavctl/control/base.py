@@ -28,11 +28,17 @@ class Measurement:
 
 @dataclass(frozen=True, slots=True)
 class Reference:
-    """Desired Euler angles (ZYX). Steps are allowed: controllers must not differentiate them."""
+    """Desired Euler angles (ZYX) and, for smooth references, their rates.
+
+    Steps are allowed: controllers never differentiate the reference. ``rate_rad_s`` is
+    the reference's own Euler-angle rate (dΘd/dt) when the reference is a trajectory (a
+    logged manoeuvre, a ramp); it is zero for piecewise-constant references.
+    """
 
     roll_rad: float = 0.0
     pitch_rad: float = 0.0
     yaw_rad: float = 0.0
+    rate_rad_s: Vec3 = (0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,12 +80,17 @@ class ControllerContext:
     inertia_kgm2: nominal diagonal inertia (Ixx, Iyy, Izz) of the paper's Table 1.
     torque_limit_nm: the largest torque magnitude per axis the output path can deliver;
         controllers clamp to it and report saturation.
+    authority_nm: the airframe's torque authority at hover; the PID maps its normalised
+        output by it (ArduCopter semantics), whatever the output path.
     control_rate_hz: the nominal control rate (controllers use measured sample times).
     """
 
     inertia_kgm2: Vec3 = (8.85e-3, 15.5e-3, 23.09e-3)
     torque_limit_nm: Vec3 = (5.0, 5.0, 5.0)
     control_rate_hz: float = 1000.0
+    # The airframe's own torque authority at hover (motors at their limits), N·m. What an
+    # ArduCopter-style controller means by a normalised output of +-1; None: the limit above.
+    authority_nm: Vec3 | None = None
     options: dict[str, float | str | bool] = field(default_factory=dict)
 
 

@@ -444,7 +444,15 @@ class PidController:
         for limit in context.torque_limit_nm:
             if not (limit > 0.0 and math.isfinite(limit)):
                 raise ValueError(f"torque limits must be positive and finite: {limit!r}")
-        self._torque_limit_nm = context.torque_limit_nm
+        # ArduCopter's rate-loop output is a normalised motor-mix command: +-1 is the
+        # airframe's authority (context.authority_nm), then clamped to what the output path
+        # can deliver (context.torque_limit_nm).
+        authority = context.authority_nm
+        if authority is None:
+            authority = context.torque_limit_nm
+        self._torque_limit_nm = tuple(
+            min(a, lim) for a, lim in zip(authority, context.torque_limit_nm, strict=True)
+        )
         self._accel_max_rad_s2: Vec3 = (
             g.accel_roll_max_cdeg_s2 * CDEG_TO_RAD,
             g.accel_pitch_max_cdeg_s2 * CDEG_TO_RAD,

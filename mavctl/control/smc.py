@@ -63,7 +63,7 @@ class SmcController:
         )
         boundary = prm.variant == "boundary"
         for i in range(3):
-            sigma = -dtheta[i] + prm.lambda_[i] * e[i]
+            sigma = reference.rate_rad_s[i] - dtheta[i] + prm.lambda_[i] * e[i]
             if boundary:
                 s = sigma / prm.boundary_layer[i]
                 s = 1.0 if s > 1.0 else (-1.0 if s < -1.0 else s)

@@ -108,8 +108,11 @@ class BridgeSession:
         reference_at: Callable[[float], Vec3],
         airframe: Airframe,
         torque_limit_nm: Vec3,
+        reference_rate_at: Callable[[float], Vec3] | None = None,
     ) -> None:
         self.config = config
+        # The reference's own Euler-angle rate (trajectories); None for step references.
+        self.reference_rate_at = reference_rate_at
         self.controller = controller
         # Optional: (sigma, sigma_dot, alpha, saturated) of the last update as 3-tuples, the
         # same numbers as ``controller.diagnostics`` (see _record).
@@ -289,7 +292,13 @@ class BridgeSession:
         t = (stamp_us - self._t0_us) * 1e-6
         ref = self.reference_at(t)
         meas = Measurement(t, att.roll_rad, att.pitch_rad, att.yaw_rad, rates)
-        cmd = self.controller.update(t, meas, Reference(ref[0], ref[1], ref[2]))
+        rate_at = self.reference_rate_at
+        reference = (
+            Reference(ref[0], ref[1], ref[2])
+            if rate_at is None
+            else Reference(ref[0], ref[1], ref[2], rate_at(t))
+        )
+        cmd = self.controller.update(t, meas, reference)
         self.stats.samples += 1
         out = [self._encode_command(stamp_us, cmd, rates)]
         self.stats.commands_sent += 1
