@@ -239,11 +239,16 @@ def _finish(args: argparse.Namespace, spec: RunSpec, record: dict[str, Any], fol
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
     os.replace(tmp, path)
-    if args.json:
-        print(json.dumps(record, indent=2))
-    else:
-        print(format_table(record))
-        print(f"metrics: {path}")
+    try:
+        if args.json:
+            print(json.dumps(record, indent=2), flush=True)
+        else:
+            print(format_table(record))
+            print(f"metrics: {path}", flush=True)
+    except BrokenPipeError:
+        # the reader of stdout went away (e.g. `| head`): the files are written; stay quiet
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
 
 
 def _recording(

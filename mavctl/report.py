@@ -544,14 +544,14 @@ def _pid_section(summary: paper.Summary) -> list[str]:
     return [
         "## How the PID's numbers depend on the torque mapping",
         "",
-        "The ArduCopter rate loop outputs a normalised command; ±1 is mapped to the torque "
-        "limit the runner gives the controller (docs/pid.md). With ideal torque input that "
-        "limit is the full scale of the torque path, 5 N·m on every axis "
-        "(`runner.torque_limit_for`), so the loop gain the plant sees is "
-        "ATC_RAT_*_P × 5 N·m / I: about 2.3× the real Solo's on roll and pitch and 21× on "
-        "yaw (Solo authority ≈ 2.13 and 0.235 N·m). The ideal-torque PID rows are therefore "
-        "not the Solo's PID; the `-solo` rows, where the limit is the airframe's authority, "
-        "are the closer match.",
+        "The ArduCopter rate loop outputs a normalised command; ±1 is mapped to the "
+        "airframe's torque authority at hover (`ControllerContext.authority_nm`, "
+        "`runner.authority_for`: about 2.13, 2.13 and 0.235 N·m for the Solo, less with the "
+        "0.8 kg payload), whatever the output path, as on the real vehicle (docs/pid.md). The "
+        "loop gain the plant sees is therefore ATC_RAT_*_P × authority / I in every row; "
+        "with ideal torque input only the clamp differs (the 5 N·m full scale is never "
+        "reached). The PID's slower settling than AQCSM in the ideal rows is the Solo's own "
+        "gains on the Solo's own authority, not a scaling artefact.",
         f"- `pid` in {nom}: settling s {_axes_line(summary, nom, 'pid', 'settling_time_s')}, "
         f"overshoot % {_axes_line(summary, nom, 'pid', 'overshoot_pct', 2)}.",
         f"- `pid` in {nom_solo}: settling s "

@@ -243,3 +243,22 @@ def test_bad_parameters_are_refused() -> None:
         AqcsmParams(alpha0=(100.0, 1.0, 1.0))
     with pytest.raises(ValueError):
         AqcsmParams(beta=(0.0, 1.0, 1.0))
+
+
+def test_reference_rate_is_fed_forward() -> None:
+    # a 60 deg/s yaw ramp: without its rate the surface settles at e = rate / lambda
+    def ramp_error(with_rate: bool) -> float:
+        c = AqcsmController(CTX)
+        yaw, r, dt, err = 0.0, 0.0, 1e-3, 0.0
+        rate = math.radians(60.0)
+        for k in range(3000):
+            t = k * dt
+            ref = Reference(0.0, 0.0, rate * t, (0.0, 0.0, rate if with_rate else 0.0))
+            u = c.update(t, Measurement(t, 0.0, 0.0, yaw, (0.0, 0.0, r)), ref).torque_frd_nm[2]
+            r += u / 23.09e-3 * dt
+            yaw += r * dt
+            err = rate * t - yaw
+        return err
+
+    assert abs(ramp_error(True)) < math.radians(0.5)
+    assert ramp_error(False) == pytest.approx(math.radians(60.0) / 3.84, rel=0.1)

@@ -104,3 +104,20 @@ def test_bad_files_give_a_clear_scenario_error(tmp_path: Path, text: str, messag
 def test_unknown_name_lists_the_bundled_scenarios() -> None:
     with pytest.raises(ScenarioError, match="paper-nominal"):
         load_scenario("no-such-scenario")
+
+
+def test_reference_rates_load_and_hold_until_the_axis_is_set_again(tmp_path: Path) -> None:
+    path = tmp_path / "ramp.toml"
+    path.write_text(
+        "duration_s = 2.0\n"
+        "[[reference]]\ntime_s = 0.5\nyaw_deg = 0.0\nyaw_rate_deg_s = 60.0\n"
+        "[[reference]]\ntime_s = 1.0\nyaw_deg = 30.0\n"
+        "[[reference]]\ntime_s = 1.5\nroll_deg = 5.0\n"
+    )
+    s = load_scenario(str(path))
+    assert s.has_reference_rates
+    assert s.reference_rate_at(0.2) == (0.0, 0.0, 0.0)
+    assert s.reference_rate_at(0.7)[2] == pytest.approx(math.radians(60.0))
+    assert s.reference_rate_at(1.2) == (0.0, 0.0, 0.0)  # yaw set again, without a rate
+    assert s.reference_at(1.6) == pytest.approx((math.radians(5.0), 0.0, math.radians(30.0)))
+    assert not load_scenario("paper-nominal").has_reference_rates
