@@ -33,14 +33,12 @@ import multiprocessing
 import os
 import sys
 import time
-import tomllib
 import zlib
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass, field, replace
-from importlib import resources
 from pathlib import Path
 from typing import IO, Any, Protocol
 
@@ -49,6 +47,7 @@ import numpy as np
 from mavctl.control.base import AXES
 from mavctl.control.registry import REGISTRY
 from mavctl.metrics import AXIS_METRIC_KEYS
+from mavctl.tomlfiles import bundled_names, read_named_toml
 from sitl_plant.scenario import (
     PAPER_DELTA_I,
     Disturbance,
@@ -243,8 +242,7 @@ class CampaignSpec:
 
 
 def bundled_campaigns() -> list[str]:
-    folder = resources.files("mavctl") / "campaigns"
-    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+    return bundled_names("mavctl", "campaigns")
 
 
 def _number(table: dict[str, Any], key: str, where: str) -> float:
@@ -353,21 +351,7 @@ def _check_support(p: Parameter, kind: ParameterKind, where: str) -> None:
 
 
 def _read_spec(name_or_path: str) -> tuple[dict[str, Any], str]:
-    candidate = resources.files("mavctl") / "campaigns" / f"{name_or_path}.toml"
-    try:
-        if candidate.is_file():
-            return tomllib.loads(candidate.read_text(encoding="utf-8")), f"bundled:{name_or_path}"
-        path = Path(name_or_path)
-        if not path.is_file():
-            known = ", ".join(bundled_campaigns())
-            raise CampaignError(
-                f"campaign {name_or_path!r} is neither a bundled campaign ({known}) nor a file"
-            )
-        return tomllib.loads(path.read_text(encoding="utf-8")), str(path)
-    except tomllib.TOMLDecodeError as exc:
-        raise CampaignError(f"campaign {name_or_path}: invalid TOML: {exc}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise CampaignError(f"campaign {name_or_path}: cannot read: {exc}") from None
+    return read_named_toml("mavctl", "campaigns", name_or_path, "campaign", CampaignError)
 
 
 def load_campaign(name_or_path: str) -> CampaignSpec:

@@ -10,14 +10,13 @@ Scenario time starts at 0 when the vehicle is armed.
 from __future__ import annotations
 
 import math
-import tomllib
 from bisect import bisect_right
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from mavctl.frames import Vec3
+from mavctl.tomlfiles import bundled_names, read_named_toml
 
 Matrix3 = tuple[Vec3, Vec3, Vec3]
 DISTURBANCE_KINDS = ("constant", "step", "sine")
@@ -173,26 +172,11 @@ class Scenario:
 
 
 def bundled_scenarios() -> list[str]:
-    folder = resources.files("sitl_plant") / "scenarios"
-    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+    return bundled_names("sitl_plant", "scenarios")
 
 
 def _read(name_or_path: str) -> tuple[dict[str, Any], str]:
-    candidate = resources.files("sitl_plant") / "scenarios" / f"{name_or_path}.toml"
-    try:
-        if candidate.is_file():
-            return tomllib.loads(candidate.read_text(encoding="utf-8")), f"bundled:{name_or_path}"
-        path = Path(name_or_path)
-        if not path.is_file():
-            known = ", ".join(bundled_scenarios())
-            raise ScenarioError(
-                f"scenario {name_or_path!r} is neither a bundled scenario ({known}) nor a file"
-            )
-        return tomllib.loads(path.read_text(encoding="utf-8")), str(path)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"scenario {name_or_path}: invalid TOML: {exc}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"scenario {name_or_path}: cannot read: {exc}") from None
+    return read_named_toml("sitl_plant", "scenarios", name_or_path, "scenario", ScenarioError)
 
 
 def _float(table: dict[str, Any], key: str, where: str, default: float | None = None) -> float:
