@@ -23,6 +23,7 @@ PLUS rows are the paper's Eq. 6 exactly; X rows follow from ``r x F`` with the l
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -30,6 +31,7 @@ from enum import StrEnum
 
 import numpy as np
 
+from mavctl.fastinit import direct_init
 from mavctl.frames import Vec3
 
 Thrust4 = tuple[float, float, float, float]
@@ -167,8 +169,22 @@ def mixer_matrix(airframe: Airframe) -> MixerMatrix:
     """The 4x4 map from motor thrusts (N) to (roll, pitch, yaw torque in N·m, total thrust in N).
 
     PLUS is the paper's Eq. 6: ``u_roll = l (F2 - F4)``, ``u_pitch = l (-F1 + F3)``,
-    ``u_yaw = c (-F1 + F2 - F3 + F4)``, ``u_z = F1 + F2 + F3 + F4``.
+    ``u_yaw = c (-F1 + F2 - F3 + F4)``, ``u_z = F1 + F2 + F3 + F4``. Computed once per
+    airframe (see :func:`_mixing`).
     """
+    return _mixing(airframe).mixer
+
+
+def inverse_mixer_matrix(airframe: Airframe) -> MixerMatrix:
+    """Exact inverse of :func:`mixer_matrix`; rows: motors 1..4, columns: roll, pitch, yaw, thrust.
+
+    The rows of both layouts' mixers are mutually orthogonal, so ``M^-1 = M^T diag(1/|row|²)``.
+    Computed once per airframe (see :func:`_mixing`).
+    """
+    return _mixing(airframe).inverse
+
+
+def _compute_mixer(airframe: Airframe) -> MixerMatrix:
     c = airframe.yaw_torque_per_thrust_m
     s = motor_spin_directions(airframe)
     pos = motor_positions_frd_m(airframe)
@@ -178,12 +194,7 @@ def mixer_matrix(airframe: Airframe) -> MixerMatrix:
     return (roll, pitch, yaw, (1.0, 1.0, 1.0, 1.0))
 
 
-def inverse_mixer_matrix(airframe: Airframe) -> MixerMatrix:
-    """Exact inverse of :func:`mixer_matrix`; rows: motors 1..4, columns: roll, pitch, yaw, thrust.
-
-    The rows of both layouts' mixers are mutually orthogonal, so ``M^-1 = M^T diag(1/|row|²)``.
-    """
-    m = mixer_matrix(airframe)
+def _compute_inverse(m: MixerMatrix) -> MixerMatrix:
     inv_norm2 = tuple(1.0 / (row[0] ** 2 + row[1] ** 2 + row[2] ** 2 + row[3] ** 2) for row in m)
     rows = tuple(
         (
@@ -197,9 +208,44 @@ def inverse_mixer_matrix(airframe: Airframe) -> MixerMatrix:
     return (rows[0], rows[1], rows[2], rows[3])
 
 
+@dataclass(frozen=True, slots=True)
+class _Mixing:
+    """What the mixer functions need of an airframe, derived once per airframe."""
+
+    mixer: MixerMatrix
+    inverse: MixerMatrix
+    fmax: float  # motor_max_thrust_n
+    torque_scale: float  # motor_max_thrust_n * arm_length_m, the scale of "torque differs"
+    # Motor pairs (i, j), in row-major order, whose yaw coefficients in the inverse mixer
+    # satisfy inv[i][2] > inv[j][2] (``yaw_up``) or inv[i][2] < inv[j][2] (``yaw_down``).
+    # For a yaw demand tz > 0 only the ``yaw_up`` pairs can have inv[i][2] tz > inv[j][2] tz
+    # (rounding is monotonic), for tz < 0 only the ``yaw_down`` pairs, for tz = 0 none.
+    yaw_up: tuple[tuple[int, int], ...]
+    yaw_down: tuple[tuple[int, int], ...]
+
+
+@functools.lru_cache(maxsize=64)
+def _mixing(airframe: Airframe) -> _Mixing:
+    """The mixer, its inverse and the constants of :func:`mix_with_limits` for ``airframe``.
+
+    Cached by value (``Airframe`` is frozen and hashable); pure, so caching changes no result.
+    """
+    m = _compute_mixer(airframe)
+    inv = _compute_inverse(m)
+    pairs = [(i, j) for i in range(4) for j in range(4)]
+    return _Mixing(
+        mixer=m,
+        inverse=inv,
+        fmax=airframe.motor_max_thrust_n,
+        torque_scale=airframe.motor_max_thrust_n * airframe.arm_length_m,
+        yaw_up=tuple((i, j) for i, j in pairs if inv[i][2] > inv[j][2]),
+        yaw_down=tuple((i, j) for i, j in pairs if inv[i][2] < inv[j][2]),
+    )
+
+
 def motor_thrusts_from_wrench(airframe: Airframe, torque_frd_nm: Vec3, thrust_n: float) -> Thrust4:
     """Motor thrusts (N) giving exactly this torque and total thrust; no limits applied."""
-    inv = inverse_mixer_matrix(airframe)
+    inv = _mixing(airframe).inverse
     tx, ty, tz = torque_frd_nm
     out = tuple(r[0] * tx + r[1] * ty + r[2] * tz + r[3] * thrust_n for r in inv)
     return (out[0], out[1], out[2], out[3])
@@ -207,12 +253,23 @@ def motor_thrusts_from_wrench(airframe: Airframe, torque_frd_nm: Vec3, thrust_n:
 
 def wrench_from_motor_thrusts(airframe: Airframe, thrusts: Thrust4) -> tuple[Vec3, float]:
     """(torque FRD in N·m, total thrust in N) produced by these motor thrusts."""
-    m = mixer_matrix(airframe)
+    return _wrench(_mixing(airframe).mixer, thrusts)
+
+
+def _wrench(m: MixerMatrix, thrusts: Thrust4) -> tuple[Vec3, float]:
     f1, f2, f3, f4 = thrusts
-    v = tuple(r[0] * f1 + r[1] * f2 + r[2] * f3 + r[3] * f4 for r in m)
-    return (v[0], v[1], v[2]), v[3]
+    r, p, y, z = m
+    return (
+        (
+            r[0] * f1 + r[1] * f2 + r[2] * f3 + r[3] * f4,
+            p[0] * f1 + p[1] * f2 + p[2] * f3 + p[3] * f4,
+            y[0] * f1 + y[1] * f2 + y[2] * f3 + y[3] * f4,
+        ),
+        z[0] * f1 + z[1] * f2 + z[2] * f3 + z[3] * f4,
+    )
 
 
+@direct_init
 @dataclass(frozen=True, slots=True)
 class MixResult:
     """Outcome of :func:`mix_with_limits`."""
@@ -242,54 +299,57 @@ def mix_with_limits(airframe: Airframe, torque_frd_nm: Vec3, thrust_n: float) ->
 
     Every cut is reported in ``saturated_axes``/``thrust_limited``/``saturated``.
     """
-    fmax = airframe.motor_max_thrust_n
-    inv = inverse_mixer_matrix(airframe)
+    mixing = _mixing(airframe)
+    fmax = mixing.fmax
     tx, ty, tz = torque_frd_nm
-    if not all(math.isfinite(v) for v in (tx, ty, tz, thrust_n)):
+    isfinite = math.isfinite
+    if not (isfinite(tx) and isfinite(ty) and isfinite(tz) and isfinite(thrust_n)):
         raise ValueError(f"non-finite wrench demand: torque {torque_frd_nm!r}, thrust {thrust_n!r}")
-    rp = [r[0] * tx + r[1] * ty for r in inv]
-    yw = [r[2] * tz for r in inv]
-    col = [r[3] for r in inv]  # per-motor share of 1 N of collective (all > 0)
+    # Rows of the inverse mixer: motor i's share of roll, pitch, yaw torque and of 1 N of
+    # collective (c_i, all > 0).
+    (r0, p0, y0, c0), (r1, p1, y1, c1), (r2, p2, y2, c2), (r3, p3, y3, c3) = mixing.inverse
+    rp = [r0 * tx + p0 * ty, r1 * tx + p1 * ty, r2 * tx + p2 * ty, r3 * tx + p3 * ty]
+    yw = (y0 * tz, y1 * tz, y2 * tz, y3 * tz)
 
     # 1. roll/pitch spread must fit in one motor's range.
     spread = max(rp) - min(rp)
     if spread > fmax:
         k_rp = fmax / spread
-        rp = [v * k_rp for v in rp]
+        rp = [rp[0] * k_rp, rp[1] * k_rp, rp[2] * k_rp, rp[3] * k_rp]
 
-    # 2. yaw: largest k in [0, 1] with spread(rp + k yw) <= fmax (pairwise linear bounds).
+    # 2. yaw: largest k in [0, 1] with spread(rp + k yw) <= fmax (pairwise linear bounds,
+    #    over the pairs (i, j) that can have yw[i] > yw[j]; see _Mixing).
     k_yaw = 1.0
-    for i in range(4):
-        for j in range(4):
-            dy = yw[i] - yw[j]
-            if dy > 0.0:
-                room = fmax - (rp[i] - rp[j])
-                k_yaw = min(k_yaw, max(room, 0.0) / dy)
-    w = [rp[i] + k_yaw * yw[i] for i in range(4)]
+    for i, j in mixing.yaw_up if tz > 0.0 else (mixing.yaw_down if tz < 0.0 else ()):
+        dy = yw[i] - yw[j]
+        if dy > 0.0:
+            room = fmax - (rp[i] - rp[j])
+            k_yaw = min(k_yaw, max(room, 0.0) / dy)
+    w0 = rp[0] + k_yaw * yw[0]
+    w1 = rp[1] + k_yaw * yw[1]
+    w2 = rp[2] + k_yaw * yw[2]
+    w3 = rp[3] + k_yaw * yw[3]
 
     # 3. collective: closest total thrust keeping every motor in [0, fmax].
-    lo = max(-w[i] / col[i] for i in range(4))
-    hi = min((fmax - w[i]) / col[i] for i in range(4))
+    lo = max(-w0 / c0, -w1 / c1, -w2 / c2, -w3 / c3)
+    hi = min((fmax - w0) / c0, (fmax - w1) / c1, (fmax - w2) / c2, (fmax - w3) / c3)
     total = 0.5 * (lo + hi) if lo > hi else min(max(thrust_n, lo), hi)
-    f = tuple(min(max(w[i] + total * col[i], 0.0), fmax) for i in range(4))
-    thrusts: Thrust4 = (f[0], f[1], f[2], f[3])
+    thrusts: Thrust4 = (
+        min(max(w0 + total * c0, 0.0), fmax),
+        min(max(w1 + total * c1, 0.0), fmax),
+        min(max(w2 + total * c2, 0.0), fmax),
+        min(max(w3 + total * c3, 0.0), fmax),
+    )
 
-    torque, achieved_thrust = wrench_from_motor_thrusts(airframe, thrusts)
-    tscale = fmax * airframe.arm_length_m
+    torque, achieved_thrust = _wrench(mixing.mixer, thrusts)
+    tscale = mixing.torque_scale
     axes = (
         _differs(torque[0], tx, tscale),
         _differs(torque[1], ty, tscale),
         _differs(torque[2], tz, tscale),
     )
     thrust_cut = _differs(achieved_thrust, thrust_n, fmax)
-    return MixResult(
-        motor_thrust_n=thrusts,
-        torque_frd_nm=torque,
-        thrust_n=achieved_thrust,
-        saturated=any(axes) or thrust_cut,
-        saturated_axes=axes,
-        thrust_limited=thrust_cut,
-    )
+    return MixResult(thrusts, torque, achieved_thrust, any(axes) or thrust_cut, axes, thrust_cut)
 
 
 def torque_authority_nm(airframe: Airframe, thrust_n: float) -> Vec3:
@@ -334,15 +394,25 @@ def motor_outputs_from_thrusts(airframe: Airframe, thrusts: Sequence[float]) -> 
     MOT_THST_EXPO, so the actuator command it sends is close to proportional to thrust).
     """
     k = 1.0 / airframe.motor_max_thrust_n
-    o = tuple(min(max(f * k, 0.0), 1.0) for f in _four(thrusts, "motor thrusts"))
-    return (o[0], o[1], o[2], o[3])
+    f1, f2, f3, f4 = _four(thrusts, "motor thrusts")
+    return (
+        min(max(f1 * k, 0.0), 1.0),
+        min(max(f2 * k, 0.0), 1.0),
+        min(max(f3 * k, 0.0), 1.0),
+        min(max(f4 * k, 0.0), 1.0),
+    )
 
 
 def thrusts_from_motor_outputs(airframe: Airframe, outputs: Sequence[float]) -> Thrust4:
     """Inverse of :func:`motor_outputs_from_thrusts`; outputs are clamped to [0, 1] first."""
     fmax = airframe.motor_max_thrust_n
-    f = tuple(min(max(o, 0.0), 1.0) * fmax for o in _four(outputs, "motor outputs"))
-    return (f[0], f[1], f[2], f[3])
+    o1, o2, o3, o4 = _four(outputs, "motor outputs")
+    return (
+        min(max(o1, 0.0), 1.0) * fmax,
+        min(max(o2, 0.0), 1.0) * fmax,
+        min(max(o3, 0.0), 1.0) * fmax,
+        min(max(o4, 0.0), 1.0) * fmax,
+    )
 
 
 def thrust_coefficient_n_s2(airframe: Airframe) -> float:

@@ -2,35 +2,45 @@
 
 ``Recorder`` is what the bridge service calls (``mavctl.bridge.LinkRecorder``). On the hot
 path it only keeps references to the datagrams that pass (``on_rx``/``on_tx``: one list
-append each). On the service's timer (every ~50 ms) it turns what arrived since the last
-tick into records: it decodes the frames with its own decoder (the session's statistics
-stay untouched), reads the new rows of the session's ``Trace`` (reference, diagnostics),
-encodes JSON with fixed templates, appends MCAP messages to the open chunk and tlog
-records to a buffer. At least every ``flush_interval_s`` (0.5 s) the chunk is closed,
-compressed and written, and the tlog buffer is written, so that a killed process loses at
-most that much. ``close`` writes the summary and footer.
+append each). On the service's timer (every ~50 ms) it slices the new rows of the
+session's ``Trace`` and a few session fields, and hands them with the datagrams to the
+encoder as one ``marshal``-ed batch down a pipe to a writer child process (never
+blocking: what the pipe does not take waits for the next tick). The writer decodes the
+frames with its own decoder (the session's statistics stay untouched), encodes JSON with
+fixed templates, appends MCAP messages to the open chunk and tlog records to a buffer. At
+least every ``flush_interval_s`` (0.5 s) the chunk is closed, compressed and written, and
+the tlog buffer is written. When the pipe reaches EOF (the last batch, or the bridge was
+killed) the writer writes the summary and footer. With a live sink (or a custom opener)
+the same encoder runs in the bridge process on the timer instead.
 
-MCAP layout: schemas and channels are written once, outside chunks, before any message;
-then chunks, each followed by its message indexes. A file cut anywhere keeps every whole
-chunk before the cut; ``mavctl.recover`` reads such a file record by record.
+MCAP layout: schemas and channels are written once, outside chunks, before any message
+(by the bridge process, so that an unwritable folder fails before the loop); then chunks,
+each followed by its message indexes. A file cut anywhere keeps every whole chunk before
+the cut; ``mavctl.recover`` reads such a file record by record.
 
 Log times are vehicle time in nanoseconds (the sample time the vehicle stamped; before
 the first timed message, 0). Publish times are the bridge's wall clock (Unix ns).
 
 Disk errors never stop the loop: the first ``OSError`` marks the recording failed
-(``Recorder.error``), the MCAP file is cut back to the last whole chunk and, if there is
-room, closed with a summary; nothing more is written.
+(``Recorder.error``; the writer reports it up its pipe), the MCAP file is cut back to the
+last whole chunk and, if there is room, closed with a summary; nothing more is written.
+If the writer itself dies, the bridge notices at its next tick, flies on, and reports it.
 """
 
 from __future__ import annotations
 
 import contextlib
 import errno
+import fcntl
 import hashlib
 import json
+import marshal
 import math
 import os
+import pickle
 import platform
+import select
+import signal
 import struct
 import subprocess
 import sys
@@ -231,7 +241,16 @@ CHANNELS: dict[str, tuple[str, dict[str, Any]]] = {
 class McapFile:
     """A minimal chunked MCAP writer whose chunks close when the caller says so."""
 
-    def __init__(self, out: IO[bytes], compression: str = "zstd", level: int = 1) -> None:
+    def __init__(
+        self,
+        out: IO[bytes],
+        compression: str = "zstd",
+        level: int = 1,
+        *,
+        resume_at: int | None = None,
+    ) -> None:
+        """``resume_at``: continue a file whose header (and channels) are already written,
+        ``out`` positioned at that offset; register the channels with ``write=False``."""
         if compression not in COMPRESSIONS:
             raise ValueError(f"compression must be one of {COMPRESSIONS}")
         self.out = out
@@ -251,6 +270,9 @@ class McapFile:
         self._chunk_start = 0
         self._chunk_end = 0
         self._seq: dict[int, int] = {}
+        if resume_at is not None:
+            self.offset = self.good_offset = resume_at
+            return
         b = RecordBuilder()
         Header(profile="", library=f"mavctl {__version__}").write(b)
         self._write(MCAP_MAGIC + _end(b))
@@ -264,7 +286,9 @@ class McapFile:
             view = view[n:]
         self.offset += len(data)
 
-    def add_channel(self, topic: str, schema_name: str, json_schema: dict[str, Any]) -> int:
+    def add_channel(
+        self, topic: str, schema_name: str, json_schema: dict[str, Any], *, write: bool = True
+    ) -> int:
         sid = len(self.schemas) + 1
         data = json.dumps(json_schema, separators=(",", ":")).encode()
         schema = Schema(id=sid, name=schema_name, encoding="jsonschema", data=data)
@@ -273,6 +297,8 @@ class McapFile:
         )
         self.schemas.append(schema)
         self.channels.append(channel)
+        if not write:
+            return channel.id
         b = RecordBuilder()
         schema.write(b)
         channel.write(b)
@@ -565,8 +591,52 @@ def _open_raw(path: Path) -> IO[bytes]:
     return open(path, "wb", buffering=0)
 
 
+# What the bridge process hands the encoder on each tick, as plain values (so that they
+# cross a pipe with ``marshal``): (rx, tx, rows, snap, now_s).
+#   rx: [(datagram, perf_counter s)], tx: [([datagram, ...], perf_counter s)]
+#   rows: the new Trace rows, one list per column (time_s, angle_rad, ref_rad, torque_nm,
+#         sigma, sigma_dot, alpha, saturated) and the new latency_s entries
+#   snap: the session at the tick (state, stale, stale_events, error, first_sample_us,
+#         missed_periods, stale_samples_skipped, rejected_values, decoder stats) or None
+Batch = tuple[
+    list[tuple[bytes, float]],
+    list[tuple[list[bytes], float]],
+    tuple[list[Any], ...],
+    tuple[Any, ...] | None,
+    float,
+]
+_NO_ROWS: tuple[list[Any], ...] = ()
+
+
+def _snapshot(session: BridgeSession) -> tuple[Any, ...]:
+    st = session.stats
+    decoder = {k: v for k, v in session.decoder.stats.as_dict().items() if k != "by_name"}
+    return (
+        session.state,
+        session.stale,
+        st.stale_events,
+        session.error,
+        session.first_sample_us or 0,
+        st.missed_periods,
+        st.stale_samples_skipped,
+        st.rejected_values,
+        decoder,
+    )
+
+
 class Recorder:
-    """Writes ``run.mcap`` and ``traffic.tlog`` for one run (see the module docstring)."""
+    """Records one run into ``run.mcap`` and ``traffic.tlog`` (see the module docstring).
+
+    In the bridge process it only keeps the datagrams and, on the timer, hands them with
+    the new trace rows to the encoder: by default a writer child process
+    (``python -c 'mavctl.recording.writer_main()'``), so that decoding, JSON, compression
+    and file writes run beside the loop instead of on its critical path. With a live sink
+    or a custom ``opener`` (or ``in_process=True``) the same encoder runs in this process
+    on the timer.
+
+    The files are created (and the MCAP header, schemas and channels written) here, before
+    the loop: an unwritable folder raises ``RecordingError`` at once.
+    """
 
     def __init__(
         self,
@@ -577,67 +647,83 @@ class Recorder:
         live: LiveSink | None = None,
         opener: Opener = _open_raw,
         clock: Callable[[], float] = time.perf_counter,
+        in_process: bool | None = None,
     ) -> None:
         self.folder = Path(folder)
         self.flush_interval_s = flush_interval_s
         self.live = live
-        self.error: str | None = None
         self.closed = False
         self._clock = clock
-        # wall (Unix) time = perf_counter + offset
-        self._unix_offset_s = time.time() - clock()
+        self.in_process = (
+            in_process if in_process is not None else live is not None or opener is not _open_raw
+        )
+        unix_offset_s = time.time() - clock()  # wall (Unix) time = clock + offset
+        comp = compression or default_compression()
         try:
             self.folder.mkdir(parents=True, exist_ok=True)
-            self._mcap_out = opener(self.folder / MCAP_NAME)
-            self._tlog_out = opener(self.folder / TLOG_NAME)
-            self.mcap = McapFile(self._mcap_out, compression or default_compression())
+            mcap_out = opener(self.folder / MCAP_NAME)
+            tlog_out = opener(self.folder / TLOG_NAME)
+            mcap = McapFile(mcap_out, comp)
             self.topics: dict[str, int] = {}
             for topic, (name, schema) in CHANNELS.items():
-                self.topics[topic] = self.mcap.add_channel(topic, name, schema)
+                self.topics[topic] = mcap.add_channel(topic, name, schema)
         except OSError as exc:
             raise RecordingError(
                 f"cannot record into {self.folder}: {exc.strerror or exc}"
             ) from None
-        self._live_ids: dict[int, int] = {}
-        if live is not None:
-            for topic, cid in self.topics.items():
-                name, schema = CHANNELS[topic]
-                self._live_ids[cid] = live.add_channel(topic, name, schema)
-        t = self.topics
-        self._ch_att = t["/telemetry/attitude"]
-        self._ch_imu = t["/telemetry/imu"]
-        self._ch_cmd = t["/command"]
-        self._ch_ctrl = t["/controller"]
-        self._ch_truth = t["/plant/truth"]
-        self._ch_link = t["/link/stats"]
-        self._ch_event = t["/events"]
-        self._ch_log = t["/log"]
+        self.compression = mcap.compression or "none"
         self._rx: list[tuple[bytes, float]] = []
         self._tx: list[tuple[list[bytes], float]] = []
-        self._rx_decoder = codec.Decoder()
-        self._tx_decoder = codec.Decoder()
-        self._tlog = bytearray()
-        self._tlog_bytes = 0
-        self._pending: list[tuple[int, int, int, bytes]] = []  # log ns, publish ns, ch, data
-        self._vehicle_us = 0
         self._trace_cursor = 0
-        self._state: str | None = None
-        self._stale = False
-        self._stale_events = 0
-        self._vehicle_armed: bool | None = None
-        self._vehicle_failsafe = False
-        self._last_seq: dict[int, int] = {}
-        self.seq_lost = 0
-        self.rx_frames = 0
-        self.tx_frames = 0
-        now = clock()
-        self._last_flush = now
-        self._last_stats = now
-        self._stats_rx = 0
-        self._stats_tx = 0
-        self._stats_steps = 0
-        self._stats_latency = 0
-        self._stats_vehicle_us = 0
+        self._latency_cursor = 0
+        self._encoder: _Encoder | None = None
+        self._writer: _WriterProcess | None = None
+        self._report: dict[str, Any] | None = None
+        start_s = clock()
+        if self.in_process:
+            self._encoder = _Encoder(
+                mcap_out,
+                tlog_out,
+                mcap,
+                flush_interval_s=flush_interval_s,
+                unix_offset_s=unix_offset_s,
+                start_s=start_s,
+                live=live,
+                clock=clock,
+            )
+            return
+        config = {
+            "mcap_fd": mcap_out.fileno(),
+            "tlog_fd": tlog_out.fileno(),
+            "mcap_offset": mcap.offset,
+            "compression": comp,
+            "flush_interval_s": flush_interval_s,
+            "unix_offset_s": unix_offset_s,
+            "start_s": start_s,
+        }
+        try:
+            self._writer = _WriterProcess(config, (mcap_out.fileno(), tlog_out.fileno()))
+        except OSError as exc:
+            raise RecordingError(
+                f"cannot start the recording writer: {exc.strerror or exc}"
+            ) from None
+        finally:
+            for f in (mcap_out, tlog_out):  # the writer has its own copies
+                with contextlib.suppress(OSError):
+                    f.close()
+
+    @property
+    def error(self) -> str | None:
+        """Why the recording stopped (``None`` while it is fine)."""
+        if self._encoder is not None:
+            return self._encoder.error
+        assert self._writer is not None
+        return self._writer.error
+
+    @property
+    def writer_pid(self) -> int | None:
+        """The writer child's process id (``None`` when encoding in this process)."""
+        return self._writer.proc.pid if self._writer is not None else None
 
     # --- the hot path ------------------------------------------------------------------
 
@@ -650,16 +736,392 @@ class Recorder:
     # --- the timer ---------------------------------------------------------------------
 
     def on_timer(self, session: BridgeSession) -> None:
+        if self._writer is not None:
+            self._writer.poll()
         if self.error is not None or self.closed:
             self._rx.clear()
             self._tx.clear()
             return
-        self._collect(session)
-        now = self._clock()
-        if now - self._last_stats >= LINK_STATS_INTERVAL_S:
-            self._link_stats(session, now)
+        batch = self._batch(session)
+        if self._encoder is not None:
+            self._encoder.feed(batch)
+        else:
+            assert self._writer is not None
+            self._writer.send(batch, end=False)
+
+    def close(self, session: BridgeSession | None = None) -> None:
+        """Hand over what is left; the encoder writes the MCAP summary and closes the files."""
+        if self.closed:
+            return
+        self.closed = True
+        batch = self._batch(session) if session is not None else None
+        if self._encoder is not None:
+            self._encoder.finish(batch)
+            self._report = self._encoder.summary()
+            if self.live is not None:
+                self.live.close()
+        else:
+            assert self._writer is not None
+            self._report = self._writer.close(batch)
+
+    def summary(self) -> dict[str, Any]:
+        """What the manifest says about the recording."""
+        if self._encoder is not None:
+            report = self._encoder.summary()
+        else:
+            report = dict(self._report or {})
+        out: dict[str, Any] = {
+            "mcap": MCAP_NAME,
+            "tlog": TLOG_NAME,
+            "compression": self.compression,
+            "writer": "in-process" if self.in_process else "child process",
+        }
+        out.update(report)
+        out["complete"] = bool(report.get("complete")) and self.closed and self.error is None
+        out["error"] = self.error
+        return out
+
+    def _batch(self, session: BridgeSession) -> Batch:
+        rx, self._rx = self._rx, []
+        tx, self._tx = self._tx, []
+        tr = session.trace
+        start, end = self._trace_cursor, len(tr.time_s)
+        lat_start, lat_end = self._latency_cursor, len(tr.latency_s)
+        rows = _NO_ROWS
+        if end > start or lat_end > lat_start:
+            self._trace_cursor, self._latency_cursor = end, lat_end
+            rows = (
+                tr.time_s[start:end],
+                tr.angle_rad[start:end],
+                tr.ref_rad[start:end],
+                tr.torque_nm[start:end],
+                tr.sigma[start:end],
+                tr.sigma_dot[start:end],
+                tr.alpha[start:end],
+                tr.saturated[start:end],
+                tr.latency_s[lat_start:lat_end],
+            )
+        return rx, tx, rows, _snapshot(session), self._clock()
+
+
+# ---------------------------------------------------------------------------------------
+# The writer child process
+
+_FRAME = struct.Struct("<IB")  # payload length, flags
+_F_END = 1  # the last batch: finish the files
+_F_PICKLE = 2  # payload is a pickle (a value marshal refused), else marshal
+WRITER_PIPE_BYTES = 1 << 20  # asked of the kernel for the pipe to the writer
+WRITER_CLOSE_TIMEOUT_S = 60.0  # for the writer to finish the files after the last batch
+
+
+def _pack(batch: Batch | None) -> tuple[bytes, int]:
+    try:
+        return marshal.dumps(batch), 0
+    except ValueError:  # e.g. a numpy scalar in the trace
+        return pickle.dumps(batch, protocol=pickle.HIGHEST_PROTOCOL), _F_PICKLE
+
+
+def _unpack(flags: int, payload: bytes | bytearray) -> Batch | None:
+    if flags & _F_PICKLE:
+        return pickle.loads(payload)  # type: ignore[no-any-return]
+    return marshal.loads(payload)  # type: ignore[no-any-return]
+
+
+class _WriterProcess:
+    """The bridge's end of the writer child: batches down a pipe, reports back up one.
+
+    Writes never block the loop: what the pipe does not take at once stays in a backlog
+    for the next tick. The child reports errors (one JSON line each) as they happen and
+    its summary when it has closed the files.
+    """
+
+    def __init__(self, config: dict[str, Any], fds: tuple[int, int]) -> None:
+        root = str(Path(__file__).resolve().parent.parent)
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
+        self.proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-c",
+                "from mavctl.recording import writer_main; raise SystemExit(writer_main())",
+                json.dumps(config),
+            ],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            pass_fds=fds,
+            start_new_session=True,  # Ctrl-C goes to the bridge, which closes the pipe
+            env=env,
+            bufsize=0,
+        )
+        assert self.proc.stdin is not None and self.proc.stdout is not None
+        self._in = self.proc.stdin.fileno()
+        self._out = self.proc.stdout.fileno()
+        set_pipe_size = getattr(fcntl, "F_SETPIPE_SZ", None)
+        if set_pipe_size is not None:
+            with contextlib.suppress(OSError):
+                fcntl.fcntl(self._in, set_pipe_size, WRITER_PIPE_BYTES)
+        os.set_blocking(self._in, False)
+        os.set_blocking(self._out, False)
+        self._backlog = bytearray()
+        self._replies = bytearray()
+        self.error: str | None = None
+        self.report: dict[str, Any] | None = None
+
+    def send(self, batch: Batch | None, *, end: bool) -> None:
+        if self.error is not None:
+            return
+        payload, flags = _pack(batch)
+        self._backlog += _FRAME.pack(len(payload), flags | (_F_END if end else 0))
+        self._backlog += payload
+        self._drain()
+
+    def _drain(self) -> None:
+        try:
+            n = os.write(self._in, self._backlog)
+        except BlockingIOError:
+            return
+        except OSError:
+            self._gone()
+            return
+        del self._backlog[:n]
+
+    def poll(self) -> None:
+        """Read what the child reported (never blocks)."""
+        while True:
+            try:
+                data = os.read(self._out, 65536)
+            except BlockingIOError:
+                break
+            except OSError:
+                data = b""
+            if not data:
+                if self.report is None:
+                    self._gone()
+                break
+            self._replies += data
+        *lines, rest = self._replies.split(b"\n")
+        self._replies = bytearray(rest)
+        for line in lines:
+            with contextlib.suppress(ValueError):
+                reply = json.loads(line)
+                if reply.get("error") and self.error is None:
+                    self.error = str(reply["error"])
+                if "summary" in reply:
+                    self.report = reply["summary"]
+        if self._backlog and self.error is None:
+            self._drain()
+
+    def close(self, batch: Batch | None) -> dict[str, Any]:
+        """Send the last batch, wait for the child to finish the files; its summary."""
+        deadline = time.monotonic() + WRITER_CLOSE_TIMEOUT_S
+        self.poll()
+        if self.error is None:
+            self.send(batch, end=True)
+            os.set_blocking(self._in, True)
+            try:
+                while self._backlog:
+                    n = os.write(self._in, self._backlog)
+                    del self._backlog[:n]
+            except OSError:
+                self._gone()
+        if self.proc.stdin is not None:
+            with contextlib.suppress(OSError):
+                self.proc.stdin.close()
+        while self.report is None and self.proc.poll() is None:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                self.proc.kill()
+                self.error = self.error or (
+                    f"recording stopped: the writer did not finish the files within "
+                    f"{WRITER_CLOSE_TIMEOUT_S:g} s (mavctl recover reads what it wrote)"
+                )
+                break
+            select.select([self._out], [], [], min(left, 0.5))
+            self.poll()
+        self.poll()
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            self.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+        if self.report is None:
+            self._gone()
+        if self.proc.stdout is not None:
+            self.proc.stdout.close()
+        return dict(self.report or {})
+
+    def _gone(self) -> None:
+        if self.error is None:
+            code = self.proc.poll()
+            how = f"exit code {code}" if code is not None else "no reply"
+            self.error = (
+                f"recording stopped: the writer process ended ({how}); "
+                "mavctl recover reads what it wrote"
+            )
+        self._backlog = bytearray()
+
+
+def writer_main(argv: list[str] | None = None) -> int:
+    """The writer child: read batches from stdin until the last one (or EOF), write files.
+
+    EOF without a last batch means the bridge went away (killed): the child still closes
+    the files properly with what it received.
+    """
+    cpu0 = time.process_time()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(signal, "SIGXFSZ"):  # a file size limit fails the write instead of killing
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    args = sys.argv[1:] if argv is None else argv
+    cfg = json.loads(args[0])
+    mcap_out = os.fdopen(cfg["mcap_fd"], "wb", buffering=0)
+    tlog_out = os.fdopen(cfg["tlog_fd"], "wb", buffering=0)
+    mcap = McapFile(mcap_out, cfg["compression"], resume_at=cfg["mcap_offset"])
+    for topic, (name, schema) in CHANNELS.items():
+        mcap.add_channel(topic, name, schema, write=False)
+    enc = _Encoder(
+        mcap_out,
+        tlog_out,
+        mcap,
+        flush_interval_s=cfg["flush_interval_s"],
+        unix_offset_s=cfg["unix_offset_s"],
+        start_s=cfg["start_s"],
+    )
+    reported: list[str | None] = [None]
+
+    def reply(record: dict[str, Any]) -> None:
+        with contextlib.suppress(OSError):
+            _write_all(sys.stdout.buffer, (json.dumps(record) + "\n").encode())
+
+    def report_error() -> None:
+        if enc.error is not None and reported[0] is None:
+            reported[0] = enc.error
+            reply({"error": enc.error})
+
+    fd = sys.stdin.fileno()
+    buf = bytearray()
+    ended = False
+    while not ended:
+        wait = max(0.0, enc.next_flush_s - time.perf_counter())
+        ready, _, _ = select.select([fd], [], [], wait)
+        if not ready:
+            enc.flush_if_due()
+            report_error()
+            continue
+        data = os.read(fd, 1 << 20)
+        if not data:
+            break
+        buf += data
+        pos, size = 0, len(buf)
+        while size - pos >= _FRAME.size:
+            n, flags = _FRAME.unpack_from(buf, pos)
+            start = pos + _FRAME.size
+            if size - start < n:
+                break
+            batch = _unpack(flags, buf[start : start + n])
+            pos = start + n
+            if flags & _F_END:
+                enc.finish(batch)
+                ended = True
+                break
+            if batch is not None:
+                enc.feed(batch)
+        del buf[:pos]
+        report_error()
+    if not ended:
+        enc.finish(None)
+    report_error()
+    summary = enc.summary()
+    summary["writer_cpu_s"] = round(time.process_time() - cpu0, 4)
+    summary["bridge_gone"] = not ended
+    reply({"summary": summary})
+    return 0
+
+
+# ---------------------------------------------------------------------------------------
+# The encoder: batches -> MCAP messages and tlog records
+
+
+class _Encoder:
+    """Turns batches into ``run.mcap`` and ``traffic.tlog`` (in the writer, or in-process).
+
+    It decodes the frames with its own decoder (the session's statistics stay untouched),
+    encodes JSON with fixed templates, appends MCAP messages to the open chunk and tlog
+    records to a buffer; at least every ``flush_interval_s`` the chunk is closed,
+    compressed and written, and the tlog buffer is written.
+    """
+
+    def __init__(
+        self,
+        mcap_out: IO[bytes],
+        tlog_out: IO[bytes],
+        mcap: McapFile,
+        *,
+        flush_interval_s: float,
+        unix_offset_s: float,
+        start_s: float,
+        live: LiveSink | None = None,
+        clock: Callable[[], float] = time.perf_counter,
+    ) -> None:
+        self._mcap_out = mcap_out
+        self._tlog_out = tlog_out
+        self.mcap = mcap
+        self.flush_interval_s = flush_interval_s
+        self.live = live
+        self.error: str | None = None
+        self.closed = False
+        self._clock = clock
+        self._unix_offset_s = unix_offset_s
+        t = {ch.topic: ch.id for ch in mcap.channels}
+        self._live_ids: dict[int, int] = {}
+        if live is not None:
+            for topic, cid in t.items():
+                name, schema = CHANNELS[topic]
+                self._live_ids[cid] = live.add_channel(topic, name, schema)
+        self._ch_att = t["/telemetry/attitude"]
+        self._ch_imu = t["/telemetry/imu"]
+        self._ch_cmd = t["/command"]
+        self._ch_ctrl = t["/controller"]
+        self._ch_truth = t["/plant/truth"]
+        self._ch_link = t["/link/stats"]
+        self._ch_event = t["/events"]
+        self._ch_log = t["/log"]
+        self._rx_decoder = codec.Decoder()
+        self._tx_decoder = codec.Decoder()
+        self._tlog = bytearray()
+        self._tlog_bytes = 0
+        self._pending: list[tuple[int, int, int, bytes]] = []  # log ns, publish ns, ch, data
+        self._vehicle_us = 0
+        self._steps_total = 0
+        self._latency: list[float] = []
+        self._state: str | None = None
+        self._stale = False
+        self._stale_events = 0
+        self._vehicle_armed: bool | None = None
+        self._vehicle_failsafe = False
+        self._last_seq: dict[int, int] = {}
+        self.seq_lost = 0
+        self.rx_frames = 0
+        self.tx_frames = 0
+        self._last_flush = clock()
+        self._last_stats = start_s
+        self._stats_rx = 0
+        self._stats_tx = 0
+        self._stats_steps = 0
+        self._stats_vehicle_us = 0
+
+    @property
+    def next_flush_s(self) -> float:
+        return self._last_flush + self.flush_interval_s
+
+    def feed(self, batch: Batch) -> None:
+        if self.error is not None or self.closed:
+            return
+        rx, tx, rows, snap, now = batch
+        self._collect(rx, tx, rows, snap)
+        if snap is not None and now - self._last_stats >= LINK_STATS_INTERVAL_S:
+            self._link_stats(snap, now)
         self._emit()
-        if now - self._last_flush >= self.flush_interval_s:
+        self.flush_if_due()
+
+    def flush_if_due(self) -> None:
+        if self._clock() >= self.next_flush_s:
             self.flush()
 
     def flush(self) -> None:
@@ -676,13 +1138,15 @@ class Recorder:
         except OSError as exc:
             self._fail(exc)
 
-    def close(self, session: BridgeSession | None = None) -> None:
-        """Record what is left, write the MCAP summary, close both files."""
+    def finish(self, batch: Batch | None) -> None:
+        """Record the last batch, write the MCAP summary, close both files."""
         if self.closed:
             return
-        if self.error is None and session is not None:
-            self._collect(session)
-            self._link_stats(session, self._clock())
+        if self.error is None and batch is not None:
+            rx, tx, rows, snap, now = batch
+            self._collect(rx, tx, rows, snap)
+            if snap is not None:
+                self._link_stats(snap, now)
             self._emit()
         self.flush()
         if self.error is None:
@@ -694,15 +1158,9 @@ class Recorder:
         for f in (self._mcap_out, self._tlog_out):
             with contextlib.suppress(OSError):
                 f.close()
-        if self.live is not None:
-            self.live.close()
 
     def summary(self) -> dict[str, Any]:
-        """What the manifest says about the recording."""
         return {
-            "mcap": MCAP_NAME,
-            "tlog": TLOG_NAME,
-            "compression": self.mcap.compression or "none",
             "messages": self.mcap.message_count,
             "chunks": len(self.mcap.chunk_indexes),
             "channel_messages": {
@@ -731,10 +1189,14 @@ class Recorder:
             self._mcap_out.truncate(mcap.good_offset)
         self._tlog = bytearray()
 
-    def _collect(self, session: BridgeSession) -> None:
+    def _collect(
+        self,
+        rx: list[tuple[bytes, float]],
+        tx: list[tuple[list[bytes], float]],
+        rows: tuple[list[Any], ...],
+        snap: tuple[Any, ...] | None,
+    ) -> None:
         offset_s = self._unix_offset_s
-        rx, self._rx = self._rx, []
-        tx, self._tx = self._tx, []
         # frames in and out, merged by arrival time so that the tlog is in order
         batch: list[tuple[float, int, bytes]] = [(t, 0, d) for d, t in rx]
         for datagrams, t in tx:
@@ -744,8 +1206,10 @@ class Recorder:
         for t, direction, data in batch:
             unix_us = int((t + offset_s) * 1e6)
             self._datagram(data, direction, unix_us)
-        self._steps(session)
-        self._session_events(session)
+        if rows:
+            self._steps(rows, snap[4] if snap is not None else 0)
+        if snap is not None:
+            self._session_events(snap)
 
     def _datagram(self, data: bytes, direction: int, unix_us: int) -> None:
         """Split one datagram into frames: tlog records, and the messages that are plotted."""
@@ -873,29 +1337,19 @@ class Recorder:
         pub = time.time_ns()
         self._pending.append((vt, pub, self._ch_event, _event(kind, text, severity)))
 
-    def _steps(self, session: BridgeSession) -> None:
-        tr = session.trace
-        start = self._trace_cursor
-        end = len(tr.time_s)
-        if end <= start:
+    def _steps(self, rows: tuple[list[Any], ...], t0: int) -> None:
+        (times, angle, ref, torque, sigma, sigma_dot, alpha, saturated, latency) = rows
+        self._steps_total += len(times)
+        self._latency.extend(latency)
+        if not times:
             return
-        self._trace_cursor = end
-        t0 = session.first_sample_us or 0
         pub = time.time_ns()
         ch_ctrl = self._ch_ctrl
         append = self._pending.append
         b = _BOOL
         pi, tau = _PI, _TAU
         for t, a, r, tq, sg, sd, al, sat in zip(
-            tr.time_s[start:end],
-            tr.angle_rad[start:end],
-            tr.ref_rad[start:end],
-            tr.torque_nm[start:end],
-            tr.sigma[start:end],
-            tr.sigma_dot[start:end],
-            tr.alpha[start:end],
-            tr.saturated[start:end],
-            strict=True,
+            times, angle, ref, torque, sigma, sigma_dot, alpha, saturated, strict=True
         ):
             log_ns = (t0 + round(t * 1e6)) * 1000
             text = _CTRL % (
@@ -924,32 +1378,29 @@ class Recorder:
             )
             append((log_ns, pub, ch_ctrl, _json(text)))
 
-    def _session_events(self, session: BridgeSession) -> None:
-        if session.state != self._state:
-            self._add_event("state", f"bridge {session.state}")
-            self._state = session.state
-        st = session.stats.stale_events
-        if st != self._stale_events:
-            self._add_event("stale-telemetry", f"no fresh sample ({st} so far)")
-            self._stale_events = st
-        if self._stale and not session.stale:
+    def _session_events(self, snap: tuple[Any, ...]) -> None:
+        state, stale, stale_events, error = snap[0], snap[1], snap[2], snap[3]
+        if state != self._state:
+            self._add_event("state", f"bridge {state}")
+            self._state = state
+        if stale_events != self._stale_events:
+            self._add_event("stale-telemetry", f"no fresh sample ({stale_events} so far)")
+            self._stale_events = stale_events
+        if self._stale and not stale:
             self._add_event("telemetry-back", "fresh samples again")
-        self._stale = session.stale
-        if session.error and self._state != "error":
-            self._add_event("error", session.error)
+        self._stale = stale
+        if error and self._state != "error":
+            self._add_event("error", error)
             self._state = "error"
 
-    def _link_stats(self, session: BridgeSession, now: float) -> None:
+    def _link_stats(self, snap: tuple[Any, ...], now: float) -> None:
         dt = now - self._last_stats
         self._last_stats = now
         if dt <= 0.0:
             return
-        steps = len(session.trace.time_s)
-        lat = session.trace.latency_s[self._stats_latency :]
-        self._stats_latency += len(lat)
+        steps = self._steps_total
+        lat, self._latency = self._latency, []
         vehicle_us = self._vehicle_us
-        st = session.stats
-        d = session.decoder.stats
         record = {
             "rx_frames_per_s": (self.rx_frames - self._stats_rx) / dt,
             "tx_frames_per_s": (self.tx_frames - self._stats_tx) / dt,
@@ -958,11 +1409,11 @@ class Recorder:
             "latency_ms_mean": (sum(lat) / len(lat) * 1e3) if lat else None,
             "latency_ms_max": (max(lat) * 1e3) if lat else None,
             "seq_lost": self.seq_lost,
-            "missed_periods": st.missed_periods,
-            "stale_events": st.stale_events,
-            "samples_skipped": st.stale_samples_skipped,
-            "rejected_values": st.rejected_values,
-            "decoder": {k: v for k, v in d.as_dict().items() if k != "by_name"},
+            "missed_periods": snap[5],
+            "stale_events": snap[2],
+            "samples_skipped": snap[6],
+            "rejected_values": snap[7],
+            "decoder": snap[8],
         }
         self._stats_rx, self._stats_tx, self._stats_steps = self.rx_frames, self.tx_frames, steps
         self._stats_vehicle_us = vehicle_us

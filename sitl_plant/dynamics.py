@@ -15,6 +15,7 @@ Plain float arithmetic only: this runs four times per RK4 step.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -117,95 +118,160 @@ def _clamp(v: float, hi: float) -> float:
     return 0.0 if v < 0.0 else (hi if v > hi else v)
 
 
+StateRates = Callable[..., tuple[float, ...]]
+"""``g(t_s, qw, qx, qy, qz, p, q, r, f1, f2, f3, f4)``: the 11 state derivatives as a tuple."""
+
+
 def derivative(t_s: float, x: PlantState, u: PlantInput, params: PlantParams) -> PlantState:
     """Time derivative of the state. Pure; ``t_s`` is unused (time-invariant plant).
 
     Motor commands are clamped to ``[0, motor_max_thrust_n]`` here as well as in the
-    integrator, so no caller can command beyond the limits.
+    integrator, so no caller can command beyond the limits. The same arithmetic as
+    :func:`state_rates`, which it calls.
     """
-    del t_s
+    return _new(PlantState, state_rates(params, u)(t_s, *x))
+
+
+def state_rates(params: PlantParams, u: PlantInput) -> StateRates:
+    """The derivative at fixed ``params`` and input ``u``, as a function of time and state.
+
+    Everything that depends only on ``params`` and ``u`` (inertia and its inverse, the
+    mixer, the clamped motor commands, the enabled effects) is looked up once, not per
+    evaluation: the ``params`` part once per ``PlantParams`` object, the ``u`` part here.
+    The integrator makes one per control period and calls it four times per RK4 step;
+    :func:`derivative` is this, called once.
+    """
+    entry = _RATES_FOR.get(id(params))
+    if entry is None or entry[0] is not params:
+        if len(_RATES_FOR) >= 32:
+            _RATES_FOR.clear()
+        entry = _RATES_FOR[id(params)] = (params, _rates_for_params(params))
+    return entry[1](u)
+
+
+def _rates_for_params(params: PlantParams) -> Callable[[PlantInput], StateRates]:
     af = params.airframe
-    qw, qx, qy, qz, p, q, r, f1, f2, f3, f4 = x
     (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = params.inertia_kgm2()
-
-    mx = my = mz = 0.0
-    if params.body_gyroscopic:
-        hx = i00 * p + i01 * q + i02 * r
-        hy = i10 * p + i11 * q + i12 * r
-        hz = i20 * p + i21 * q + i22 * r
-        mx = q * hz - r * hy
-        my = r * hx - p * hz
-        mz = p * hy - q * hx
-        mx, my, mz = -mx, -my, -mz
-
-    d = u.disturbance_frd_nm
-    mx += d[0]
-    my += d[1]
-    mz += d[2]
-
-    if u.use_motors:
-        fmax = af.motor_max_thrust_n
-        c1, c2, c3, c4 = u.motor_thrust_cmd_n
-        # _clamp(c, fmax), written out (this runs four times per RK4 step)
-        c1 = 0.0 if c1 < 0.0 else (fmax if c1 > fmax else c1)
-        c2 = 0.0 if c2 < 0.0 else (fmax if c2 > fmax else c2)
-        c3 = 0.0 if c3 < 0.0 else (fmax if c3 > fmax else c3)
-        c4 = 0.0 if c4 < 0.0 else (fmax if c4 > fmax else c4)
-        if params.motor_lag:
-            k = 1.0 / af.motor_time_constant_s
-            df1, df2, df3, df4 = (c1 - f1) * k, (c2 - f2) * k, (c3 - f3) * k, (c4 - f4) * k
-        else:
-            f1, f2, f3, f4 = c1, c2, c3, c4
-            df1 = df2 = df3 = df4 = 0.0
-        roll, pitch, yaw, _ = params.mixer()
-        mx += roll[0] * f1 + roll[1] * f2 + roll[2] * f3 + roll[3] * f4
-        my += pitch[0] * f1 + pitch[1] * f2 + pitch[2] * f3 + pitch[3] * f4
-        mz += yaw[0] * f1 + yaw[1] * f2 + yaw[2] * f3 + yaw[3] * f4
-        if params.propeller_gyroscopic:
-            ir_omega_r = af.rotor_inertia_kgm2 * _residual_rotor_speed(params, (f1, f2, f3, f4))
-            mx += ir_omega_r * q
-            my -= ir_omega_r * p
-    else:
-        tc = u.torque_cmd_frd_nm
-        mx += tc[0]
-        my += tc[1]
-        mz += tc[2]
-        df1 = df2 = df3 = df4 = 0.0
-
-    if params.aero_friction:
-        kx, ky, kz = params.aero_friction_nm_s2
-        mx -= kx * p * abs(p)
-        my -= ky * q * abs(q)
-        mz -= kz * r * abs(r)
-
     (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = params.inertia_inverse()
-    return _new(
-        PlantState,
-        (
-            0.5 * (-qx * p - qy * q - qz * r),
-            0.5 * (qw * p + qy * r - qz * q),
-            0.5 * (qw * q + qz * p - qx * r),
-            0.5 * (qw * r + qx * q - qy * p),
-            j00 * mx + j01 * my + j02 * mz,
-            j10 * mx + j11 * my + j12 * mz,
-            j20 * mx + j21 * my + j22 * mz,
-            df1,
-            df2,
-            df3,
-            df4,
-        ),
-    )
+    body_gyroscopic = params.body_gyroscopic
+    fmax = af.motor_max_thrust_n
+    motor_lag = params.motor_lag
+    k_lag = 1.0 / af.motor_time_constant_s
+    roll, pitch, yaw, _ = params.mixer()
+    propeller_gyroscopic = params.propeller_gyroscopic
+    rotor_inertia = af.rotor_inertia_kgm2
+    spin = params.spin_directions()
+    inv_kf = 1.0 / thrust_coefficient_n_s2(af)
+    aero_friction = params.aero_friction
+    kx, ky, kz = params.aero_friction_nm_s2
+
+    def for_input(u: PlantInput) -> StateRates:
+        d = u.disturbance_frd_nm
+        d0, d1, d2 = d[0], d[1], d[2]
+        use_motors = u.use_motors
+        tc0 = tc1 = tc2 = c1 = c2 = c3 = c4 = 0.0
+        if use_motors:
+            c1, c2, c3, c4 = u.motor_thrust_cmd_n
+            # _clamp(c, fmax), written out
+            c1 = 0.0 if c1 < 0.0 else (fmax if c1 > fmax else c1)
+            c2 = 0.0 if c2 < 0.0 else (fmax if c2 > fmax else c2)
+            c3 = 0.0 if c3 < 0.0 else (fmax if c3 > fmax else c3)
+            c4 = 0.0 if c4 < 0.0 else (fmax if c4 > fmax else c4)
+        else:
+            tc = u.torque_cmd_frd_nm
+            tc0, tc1, tc2 = tc[0], tc[1], tc[2]
+
+        def rates(
+            t_s: float,
+            qw: float,
+            qx: float,
+            qy: float,
+            qz: float,
+            p: float,
+            q: float,
+            r: float,
+            f1: float,
+            f2: float,
+            f3: float,
+            f4: float,
+        ) -> tuple[float, ...]:
+            mx = my = mz = 0.0
+            if body_gyroscopic:
+                hx = i00 * p + i01 * q + i02 * r
+                hy = i10 * p + i11 * q + i12 * r
+                hz = i20 * p + i21 * q + i22 * r
+                mx = q * hz - r * hy
+                my = r * hx - p * hz
+                mz = p * hy - q * hx
+                mx, my, mz = -mx, -my, -mz
+
+            mx += d0
+            my += d1
+            mz += d2
+
+            if use_motors:
+                if motor_lag:
+                    df1 = (c1 - f1) * k_lag
+                    df2 = (c2 - f2) * k_lag
+                    df3 = (c3 - f3) * k_lag
+                    df4 = (c4 - f4) * k_lag
+                else:
+                    f1, f2, f3, f4 = c1, c2, c3, c4
+                    df1 = df2 = df3 = df4 = 0.0
+                mx += roll[0] * f1 + roll[1] * f2 + roll[2] * f3 + roll[3] * f4
+                my += pitch[0] * f1 + pitch[1] * f2 + pitch[2] * f3 + pitch[3] * f4
+                mz += yaw[0] * f1 + yaw[1] * f2 + yaw[2] * f3 + yaw[3] * f4
+                if propeller_gyroscopic:
+                    ir_omega_r = rotor_inertia * _residual(spin, inv_kf, (f1, f2, f3, f4))
+                    mx += ir_omega_r * q
+                    my -= ir_omega_r * p
+            else:
+                mx += tc0
+                my += tc1
+                mz += tc2
+                df1 = df2 = df3 = df4 = 0.0
+
+            if aero_friction:
+                mx -= kx * p * abs(p)
+                my -= ky * q * abs(q)
+                mz -= kz * r * abs(r)
+
+            return (
+                0.5 * (-qx * p - qy * q - qz * r),
+                0.5 * (qw * p + qy * r - qz * q),
+                0.5 * (qw * q + qz * p - qx * r),
+                0.5 * (qw * r + qx * q - qy * p),
+                j00 * mx + j01 * my + j02 * mz,
+                j10 * mx + j11 * my + j12 * mz,
+                j20 * mx + j21 * my + j22 * mz,
+                df1,
+                df2,
+                df3,
+                df4,
+            )
+
+        return rates
+
+    return for_input
+
+
+# id(params) -> (params, its rates factory); holding params keeps the id from being reused.
+_RATES_FOR: dict[int, tuple[PlantParams, Callable[[PlantInput], StateRates]]] = {}
+
+
+def _residual(spin: Thrust4, inv_kf: float, thrusts: Thrust4) -> float:
+    total = 0.0
+    for si, fi in zip(spin, thrusts, strict=True):
+        if fi > 0.0:
+            total += si * math.sqrt(fi * inv_kf)
+    return total
 
 
 def _residual_rotor_speed(params: PlantParams, thrusts: Thrust4) -> float:
     """Omega_r = sum(s_i Omega_i), s_i = +1 for counter-clockwise (seen from above) rotors."""
-    inv_kf = 1.0 / thrust_coefficient_n_s2(params.airframe)
-    s = params.spin_directions()
-    total = 0.0
-    for si, fi in zip(s, thrusts, strict=True):
-        if fi > 0.0:
-            total += si * math.sqrt(fi * inv_kf)
-    return total
+    return _residual(
+        params.spin_directions(), 1.0 / thrust_coefficient_n_s2(params.airframe), thrusts
+    )
 
 
 @dataclass(frozen=True, slots=True)

@@ -6,7 +6,7 @@ import math
 from collections.abc import Callable
 
 from mavctl.airframe import Airframe, Thrust4
-from sitl_plant.dynamics import PlantInput, PlantState, derivative
+from sitl_plant.dynamics import PlantInput, PlantState, StateRates, derivative, state_rates
 from sitl_plant.params import PlantParams
 
 Derivative = Callable[[float, PlantState, PlantInput, PlantParams], PlantState]
@@ -28,6 +28,15 @@ def clamp_motor_commands(
     ``ValueError`` for a non-finite command.
     """
     fmax = airframe.motor_max_thrust_n
+    if len(motor_thrust_cmd_n) == 4:  # the loop below, written out for four finite commands
+        c1, c2, c3, c4 = motor_thrust_cmd_n
+        isfinite = math.isfinite
+        if isfinite(c1) and isfinite(c2) and isfinite(c3) and isfinite(c4):
+            o1 = 0.0 if c1 < 0.0 else (fmax if c1 > fmax else c1)
+            o2 = 0.0 if c2 < 0.0 else (fmax if c2 > fmax else c2)
+            o3 = 0.0 if c3 < 0.0 else (fmax if c3 > fmax else c3)
+            o4 = 0.0 if c4 < 0.0 else (fmax if c4 > fmax else c4)
+            return (o1, o2, o3, o4), (o1 != c1, o2 != c2, o3 != c3, o4 != c4)
     out = []
     flags = []
     for i, c in enumerate(motor_thrust_cmd_n):
@@ -48,77 +57,68 @@ def rk4_step(
     dt_s: float,
 ) -> PlantState:
     """One classical Runge-Kutta step of ``dx/dt = f(t, x, u, params)``; unit quaternion after."""
+    if f is derivative:
+        return _rk4(state_rates(params, u), t_s, x, dt_s)
+
+    def rates(t: float, *state: float) -> PlantState:
+        return f(t, _new(PlantState, state), u, params)
+
+    return _rk4(rates, t_s, x, dt_s)
+
+
+def _rk4(g: StateRates, t_s: float, x: PlantState, dt_s: float) -> PlantState:
+    """:func:`rk4_step` for ``g(t, *state)`` (see :func:`sitl_plant.dynamics.state_rates`).
+
+    The stage states are passed as arguments, not built as tuples.
+    """
     h2 = 0.5 * dt_s
     h6 = dt_s / 6.0
     x0, x1, x2, x3, x4, x5, x6, x7, x8, x9, x10 = x
-    k1 = f(t_s, x, u, params)
-    a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10 = k1
-    k2 = f(
-        t_s + h2,
-        _new(
-            PlantState,
-            (
-                x0 + h2 * a0,
-                x1 + h2 * a1,
-                x2 + h2 * a2,
-                x3 + h2 * a3,
-                x4 + h2 * a4,
-                x5 + h2 * a5,
-                x6 + h2 * a6,
-                x7 + h2 * a7,
-                x8 + h2 * a8,
-                x9 + h2 * a9,
-                x10 + h2 * a10,
-            ),
-        ),
-        u,
-        params,
+    a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10 = g(
+        t_s, x0, x1, x2, x3, x4, x5, x6, x7, x8, x9, x10
     )
-    b0, b1, b2, b3, b4, b5, b6, b7, b8, b9, b10 = k2
-    k3 = f(
+    b0, b1, b2, b3, b4, b5, b6, b7, b8, b9, b10 = g(
         t_s + h2,
-        _new(
-            PlantState,
-            (
-                x0 + h2 * b0,
-                x1 + h2 * b1,
-                x2 + h2 * b2,
-                x3 + h2 * b3,
-                x4 + h2 * b4,
-                x5 + h2 * b5,
-                x6 + h2 * b6,
-                x7 + h2 * b7,
-                x8 + h2 * b8,
-                x9 + h2 * b9,
-                x10 + h2 * b10,
-            ),
-        ),
-        u,
-        params,
+        x0 + h2 * a0,
+        x1 + h2 * a1,
+        x2 + h2 * a2,
+        x3 + h2 * a3,
+        x4 + h2 * a4,
+        x5 + h2 * a5,
+        x6 + h2 * a6,
+        x7 + h2 * a7,
+        x8 + h2 * a8,
+        x9 + h2 * a9,
+        x10 + h2 * a10,
     )
-    c0, c1, c2, c3, c4, c5, c6, c7, c8, c9, c10 = k3
-    k4 = f(
+    c0, c1, c2, c3, c4, c5, c6, c7, c8, c9, c10 = g(
+        t_s + h2,
+        x0 + h2 * b0,
+        x1 + h2 * b1,
+        x2 + h2 * b2,
+        x3 + h2 * b3,
+        x4 + h2 * b4,
+        x5 + h2 * b5,
+        x6 + h2 * b6,
+        x7 + h2 * b7,
+        x8 + h2 * b8,
+        x9 + h2 * b9,
+        x10 + h2 * b10,
+    )
+    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10 = g(
         t_s + dt_s,
-        _new(
-            PlantState,
-            (
-                x0 + dt_s * c0,
-                x1 + dt_s * c1,
-                x2 + dt_s * c2,
-                x3 + dt_s * c3,
-                x4 + dt_s * c4,
-                x5 + dt_s * c5,
-                x6 + dt_s * c6,
-                x7 + dt_s * c7,
-                x8 + dt_s * c8,
-                x9 + dt_s * c9,
-                x10 + dt_s * c10,
-            ),
-        ),
-        u,
-        params,
+        x0 + dt_s * c0,
+        x1 + dt_s * c1,
+        x2 + dt_s * c2,
+        x3 + dt_s * c3,
+        x4 + dt_s * c4,
+        x5 + dt_s * c5,
+        x6 + dt_s * c6,
+        x7 + dt_s * c7,
+        x8 + dt_s * c8,
+        x9 + dt_s * c9,
+        x10 + dt_s * c10,
     )
-    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10 = k4
     qw = x0 + h6 * (a0 + 2.0 * (b0 + c0) + d0)
     qx = x1 + h6 * (a1 + 2.0 * (b1 + c1) + d1)
     qy = x2 + h6 * (a2 + 2.0 * (b2 + c2) + d2)
@@ -169,12 +169,14 @@ def integrate(
     """
     if not (math.isfinite(duration_s) and duration_s >= 0.0):
         raise ValueError(f"duration_s must be finite and >= 0, got {duration_s!r}")
-    for name, vec in (
-        ("torque_cmd_frd_nm", u.torque_cmd_frd_nm),
-        ("disturbance", u.disturbance_frd_nm),
-    ):
-        if not all(map(math.isfinite, vec)):
-            raise ValueError(f"{name} is not finite: {vec!r}")
+    isfinite = math.isfinite
+    if not (all(map(isfinite, u.torque_cmd_frd_nm)) and all(map(isfinite, u.disturbance_frd_nm))):
+        for name, vec in (
+            ("torque_cmd_frd_nm", u.torque_cmd_frd_nm),
+            ("disturbance", u.disturbance_frd_nm),
+        ):
+            if not all(map(isfinite, vec)):
+                raise ValueError(f"{name} is not finite: {vec!r}")
     n = step_count(duration_s, params.physics_rate_hz)
     if u.use_motors:
         cmds, _ = clamp_motor_commands(params.airframe, u.motor_thrust_cmd_n)
@@ -184,6 +186,11 @@ def integrate(
     if n == 0:
         return x
     dt = duration_s / n
+    if f is derivative:  # the derivative's constants looked up once for all n steps
+        g = state_rates(params, u)
+        for i in range(n):
+            x = _rk4(g, t_s + i * dt, x, dt)
+        return x
     for i in range(n):
         x = rk4_step(f, t_s + i * dt, x, u, params, dt)
     return x

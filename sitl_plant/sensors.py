@@ -11,6 +11,7 @@ import math
 import random
 from dataclasses import dataclass
 
+from mavctl.fastinit import direct_init
 from mavctl.frames import Quat, Vec3, euler_zyx_from_quat, quat_multiply, quat_normalize
 from sitl_plant.dynamics import PlantState
 
@@ -50,6 +51,7 @@ class SensorParams:
         )
 
 
+@direct_init
 @dataclass(frozen=True, slots=True)
 class SensorReading:
     """One measurement: ZYX Euler angles, body rates and the attitude quaternion."""
@@ -67,6 +69,11 @@ class SensorModel:
     def __init__(self, params: SensorParams, rng: random.Random | None = None) -> None:
         self._params = params
         self._rng = rng if rng is not None else random.Random(params.seed)
+        # The tests measure() makes, decided once (SensorParams is frozen).
+        self._attitude_noise = params.attitude_noise_rad > 0.0
+        self._gyro_bias = params.gyro_bias_rad_s != (0.0, 0.0, 0.0)
+        self._gyro_noise = params.gyro_noise_rad_s > 0.0
+        self._exact = not (self._attitude_noise or self._gyro_bias or self._gyro_noise)
 
     @property
     def params(self) -> SensorParams:
@@ -74,9 +81,13 @@ class SensorModel:
 
     def measure(self, state: PlantState) -> SensorReading:
         """Measure ``state``; draws random numbers only for non-zero noise terms."""
+        if self._exact:  # the true state, as the branches below give it with no noise
+            q = state.quat
+            roll, pitch, yaw = euler_zyx_from_quat(q)
+            return SensorReading(roll, pitch, yaw, (state[4], state[5], state[6]), q)
         sp = self._params
         q = state.quat
-        if sp.attitude_noise_rad > 0.0:
+        if self._attitude_noise:
             s = sp.attitude_noise_rad
             g = self._rng.gauss
             ex, ey, ez = g(0.0, s), g(0.0, s), g(0.0, s)
@@ -88,10 +99,8 @@ class SensorModel:
                 )
         p, qq, r = state.rate_frd_rad_s
         bx, by, bz = sp.gyro_bias_rad_s
-        rate: Vec3 = (
-            (p + bx, qq + by, r + bz) if sp.gyro_bias_rad_s != (0.0, 0.0, 0.0) else (p, qq, r)
-        )
-        if sp.gyro_noise_rad_s > 0.0:
+        rate: Vec3 = (p + bx, qq + by, r + bz) if self._gyro_bias else (p, qq, r)
+        if self._gyro_noise:
             s = sp.gyro_noise_rad_s
             g = self._rng.gauss
             rate = (rate[0] + g(0.0, s), rate[1] + g(0.0, s), rate[2] + g(0.0, s))

@@ -11,15 +11,46 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mavctl.control.base import ControllerContext, Diagnostics, Measurement, Reference
+from mavctl.airframe import (
+    SOLO,
+    Airframe,
+    FrameLayout,
+    MixResult,
+    _compute_inverse,
+    _compute_mixer,
+    inverse_mixer_matrix,
+    mix_with_limits,
+    mixer_matrix,
+    motor_outputs_from_thrusts,
+    thrusts_from_motor_outputs,
+    wrench_from_motor_thrusts,
+)
+from mavctl.control.base import (
+    AxisDiagnostics,
+    Command,
+    ControllerContext,
+    Diagnostics,
+    Measurement,
+    Reference,
+)
 from mavctl.control.registry import make_controller
+from mavctl.fastinit import direct_init
 from mavctl.link import codec
 from mavctl.loop import run_inprocess
 from mavctl.runner import RunSpec
-from sitl_plant.dynamics import PlantInput, PlantState, derivative, initial_state, motor_input
+from sitl_plant.dynamics import (
+    PlantInput,
+    PlantState,
+    _residual_rotor_speed,
+    derivative,
+    ideal_torque_input,
+    initial_state,
+    motor_input,
+)
 from sitl_plant.integrator import clamp_motor_commands, integrate, rk4_step
 from sitl_plant.params import PlantParams
 from sitl_plant.scenario import load_scenario
+from sitl_plant.sensors import SensorModel, SensorParams, SensorReading
 
 floats = st.floats(allow_nan=True, allow_infinity=True, width=32)
 vec3 = st.tuples(floats, floats, floats)
@@ -231,3 +262,297 @@ def test_struct_header_matches_the_format_string() -> None:
     frame = codec.Encoder(7, 9).encode(codec.Heartbeat())
     fields = struct.unpack("<BBBBBBBHB", frame[: codec.HEADER_V2_LEN])
     assert fields[0] == codec.MAGIC_V2 and fields[5:7] == (7, 9)
+
+
+# --- plant, mixer, sensors and controllers: the fast versions against readable ones --------
+
+
+def _bits(value: Any) -> str:
+    """repr tells -0.0 from 0.0 and shows NaN, so equal reprs mean bit-identical floats."""
+    return repr(value)
+
+
+def _mix_readable(airframe: Airframe, torque: tuple[float, float, float], thrust_n: float) -> Any:
+    """``mix_with_limits`` as first written: lists, generators, the matrices rebuilt."""
+    fmax = airframe.motor_max_thrust_n
+    m = _compute_mixer(airframe)
+    inv = _compute_inverse(m)
+    tx, ty, tz = torque
+    if not all(math.isfinite(v) for v in (tx, ty, tz, thrust_n)):
+        raise ValueError("non-finite")
+    rp = [r[0] * tx + r[1] * ty for r in inv]
+    yw = [r[2] * tz for r in inv]
+    col = [r[3] for r in inv]
+    spread = max(rp) - min(rp)
+    if spread > fmax:
+        k_rp = fmax / spread
+        rp = [v * k_rp for v in rp]
+    k_yaw = 1.0
+    for i in range(4):
+        for j in range(4):
+            dy = yw[i] - yw[j]
+            if dy > 0.0:
+                room = fmax - (rp[i] - rp[j])
+                k_yaw = min(k_yaw, max(room, 0.0) / dy)
+    w = [rp[i] + k_yaw * yw[i] for i in range(4)]
+    lo = max(-w[i] / col[i] for i in range(4))
+    hi = min((fmax - w[i]) / col[i] for i in range(4))
+    total = 0.5 * (lo + hi) if lo > hi else min(max(thrust_n, lo), hi)
+    f = tuple(min(max(w[i] + total * col[i], 0.0), fmax) for i in range(4))
+    v = tuple(r[0] * f[0] + r[1] * f[1] + r[2] * f[2] + r[3] * f[3] for r in m)
+    tscale = fmax * airframe.arm_length_m
+
+    def differs(a: float, d: float, s: float) -> bool:
+        return abs(a - d) > 1e-9 * (s + abs(d))
+
+    axes = (differs(v[0], tx, tscale), differs(v[1], ty, tscale), differs(v[2], tz, tscale))
+    cut = differs(v[3], thrust_n, fmax)
+    return (f, (v[0], v[1], v[2]), v[3], any(axes) or cut, axes, cut)
+
+
+_AIRFRAMES = (
+    SOLO,
+    Airframe(layout=FrameLayout.PLUS),
+    Airframe(arm_length_m=0.31, yaw_torque_per_thrust_m=0.011, motor_max_thrust_n=9.5),
+)
+torques = st.floats(-1e6, 1e6, allow_nan=False) | st.sampled_from([0.0, -0.0, 1e-310, -1e300])
+
+
+@settings(max_examples=300)
+@given(st.sampled_from(_AIRFRAMES), torques, torques, torques, st.floats(-10.0, 60.0))
+def test_mix_with_limits_matches_the_readable_mixer(
+    airframe: Airframe, tx: float, ty: float, tz: float, thrust: float
+) -> None:
+    got = mix_with_limits(airframe, (tx, ty, tz), thrust)
+    want = _mix_readable(airframe, (tx, ty, tz), thrust)
+    assert type(got) is MixResult
+    assert _bits(
+        (
+            got.motor_thrust_n,
+            got.torque_frd_nm,
+            got.thrust_n,
+            got.saturated,
+            got.saturated_axes,
+            got.thrust_limited,
+        )
+    ) == _bits(want)
+
+
+def test_mixer_matrices_are_cached_per_airframe_value() -> None:
+    for airframe in _AIRFRAMES:
+        assert mixer_matrix(airframe) == _compute_mixer(airframe)
+        assert inverse_mixer_matrix(airframe) == _compute_inverse(_compute_mixer(airframe))
+    twin = dataclasses.replace(SOLO)  # equal, not identical: the same entry
+    assert mixer_matrix(twin) is mixer_matrix(SOLO)
+    other = dataclasses.replace(SOLO, arm_length_m=0.3)
+    assert mixer_matrix(other) != mixer_matrix(SOLO)
+    with pytest.raises(ValueError, match="non-finite"):
+        mix_with_limits(SOLO, (math.nan, 0.0, 0.0), 10.0)
+
+
+@given(st.tuples(*[st.floats(-20.0, 20.0)] * 4))
+def test_motor_output_conversions_match_the_generators(f: tuple[float, ...]) -> None:
+    k = 1.0 / SOLO.motor_max_thrust_n
+    fmax = SOLO.motor_max_thrust_n
+    assert motor_outputs_from_thrusts(SOLO, f) == tuple(min(max(v * k, 0.0), 1.0) for v in f)
+    assert thrusts_from_motor_outputs(SOLO, f) == tuple(min(max(v, 0.0), 1.0) * fmax for v in f)
+    m = _compute_mixer(SOLO)
+    v = tuple(r[0] * f[0] + r[1] * f[1] + r[2] * f[2] + r[3] * f[3] for r in m)
+    assert wrench_from_motor_thrusts(SOLO, (f[0], f[1], f[2], f[3])) == ((v[0], v[1], v[2]), v[3])
+    with pytest.raises(ValueError, match="expected 4"):
+        motor_outputs_from_thrusts(SOLO, f[:3])
+
+
+def _derivative_readable(x: PlantState, u: PlantInput, params: PlantParams) -> PlantState:
+    """The plant derivative as first written: everything looked up on every call."""
+    af = params.airframe
+    qw, qx, qy, qz, p, q, r, f1, f2, f3, f4 = x
+    (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = params.inertia_kgm2()
+    mx = my = mz = 0.0
+    if params.body_gyroscopic:
+        hx = i00 * p + i01 * q + i02 * r
+        hy = i10 * p + i11 * q + i12 * r
+        hz = i20 * p + i21 * q + i22 * r
+        mx, my, mz = -(q * hz - r * hy), -(r * hx - p * hz), -(p * hy - q * hx)
+    d = u.disturbance_frd_nm
+    mx, my, mz = mx + d[0], my + d[1], mz + d[2]
+    if u.use_motors:
+        fmax = af.motor_max_thrust_n
+        c = [0.0 if v < 0.0 else (fmax if v > fmax else v) for v in u.motor_thrust_cmd_n]
+        if params.motor_lag:
+            k = 1.0 / af.motor_time_constant_s
+            df = [(c[0] - f1) * k, (c[1] - f2) * k, (c[2] - f3) * k, (c[3] - f4) * k]
+        else:
+            f1, f2, f3, f4 = c
+            df = [0.0, 0.0, 0.0, 0.0]
+        roll, pitch, yaw, _ = params.mixer()
+        mx += roll[0] * f1 + roll[1] * f2 + roll[2] * f3 + roll[3] * f4
+        my += pitch[0] * f1 + pitch[1] * f2 + pitch[2] * f3 + pitch[3] * f4
+        mz += yaw[0] * f1 + yaw[1] * f2 + yaw[2] * f3 + yaw[3] * f4
+        if params.propeller_gyroscopic:
+            ir = af.rotor_inertia_kgm2 * _residual_rotor_speed(params, (f1, f2, f3, f4))
+            mx += ir * q
+            my -= ir * p
+    else:
+        tc = u.torque_cmd_frd_nm
+        mx, my, mz = mx + tc[0], my + tc[1], mz + tc[2]
+        df = [0.0, 0.0, 0.0, 0.0]
+    if params.aero_friction:
+        kx, ky, kz = params.aero_friction_nm_s2
+        mx -= kx * p * abs(p)
+        my -= ky * q * abs(q)
+        mz -= kz * r * abs(r)
+    j = params.inertia_inverse()
+    return PlantState(
+        0.5 * (-qx * p - qy * q - qz * r),
+        0.5 * (qw * p + qy * r - qz * q),
+        0.5 * (qw * q + qz * p - qx * r),
+        0.5 * (qw * r + qx * q - qy * p),
+        j[0][0] * mx + j[0][1] * my + j[0][2] * mz,
+        j[1][0] * mx + j[1][1] * my + j[1][2] * mz,
+        j[2][0] * mx + j[2][1] * my + j[2][2] * mz,
+        *df,
+    )
+
+
+def _rk4_readable(x: PlantState, u: PlantInput, params: PlantParams, dt: float) -> PlantState:
+    def f(s: tuple[float, ...]) -> PlantState:
+        return _derivative_readable(PlantState(*s), u, params)
+
+    def add(a: tuple[float, ...], h: float, k: tuple[float, ...]) -> tuple[float, ...]:
+        return tuple(ai + h * ki for ai, ki in zip(a, k, strict=True))
+
+    k1 = f(x)
+    k2 = f(add(x, 0.5 * dt, k1))
+    k3 = f(add(x, 0.5 * dt, k2))
+    k4 = f(add(x, dt, k3))
+    h6 = dt / 6.0
+    y = [
+        xi + h6 * (a + 2.0 * (b + c) + d) for xi, a, b, c, d in zip(x, k1, k2, k3, k4, strict=True)
+    ]
+    n = math.sqrt(y[0] * y[0] + y[1] * y[1] + y[2] * y[2] + y[3] * y[3])
+    inv_n = 1.0 / n
+    return PlantState(y[0] * inv_n, y[1] * inv_n, y[2] * inv_n, y[3] * inv_n, *y[4:])
+
+
+small = st.floats(-3.0, 3.0)
+
+
+@settings(max_examples=200)
+@given(
+    st.tuples(small, small, small),
+    st.tuples(small, small, small),
+    st.tuples(*[st.floats(-2.0, 12.0)] * 4),
+    st.tuples(small, small, small),
+    st.booleans(),
+    st.tuples(*[st.booleans()] * 4),
+)
+def test_plant_step_matches_the_readable_derivative_and_rk4(
+    angles: tuple[float, float, float],
+    rates: tuple[float, float, float],
+    motors: tuple[float, float, float, float],
+    torque: tuple[float, float, float],
+    use_motors: bool,
+    flags: tuple[bool, bool, bool, bool],
+) -> None:
+    params = PlantParams(
+        body_gyroscopic=flags[0],
+        propeller_gyroscopic=flags[1],
+        aero_friction=flags[2],
+        motor_lag=flags[3],
+        payload_kg=0.3,
+        inertia_delta_kgm2=((1e-3, 2e-4, 0.0), (2e-4, -1e-3, 1e-4), (0.0, 1e-4, 2e-3)),
+    )
+    x = initial_state(*angles, rates, params=params, motor_thrust_n=(3.0, 4.0, 5.0, 6.0))
+    u = (
+        motor_input(motors, (0.1, -0.2, 0.05))
+        if use_motors
+        else ideal_torque_input(torque, (0.1, -0.2, 0.05))
+    )
+    assert _bits(derivative(0.0, x, u, params)) == _bits(_derivative_readable(x, u, params))
+    assert type(derivative(0.0, x, u, params)) is PlantState
+    if use_motors:  # what integrate() does first
+        cmds, _ = clamp_motor_commands(params.airframe, u.motor_thrust_cmd_n)
+        u = u._replace(motor_thrust_cmd_n=cmds)
+        if not params.motor_lag:
+            x = x._replace(f1=cmds[0], f2=cmds[1], f3=cmds[2], f4=cmds[3])
+    want = _rk4_readable(_rk4_readable(x, u, params, 0.0005), u, params, 0.0005)
+    params2 = dataclasses.replace(params, physics_rate_hz=2000.0)
+    got = integrate(x, u, params2, 0.0, 0.001)
+    assert type(got) is PlantState
+    assert _bits(got) == _bits(want)
+    # the generic path (any derivative function) gives the same step
+    generic = rk4_step(lambda t, s, uu, pp: derivative(t, s, uu, pp), 0.0, x, u, params, 0.0005)
+    assert _bits(generic) == _bits(rk4_step(derivative, 0.0, x, u, params, 0.0005))
+
+
+@given(st.tuples(*[st.floats(allow_nan=True, allow_infinity=True)] * 4))
+def test_clamp_motor_commands_matches_the_loop(cmds: tuple[float, float, float, float]) -> None:
+    fmax = SOLO.motor_max_thrust_n
+    if not all(math.isfinite(c) for c in cmds):
+        with pytest.raises(ValueError, match="not finite"):
+            clamp_motor_commands(SOLO, cmds)
+        return
+    out = tuple(0.0 if c < 0.0 else (fmax if c > fmax else c) for c in cmds)
+    flags = tuple(o != c for o, c in zip(out, cmds, strict=True))
+    assert _bits(clamp_motor_commands(SOLO, cmds)) == _bits((out, flags))
+
+
+@pytest.mark.parametrize("bias", [(0.0, 0.0, 0.0), (-0.0, 0.0, 0.0), (0.01, 0.0, -0.02)])
+def test_exact_sensor_path_is_the_general_one(bias: tuple[float, float, float]) -> None:
+    params = PlantParams()
+    x = initial_state(0.3, -0.2, 2.9, (0.4, -0.5, 0.6), params=params)
+    fast = SensorModel(SensorParams(gyro_bias_rad_s=bias))
+    general = SensorModel(SensorParams(gyro_bias_rad_s=bias))
+    general._exact = False  # force the branches the fast path stands in for
+    a, b = fast.measure(x), general.measure(x)
+    assert type(a) is SensorReading and _bits(a) == _bits(b)
+
+
+@pytest.mark.parametrize(
+    "cls", [Measurement, Reference, Command, AxisDiagnostics, Diagnostics, SensorReading, MixResult]
+)
+def test_direct_init_classes_behave_like_dataclasses(cls: type) -> None:
+    test_direct_init_builds_the_same_frozen_dataclass(cls)
+    assert cls.__dict__["__init__"].__qualname__ == f"{cls.__qualname__}.__init__"
+    if any(f.default is dataclasses.MISSING for f in dataclasses.fields(cls)):
+        with pytest.raises(TypeError):
+            cls()  # missing arguments are still an error
+
+
+def test_direct_init_refuses_what_it_cannot_reproduce() -> None:
+    @dataclasses.dataclass(frozen=True)
+    class NoSlots:
+        a: float
+
+    @dataclasses.dataclass(frozen=True, slots=True)
+    class PostInit:
+        a: float
+
+        def __post_init__(self) -> None:
+            pass
+
+    @dataclasses.dataclass(frozen=True, slots=True)
+    class Factory:
+        a: list[float] = dataclasses.field(default_factory=list)
+
+    @dataclasses.dataclass(frozen=True, slots=True, kw_only=True)
+    class KwOnly:
+        a: float
+
+    for cls in (NoSlots, PostInit, Factory, KwOnly):
+        with pytest.raises(TypeError):
+            direct_init(cls)
+
+
+def test_aqcsm_follows_a_replaced_params_object() -> None:
+    from mavctl.control.aqcsm import AqcsmController, AqcsmParams
+
+    ctx = ControllerContext()
+    changed = AqcsmParams(lambda_=(3.0, 4.0, 5.0), beta=(2.0, 2.0, 2.0), omega_bar=(50.0,) * 3)
+    swapped = AqcsmController(ctx)
+    swapped.params = changed
+    fresh = AqcsmController(ctx, changed)
+    for t, m, r in _samples(200):
+        assert swapped.update(t, m, r) == fresh.update(t, m, r)
+        assert swapped.trace_row() == fresh.trace_row()

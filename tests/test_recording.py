@@ -266,6 +266,7 @@ def test_disk_full_mid_run_keeps_flying(tmp_path: Path) -> None:
         return _FullDisk(path, 150_000 if path.name == MCAP_NAME else 10**9)
 
     rec = Recorder(folder, opener=opener, flush_interval_s=0.02)
+    assert rec.in_process  # a custom opener encodes in this process
     session = _fly(folder, _scenario(tmp_path, 2.0), rec)
     assert session.done and len(session.trace.time_s) >= 2000  # the loop flew to the end
     assert rec.error is not None and "No space left" in rec.error
@@ -276,6 +277,73 @@ def test_disk_full_mid_run_keeps_flying(tmp_path: Path) -> None:
     assert res.per_topic.get("/telemetry/attitude", 0) > 0
 
 
+@pytest.mark.udp
+def test_file_size_limit_in_the_writer_keeps_flying(tmp_path: Path) -> None:
+    """The writer child hits a real write error (RLIMIT_FSIZE): the loop flies on."""
+    import resource
+
+    folder = tmp_path / "run"
+    limit = 150_000
+    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (limit, hard))
+    try:
+        rec = Recorder(folder, flush_interval_s=0.02)  # the child inherits the limit
+    finally:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
+    assert not rec.in_process and rec.writer_pid is not None
+    session = _fly(folder, _scenario(tmp_path, 2.0), rec)
+    assert session.done and len(session.trace.time_s) >= 2000
+    assert rec.error is not None and "File too large" in rec.error
+    summary = rec.summary()
+    assert summary["complete"] is False and summary["error"] == rec.error
+    size = (folder / MCAP_NAME).stat().st_size
+    assert 0 < size <= limit
+    res = recover(folder / MCAP_NAME, tmp_path / "fixed.mcap")
+    assert res.messages > 0
+    assert res.per_topic.get("/telemetry/attitude", 0) > 0
+
+
+class _KillWriter:
+    """A recorder that kills its writer child once the writer has flushed twice."""
+
+    def __init__(self, rec: Recorder, path: Path) -> None:
+        self.rec = rec
+        self.path = path
+        self.sizes = {path.stat().st_size}
+        self.killed_at_step: int | None = None
+
+    def on_rx(self, datagram: bytes, t_s: float) -> None:
+        self.rec.on_rx(datagram, t_s)
+
+    def on_tx(self, datagrams: list[bytes], t_s: float) -> None:
+        self.rec.on_tx(datagrams, t_s)
+
+    def on_timer(self, session: BridgeSession) -> None:
+        if self.killed_at_step is None and self.rec.writer_pid is not None:
+            self.sizes.add(self.path.stat().st_size)
+            if len(self.sizes) >= 3:
+                os.kill(self.rec.writer_pid, signal.SIGKILL)
+                self.killed_at_step = len(session.trace.time_s)
+        self.rec.on_timer(session)
+
+    def close(self, session: BridgeSession) -> None:
+        self.rec.close(session)
+
+
+@pytest.mark.udp
+def test_writer_killed_mid_run_keeps_flying(tmp_path: Path) -> None:
+    folder = tmp_path / "run"
+    rec = Recorder(folder, flush_interval_s=0.05)
+    killer = _KillWriter(rec, folder / MCAP_NAME)
+    session = _fly(folder, _scenario(tmp_path, 5.0), killer)
+    assert killer.killed_at_step is not None and killer.killed_at_step < 4000
+    assert session.done and len(session.trace.time_s) >= 5000  # flew on to the end
+    assert rec.error is not None and "writer process ended" in rec.error
+    assert rec.summary()["complete"] is False
+    res = recover(folder / MCAP_NAME, tmp_path / "fixed.mcap")
+    assert res.messages > 0 and res.per_topic.get("/controller", 0) > 0
+
+
 def test_unwritable_folder_fails_before_flying(tmp_path: Path, capsys: Any) -> None:
     blocker = tmp_path / "a-file"
     blocker.write_text("")
@@ -284,6 +352,20 @@ def test_unwritable_folder_fails_before_flying(tmp_path: Path, capsys: Any) -> N
     code = cli_main(["sitl", "--out", str(blocker / "run")])
     assert code == 2
     assert "cannot write the run folder" in capsys.readouterr().err
+
+
+def _wait_for_footer(path: Path, timeout_s: float) -> Path:
+    """Wait until ``path`` ends with the closing MCAP magic; return it."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with open(path, "rb") as f:
+            f.seek(0, 2)
+            if f.tell() > 8:
+                f.seek(-8, 2)
+                if f.read(8) == b"\x89MCAP0\r\n":
+                    return path
+        time.sleep(0.05)
+    raise AssertionError(f"{path} was not closed within {timeout_s} s")
 
 
 def _wait_for_growth(
@@ -333,8 +415,20 @@ def test_sigkill_mid_run_then_recover(tmp_path: Path) -> None:
             proc.kill()
             proc.wait()
     assert proc.returncode == -signal.SIGKILL
+    killed_at = time.time_ns()
     manifest = json.loads((folder / "manifest.json").read_text())
     assert manifest["status"] == "running"  # the run never finished
+    # the writer child sees EOF and closes the file properly by itself
+    complete = _wait_for_footer(folder / MCAP_NAME, 15.0)
+    with open(complete, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics is not None
+    whole = _messages(complete)
+    assert len(whole["/controller"]) > 100
+    # nothing older than the kill is missing beyond what was in flight (< 1 s)
+    with open(complete, "rb") as f:
+        last_pub = max(m.publish_time for _, _, m in make_reader(f).iter_messages())
+    assert killed_at - last_pub < 1_000_000_000
     damaged = folder / MCAP_NAME
     res = recover(damaged, tmp_path / "fixed.mcap")
     assert res.chunks >= 1 and res.messages > 0

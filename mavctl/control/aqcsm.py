@@ -121,6 +121,26 @@ def solve_tde(f_hat: float, b: float, alpha: float, sigma: float, beta: float) -
     return alpha if u > alpha else (-alpha if u < -alpha else u)
 
 
+_AxisConstants = tuple[float, float, float, float, float, float, float, float]
+
+
+def _axis_constants(prm: AqcsmParams, limit: Vec3) -> tuple[_AxisConstants, ...]:
+    """Per axis: λ, β, torque limit, αm, αmax, ω̄, ε, η (looked up once, not per update)."""
+    return tuple(
+        (
+            prm.lambda_[i],
+            prm.beta[i],
+            limit[i],
+            prm.alpha_min[i],
+            prm.alpha_max[i],
+            prm.omega_bar[i],
+            prm.epsilon[i],
+            prm.eta[i],
+        )
+        for i in range(3)
+    )
+
+
 class AqcsmController:
     """Three decoupled AQCSM axes (roll, pitch, yaw) behind the Controller protocol."""
 
@@ -132,6 +152,8 @@ class AqcsmController:
         ]
         self._b = tuple(1.0 / i for i in context.inertia_kgm2)
         self._limit = context.torque_limit_nm
+        self._axes = _axis_constants(self.params, self._limit)
+        self._axes_of = self.params  # the params _axes was made from
         self.reset()
 
     def reset(self) -> None:
@@ -162,16 +184,17 @@ class AqcsmController:
         sigma_prev = self._sigma_prev
         sigmas = [0.0, 0.0, 0.0]
         ref_rate = reference.rate_rad_s
-        for i in range(3):
-            lam = prm.lambda_[i]
+        if self._axes_of is not prm:
+            self._axes, self._axes_of = _axis_constants(prm, self._limit), prm
+        for i, (lam, beta, limit, alpha_lo, alpha_hi, omega_bar, epsilon, eta) in enumerate(
+            self._axes
+        ):
             # ė = Θ̇d − Θ̇ with Θ̇d the reference's own rate (0 for steps: derivative on
             # measurement, no impulse at a step)
             sigma = ref_rate[i] - dtheta[i] + lam * e[i]
             sigmas[i] = sigma
             sigma_dot = 0.0 if first or sigma_prev is None else (sigma - sigma_prev[i]) / dt
             alpha = self._alpha[i]
-            limit = self._limit[i]
-            beta = prm.beta[i]
             if variant == "integral":
                 u = self._u[i]
                 if not first:
@@ -199,13 +222,14 @@ class AqcsmController:
             # Adaptation (Eq. 18), Euler step at the measured interval, then clamped.
             if prm.adapt and not first:
                 abs_s = abs(sigma)
-                if alpha > prm.alpha_min[i]:
-                    rate = prm.omega_bar[i] * abs_s * (1.0 if abs_s > prm.epsilon[i] else -1.0)
+                if alpha > alpha_lo:
+                    rate = omega_bar * abs_s * (1.0 if abs_s > epsilon else -1.0)
                 else:
-                    rate = prm.eta[i]
+                    rate = eta
                 alpha += dt * rate
-                lo, hi = prm.alpha_min[i], prm.alpha_max[i]
-                self._alpha[i] = lo if alpha < lo else (hi if alpha > hi else alpha)
+                self._alpha[i] = (
+                    alpha_lo if alpha < alpha_lo else (alpha_hi if alpha > alpha_hi else alpha)
+                )
         self._sigma_prev = sigmas
         self._t_prev = now_s
         return Command((self._u[0], self._u[1], self._u[2]))

@@ -10,11 +10,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Protocol
 
+from mavctl.fastinit import direct_init
 from mavctl.frames import Vec3
 
 AXES: tuple[str, str, str] = ("roll", "pitch", "yaw")
 
 
+@direct_init
 @dataclass(frozen=True, slots=True)
 class Measurement:
     """One attitude sample as the vehicle reported it."""
@@ -26,6 +28,7 @@ class Measurement:
     rate_frd_rad_s: Vec3  # body rates p, q, r
 
 
+@direct_init
 @dataclass(frozen=True, slots=True)
 class Reference:
     """Desired Euler angles (ZYX) and, for smooth references, their rates.
@@ -41,11 +44,13 @@ class Reference:
     rate_rad_s: Vec3 = (0.0, 0.0, 0.0)
 
 
+@direct_init
 @dataclass(frozen=True, slots=True)
 class Command:
     torque_frd_nm: Vec3
 
 
+@direct_init
 @dataclass(frozen=True, slots=True)
 class AxisDiagnostics:
     """Internal state of one axis after an update (NaN where a controller has no such thing)."""
@@ -58,6 +63,7 @@ class AxisDiagnostics:
     saturated: bool  # the command hit the torque limit on this axis
 
 
+@direct_init
 @dataclass(frozen=True, slots=True)
 class Diagnostics:
     roll: AxisDiagnostics
