@@ -14,6 +14,7 @@ import time
 from dataclasses import dataclass
 from typing import Protocol, cast
 
+from mavctl.link.faults import FaultInjector
 from mavctl.link.session import BridgeSession
 
 Address = tuple[str, int]
@@ -47,8 +48,11 @@ class BridgeProtocol(asyncio.DatagramProtocol):
         vehicle: Address,
         done: asyncio.Future[None],
         recorder: LinkRecorder | None = None,
+        faults: FaultInjector | None = None,
     ):
         self.session = session
+        self.faults = faults  # injected on what this side sends (link time: since start)
+        self._t0 = time.monotonic()
         self.recorder = recorder
         self.vehicle = vehicle
         self.done = done
@@ -86,8 +90,23 @@ class BridgeProtocol(asyncio.DatagramProtocol):
             return
         if self.recorder is not None and datagrams:
             self.recorder.on_tx(datagrams, time.perf_counter())
+        faults = self.faults
+        if faults is None:
+            for d in datagrams:
+                self.transport.sendto(d, self.vehicle)
+            return
+        now = time.monotonic() - self._t0
+        loop = asyncio.get_running_loop()
         for d in datagrams:
-            self.transport.sendto(d, self.vehicle)
+            for t_rx, data in faults.push(d, now):
+                if t_rx <= now:
+                    self.transport.sendto(data, self.vehicle)
+                else:
+                    loop.call_later(t_rx - now, self._send_late, data)
+
+    def _send_late(self, data: bytes) -> None:
+        if self.transport is not None and not self.transport.is_closing():
+            self.transport.sendto(data, self.vehicle)
 
     def error_received(self, exc: Exception) -> None:
         # ICMP port unreachable while the vehicle is not up yet: keep trying.
@@ -101,15 +120,17 @@ async def run_bridge(
     timeout_s: float,
     local: Address = ("127.0.0.1", 0),
     recorder: LinkRecorder | None = None,
+    faults: FaultInjector | None = None,
 ) -> BridgeResult:
     """Fly ``session`` against the vehicle at ``vehicle`` until it is done.
 
-    ``recorder`` sees every datagram in and out and is called on the service's timer.
+    ``recorder`` sees every datagram in and out and is called on the service's timer;
+    ``faults`` (tests, demonstrations) is applied to every datagram this side sends.
     """
     loop = asyncio.get_running_loop()
     done: asyncio.Future[None] = loop.create_future()
     transport, proto = await loop.create_datagram_endpoint(
-        lambda: BridgeProtocol(session, vehicle, done, recorder), local_addr=local
+        lambda: BridgeProtocol(session, vehicle, done, recorder, faults), local_addr=local
     )
     interrupted = asyncio.Event()
 

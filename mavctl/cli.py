@@ -28,7 +28,10 @@ from typing import Any
 from mavctl import __version__
 from mavctl.bridge import BridgeError, run_bridge
 from mavctl.control.registry import REGISTRY
+from mavctl.link import options as link_options
+from mavctl.link.faults import TO_VEHICLE, FaultConfigError, FaultInjector
 from mavctl.link.session import OUTPUTS, BridgeSession
+from mavctl.link.signing import SigningError
 from mavctl.recording import TRUTH_RATE_HZ, Recorder, RecordingError, RunRecording, build_manifest
 from mavctl.runner import RunSpec, format_table, make_session, run_metrics
 from mavctl.sitl import default_timeout_s, run_sitl
@@ -124,6 +127,7 @@ def _add_run_options(p: argparse.ArgumentParser, *, sitl: bool) -> None:
             help="lockstep (deterministic, as fast as the loop allows) or realtime",
         )
         p.add_argument("--physics-hz", type=float, default=1000.0, help="plant RK4 rate")
+    link_options.add_link_arguments(p)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -310,9 +314,24 @@ async def _fly(
     return code
 
 
+def _link(args: argparse.Namespace, spec: RunSpec, session: BridgeSession) -> FaultInjector | None:
+    """Signing for the session's own encoder/decoder; the injector of the command way."""
+    link_options.attach_signing(
+        link_options.signing(args, "bridge"), session.encoder, session.decoder
+    )
+    faults = link_options.link_faults(args, spec.scenario.link)
+    return faults.injector(TO_VEHICLE) if faults.to_vehicle.active else None
+
+
+def _report_link(session: BridgeSession) -> None:
+    for event in session.stats.events:
+        print(f"mavctl: link: {event}", file=sys.stderr)
+
+
 async def _sitl(args: argparse.Namespace) -> int:
     spec = _spec(args, args.timing)
     session = make_session(spec)
+    injector = _link(args, spec, session)
 
     async def fly(recorder: Recorder | None) -> tuple[float, bool]:
         result = await run_sitl(
@@ -321,7 +340,10 @@ async def _sitl(args: argparse.Namespace) -> int:
             timeout_s=_timeout(args, spec),
             recorder=recorder,
             truth_hz=TRUTH_RATE_HZ if recorder is not None else 0.0,
+            plant_args=link_options.forward_arguments(args),
+            faults=injector,
         )
+        _report_link(session)
         return result.wall_s, result.interrupted
 
     return await _fly(args, "sitl", spec, session, fly)
@@ -330,11 +352,17 @@ async def _sitl(args: argparse.Namespace) -> int:
 async def _run(args: argparse.Namespace) -> int:
     spec = _spec(args, "realtime")
     session = make_session(spec)
+    injector = _link(args, spec, session)
 
     async def fly(recorder: Recorder | None) -> tuple[float, bool]:
         result = await run_bridge(
-            session, args.connect, timeout_s=_timeout(args, spec), recorder=recorder
+            session,
+            args.connect,
+            timeout_s=_timeout(args, spec),
+            recorder=recorder,
+            faults=injector,
         )
+        _report_link(session)
         return result.wall_s, result.interrupted
 
     return await _fly(args, "run", spec, session, fly)
@@ -396,7 +424,14 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_OK
         parser.print_help()
         return EXIT_USAGE
-    except (CliError, BridgeError, ScenarioError, ValueError) as exc:
+    except (
+        CliError,
+        BridgeError,
+        ScenarioError,
+        SigningError,
+        FaultConfigError,
+        ValueError,
+    ) as exc:
         print(f"mavctl: {exc}", file=sys.stderr)
         return EXIT_USAGE if not isinstance(exc, BridgeError) else EXIT_FAILED
     except KeyboardInterrupt:

@@ -37,8 +37,14 @@ class LoopStalled(RuntimeError):
 
 def run_inprocess(spec: RunSpec, max_exchanges: int | None = None) -> LoopResult:
     """Run a lockstep scenario to the end in this process."""
+    if spec.scenario.link.active:
+        # link faults: the same loop through a simulated network (mavctl.netloop)
+        from mavctl.netloop import run_simulated
+
+        r = run_simulated(spec, spec.scenario.link)
+        return LoopResult(spec, r.session, r.vehicle, r.wall_s, r.metrics)
     if spec.timing != "lockstep":
-        raise ValueError("the in-process loop runs lockstep only")
+        raise ValueError("the in-process loop runs lockstep only (or with [link] faults)")
     session = make_session(spec)
     vehicle = make_vehicle(spec)
     clock = 0.0  # a simulated monotonic clock for the session's link timers

@@ -183,8 +183,32 @@ def run_metrics(spec: RunSpec, session: BridgeSession, wall_s: float) -> dict[st
             "samples_skipped": session.stats.stale_samples_skipped,
             "rejected_values": session.stats.rejected_values,
             "vehicle_messages": list(session.stats.statustexts),
+            **_robustness(session),
         },
     }
+
+
+def _robustness(session: BridgeSession) -> dict[str, Any]:
+    """The bridge's link-robustness counters, listed only when something happened (a clean
+    run's record stays as it was)."""
+    st = session.stats
+    counts = {
+        "resumes": st.resumes,
+        "longest_gap_s": st.longest_gap_s,
+        "commands_resent": st.commands_resent,
+        "unpaired_samples": st.unpaired_samples,
+        "foreign_sender": st.foreign_sender,
+        "duplicate_acks": st.duplicate_acks,
+        "config_rounds": st.config_rounds,
+    }
+    verifier = session.decoder.verifier
+    signing = getattr(verifier, "stats", None)
+    if not any(counts.values()) and not st.events and signing is None:
+        return {}
+    out: dict[str, Any] = {"robustness": counts | {"events": list(st.events)}}
+    if signing is not None:
+        out["robustness"]["signing"] = signing.as_dict()
+    return out
 
 
 def format_table(record: dict[str, Any]) -> str:

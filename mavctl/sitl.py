@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mavctl.bridge import BridgeError, LinkRecorder, run_bridge
+from mavctl.link.faults import FaultInjector
 from mavctl.link.session import BridgeSession
 from mavctl.runner import RunSpec, make_session
 
@@ -35,7 +36,11 @@ def default_timeout_s(spec: RunSpec) -> float:
 
 
 async def start_plant(
-    spec: RunSpec, scenario_arg: str | Path | None = None, *, truth_hz: float = 0.0
+    spec: RunSpec,
+    scenario_arg: str | Path | None = None,
+    *,
+    truth_hz: float = 0.0,
+    extra_args: list[str] | None = None,
 ) -> tuple[asyncio.subprocess.Process, tuple[str, int]]:
     """Start ``sitl-plant`` for ``spec`` on a free port of 127.0.0.1; return it and its address.
 
@@ -59,6 +64,7 @@ async def start_plant(
     ]
     if truth_hz > 0.0:
         cmd += ["--truth-hz", str(truth_hz)]
+    cmd += extra_args or []
     proc = await asyncio.create_subprocess_exec(
         *cmd,
         stdin=asyncio.subprocess.PIPE,
@@ -115,20 +121,30 @@ async def run_sitl(
     scenario_arg: str | Path | None = None,
     recorder: LinkRecorder | None = None,
     truth_hz: float = 0.0,
+    plant_args: list[str] | None = None,
+    faults: FaultInjector | None = None,
 ) -> SitlResult:
     """Fly ``spec`` against a fresh bundled plant over UDP on 127.0.0.1.
 
     ``recorder`` records the link (see ``mavctl.recording``); ``truth_hz`` > 0 asks the plant
-    for its true state (HIL_STATE_QUATERNION) at that rate.
+    for its true state (HIL_STATE_QUATERNION) at that rate; ``plant_args`` are more
+    ``sitl-plant`` flags (link faults, signing), ``faults`` what the bridge injects on its
+    own commands.
     """
     session = session if session is not None else make_session(spec)
-    proc, addr = await start_plant(spec, scenario_arg, truth_hz=truth_hz)
+    args = [
+        "--accept-from",
+        f"{session.config.system_id}:{session.config.component_id}",
+        *(plant_args or []),
+    ]
+    proc, addr = await start_plant(spec, scenario_arg, truth_hz=truth_hz, extra_args=args)
     try:
         result = await run_bridge(
             session,
             addr,
             timeout_s=timeout_s if timeout_s is not None else default_timeout_s(spec),
             recorder=recorder,
+            faults=faults,
         )
     finally:
         stderr = await stop_plant(proc)

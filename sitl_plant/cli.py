@@ -10,6 +10,9 @@ import asyncio
 import os
 import sys
 
+from mavctl.link import options as link_options
+from mavctl.link.faults import TO_BRIDGE, FaultConfigError
+from mavctl.link.signing import SigningError
 from sitl_plant.scenario import ScenarioError, bundled_scenarios, load_scenario
 from sitl_plant.server import Address, serve
 from sitl_plant.vehicle import (
@@ -83,6 +86,14 @@ def build_parser() -> argparse.ArgumentParser:
         "`mavctl sitl` asks for it when it records)",
     )
     p.add_argument(
+        "--accept-from",
+        default="255:any",
+        metavar="SYS:COMP",
+        help="take commands only from this system and component id ('any' for either; "
+        "default 255:any; `mavctl sitl` passes the bridge's exact ids)",
+    )
+    link_options.add_link_arguments(p)
+    p.add_argument(
         "--exit-on-stdin-eof",
         action="store_true",
         help="stop when standard input closes (used when started by `mavctl sitl`)",
@@ -113,11 +124,22 @@ async def _main(args: argparse.Namespace) -> int:
     rates = dict(DEFAULT_RATES_HZ)
     if args.truth_hz > 0.0:
         rates[HIL_STATE_QUATERNION_ID] = min(args.truth_hz, MAX_RATE_HZ)
+    peer_sys, peer_comp = _peer(args.accept_from)
     vehicle = Vehicle(
         scenario,
         params,
-        VehicleConfig(timing=args.timing, failsafe_timeout_s=args.failsafe_s, rates_hz=rates),
+        VehicleConfig(
+            timing=args.timing,
+            failsafe_timeout_s=args.failsafe_s,
+            rates_hz=rates,
+            peer_system_id=peer_sys,
+            peer_component_id=peer_comp,
+        ),
     )
+    faults = link_options.link_faults(args, scenario.link)
+    injector = faults.injector(TO_BRIDGE) if faults.to_bridge.active else None
+    signing = link_options.signing(args, "plant")
+    link_options.attach_signing(signing, vehicle.encoder, vehicle.decoder)
     host = args.listen[0]
     if host not in ("127.0.0.1", "localhost", "::1"):
         print(f"sitl-plant: warning: serving on {host}, not only this machine", file=sys.stderr)
@@ -127,7 +149,7 @@ async def _main(args: argparse.Namespace) -> int:
     if args.exit_on_stdin_eof:
         _watch_stdin(stop)
     server = asyncio.create_task(
-        serve(vehicle, args.listen, push_to=args.push_to, stop=stop, ready=ready)
+        serve(vehicle, args.listen, push_to=args.push_to, stop=stop, ready=ready, faults=injector)
     )
     waiters: set[asyncio.Future[object]] = {server, ready}  # type: ignore[arg-type]
     await asyncio.wait(waiters, return_when=asyncio.FIRST_COMPLETED)
@@ -143,14 +165,55 @@ async def _main(args: argparse.Namespace) -> int:
         f"{stats.datagrams_in} datagrams in, {stats.datagrams_out} out",
         file=sys.stderr,
     )
+    print(f"sitl-plant: link {_link_summary(vehicle, injector)}", file=sys.stderr)
     return 0
+
+
+def _peer(text: str) -> tuple[int | None, int | None]:
+    sys_s, sep, comp_s = text.partition(":")
+    try:
+        if not sep:
+            raise ValueError
+        return (
+            None if sys_s == "any" else int(sys_s),
+            None if comp_s == "any" else int(comp_s),
+        )
+    except ValueError:
+        raise ValueError(
+            f"--accept-from expects SYS:COMP (numbers or 'any'), not {text!r}"
+        ) from None
+
+
+def _link_summary(vehicle: Vehicle, injector: object) -> str:
+    link = vehicle.link
+    parts = [
+        f"failsafe events {vehicle.stats.failsafe_events} "
+        f"({link.failsafe_seconds:.2f} s levelling)",
+        f"telemetry resends {link.telemetry_resends}",
+        f"rejected: {vehicle.stats.commands_rejected} values, {link.foreign_sender} foreign, "
+        f"{link.wrong_target} wrong target, {link.stale_commands} stale, "
+        f"{link.future_commands} future",
+    ]
+    d = vehicle.decoder.stats
+    parts.append(
+        f"decoder: {d.frames_ok} ok, {d.bad_crc} bad CRC, {d.truncated} truncated, "
+        f"{d.mavlink1} MAVLink 1, {d.unknown_msgid} unknown, {d.oversized} oversized, "
+        f"{d.signature_rejected} refused by signing"
+    )
+    verifier = vehicle.decoder.verifier
+    if verifier is not None:
+        parts.append(f"signing {getattr(verifier, 'stats', None)}")
+    stats = getattr(injector, "stats", None)
+    if stats is not None:
+        parts.append(f"injected {stats}")
+    return "; ".join(parts)
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return asyncio.run(_main(args))
-    except ScenarioError as exc:
+    except (ScenarioError, SigningError, FaultConfigError) as exc:
         print(f"sitl-plant: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:

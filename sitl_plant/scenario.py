@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from mavctl.frames import Vec3
+from mavctl.link.faults import FaultConfigError, LinkFaults, link_faults_from_table
 from mavctl.tomlfiles import bundled_names, read_named_toml
 
 Matrix3 = tuple[Vec3, Vec3, Vec3]
@@ -106,6 +107,7 @@ class Scenario:
     sensors: SensorNoise = field(default_factory=SensorNoise)
     output: str | None = None  # preferred output path ("torque", "motors", ...), if any
     source: str = ""  # where it was loaded from
+    link: LinkFaults = field(default_factory=LinkFaults)  # [link]: faults (none by default)
 
     # Derived: the reference as a timeline of (time, angles, rates) after each step, so
     # that a lookup is a bisection (logged trajectories have thousands of steps).
@@ -253,6 +255,7 @@ def load_scenario(name_or_path: str) -> Scenario:
             "plant",
             "sensors",
             "output",
+            "link",
         },
         where,
     )
@@ -373,6 +376,13 @@ def load_scenario(name_or_path: str) -> Scenario:
         (math.radians(bias[0]), math.radians(bias[1]), math.radians(bias[2])),
         seed,
     )
+    link_t = data.get("link", {})
+    if not isinstance(link_t, dict):
+        raise ScenarioError(f"{where}: [link] must be a table")
+    try:
+        link = link_faults_from_table(link_t, f"{where} [link]")
+    except FaultConfigError as exc:
+        raise ScenarioError(str(exc)) from None
     output = data.get("output")
     if output is not None and output not in ("torque", "motors", "attitude-target"):
         raise ScenarioError(f"{where}: output must be torque, motors or attitude-target")
@@ -387,4 +397,5 @@ def load_scenario(name_or_path: str) -> Scenario:
         sensors=sensors,
         output=output,
         source=source,
+        link=link,
     )

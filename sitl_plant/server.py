@@ -17,6 +17,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import cast
 
+from mavctl.link.faults import FaultInjector
 from sitl_plant.vehicle import LOCKSTEP, Vehicle
 
 Address = tuple[str, int]
@@ -49,8 +50,15 @@ def pack_datagrams(frames: list[bytes]) -> list[bytes]:
 
 
 class PlantProtocol(asyncio.DatagramProtocol):
-    def __init__(self, vehicle: Vehicle, push_to: Iterable[Address] = ()) -> None:
+    def __init__(
+        self,
+        vehicle: Vehicle,
+        push_to: Iterable[Address] = (),
+        faults: FaultInjector | None = None,
+    ) -> None:
         self.vehicle = vehicle
+        self.faults = faults  # injected on what the plant sends (link time: since start)
+        self._t0 = time.monotonic()
         self.peers: list[Address] = list(push_to)
         self.stats = ServerStats()
         self.transport: asyncio.DatagramTransport | None = None
@@ -79,10 +87,26 @@ class PlantProtocol(asyncio.DatagramProtocol):
     def send(self, frames: list[bytes]) -> None:
         if not frames or self.transport is None:
             return
+        faults = self.faults
         for datagram in pack_datagrams(frames):
-            for peer in self.peers:
-                self.transport.sendto(datagram, peer)
-                self.stats.datagrams_out += 1
+            if faults is None:
+                for peer in self.peers:
+                    self.transport.sendto(datagram, peer)
+                    self.stats.datagrams_out += 1
+                continue
+            now = time.monotonic() - self._t0
+            for t_rx, data in faults.push(datagram, now):
+                if t_rx <= now:
+                    self._send_now(data)
+                else:
+                    asyncio.get_running_loop().call_later(t_rx - now, self._send_now, data)
+
+    def _send_now(self, datagram: bytes) -> None:
+        if self.transport is None or self.transport.is_closing():
+            return
+        for peer in self.peers:
+            self.transport.sendto(datagram, peer)
+            self.stats.datagrams_out += 1
 
 
 async def serve(
@@ -92,12 +116,14 @@ async def serve(
     push_to: Iterable[Address] = (),
     stop: asyncio.Event | None = None,
     ready: asyncio.Future[Address] | None = None,
+    faults: FaultInjector | None = None,
 ) -> ServerStats:
-    """Serve ``vehicle`` on ``listen`` until ``stop`` is set (or SIGINT/SIGTERM)."""
+    """Serve ``vehicle`` on ``listen`` until ``stop`` is set (or SIGINT/SIGTERM);
+    ``faults`` is applied to every datagram the plant sends."""
     loop = asyncio.get_running_loop()
     stop = stop if stop is not None else asyncio.Event()
     transport, proto = await loop.create_datagram_endpoint(
-        lambda: PlantProtocol(vehicle, push_to), local_addr=listen
+        lambda: PlantProtocol(vehicle, push_to, faults), local_addr=listen
     )
     for sig in (signal.SIGINT, signal.SIGTERM):
         with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
@@ -118,13 +144,21 @@ async def serve(
 
 
 async def _lockstep_idle(vehicle: Vehicle, proto: PlantProtocol, stop: asyncio.Event) -> None:
-    """Lockstep time moves only with commands; while it is frozen, keep heartbeats going."""
+    """Lockstep time moves only with commands; while it is frozen, keep heartbeats going,
+    and send the latest sample again when its answer does not come (a lost datagram)."""
     last_steps = -1
+    tick_s = min(IDLE_HEARTBEAT_S, 0.5 * vehicle.config.lockstep_resend_s)
+    next_heartbeat_s = time.monotonic() + IDLE_HEARTBEAT_S
     while not stop.is_set():
         with contextlib.suppress(TimeoutError):
-            await asyncio.wait_for(stop.wait(), IDLE_HEARTBEAT_S)
+            await asyncio.wait_for(stop.wait(), tick_s)
         if stop.is_set():
             break
+        now = time.monotonic()
+        proto.send(vehicle.on_timer(now))
+        if now < next_heartbeat_s:
+            continue
+        next_heartbeat_s = now + IDLE_HEARTBEAT_S
         steps = vehicle.stats.lockstep_steps
         if steps == last_steps or not vehicle.armed:
             proto.send(vehicle.idle_heartbeat())

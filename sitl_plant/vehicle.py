@@ -73,6 +73,10 @@ ATTITUDE_QUATERNION_ID = codec.message_id(codec.AttitudeQuaternion)
 # Ground truth for recordings: not streamed unless ``VehicleConfig.rates_hz`` lists it.
 HIL_STATE_QUATERNION_ID = codec.message_id(codec.HilStateQuaternion)
 MAX_RATE_HZ = 10_000.0
+# Received setpoints beyond these are corrupted or hostile: rejected and counted, never
+# flown. (Controls slightly beyond +-1 are clipped and reported as saturation.)
+CONTROL_LIMIT = 10.0
+BODY_RATE_LIMIT_RAD_S = 1000.0  # as mavctl.link.session.RATE_LIMIT_RAD_S
 
 
 @dataclass(frozen=True, slots=True)
@@ -88,6 +92,11 @@ class VehicleConfig:
     angle_loop_gain_1_s: Vec3 = (6.0, 6.0, 4.0)  # attitude quaternion / failsafe levelling
     saturation_report_interval_s: float = 1.0
     rates_hz: dict[int, float] = field(default_factory=lambda: dict(DEFAULT_RATES_HZ))
+    # Commands are taken only from this system (None: any) and component (None: any).
+    peer_system_id: int | None = 255
+    peer_component_id: int | None = None
+    # lockstep: the latest telemetry unanswered for this long (adapter's clock) is sent again
+    lockstep_resend_s: float = 0.05
 
     def __post_init__(self) -> None:
         if self.timing not in (LOCKSTEP, REALTIME):
@@ -105,6 +114,20 @@ class VehicleStats:
     motor_saturated_steps: int = 0
     failsafe_events: int = 0
     statustexts: int = 0
+
+
+@dataclass(slots=True)
+class VehicleLinkStats:
+    """What the vehicle refused or repeated on the link (all counts)."""
+
+    foreign_sender: int = 0  # frames from another system/component than the peer's
+    wrong_target: int = 0  # commands addressed to another system/component
+    rejected_values: int = 0  # non-finite or implausible setpoint fields
+    stale_commands: int = 0  # setpoints older than the latest one taken
+    future_commands: int = 0  # setpoints stamped after the vehicle's current time
+    duplicate_commands: int = 0  # the same COMMAND_LONG frame again (answered once)
+    telemetry_resends: int = 0  # lockstep: the latest sample sent again, unanswered
+    failsafe_seconds: float = 0.0  # vehicle time spent levelling itself
 
 
 @dataclass(slots=True)
@@ -141,6 +164,7 @@ class Vehicle:
         roll, pitch, yaw = scenario.initial_rad
         self.state: PlantState = initial_state(roll, pitch, yaw, params=params)
         self.stats = VehicleStats()
+        self.link = VehicleLinkStats()
         self.time_us = 0  # vehicle (boot) time
         self.armed = False
         self.arm_time_us = 0
@@ -161,6 +185,11 @@ class Vehicle:
         self._awaiting_stamp_us: int | None = None
         self._answered = False
         self._first_telemetry_pending = False
+        self._last_setpoint_us = -1  # stamp of the latest setpoint taken
+        self._sample_frames: list[bytes] = []  # lockstep: the latest ATTITUDE + HIGHRES_IMU
+        self._sample_sent_s: float | None = None  # adapter time they were (re)sent
+        self._last_rx_s: float | None = None  # adapter time of the latest datagram
+        self._recent_commands: list[bytes] = []  # latest COMMAND_LONG frames
         self._last_saturation_report_us = -(10**12)
         self.last_saturated = False
         self.outbox: list[bytes] = []
@@ -195,6 +224,7 @@ class Vehicle:
 
     def on_datagram(self, data: bytes, wall_s: float) -> list[bytes]:
         """Handle one received datagram; return the datagrams to send right away."""
+        self._last_rx_s = wall_s
         for rx in self.decoder.feed(data):
             self._handle(rx, wall_s)
         out, self.outbox = self.outbox, []
@@ -206,7 +236,29 @@ class Vehicle:
 
     def _handle(self, rx: codec.Received, wall_s: float) -> None:
         msg = rx.msg
+        cfg = self.config
+        if (cfg.peer_system_id is not None and rx.sysid != cfg.peer_system_id) or (
+            cfg.peer_component_id is not None and rx.compid != cfg.peer_component_id
+        ):
+            self.link.foreign_sender += 1
+            return
+        target = getattr(msg, "target_system", None)
+        if target is not None and (
+            target not in (0, cfg.system_id)
+            or getattr(msg, "target_component", 0) not in (0, cfg.component_id)
+        ):
+            self.link.wrong_target += 1
+            return
         if isinstance(msg, codec.CommandLong):
+            # a datagram the link duplicated: the very same frame (same sequence number)
+            # is answered once, so that every ACK answers one distinct request
+            recent = self._recent_commands
+            if rx.frame in recent:
+                self.link.duplicate_commands += 1
+                return
+            recent.append(rx.frame)
+            if len(recent) > 16:
+                del recent[0]
             self._command_long(msg)
         elif isinstance(msg, codec.SetActuatorControlTarget):
             self._actuator_target(msg)
@@ -215,7 +267,19 @@ class Vehicle:
         elif isinstance(msg, codec.SetAttitudeTarget):
             self._attitude_target_msg(msg)
 
+    def _fresh(self, stamp_us: int) -> bool:
+        """A setpoint older than the latest one taken never replaces it (reordering); one
+        stamped later than the vehicle's own time answers no sample and is refused too."""
+        if stamp_us < self._last_setpoint_us:
+            self.link.stale_commands += 1
+            return False
+        if stamp_us > self.time_us:
+            self.link.future_commands += 1
+            return False
+        return True
+
     def _accept(self, stamp_us: int, *, ms_resolution: bool = False) -> None:
+        self._last_setpoint_us = stamp_us
         self.stats.commands += 1
         self._last_command_us = self.time_us
         if self.failsafe:
@@ -229,10 +293,20 @@ class Vehicle:
 
     def _reject(self) -> None:
         self.stats.commands_rejected += 1
+        self.link.rejected_values += 1
 
     def _actuator_target(self, m: codec.SetActuatorControlTarget) -> None:
-        if m.group_mlx != 0 or len(m.controls) < 4 or not codec.finite(*m.controls[:4]):
+        ctl = m.controls
+        lim = CONTROL_LIMIT
+        if (
+            m.group_mlx != 0
+            or len(ctl) < 4
+            or not (-lim <= ctl[0] <= lim and -lim <= ctl[1] <= lim and -lim <= ctl[2] <= lim)
+            or not -lim <= ctl[3] <= lim
+        ):
             self._reject()
+            return
+        if not self._fresh(m.time_usec):
             return
         fs = self.config.torque_full_scale_nm
         sat = False
@@ -253,8 +327,11 @@ class Vehicle:
         self._accept(m.time_usec)
 
     def _hil_actuators(self, m: codec.HilActuatorControls) -> None:
-        if len(m.controls) < 4 or not codec.finite(*m.controls[:4]):
+        lim = CONTROL_LIMIT
+        if len(m.controls) < 4 or not all(-lim <= v <= lim for v in m.controls[:4]):
             self._reject()
+            return
+        if not self._fresh(m.time_usec):
             return
         outputs = [min(1.0, max(0.0, c)) for c in m.controls[:4]]
         if any(o != c for o, c in zip(outputs, m.controls[:4], strict=True)):
@@ -271,8 +348,13 @@ class Vehicle:
         self._accept(m.time_usec)
 
     def _attitude_target_msg(self, m: codec.SetAttitudeTarget) -> None:
-        if not codec.finite(*m.q_frd2ned, *m.body_rate_frd_rad_s, m.thrust):
+        r = BODY_RATE_LIMIT_RAD_S
+        if not codec.finite(*m.q_frd2ned, m.thrust) or not all(
+            -r <= w <= r for w in m.body_rate_frd_rad_s
+        ):
             self._reject()
+            return
+        if not self._fresh(m.time_boot_ms * 1000):
             return
         mask = m.type_mask
         if mask & codec.ATTITUDE_TARGET_IGNORE_ATTITUDE:
@@ -351,7 +433,28 @@ class Vehicle:
         self._answered = False
         out = self._emit_due()
         self._awaiting_stamp_us = self.time_us
+        self._sample_sent_s = self._last_rx_s
         return out
+
+    def on_timer(self, wall_s: float) -> list[bytes]:
+        """Lockstep: send the latest sample again when it has gone unanswered for
+        ``lockstep_resend_s`` (a datagram was lost); the adapter calls this on its timer."""
+        if (
+            self.config.timing != LOCKSTEP
+            or not self.armed
+            or self._answered
+            or not self._sample_frames
+        ):
+            return []
+        sent = self._sample_sent_s
+        if sent is None:
+            self._sample_sent_s = wall_s  # no time known for the step: start the clock now
+            return []
+        if wall_s - sent < self.config.lockstep_resend_s:
+            return []
+        self._sample_sent_s = wall_s
+        self.link.telemetry_resends += 1
+        return list(self._sample_frames)
 
     def advance_to(self, time_s: float) -> list[bytes]:
         """Realtime: integrate up to ``time_s`` (vehicle time) and emit what is due."""
@@ -371,6 +474,8 @@ class Vehicle:
         return [self.encoder.encode(self._heartbeat())]
 
     def _check_failsafe(self, now_us: int) -> None:
+        if self.failsafe:
+            self.link.failsafe_seconds += (now_us - self.time_us) * 1e-6
         last = self._last_command_us if self._last_command_us is not None else self.arm_time_us
         if not self.failsafe and now_us - last > self.config.failsafe_timeout_s * 1e6:
             self.failsafe = True
@@ -466,22 +571,24 @@ class Vehicle:
                 reading = self.sensors.measure(self.state)
             if msgid == ATTITUDE_ID:
                 w = reading.rate_frd_rad_s
-                out.append(
-                    self.encoder.encode_attitude(  # = encode(codec.Attitude(...))
-                        now // 1000,
-                        reading.roll_rad,
-                        reading.pitch_rad,
-                        wrap_pi(reading.yaw_rad),
-                        w[0],
-                        w[1],
-                        w[2],
-                    )
+                frame = self.encoder.encode_attitude(  # = encode(codec.Attitude(...))
+                    now // 1000,
+                    reading.roll_rad,
+                    reading.pitch_rad,
+                    wrap_pi(reading.yaw_rad),
+                    w[0],
+                    w[1],
+                    w[2],
                 )
+                out.append(frame)
+                self._sample_frames = [frame]
             elif msgid == HIGHRES_IMU_ID:
                 g = self.params.airframe.gravity_m_s2
                 accel = quat_rotate(quat_conjugate(self.state.quat), (0.0, 0.0, -g))
                 # = encode(codec.HighresImu(now, accel, reading.rate_frd_rad_s))
-                out.append(self.encoder.encode_highres_imu(now, accel, reading.rate_frd_rad_s))
+                frame = self.encoder.encode_highres_imu(now, accel, reading.rate_frd_rad_s)
+                out.append(frame)
+                self._sample_frames.append(frame)
             else:
                 out.append(
                     self.encoder.encode(

@@ -56,12 +56,26 @@ def test_handshake_requests_intervals_then_arms() -> None:
     again = [m for m in decode(s.on_timer(0.3)) if isinstance(m, codec.CommandLong)]
     assert len(again) == 2
     ok = codec.MAV_RESULT_ACCEPTED
-    s.on_datagram(VEH.encode(codec.CommandAck(codec.MAV_CMD_SET_MESSAGE_INTERVAL, ok)), 0.0)
-    out = decode(
-        s.on_datagram(VEH.encode(codec.CommandAck(codec.MAV_CMD_SET_MESSAGE_INTERVAL, ok)), 0.0)
-    )
-    assert s.state == ARMING
+    ack = codec.CommandAck(codec.MAV_CMD_SET_MESSAGE_INTERVAL, ok)
+    s.on_datagram(VEH.encode(ack), 0.0)
+    out = decode(s.on_datagram(VEH.encode(ack), 0.0))
+    # ACKs do not say which request they answer: after a resend the pairing is not
+    # certain, so the whole round is asked again before arming
+    assert s.state == CONFIGURING and s.stats.config_rounds == 1
+    assert [m.params[0] for m in out if isinstance(m, codec.CommandLong)] == [30.0, 105.0]
+    s.on_datagram(VEH.encode(ack), 0.0)
+    out = decode(s.on_datagram(VEH.encode(ack), 0.0))
+    assert s.state == ARMING and s.stats.duplicate_acks == 0
     assert [m.params[0] for m in out if isinstance(m, codec.CommandLong)] == [1.0]
+
+
+def test_a_duplicated_ack_datagram_counts_once() -> None:
+    s = session()
+    s.on_datagram(VEH.encode(codec.Heartbeat(codec.MAV_TYPE_QUADROTOR)), 0.0)
+    frame = VEH.encode(codec.CommandAck(codec.MAV_CMD_SET_MESSAGE_INTERVAL, 0))
+    s.on_datagram(frame, 0.0)
+    s.on_datagram(frame, 0.0)  # the link delivered it twice
+    assert s.state == CONFIGURING and s.stats.duplicate_acks == 1
 
 
 def test_refused_interval_ends_the_session_with_a_reason() -> None:
@@ -95,9 +109,12 @@ def test_duplicates_and_old_samples_never_move_the_state_back() -> None:
     s = session()
     fly(s)
     sample(s, 0)
-    sample(s, 1000)
-    assert sample(s, 1000) == [] and sample(s, 500) == []
-    assert s.stats.stale_samples_skipped == 2
+    answer = sample(s, 1000)
+    # the latest sample again: the same answer again (its command may have been lost),
+    # computed once; an older sample: nothing
+    assert sample(s, 1000) == answer and sample(s, 500) == []
+    assert s.stats.stale_samples_skipped == 2 and s.stats.commands_resent == 1
+    assert s.stats.samples == 2
     sample(s, 5000)  # three periods lost
     assert s.stats.missed_periods == 3
     assert s.trace.time_s == [0.0, 0.001, 0.005]

@@ -14,7 +14,7 @@ import math
 import struct
 from collections.abc import Callable
 from dataclasses import MISSING, dataclass, field, fields
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Protocol
 
 import fastcrc
 from pymavlink.dialects.v20 import common as _dialect
@@ -30,6 +30,9 @@ HEADER_V2_LEN = 10  # magic, len, incompat, compat, seq, sysid, compid, msgid (3
 SIGNATURE_LEN = 13
 INCOMPAT_SIGNED = 0x01
 MAX_PAYLOAD = 255
+# Largest datagram a decoder reads (anything longer is dropped and counted): a UDP
+# datagram on a typical link is < 1500 bytes; this leaves room for jumbo frames.
+MAX_DATAGRAM = 16384
 
 # Enumerations used by the project (values from the common dialect).
 MAV_TYPE_QUADROTOR = int(_dialect.MAV_TYPE_QUADROTOR)
@@ -437,10 +440,25 @@ def payload_struct(msgid: int) -> struct.Struct | None:
 # Encoding
 
 
-class Encoder:
-    """Frames messages as MAVLink 2 from one system/component, with its own sequence."""
+class FrameSigner(Protocol):
+    """What an ``Encoder`` needs to sign (``mavctl.link.signing.Signer``)."""
 
-    __slots__ = ("_seq", "component_id", "system_id")
+    def signature(self, frame: bytes) -> bytes: ...
+
+
+class FrameVerifier(Protocol):
+    """What a ``Decoder`` needs to verify (``mavctl.link.signing.Verifier``)."""
+
+    def check(self, frame: bytes, signed: bool, msgid: int, sysid: int, compid: int) -> bool: ...
+
+
+class Encoder:
+    """Frames messages as MAVLink 2 from one system/component, with its own sequence.
+
+    With a ``signer`` every frame is signed (incompatibility flag 0x01 and 13 more bytes).
+    """
+
+    __slots__ = ("_seq", "component_id", "signer", "system_id")
 
     def __init__(self, system_id: int, component_id: int) -> None:
         if not (0 < system_id < 256 and 0 <= component_id < 256):
@@ -448,6 +466,7 @@ class Encoder:
         self.system_id = system_id
         self.component_id = component_id
         self._seq = 0
+        self.signer: FrameSigner | None = None
 
     def encode(self, msg: Message) -> bytes:
         if isinstance(msg, RawMessage):
@@ -528,11 +547,12 @@ class Encoder:
         payload = payload.rstrip(b"\0") or payload[:1]
         seq = self._seq
         self._seq = (seq + 1) & 0xFF
+        signer = self.signer
         body = (
             _HEADER.pack(
                 MAGIC_V2,
                 len(payload),
-                0,
+                0 if signer is None else INCOMPAT_SIGNED,
                 0,
                 seq,
                 self.system_id,
@@ -542,7 +562,10 @@ class Encoder:
             )
             + payload
         )
-        return body + _CRC.pack(_crc16(_BYTE[crc_extra], _crc16(body[1:])))
+        frame = body + _CRC.pack(_crc16(_BYTE[crc_extra], _crc16(body[1:])))
+        if signer is None:
+            return frame
+        return frame + signer.signature(frame)
 
 
 # ---------------------------------------------------------------------------------------
@@ -563,9 +586,22 @@ class DecodeStats:
     bad_payload: int = 0
     signed: int = 0
     by_name: dict[str, int] = field(default_factory=dict)
+    # Counted only when they happen (listed in ``as_dict`` only when non-zero):
+    oversized: int = 0  # datagrams longer than ``max_datagram`` (dropped whole)
+    empty: int = 0  # zero-length datagrams
+    signature_rejected: int = 0  # frames the verifier refused (details in its stats)
 
     def as_dict(self) -> dict[str, int | dict[str, int]]:
-        return {
+        extra: dict[str, int | dict[str, int]] = {
+            k: v
+            for k, v in (
+                ("oversized", self.oversized),
+                ("empty", self.empty),
+                ("signature_rejected", self.signature_rejected),
+            )
+            if v
+        }
+        return extra | {
             "datagrams": self.datagrams,
             "frames_ok": self.frames_ok,
             "bad_crc": self.bad_crc,
@@ -580,6 +616,7 @@ class DecodeStats:
 
 
 _HEADER = struct.Struct("<BBBBBBBHB")
+_MAGICS = (MAGIC_V2, MAGIC_V1)
 _CRC = struct.Struct("<H")
 
 
@@ -588,12 +625,16 @@ class Decoder:
 
     Never raises on input: every malformed or foreign byte is counted in ``stats``.
     MAVLink 1 frames are counted and skipped (the project speaks MAVLink 2 only).
+    Datagrams longer than ``max_datagram`` bytes are counted and dropped unread. With a
+    ``verifier`` each CRC-valid frame must also pass it (signing) to be decoded.
     """
 
-    __slots__ = ("stats",)
+    __slots__ = ("max_datagram", "stats", "verifier")
 
-    def __init__(self) -> None:
+    def __init__(self, max_datagram: int = MAX_DATAGRAM) -> None:
         self.stats = DecodeStats()
+        self.max_datagram = max_datagram
+        self.verifier: FrameVerifier | None = None
 
     def feed(self, datagram: bytes) -> list[Received]:
         stats = self.stats
@@ -601,14 +642,25 @@ class Decoder:
         out: list[Received] = []
         i = 0
         n = len(datagram)
+        if n > self.max_datagram or n == 0:
+            if n:
+                stats.oversized += 1
+            else:
+                stats.empty += 1
+            return out
+        verifier = self.verifier
         while i < n:
             magic = datagram[i]
             if magic == MAGIC_V1:
-                if i + 8 > n or i + datagram[i + 1] + 8 > n:
-                    stats.truncated += 1
-                    return out
+                end1 = i + 8 + (datagram[i + 1] if i + 1 < n else 0)
+                if end1 > n or (end1 < n and datagram[end1] not in _MAGICS):
+                    # not a whole MAVLink 1 frame followed by a frame or the end: a stray
+                    # 0xFE (skipping its "length" could swallow a real frame)
+                    stats.garbage_bytes += 1
+                    i += 1
+                    continue
                 stats.mavlink1 += 1
-                i += datagram[i + 1] + 8
+                i = end1
                 continue
             if magic != MAGIC_V2:
                 # resynchronise on the next magic byte
@@ -636,6 +688,12 @@ class Decoder:
                 continue
             extra = _CRC_EXTRA.get(msgid)
             if extra is None:
+                # No CRC extra, so the frame cannot be checked: skip it only when a frame
+                # or the end follows it, else treat the 0xFD as a stray byte.
+                if total < n and datagram[total] not in _MAGICS:
+                    stats.garbage_bytes += 1
+                    i += 1
+                    continue
                 stats.unknown_msgid += 1
                 i = total
                 continue
@@ -648,6 +706,11 @@ class Decoder:
             payload = datagram[i + HEADER_V2_LEN : end - 2]
             frame = datagram[i:total]
             i = total
+            if verifier is not None and not verifier.check(
+                bytes(frame), signed, msgid, sysid, compid
+            ):
+                stats.signature_rejected += 1
+                continue
             spec = _BY_ID.get(msgid)
             msg: Message
             if spec is None:

@@ -18,6 +18,7 @@ ATTITUDE alone (its rates, and ``time_boot_ms``).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -34,6 +35,13 @@ OUTPUTS = ("torque", "motors", "attitude-target")
 TraceRow = tuple[Vec3, Vec3, Vec3, tuple[bool, bool, bool]]
 ATTITUDE_ID = codec.message_id(codec.Attitude)
 HIGHRES_IMU_ID = codec.message_id(codec.HighresImu)
+COMMAND_ACK_ID = codec.message_id(codec.CommandAck)
+# Plausibility limits of received telemetry (float32 rounding allowed for): anything
+# beyond is a corrupted or hostile value, rejected and counted, never given to the
+# controller. Comparisons are written so that NaN fails them too.
+ANGLE_LIMIT_RAD = math.pi + 1e-3
+PITCH_LIMIT_RAD = 0.5 * math.pi + 1e-3
+RATE_LIMIT_RAD_S = 1000.0  # 10x the fastest spin of a diverging run in the bundled scenarios
 
 WAIT_HEARTBEAT = "wait-heartbeat"
 CONFIGURING = "configuring"
@@ -95,7 +103,15 @@ class SessionStats:
     stale_events: int = 0
     stale_samples_skipped: int = 0  # duplicates or older than the last used sample
     missed_periods: int = 0  # gaps in vehicle time larger than 1.5 control periods
-    rejected_values: int = 0  # non-finite fields
+    rejected_values: int = 0  # non-finite or implausible fields (see *_LIMIT_*)
+    foreign_sender: int = 0  # frames from another system or component than the vehicle's
+    unpaired_samples: int = 0  # HIGHRES_IMU without the ATTITUDE of the same time
+    commands_resent: int = 0  # the latest sample came again (lockstep resend): same answer
+    resumes: int = 0  # control restarted after stale telemetry
+    duplicate_acks: int = 0  # the same COMMAND_ACK frame received again
+    config_rounds: int = 0  # message-interval requests repeated after a lost datagram
+    longest_gap_s: float = 0.0  # largest gap in sample time that ended in a resume
+    events: list[str] = field(default_factory=list)  # link events, for the operator
     acks: dict[str, int] = field(default_factory=dict)
     statustexts: list[str] = field(default_factory=list)
 
@@ -138,6 +154,13 @@ class BridgeSession:
         self._t0_us: int | None = None
         self._last_fresh_s: float | None = None
         self._last_heartbeat_sent_s: float | None = None
+        self._last_command: bytes | None = None  # the answer to the latest sample
+        # Configuration rounds: an ACK does not say which message interval it is for, so a
+        # round in which a request had to be resent is ambiguous and is repeated.
+        self._config_round_clean = True
+        self._recent_ack_seqs: list[int] = []  # frame sequence numbers of recent ACKs
+        self._stale_timeout_us = config.stale_timeout_s * 1e6
+        self._resume: Callable[[], None] = resume_hook(controller)
         hover = config.hover_thrust_n
         self._hover_thrust_n = (
             hover if hover is not None else airframe.mass_kg * airframe.gravity_m_s2
@@ -168,6 +191,8 @@ class BridgeSession:
         for cmd, (msg, sent) in list(self._pending.items()):
             if now_s - sent >= self.config.request_retry_s:
                 self._pending[cmd] = (msg, now_s)
+                if cmd < 0:
+                    self._config_round_clean = False
                 out.append(self.encoder.encode(msg))
         if (
             self.state == FLYING
@@ -177,15 +202,34 @@ class BridgeSession:
         ):
             self.stale = True
             self.stats.stale_events += 1
+            self._event(
+                f"telemetry stale for {now_s - self._last_fresh_s:.3f} s "
+                f"(timeout {self.config.stale_timeout_s:g} s): commanding stopped"
+            )
         return out
 
     def on_datagram(self, data: bytes, now_s: float) -> list[bytes]:
         out: list[bytes] = []
+        sysid = self.config.target_system
+        compid = self.config.target_component
         for rx in self.decoder.feed(data):
-            if rx.sysid != self.config.target_system:
+            if rx.sysid != sysid or rx.compid != compid:
+                self.stats.foreign_sender += 1
                 continue
+            if rx.msgid == COMMAND_ACK_ID:
+                # the link may duplicate a datagram: the same ACK frame counts once
+                seqs = self._recent_ack_seqs
+                if rx.seq in seqs:
+                    self.stats.duplicate_acks += 1
+                    continue
+                seqs.append(rx.seq)
+                if len(seqs) > 8:
+                    del seqs[0]
             out.extend(self._handle(rx.msg, now_s))
         return out
+
+    def _event(self, text: str) -> None:
+        self.stats.events.append(text)
 
     # ----------------------------------------------------------------------------------
 
@@ -221,13 +265,14 @@ class BridgeSession:
         if self.state != FLYING:
             return []
         if isinstance(msg, codec.Attitude):
-            if not codec.finite(
-                msg.roll_rad,
-                msg.pitch_rad,
-                msg.yaw_rad,
-                msg.rollspeed_rad_s,
-                msg.pitchspeed_rad_s,
-                msg.yawspeed_rad_s,
+            a, r = ANGLE_LIMIT_RAD, RATE_LIMIT_RAD_S
+            if not (
+                -a <= msg.roll_rad <= a
+                and -PITCH_LIMIT_RAD <= msg.pitch_rad <= PITCH_LIMIT_RAD
+                and -a <= msg.yaw_rad <= a
+                and -r <= msg.rollspeed_rad_s <= r
+                and -r <= msg.pitchspeed_rad_s <= r
+                and -r <= msg.yawspeed_rad_s <= r
             ):
                 self.stats.rejected_values += 1
                 return []
@@ -239,8 +284,11 @@ class BridgeSession:
         if isinstance(msg, codec.HighresImu) and self.config.use_highres_imu:
             att = self._last_att
             if att is None or att.time_boot_ms != msg.time_usec // 1000:
+                self.stats.unpaired_samples += 1
                 return []
-            if not codec.finite(*msg.gyro_frd_rad_s):
+            r = RATE_LIMIT_RAD_S
+            gx, gy, gz = msg.gyro_frd_rad_s
+            if not (-r <= gx <= r and -r <= gy <= r and -r <= gz <= r):
                 self.stats.rejected_values += 1
                 return []
             return self._control(msg.time_usec, att, msg.gyro_frd_rad_s, now_s)
@@ -261,6 +309,19 @@ class BridgeSession:
             if keys:
                 del self._pending[keys[0]]
             if not any(k < 0 for k in self._pending):
+                if not self._config_round_clean:
+                    # a request was resent in this round: its ACKs may have been paired with
+                    # the wrong requests, so ask for every interval once more
+                    self._config_round_clean = True
+                    self.stats.config_rounds += 1
+                    return [
+                        self._send_command(
+                            codec.MAV_CMD_SET_MESSAGE_INTERVAL,
+                            (float(mid), self._interval_us),
+                            now_s,
+                        )
+                        for mid in self._intervals_needed
+                    ]
                 self.state = ARMING
                 return [self._send_command(codec.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), now_s)]
             return []
@@ -281,9 +342,15 @@ class BridgeSession:
         last = self._last_sample_us
         if last is not None and stamp_us <= last:
             self.stats.stale_samples_skipped += 1  # duplicate or out of order: never go back
+            if stamp_us == last and self._last_command is not None:
+                # The vehicle sent the latest sample again (lockstep: our answer was lost).
+                self.stats.commands_resent += 1
+                return [self._last_command]
             return []
         if last is not None and stamp_us - last > 1.5 * self._interval_us:
             self.stats.missed_periods += round((stamp_us - last) / self._interval_us) - 1
+            if self.stale or stamp_us - last > self._stale_timeout_us:
+                self._resume_after(stamp_us - last)
         self._last_sample_us = stamp_us
         if self._t0_us is None:
             self._t0_us = stamp_us
@@ -300,7 +367,9 @@ class BridgeSession:
         )
         cmd = self.controller.update(t, meas, reference)
         self.stats.samples += 1
-        out = [self._encode_command(stamp_us, cmd, rates)]
+        command = self._encode_command(stamp_us, cmd, rates)
+        self._last_command = command
+        out = [command]
         self.stats.commands_sent += 1
         self._record(t, meas, ref, cmd, now_s)
         if t >= self.config.duration_s:
@@ -308,6 +377,18 @@ class BridgeSession:
             self._pending.clear()
             self.state = DONE
         return out
+
+    def _resume_after(self, gap_us: int) -> None:
+        """Fresh telemetry after a gap longer than the stale timeout: restart the
+        controller's sample-to-sample history (see ``resume_hook``) before using it."""
+        self._resume()
+        gap_s = gap_us * 1e-6
+        self.stats.resumes += 1
+        self.stats.longest_gap_s = max(self.stats.longest_gap_s, gap_s)
+        if not self.stale:  # the timer did not see it (no timer ran during the gap)
+            self.stats.stale_events += 1
+        self.stale = False
+        self._event(f"telemetry back after a {gap_s:.3f} s gap: control resumed")
 
     def _encode_command(self, stamp_us: int, cmd: Command, rates: Vec3) -> bytes:
         tq = cmd.torque_frd_nm
@@ -380,3 +461,46 @@ class BridgeSession:
             0,
             codec.MAV_STATE_ACTIVE,
         )
+
+
+def resume_hook(controller: Controller) -> Callable[[], None]:
+    """What to do with a controller's state when telemetry returns after a gap.
+
+    The decision (docs/link.md, "Resuming after an outage"): keep what the controller has
+    *learnt*, forget what it *differentiates or integrates over time*, so the first
+    command after the gap is computed as if the gap had not happened:
+
+    - a controller with its own ``resume()`` method: that method;
+    - AQCSM (all variants): keep the control U and the adaptive gains α; restart the σ̇
+      finite-difference history, so the first sample after the gap neither integrates
+      U̇ over the whole gap (``integral``: U would jump by gap × α) nor adapts α over it.
+      The first torque after the gap is the held U (``integral``);
+    - PID: keep the rate integrators; restart the derivative filters and the input
+      shaping from the measured attitude (as on the first sample of a flight);
+    - anything else: ``reset()`` (a fresh start: no torque kick, nothing kept).
+    """
+    own = getattr(controller, "resume", None)
+    if callable(own):
+        return own  # type: ignore[no-any-return]
+    from mavctl.control.aqcsm import AqcsmController
+    from mavctl.control.pid import PidController
+
+    if isinstance(controller, AqcsmController):
+        aqcsm = controller
+
+        def restart_aqcsm() -> None:
+            aqcsm._sigma_prev = None
+            aqcsm._t_prev = None
+
+        return restart_aqcsm
+    if isinstance(controller, PidController):
+        pid = controller
+
+        def restart_pid() -> None:
+            pid._last_time_s = None
+            for axis in pid._pids:
+                axis.primed = False
+                axis.derivative = 0.0
+
+        return restart_pid
+    return controller.reset

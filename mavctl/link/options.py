@@ -1,0 +1,148 @@
+"""Command-line options for link faults and signing, shared by ``mavctl`` and ``sitl-plant``.
+
+Both programs take the same flags, so ``mavctl sitl`` hands its own to the plant it
+starts (``forward_arguments``): the plant then injects the faults of the telemetry
+direction and signs with the same key, the bridge the command direction.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from mavctl.link import codec
+from mavctl.link.faults import LinkFaults, with_overrides
+from mavctl.link.signing import SigningConfig, signing_config
+
+# flag -> DirectionFaults field
+FAULT_FLAGS: dict[str, str] = {
+    "--loss": "loss",
+    "--burst-enter": "burst_enter",
+    "--burst-exit": "burst_exit",
+    "--delay-ms": "delay_ms",
+    "--jitter-ms": "jitter_ms",
+    "--duplicate": "duplicate",
+    "--reorder": "reorder",
+    "--corrupt": "corrupt",
+}
+
+
+def add_link_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group(
+        "link faults (both directions; a scenario's [link] table can set them per direction)"
+    )
+    helps = {
+        "loss": "independent loss probability per datagram",
+        "burst_enter": "burst loss (Gilbert–Elliott): P(good -> bad) per datagram",
+        "burst_exit": "burst loss: P(bad -> good) per datagram (default 0.25)",
+        "delay_ms": "fixed one-way delay, ms",
+        "jitter_ms": "extra delay uniform in [0, J] ms (reorders when J > the period)",
+        "duplicate": "probability a datagram arrives twice",
+        "reorder": "probability a datagram is held back 3 ms",
+        "corrupt": "probability 1-3 bytes of a datagram are replaced",
+    }
+    for flag, name in FAULT_FLAGS.items():
+        g.add_argument(flag, type=float, default=None, dest=f"link_{name}", help=helps[name])
+    g.add_argument(
+        "--outage",
+        action="append",
+        default=[],
+        metavar="START:END",
+        help="no datagram at all between these link times, s (repeatable)",
+    )
+    g.add_argument("--link-seed", type=int, default=None, help="seed of the fault draws")
+    s = p.add_argument_group("MAVLink 2 signing")
+    s.add_argument(
+        "--signing-key",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="32-byte key (raw, or 64 hex digits): sign and require signatures",
+    )
+    s.add_argument(
+        "--signing-passphrase",
+        default=None,
+        metavar="TEXT",
+        help="key = SHA-256 of this passphrase (instead of --signing-key)",
+    )
+    s.add_argument("--link-id", type=int, default=0, help="signing link id (default 0)")
+    s.add_argument(
+        "--signing-state",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="where the last signing timestamp is kept (default: next to the key "
+        "file, or none with a passphrase: then the wall clock alone)",
+    )
+    s.add_argument(
+        "--allow-unsigned-heartbeat",
+        action="store_true",
+        help="accept HEARTBEAT and RADIO_STATUS unsigned (nothing else)",
+    )
+
+
+def _outage(text: str) -> tuple[float, float]:
+    start, sep, end = text.partition(":")
+    try:
+        if not sep:
+            raise ValueError
+        return (float(start), float(end))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected START:END seconds, got {text!r}") from None
+
+
+def link_faults(args: argparse.Namespace, base: LinkFaults) -> LinkFaults:
+    """``base`` (the scenario's [link]) with the command-line flags applied to both ways."""
+    overrides: dict[str, object] = {}
+    for name in FAULT_FLAGS.values():
+        value = getattr(args, f"link_{name}", None)
+        if value is not None:
+            overrides[name] = value
+    if args.outage:
+        overrides["outage"] = [list(_outage(w)) for w in args.outage]
+    return with_overrides(base, overrides, args.link_seed)
+
+
+def signing(args: argparse.Namespace, who: str) -> SigningConfig | None:
+    state = args.signing_state
+    if state is None and args.signing_key is not None:
+        state = args.signing_key.with_name(f"{args.signing_key.name}.{who}.timestamp")
+    return signing_config(
+        args.signing_key,
+        args.signing_passphrase,
+        link_id=args.link_id,
+        state_file=state,
+        allow_unsigned_heartbeat=args.allow_unsigned_heartbeat,
+    )
+
+
+def attach_signing(
+    config: SigningConfig | None, encoder: codec.Encoder, decoder: codec.Decoder
+) -> None:
+    """Sign what ``encoder`` frames and verify what ``decoder`` reads (wall clock)."""
+    if config is None:
+        return
+    encoder.signer = config.signer(time.time)
+    decoder.verifier = config.verifier(time.time)
+
+
+def forward_arguments(args: argparse.Namespace) -> list[str]:
+    """The same link and signing flags, for the plant child process."""
+    out: list[str] = []
+    for flag, name in FAULT_FLAGS.items():
+        value = getattr(args, f"link_{name}", None)
+        if value is not None:
+            out += [flag, repr(float(value))]
+    for w in args.outage:
+        out += ["--outage", w]
+    if args.link_seed is not None:
+        out += ["--link-seed", str(args.link_seed)]
+    if args.signing_key is not None:
+        out += ["--signing-key", str(args.signing_key)]
+    if args.signing_passphrase is not None:
+        out += ["--signing-passphrase", args.signing_passphrase]
+    out += ["--link-id", str(args.link_id)]
+    if args.allow_unsigned_heartbeat:
+        out.append("--allow-unsigned-heartbeat")
+    return out
