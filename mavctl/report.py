@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from mavctl import paper
+from mavctl.control.aqcsm import AqcsmParams
 from mavctl.control.base import AXES
 
 # Paper-style colours: the controllers keep theirs across figures.
@@ -456,12 +457,13 @@ def _deviations_section(summary: paper.Summary) -> list[str]:
         "α starts to shrink long before the error is small, and the roll/pitch responses are "
         f"left with a large oscillation and offset: {row(nom, 'aqcsm[paper-eps]')}. With "
         f"both Table 2 values: {row(nom, 'aqcsm[paper-table2]')}.",
-        "5. **α clamped to [αm, αmax]** (αmax = 50 N·m/s, not in the paper). Eq. 18 integrated "
+        f"5. **α clamped to [αm, αmax]** (αmax = {AqcsmParams().alpha_max[0]:g}, not in the "
+        "paper; docs/decisions.md point 5 gives the measurement behind it). Eq. 18 integrated "
         f"with a 1 ms Euler step and ε = 0.7 can lower α by up to ω̄·ε·dt = {step_alpha:.2f} "
         "in one step, while αm is 0.01–0.03: without the clamp α would change sign and with "
         "it the control direction. The clamp cannot be switched off by an option, so there "
         "is no run without it; the α columns show it active: α min = αm where ε = 0.7 "
-        "drives α down, and α max = 50 for `aqcsm-direct` and also for the default `aqcsm` "
+        "drives α down, and α max = αmax for `aqcsm-direct` and also for the default `aqcsm` "
         f"(yaw in {nom}: {_axes_line(summary, nom, 'aqcsm', 'alpha_max', 1)}; in "
         f"{paper.IDEAL_SET[1]}: {_axes_line(summary, paper.IDEAL_SET[1], 'aqcsm', 'alpha_max', 1)})"
         ". So the upper bound, which the paper does not have, is an active design "

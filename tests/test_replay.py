@@ -193,3 +193,19 @@ def test_cli_bad_input_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture
     assert err.count("\n") == 1 and "HOST:PORT" in err
     assert main([str(tmp_path / "missing.BIN"), "--connect", "127.0.0.1:9"]) == 2
     assert capsys.readouterr().err.count("\n") == 1
+
+
+@needs_solo
+def test_open_loop_recorder_ignores_strangers_and_non_finite_samples() -> None:
+    view = attitude_view(read_log(SOLO))
+    rec = OpenLoopRecorder("aqcsm", view)
+    t_ms = int(view.time_s[0] * 1000) + 100
+    good = codec.Encoder(1, 1).encode(codec.Attitude(t_ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+    stranger = codec.Encoder(7, 1).encode(codec.Attitude(10**9, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+    bad = codec.Encoder(1, 1).encode(
+        codec.Attitude(t_ms + 10, float("nan"), 0.0, 0.0, 0.0, 0.0, 0.0)
+    )
+    for d in (stranger, bad, good):
+        rec.feed(d)
+    s = rec.summary()
+    assert (s["samples"], s["rejected_foreign"], s["rejected_values"]) == (1, 1, 1)

@@ -291,6 +291,10 @@ class OpenLoopRecorder:
     _controller: Any = None
     _t0_ms: int | None = None
     _last_ms: int | None = None
+    # ATTITUDE is taken only from this system (the replayed vehicle); others are counted
+    source_system: int = 1
+    rejected_foreign: int = 0
+    rejected_values: int = 0
 
     def __post_init__(self) -> None:
         limit = torque_authority_nm(SOLO, SOLO.mass_kg * SOLO.gravity_m_s2)
@@ -303,7 +307,21 @@ class OpenLoopRecorder:
     def feed(self, datagram: bytes) -> None:
         for rx in self.decoder.feed(datagram):
             if isinstance(rx.msg, codec.Attitude):
-                self._step(rx.msg)
+                if rx.sysid != self.source_system:
+                    self.rejected_foreign += 1
+                    continue
+                a = rx.msg
+                if not codec.finite(
+                    a.roll_rad,
+                    a.pitch_rad,
+                    a.yaw_rad,
+                    a.rollspeed_rad_s,
+                    a.pitchspeed_rad_s,
+                    a.yawspeed_rad_s,
+                ):
+                    self.rejected_values += 1  # never fed to the controller
+                    continue
+                self._step(a)
 
     def _step(self, att: codec.Attitude) -> None:
         ms = att.time_boot_ms
@@ -354,6 +372,8 @@ class OpenLoopRecorder:
             "samples": len(self.rows),
             "torque_limit_nm": list(self.torque_limit_nm),
             "decoder": self.decoder.stats.as_dict(),
+            "rejected_foreign": self.rejected_foreign,
+            "rejected_values": self.rejected_values,
         }
         if self.rows:
             for axis in ("roll", "pitch", "yaw"):

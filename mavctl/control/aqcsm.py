@@ -60,7 +60,7 @@ class AqcsmParams:
     omega_bar: Vec3 = (200.0, 200.0, 200.0)  # ω̄, Table 2
     alpha_min: Vec3 = (0.01, 0.02, 0.03)  # αm, Table 2
     eta: Vec3 = (0.01, 0.01, 0.01)  # η, Table 2
-    alpha_max: Vec3 = (50.0, 50.0, 50.0)  # upper bound on α (not in the paper; decision 5)
+    alpha_max: Vec3 = (10.0, 10.0, 10.0)  # upper bound on α (not in the paper; decision 5)
     beta: Vec3 = (4.0, 4.0, 4.0)  # unit coefficient of |σ|^½ (decision 4); the paper's is 1
     variant: str = "integral"
     kinematics: str = "full"
