@@ -137,8 +137,11 @@ def test_stale_telemetry_stops_commanding_and_is_reported() -> None:
 def test_non_finite_telemetry_is_rejected() -> None:
     s = session()
     fly(s)
-    assert sample(s, 0, roll=math.nan) == []
+    (held,) = sample(s, 0, roll=math.nan)
+    # never given to the controller; answered with the held (here still zero) torque
+    assert isinstance(held, codec.SetActuatorControlTarget) and held.controls[:3] == (0.0,) * 3
     assert s.stats.rejected_values == 1 and s.stats.samples == 0
+    assert s.stats.commands_held == 1
 
 
 def test_outputs_encode_the_three_command_paths() -> None:
@@ -174,3 +177,21 @@ def test_session_finishes_and_disarms_after_the_duration() -> None:
         for m in out
     )
     assert s.trace.time_s[-1] >= 5.0
+
+
+def test_a_refused_sample_is_answered_with_the_held_torque_so_lockstep_goes_on() -> None:
+    s = session()
+    fly(s)
+    (first,) = sample(s, 0, roll=0.1)
+    assert isinstance(first, codec.SetActuatorControlTarget)
+    # body rates beyond any plausible value: refused, never given to the controller
+    out = s.on_datagram(VEH.encode(codec.Attitude(1, 0.1, 0.0, 0.0, 5000.0, 0.0, 0.0)), 0.0)
+    out += s.on_datagram(
+        VEH.encode(codec.HighresImu(1000, (0.0, 0.0, -9.81), (5000.0, 0.0, 0.0))), 0.0
+    )
+    (held,) = decode(out)
+    assert isinstance(held, codec.SetActuatorControlTarget)
+    assert held.time_usec == 1000  # answers the refused sample: the vehicle may step
+    assert held.controls[:3] == first.controls[:3]  # the last torque, held
+    assert s.stats.rejected_values == 1 and s.stats.commands_held == 1
+    assert s.stats.samples == 1  # the controller ran once only

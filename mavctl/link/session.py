@@ -107,6 +107,7 @@ class SessionStats:
     foreign_sender: int = 0  # frames from another system or component than the vehicle's
     unpaired_samples: int = 0  # HIGHRES_IMU without the ATTITUDE of the same time
     commands_resent: int = 0  # the latest sample came again (lockstep resend): same answer
+    commands_held: int = 0  # rejected sample answered with the last torque (never the controller)
     resumes: int = 0  # control restarted after stale telemetry
     duplicate_acks: int = 0  # the same COMMAND_ACK frame received again
     config_rounds: int = 0  # message-interval requests repeated after a lost datagram
@@ -155,6 +156,9 @@ class BridgeSession:
         self._last_fresh_s: float | None = None
         self._last_heartbeat_sent_s: float | None = None
         self._last_command: bytes | None = None  # the answer to the latest sample
+        self._last_torque: Command = Command((0.0, 0.0, 0.0))  # what a held answer repeats
+        self._last_rates: Vec3 = (0.0, 0.0, 0.0)
+        self._rejected_att_ms: int | None = None  # ATTITUDE refused; its IMU pair is held
         # Configuration rounds: an ACK does not say which message interval it is for, so a
         # round in which a request had to be resent is ambiguous and is repeated.
         self._config_round_clean = True
@@ -275,13 +279,19 @@ class BridgeSession:
                 and -r <= msg.yawspeed_rad_s <= r
             ):
                 self.stats.rejected_values += 1
+                if not self.config.use_highres_imu:
+                    return self._hold(msg.time_boot_ms * 1000, now_s)
+                self._rejected_att_ms = msg.time_boot_ms
                 return []
+            self._rejected_att_ms = None
             self._last_att = msg
             if not self.config.use_highres_imu:
                 rates = (msg.rollspeed_rad_s, msg.pitchspeed_rad_s, msg.yawspeed_rad_s)
                 return self._control(msg.time_boot_ms * 1000, msg, rates, now_s)
             return []
         if isinstance(msg, codec.HighresImu) and self.config.use_highres_imu:
+            if self._rejected_att_ms == msg.time_usec // 1000:
+                return self._hold(msg.time_usec, now_s)  # its ATTITUDE was refused
             att = self._last_att
             if att is None or att.time_boot_ms != msg.time_usec // 1000:
                 self.stats.unpaired_samples += 1
@@ -290,7 +300,7 @@ class BridgeSession:
             gx, gy, gz = msg.gyro_frd_rad_s
             if not (-r <= gx <= r and -r <= gy <= r and -r <= gz <= r):
                 self.stats.rejected_values += 1
-                return []
+                return self._hold(msg.time_usec, now_s)
             return self._control(msg.time_usec, att, msg.gyro_frd_rad_s, now_s)
         return []
 
@@ -369,10 +379,34 @@ class BridgeSession:
         self.stats.samples += 1
         command = self._encode_command(stamp_us, cmd, rates)
         self._last_command = command
+        self._last_torque = cmd
+        self._last_rates = rates
         out = [command]
         self.stats.commands_sent += 1
         self._record(t, meas, ref, cmd, now_s)
         if t >= self.config.duration_s:
+            out.append(self._send_command(codec.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,), now_s))
+            self._pending.clear()
+            self.state = DONE
+        return out
+
+    def _hold(self, stamp_us: int, now_s: float) -> list[bytes]:
+        """Answer a sample whose values were refused: repeat the last torque, stamped with
+        this sample's time, so that lockstep never stalls on it; the controller never
+        sees the sample. The run still ends at its duration."""
+        last = self._last_sample_us
+        if last is not None and stamp_us <= last:
+            return []
+        self._last_sample_us = stamp_us
+        if self._t0_us is None:
+            self._t0_us = stamp_us
+        self._last_fresh_s = now_s
+        command = self._encode_command(stamp_us, self._last_torque, self._last_rates)
+        self._last_command = command
+        self.stats.commands_held += 1
+        self.stats.commands_sent += 1
+        out = [command]
+        if (stamp_us - self._t0_us) * 1e-6 >= self.config.duration_s:
             out.append(self._send_command(codec.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,), now_s))
             self._pending.clear()
             self.state = DONE
