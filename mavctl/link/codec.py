@@ -13,12 +13,13 @@ from __future__ import annotations
 import math
 import struct
 from collections.abc import Callable
-from dataclasses import MISSING, dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import Any, ClassVar, Protocol
 
 import fastcrc
 from pymavlink.dialects.v20 import common as _dialect
 
+from mavctl.fastinit import direct_init
 from mavctl.frames import Quat, Vec3
 
 _crc16 = fastcrc.crc16.mcrf4xx
@@ -372,37 +373,9 @@ def _build_specs() -> dict[type, _Spec]:
 _SPECS: dict[type, _Spec] = _build_specs()
 
 
-def _direct_init(cls: type) -> None:
-    """Give a frozen, slotted dataclass an ``__init__`` that stores each field through its
-    slot descriptor.
-
-    The generated ``__init__`` of a frozen dataclass stores each field with
-    ``object.__setattr__``; this one calls the slot's own setter, which is what that ends in.
-    Same signature, defaults and resulting object, built in about half the time (a decoded
-    frame builds two of these objects).
-    """
-    if hasattr(cls, "__post_init__"):
-        raise TypeError(f"{cls.__name__} has a __post_init__")
-    names = [f.name for f in fields(cls)]
-    ns: dict[str, Any] = {f"_set_{n}": getattr(cls, n).__set__ for n in names}
-    params = []
-    for f in fields(cls):
-        if f.default_factory is not MISSING:
-            raise TypeError(f"{cls.__name__}.{f.name} has a default factory")
-        if f.default is MISSING:
-            params.append(f.name)
-        else:
-            ns[f"_default_{f.name}"] = f.default
-            params.append(f"{f.name}=_default_{f.name}")
-    body = "".join(f"    _set_{n}(self, {n})\n" for n in names)
-    exec(f"def __init__(self, {', '.join(params)}):\n{body}", ns)
-    init = ns["__init__"]
-    init.__qualname__ = f"{cls.__qualname__}.__init__"
-    cls.__init__ = init  # type: ignore[misc]
-
-
+# A decoded frame builds two of these objects: give them the slot-setting __init__.
 for _cls in (*_SPECS, RawMessage, Received):
-    _direct_init(_cls)
+    direct_init(_cls)
 _BY_ID: dict[int, _Spec] = {s.msgid: s for s in _SPECS.values()}
 
 
