@@ -90,12 +90,7 @@ def _angles_rates(
         ax[i, 0].set_ylabel(f"{AXES[i]} (°)")
         ax[i, 1].set_ylabel(f"{rate_names[i]} (°/s)")
         _clip_to_reference(ax[i, 0], np.degrees(ref["ref_rad"][:, i]))
-    ax[0, 0].legend(fontsize=8, loc="best")
-    ax[2, 0].set_xlabel("time (s)")
-    ax[2, 1].set_xlabel("time (s)")
-    fig.suptitle(title)
-    _save(fig, path)
-    return True
+    return _finish_grid(fig, ax, title, path, (0, 0))
 
 
 def _clip_to_reference(axis: Any, ref_deg: np.ndarray) -> None:
@@ -104,6 +99,16 @@ def _clip_to_reference(axis: Any, ref_deg: np.ndarray) -> None:
     span = max(hi - lo, 5.0)
     y0, y1 = axis.get_ylim()
     axis.set_ylim(max(y0, lo - 1.5 * span), min(y1, hi + 1.5 * span))
+
+
+def _finish_grid(fig: Any, ax: Any, title: str, path: Path, legend_at: tuple[int, int]) -> bool:
+    """The common tail of the 3 x 2 time-series figures: legend, time labels, title, save."""
+    ax[legend_at].legend(fontsize=8, loc="best")
+    ax[2, 0].set_xlabel("time (s)")
+    ax[2, 1].set_xlabel("time (s)")
+    fig.suptitle(title)
+    _save(fig, path)
+    return True
 
 
 def _save(fig: Any, path: Path) -> None:
@@ -141,12 +146,7 @@ def _torques_zoom(study: paper.Study, scenario: str, title: str, path: Path) -> 
         ax[i, 0].set_ylabel(f"u_{AXES[i]} (N·m)")
     ax[0, 0].set_title("around the roll/pitch step (t = 0.5 s)")
     ax[0, 1].set_title("around the yaw step (t = 2 s)")
-    ax[2, 0].set_xlabel("time (s)")
-    ax[2, 1].set_xlabel("time (s)")
-    ax[0, 1].legend(fontsize=8, loc="best")
-    fig.suptitle(title)
-    _save(fig, path)
-    return True
+    return _finish_grid(fig, ax, title, path, (0, 1))
 
 
 def _parametric_vs_nominal(
@@ -168,12 +168,7 @@ def _parametric_vs_nominal(
         )
         ax[i, 0].set_ylabel(f"{AXES[i]} (°)")
         ax[i, 1].set_ylabel(f"{('P', 'Q', 'R')[i]} (°/s)")
-    ax[0, 0].legend(fontsize=8)
-    ax[2, 0].set_xlabel("time (s)")
-    ax[2, 1].set_xlabel("time (s)")
-    fig.suptitle(title)
-    _save(fig, path)
-    return True
+    return _finish_grid(fig, ax, title, path, (0, 0))
 
 
 def _alpha1(study: paper.Study, scenarios: Sequence[str], title: str, path: Path) -> bool:
@@ -211,12 +206,7 @@ def _sigma_alpha(study: paper.Study, scenarios: Sequence[str], title: str, path:
     for i in range(3):
         ax[i, 0].set_ylabel(f"σ {AXES[i]} (rad/s)")
         ax[i, 1].set_ylabel(f"α {AXES[i]} (N·m/s)")
-    ax[0, 0].legend(fontsize=8)
-    ax[2, 0].set_xlabel("time (s)")
-    ax[2, 1].set_xlabel("time (s)")
-    fig.suptitle(title)
-    _save(fig, path)
-    return True
+    return _finish_grid(fig, ax, title, path, (0, 0))
 
 
 def _variants(study: paper.Study, scenarios: Sequence[str], title: str, path: Path) -> bool:

@@ -384,12 +384,9 @@ def _wait_for_growth(
     raise AssertionError(f"{path} did not grow {growths} times within {timeout_s} s")
 
 
-@pytest.mark.udp
-@pytest.mark.slow
-def test_sigkill_mid_run_then_recover(tmp_path: Path) -> None:
-    folder = tmp_path / "run"
-    scenario = _scenario(tmp_path, 20.0)
-    proc = subprocess.Popen(
+def _realtime_sitl(scenario: Path, folder: Path) -> subprocess.Popen[bytes]:
+    """A realtime `mavctl sitl` run in a child process, recording into ``folder``."""
+    return subprocess.Popen(
         [
             sys.executable,
             "-m",
@@ -405,6 +402,14 @@ def test_sigkill_mid_run_then_recover(tmp_path: Path) -> None:
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
+
+
+@pytest.mark.udp
+@pytest.mark.slow
+def test_sigkill_mid_run_then_recover(tmp_path: Path) -> None:
+    folder = tmp_path / "run"
+    scenario = _scenario(tmp_path, 20.0)
+    proc = _realtime_sitl(scenario, folder)
     try:
         _wait_for_growth(folder / MCAP_NAME, proc, 30.0, growths=3)
         time.sleep(0.2)  # a little more flight, shorter than one flush interval
@@ -448,22 +453,7 @@ def test_sigkill_mid_run_then_recover(tmp_path: Path) -> None:
 def test_sigterm_finishes_the_files(tmp_path: Path) -> None:
     folder = tmp_path / "run"
     scenario = _scenario(tmp_path, 20.0)
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "mavctl.cli",
-            "sitl",
-            "--timing",
-            "realtime",
-            "--scenario",
-            str(scenario),
-            "--out",
-            str(folder),
-        ],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
+    proc = _realtime_sitl(scenario, folder)
     try:
         _wait_for_growth(folder / MCAP_NAME, proc, 30.0)
         proc.send_signal(signal.SIGTERM)
