@@ -44,6 +44,12 @@ def table(results: dict[str, Any]) -> str:
     lines: list[str] = []
     add = lines.append
     r = results["results"]
+    hot = results.get("machine", {}).get("compiled_hot_path")
+    if hot is not None:
+        add(
+            "hot path: "
+            + ("compiled (mavctl accel)" if hot["active"] else f"sources ({hot['reason']})")
+        )
     if "controllers" in r:
         add("1. controller update, µs per 3-axis update  median (min-max)")
         for name, v in r["controllers"].items():

@@ -82,4 +82,13 @@ def machine() -> dict[str, Any]:
         "python": sys.version.split()[0],
         "implementation": platform.python_implementation(),
         "versions": {name: _version(name) for name in ("mavctl", "pymavlink", "fastcrc", "numpy")},
+        # whether the per-step modules ran compiled (mavctl accel) or as sources
+        "compiled_hot_path": _accel_state(),
     }
+
+
+def _accel_state() -> dict[str, Any]:
+    from mavctl import accel
+
+    s = accel.state()
+    return {"active": s.active, "reason": s.reason, "key": s.key}

@@ -202,6 +202,13 @@ def main(argv: list[str] | None = None) -> int:
     pm.add_argument("dir_a", type=Path)
     pm.add_argument("dir_b", type=Path)
     args = p.parse_args(argv)
+    from mavctl import accel
+
+    if args.command != "metrics" and accel.state().active:
+        # it wraps the endpoints' methods, which compiled classes do not allow; the
+        # compiled build has its own bit-identity check (mavctl accel build)
+        print("bench.identity fingerprints the sources: run it with MAVCTL_PURE=1")
+        return 2
     if args.command == "metrics":
         problems = compare_metrics(args.dir_a, args.dir_b)
         n = len(list(args.dir_a.glob("*.json")))

@@ -31,7 +31,6 @@ from enum import StrEnum
 
 import numpy as np
 
-from mavctl.fastinit import direct_init
 from mavctl.frames import Vec3
 
 Thrust4 = tuple[float, float, float, float]
@@ -269,8 +268,7 @@ def _wrench(m: MixerMatrix, thrusts: Thrust4) -> tuple[Vec3, float]:
     )
 
 
-@direct_init
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class MixResult:
     """Outcome of :func:`mix_with_limits`."""
 

@@ -9,6 +9,7 @@ Subcommands:
   recover      rebuild a damaged run.mcap (after a crash) into a valid file
   campaign     robustness campaign: many sampled scenarios per controller, local or Dask
   paper        the paper's whole simulation study: runs, figures, report with verdicts
+  accel        optional compiled hot path (mypyc): build, status, clear
   controllers  list the controllers
   scenarios    list the bundled scenarios
 """
@@ -165,6 +166,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl = sub.add_parser("log", help="flight logs: info, manoeuvres, export", add_help=False)
     pl.add_argument("args", nargs=argparse.REMAINDER)
     for name, text in (
+        ("accel", "optional compiled hot path (mypyc): build | status | clear"),
         ("replay", "play a .tlog/.BIN as a live MAVLink vehicle over UDP"),
         ("compare", "fly a logged manoeuvre again; compare controllers with the logged PID"),
     ):
@@ -402,6 +404,10 @@ def main(argv: list[str] | None = None) -> int:
         from tools.compare import main as compare_main
 
         return compare_main(argv[1:])
+    if argv and argv[0] == "accel":
+        from mavctl.accel import main as accel_main
+
+        return accel_main(argv[1:])
     args = parser.parse_args(argv)
     try:
         if args.command == "sitl":

@@ -31,22 +31,32 @@ def make_vehicle(spec: RunSpec) -> Vehicle:
     return Vehicle(spec.scenario, plant_params_for(spec.scenario, spec.physics_rate_hz), config)
 
 
-class LoopStalled(RuntimeError):
+class LoopStalled(Exception):
     """The in-process loop stopped making progress (a protocol bug, never a timeout)."""
 
 
-def run_inprocess(spec: RunSpec, max_exchanges: int | None = None) -> LoopResult:
-    """Run a lockstep scenario to the end in this process."""
+def run_inprocess(
+    spec: RunSpec,
+    max_exchanges: int | None = None,
+    *,
+    session: BridgeSession | None = None,
+    vehicle: Vehicle | None = None,
+) -> LoopResult:
+    """Run a lockstep scenario to the end in this process.
+
+    ``session`` and ``vehicle`` default to the ones ``spec`` describes; pass your own to
+    fly prepared endpoints (signing keys, instrumented codecs).
+    """
     if spec.scenario.link.active:
         # link faults: the same loop through a simulated network (mavctl.netloop)
         from mavctl.netloop import run_simulated
 
-        r = run_simulated(spec, spec.scenario.link)
+        r = run_simulated(spec, spec.scenario.link, session=session, vehicle=vehicle)
         return LoopResult(spec, r.session, r.vehicle, r.wall_s, r.metrics)
     if spec.timing != "lockstep":
         raise ValueError("the in-process loop runs lockstep only (or with [link] faults)")
-    session = make_session(spec)
-    vehicle = make_vehicle(spec)
+    session = session if session is not None else make_session(spec)
+    vehicle = vehicle if vehicle is not None else make_vehicle(spec)
     clock = 0.0  # a simulated monotonic clock for the session's link timers
     limit = max_exchanges or int(spec.scenario.duration_s * spec.control_rate_hz * 4 + 1000)
     wall0 = time.perf_counter()

@@ -19,6 +19,7 @@ one step share one datagram, as over UDP.
 
 from __future__ import annotations
 
+import dataclasses
 import heapq
 import time
 from dataclasses import dataclass, field
@@ -79,7 +80,7 @@ def link_report(
         "vehicle": {
             "failsafe_events": vehicle.stats.failsafe_events,
             "commands_rejected": vehicle.stats.commands_rejected,
-            **{k: getattr(vehicle.link, k) for k in vehicle.link.__slots__},
+            **{f.name: getattr(vehicle.link, f.name) for f in dataclasses.fields(vehicle.link)},
             "decoder": vehicle.decoder.stats.as_dict(),
         },
     }

@@ -7,6 +7,7 @@ from the same specification.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -114,17 +115,25 @@ def _steps(scenario: Scenario) -> list[tuple[float, float]]:
     return out
 
 
+def _rows(rows: list[Any], dtype: type) -> np.ndarray:
+    """An (n, 3) array of a list of 3-tuples, read flat (much faster than np.asarray)."""
+    flat: np.ndarray = np.fromiter(
+        itertools.chain.from_iterable(rows), dtype=dtype, count=3 * len(rows)
+    )
+    return flat.reshape(-1, 3)
+
+
 def trace_arrays(trace: Trace) -> dict[str, np.ndarray]:
     return {
-        "time_s": np.asarray(trace.time_s, dtype=float),
-        "angle_rad": np.asarray(trace.angle_rad, dtype=float).reshape(-1, 3),
-        "rate_rad_s": np.asarray(trace.rate_rad_s, dtype=float).reshape(-1, 3),
-        "ref_rad": np.asarray(trace.ref_rad, dtype=float).reshape(-1, 3),
-        "torque_nm": np.asarray(trace.torque_nm, dtype=float).reshape(-1, 3),
-        "sigma": np.asarray(trace.sigma, dtype=float).reshape(-1, 3),
-        "sigma_dot": np.asarray(trace.sigma_dot, dtype=float).reshape(-1, 3),
-        "alpha": np.asarray(trace.alpha, dtype=float).reshape(-1, 3),
-        "saturated": np.asarray(trace.saturated, dtype=bool).reshape(-1, 3),
+        "time_s": np.fromiter(trace.time_s, dtype=float, count=len(trace.time_s)),
+        "angle_rad": _rows(trace.angle_rad, float),
+        "rate_rad_s": _rows(trace.rate_rad_s, float),
+        "ref_rad": _rows(trace.ref_rad, float),
+        "torque_nm": _rows(trace.torque_nm, float),
+        "sigma": _rows(trace.sigma, float),
+        "sigma_dot": _rows(trace.sigma_dot, float),
+        "alpha": _rows(trace.alpha, float),
+        "saturated": _rows(trace.saturated, bool),
     }
 
 

@@ -11,7 +11,6 @@ import math
 import random
 from dataclasses import dataclass
 
-from mavctl.fastinit import direct_init
 from mavctl.frames import Quat, Vec3, euler_zyx_from_quat, quat_multiply, quat_normalize
 from sitl_plant.dynamics import PlantState
 
@@ -51,8 +50,7 @@ class SensorParams:
         )
 
 
-@direct_init
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class SensorReading:
     """One measurement: ZYX Euler angles, body rates and the attitude quaternion."""
 

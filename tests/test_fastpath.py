@@ -18,6 +18,7 @@ from mavctl.airframe import (
     MixResult,
     _compute_inverse,
     _compute_mixer,
+    _mixing,
     inverse_mixer_matrix,
     mix_with_limits,
     mixer_matrix,
@@ -26,15 +27,12 @@ from mavctl.airframe import (
     wrench_from_motor_thrusts,
 )
 from mavctl.control.base import (
-    AxisDiagnostics,
-    Command,
     ControllerContext,
     Diagnostics,
     Measurement,
     Reference,
 )
 from mavctl.control.registry import make_controller
-from mavctl.fastinit import direct_init
 from mavctl.link import codec
 from mavctl.loop import run_inprocess
 from mavctl.runner import RunSpec
@@ -127,30 +125,6 @@ def test_frame_truncation_matches_the_specification(head: bytes, zeros: int) -> 
     # and the frame checks out with the decoder's own CRC
     (rx,) = codec.Decoder().feed(frame)
     assert rx.msgid == 0
-
-
-def _message_classes() -> list[type]:
-    return [*codec._SPECS, codec.RawMessage, codec.Received]
-
-
-@pytest.mark.parametrize("cls", _message_classes(), ids=lambda c: c.__name__)
-def test_direct_init_builds_the_same_frozen_dataclass(cls: type) -> None:
-    values: dict[str, Any] = {}
-    for i, f in enumerate(dataclasses.fields(cls)):
-        values[f.name] = (i, f.name)  # any distinct object will do
-    obj = cls(**values)
-    assert dataclasses.asdict(obj) == {k: v for k, v in values.items()} or cls is codec.Received
-    assert all(getattr(obj, k) is v for k, v in values.items())
-    assert obj == cls(*values.values())
-    with pytest.raises(dataclasses.FrozenInstanceError):
-        setattr(obj, next(iter(values)), 0)
-    defaults = {f.name: f.default for f in dataclasses.fields(cls)}
-    required = {k: v for k, v in values.items() if defaults[k] is dataclasses.MISSING}
-    obj = cls(**required)
-    for k, d in defaults.items():
-        if d is not dataclasses.MISSING:
-            assert getattr(obj, k) == d
-    assert dataclasses.replace(obj, **required) == obj
 
 
 def _samples(n: int = 400) -> list[tuple[float, Measurement, Reference]]:
@@ -343,7 +317,7 @@ def test_mixer_matrices_are_cached_per_airframe_value() -> None:
         assert mixer_matrix(airframe) == _compute_mixer(airframe)
         assert inverse_mixer_matrix(airframe) == _compute_inverse(_compute_mixer(airframe))
     twin = dataclasses.replace(SOLO)  # equal, not identical: the same entry
-    assert mixer_matrix(twin) is mixer_matrix(SOLO)
+    assert _mixing(twin) is _mixing(SOLO)
     other = dataclasses.replace(SOLO, arm_length_m=0.3)
     assert mixer_matrix(other) != mixer_matrix(SOLO)
     with pytest.raises(ValueError, match="non-finite"):
@@ -509,42 +483,6 @@ def test_exact_sensor_path_is_the_general_one(bias: tuple[float, float, float]) 
     assert type(a) is SensorReading and _bits(a) == _bits(b)
 
 
-@pytest.mark.parametrize(
-    "cls", [Measurement, Reference, Command, AxisDiagnostics, Diagnostics, SensorReading, MixResult]
-)
-def test_direct_init_classes_behave_like_dataclasses(cls: type) -> None:
-    test_direct_init_builds_the_same_frozen_dataclass(cls)
-    assert cls.__dict__["__init__"].__qualname__ == f"{cls.__qualname__}.__init__"
-    if any(f.default is dataclasses.MISSING for f in dataclasses.fields(cls)):
-        with pytest.raises(TypeError):
-            cls()  # missing arguments are still an error
-
-
-def test_direct_init_refuses_what_it_cannot_reproduce() -> None:
-    @dataclasses.dataclass(frozen=True)
-    class NoSlots:
-        a: float
-
-    @dataclasses.dataclass(frozen=True, slots=True)
-    class PostInit:
-        a: float
-
-        def __post_init__(self) -> None:
-            pass
-
-    @dataclasses.dataclass(frozen=True, slots=True)
-    class Factory:
-        a: list[float] = dataclasses.field(default_factory=list)
-
-    @dataclasses.dataclass(frozen=True, slots=True, kw_only=True)
-    class KwOnly:
-        a: float
-
-    for cls in (NoSlots, PostInit, Factory, KwOnly):
-        with pytest.raises(TypeError):
-            direct_init(cls)
-
-
 def test_aqcsm_follows_a_replaced_params_object() -> None:
     from mavctl.control.aqcsm import AqcsmController, AqcsmParams
 
@@ -556,3 +494,53 @@ def test_aqcsm_follows_a_replaced_params_object() -> None:
     for t, m, r in _samples(200):
         assert swapped.update(t, m, r) == fresh.update(t, m, r)
         assert swapped.trace_row() == fresh.trace_row()
+
+
+def _decode_both(datagram: bytes) -> tuple[Any, Any]:
+    fast, general = codec.Decoder(), codec.Decoder()
+    return (
+        (fast.feed(datagram), fast.stats.as_dict()),
+        (general._feed(datagram), general.stats.as_dict()),
+    )
+
+
+def _sample_frames() -> list[bytes]:
+    enc = codec.Encoder(7, 3)
+    return [
+        enc.encode_attitude(123, 0.1, -0.2, 3.0, 0.01, 0.02, -0.03),
+        enc.encode_highres_imu(10**12, (0.0, 0.1, -9.8), (1e-3, -2e-3, 3e-3)),
+        enc.encode_actuator_control_target(5000, (0.1, -0.2, 0.3, 0.5, 0.0, 0.0, 0.0, 0.0)),
+        enc.encode(codec.Heartbeat()),
+        enc.encode(codec.Statustext(6, "armed")),
+        enc.encode(codec.CommandAck(511, 0)),
+        enc.encode(codec.RawMessage(0x123, b"\x01\x02")) if codec.known_message_id(0x123) else b"",
+    ]
+
+
+@given(
+    st.sampled_from(range(7)),
+    st.lists(st.tuples(st.integers(0, 200), st.integers(0, 255)), max_size=3),
+    st.integers(-3, 3),
+)
+def test_single_frame_fast_path_decodes_like_the_general_path(
+    which: int, flips: list[tuple[int, int]], resize: int
+) -> None:
+    frame = bytearray(_sample_frames()[which])
+    for pos, value in flips:  # corrupt bytes (header, payload or CRC)
+        if frame:
+            frame[pos % len(frame)] = value
+    if resize > 0:
+        frame += bytes(resize)
+    elif resize < 0:
+        del frame[resize:]
+    fast, general = _decode_both(bytes(frame))
+    assert fast == general
+
+
+def test_fast_path_takes_the_common_frames() -> None:
+    for frame in _sample_frames()[:3]:
+        dec = codec.Decoder()
+        (rx,) = dec.feed(frame)
+        assert rx.frame is frame and rx.sysid == 7 and rx.compid == 3
+        assert dec.stats.frames_ok == 1 and dec.stats.datagrams == 1
+        assert _decode_both(frame)[0] == _decode_both(frame)[1]

@@ -196,23 +196,16 @@ def test_timestamps_strictly_increase_and_a_restart_never_reuses_one(tmp_path: P
 
 
 def _run_signed(key_bridge: bytes, key_vehicle: bytes, max_exchanges: int | None = None):  # type: ignore[no-untyped-def]
-    import mavctl.loop as loop_module
+    from mavctl.loop import make_vehicle
+    from mavctl.runner import make_session
 
-    made_session, made_vehicle = loop_module.make_session, loop_module.make_vehicle
-
-    def session_factory(s: RunSpec):  # type: ignore[no-untyped-def]
-        return _signed(made_session(s), key_bridge, 1)
-
-    def vehicle_factory(s: RunSpec):  # type: ignore[no-untyped-def]
-        return _signed(made_vehicle(s), key_vehicle, 2)
-
-    setattr(loop_module, "make_session", session_factory)  # noqa: B010
-    setattr(loop_module, "make_vehicle", vehicle_factory)  # noqa: B010
-    try:
-        return loop_module.run_inprocess(RunSpec(load_scenario("paper-nominal")), max_exchanges)
-    finally:
-        setattr(loop_module, "make_session", made_session)  # noqa: B010
-        setattr(loop_module, "make_vehicle", made_vehicle)  # noqa: B010
+    spec = RunSpec(load_scenario("paper-nominal"))
+    return run_inprocess(
+        spec,
+        max_exchanges,
+        session=_signed(make_session(spec), key_bridge, 1),
+        vehicle=_signed(make_vehicle(spec), key_vehicle, 2),
+    )
 
 
 def _signed(endpoint, key: bytes, link_id: int):  # type: ignore[no-untyped-def]

@@ -145,7 +145,7 @@ def dataflash_datagrams(log: FlightLog, view: AttitudeView) -> list[Datagram]:
         )
         items.append((t, 0, hb))
     items.sort(key=lambda x: (x[0], x[1]))
-    return [Datagram(t, enc.encode(m), type(m).NAME) for t, _, m in items]
+    return [Datagram(t, enc.encode(m), codec.name_of(m)) for t, _, m in items]
 
 
 def datagrams_for(log: FlightLog) -> list[Datagram]:

@@ -10,14 +10,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Protocol
 
-from mavctl.fastinit import direct_init
 from mavctl.frames import Vec3
 
 AXES: tuple[str, str, str] = ("roll", "pitch", "yaw")
 
 
-@direct_init
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Measurement:
     """One attitude sample as the vehicle reported it."""
 
@@ -28,8 +26,7 @@ class Measurement:
     rate_frd_rad_s: Vec3  # body rates p, q, r
 
 
-@direct_init
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Reference:
     """Desired Euler angles (ZYX) and, for smooth references, their rates.
 
@@ -44,14 +41,12 @@ class Reference:
     rate_rad_s: Vec3 = (0.0, 0.0, 0.0)
 
 
-@direct_init
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Command:
     torque_frd_nm: Vec3
 
 
-@direct_init
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class AxisDiagnostics:
     """Internal state of one axis after an update (NaN where a controller has no such thing)."""
 
@@ -63,8 +58,7 @@ class AxisDiagnostics:
     saturated: bool  # the command hit the torque limit on this axis
 
 
-@direct_init
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Diagnostics:
     roll: AxisDiagnostics
     pitch: AxisDiagnostics

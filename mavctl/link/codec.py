@@ -14,12 +14,11 @@ import math
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Protocol
+from typing import Any, Protocol
 
 import fastcrc
 from pymavlink.dialects.v20 import common as _dialect
 
-from mavctl.fastinit import direct_init
 from mavctl.frames import Quat, Vec3
 
 _crc16 = fastcrc.crc16.mcrf4xx
@@ -72,9 +71,8 @@ class CodecError(Exception):
 # Messages (field names carry units; angles in rad, rates in rad/s, FRD body frame)
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Heartbeat:
-    NAME: ClassVar[str] = "HEARTBEAT"
     type: int = MAV_TYPE_GCS
     autopilot: int = MAV_AUTOPILOT_INVALID
     base_mode: int = 0
@@ -86,16 +84,14 @@ class Heartbeat:
         return bool(self.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class SystemTime:
-    NAME: ClassVar[str] = "SYSTEM_TIME"
     time_unix_usec: int
     time_boot_ms: int
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Attitude:
-    NAME: ClassVar[str] = "ATTITUDE"
     time_boot_ms: int
     roll_rad: float
     pitch_rad: float
@@ -105,28 +101,25 @@ class Attitude:
     yawspeed_rad_s: float
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class AttitudeQuaternion:
-    NAME: ClassVar[str] = "ATTITUDE_QUATERNION"
     time_boot_ms: int
     q_frd2ned: Quat
     rate_frd_rad_s: Vec3
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class HighresImu:
-    NAME: ClassVar[str] = "HIGHRES_IMU"
     time_usec: int
     accel_frd_m_s2: Vec3
     gyro_frd_rad_s: Vec3
     fields_updated: int = 0b111111  # accel and gyro valid
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class SetActuatorControlTarget:
     """Group 0 controls: roll, pitch, yaw in [-1, 1], throttle in [0, 1]."""
 
-    NAME: ClassVar[str] = "SET_ACTUATOR_CONTROL_TARGET"
     time_usec: int
     controls: tuple[float, ...]  # 8 values
     group_mlx: int = 0
@@ -134,18 +127,16 @@ class SetActuatorControlTarget:
     target_component: int = 1
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class HilActuatorControls:
-    NAME: ClassVar[str] = "HIL_ACTUATOR_CONTROLS"
     time_usec: int
     controls: tuple[float, ...]  # 16 values, motors 1..4 in [0, 1]
     mode: int = 0
     flags: int = 0
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class SetAttitudeTarget:
-    NAME: ClassVar[str] = "SET_ATTITUDE_TARGET"
     time_boot_ms: int
     q_frd2ned: Quat
     body_rate_frd_rad_s: Vec3
@@ -155,9 +146,8 @@ class SetAttitudeTarget:
     target_component: int = 1
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class CommandLong:
-    NAME: ClassVar[str] = "COMMAND_LONG"
     command: int
     params: tuple[float, float, float, float, float, float, float]
     target_system: int = 1
@@ -165,37 +155,33 @@ class CommandLong:
     confirmation: int = 0
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class CommandAck:
-    NAME: ClassVar[str] = "COMMAND_ACK"
     command: int
     result: int
     target_system: int = 0
     target_component: int = 0
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Statustext:
-    NAME: ClassVar[str] = "STATUSTEXT"
     severity: int
     text: str
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class HilStateQuaternion:
     """The simulator's true state (sent by the bundled plant when asked; attitude only)."""
 
-    NAME: ClassVar[str] = "HIL_STATE_QUATERNION"
     time_usec: int
     q_frd2ned: Quat
     rate_frd_rad_s: Vec3
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class RawMessage:
     """A valid frame of a message this codec does not model."""
 
-    NAME: ClassVar[str] = "RAW"
     msgid: int
     payload: bytes
 
@@ -217,7 +203,7 @@ Message = (
 )
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Received:
     """A decoded message with the link header it came with."""
 
@@ -236,6 +222,7 @@ class Received:
 
 @dataclass(frozen=True, slots=True)
 class _Spec:
+    name: str  # the MAVLink message name, e.g. "ATTITUDE"
     msgid: int
     crc_extra: int
     packer: struct.Struct
@@ -262,7 +249,7 @@ def _build_specs() -> dict[type, _Spec]:
         from_wire: Callable[[tuple[Any, ...]], Message],
     ) -> None:
         msgid, extra, packer = _struct_of(name)
-        specs[cls] = _Spec(msgid, extra, packer, to_wire, from_wire)
+        specs[cls] = _Spec(name.upper(), msgid, extra, packer, to_wire, from_wire)
 
     add(
         Heartbeat,
@@ -373,9 +360,6 @@ def _build_specs() -> dict[type, _Spec]:
 _SPECS: dict[type, _Spec] = _build_specs()
 
 
-# A decoded frame builds two of these objects: give them the slot-setting __init__.
-for _cls in (*_SPECS, RawMessage, Received):
-    direct_init(_cls)
 _BY_ID: dict[int, _Spec] = {s.msgid: s for s in _SPECS.values()}
 
 
@@ -390,10 +374,16 @@ def message_id(cls: type) -> int:
     return _SPECS[cls].msgid
 
 
+def name_of(msg: Message) -> str:
+    """The MAVLink name of a message object ("RAW" for a frame this codec does not model)."""
+    spec = _SPECS.get(type(msg))
+    return spec.name if spec is not None else "RAW"
+
+
 def message_name(msgid: int) -> str:
-    for cls, spec in _SPECS.items():
-        if spec.msgid == msgid:
-            return str(cls.NAME)  # type: ignore[attr-defined]
+    spec = _BY_ID.get(msgid)
+    if spec is not None:
+        return spec.name
     name = _dialect.mavlink_map.get(msgid)
     return str(name.msgname) if name is not None else f"MSG_{msgid}"
 
@@ -610,6 +600,44 @@ class Decoder:
         self.verifier: FrameVerifier | None = None
 
     def feed(self, datagram: bytes) -> list[Received]:
+        # The common datagram, one whole unsigned frame of a modelled message, decoded
+        # directly; anything else (or a CRC or payload that fails) takes the general path,
+        # which counts it. Both give the same messages and counts (tests/test_fastpath.py).
+        n = len(datagram)
+        if (
+            n >= HEADER_V2_LEN + 2
+            and datagram[0] == MAGIC_V2
+            and n == HEADER_V2_LEN + 2 + datagram[1]
+            and not datagram[2] & INCOMPAT_SIGNED
+            and self.verifier is None
+            and n <= self.max_datagram
+        ):
+            msgid = datagram[7] | (datagram[8] << 8) | (datagram[9] << 16)
+            spec = _BY_ID.get(msgid)
+            if spec is not None and (datagram[n - 2] | (datagram[n - 1] << 8)) == _crc16(
+                _BYTE[spec.crc_extra], _crc16(datagram[1 : n - 2])
+            ):
+                payload = datagram[HEADER_V2_LEN : n - 2]
+                size = spec.packer.size
+                if len(payload) < size:
+                    payload = payload + bytes(size - len(payload))
+                elif len(payload) > size:
+                    payload = payload[:size]
+                try:
+                    msg = spec.from_wire(spec.packer.unpack(payload))
+                except (struct.error, ValueError, UnicodeError):
+                    return self._feed(datagram)
+                stats = self.stats
+                stats.datagrams += 1
+                stats.frames_ok += 1
+                by_name = stats.by_name
+                by_name[spec.name] = by_name.get(spec.name, 0) + 1
+                frame = bytes(datagram)
+                return [Received(msg, frame[5], frame[6], frame[4], msgid, False, frame)]
+        return self._feed(datagram)
+
+    def _feed(self, datagram: bytes) -> list[Received]:
+        """Every datagram: frames split, checked, resynchronised and counted."""
         stats = self.stats
         stats.datagrams += 1
         out: list[Received] = []
@@ -702,7 +730,7 @@ class Decoder:
             stats.frames_ok += 1
             if signed:
                 stats.signed += 1
-            name = msg.NAME if spec is not None else message_name(msgid)
+            name = spec.name if spec is not None else message_name(msgid)
             stats.by_name[name] = stats.by_name.get(name, 0) + 1
             out.append(Received(msg, sysid, compid, seq, msgid, signed, bytes(frame)))
         return out
