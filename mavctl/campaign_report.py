@@ -2,7 +2,9 @@
 
 Success rates count the runs a controller could be judged on: samples whose plant is
 invalid (a non-positive-definite inertia, a payload the motors cannot lift) are counted
-apart, as ``invalid``, and are not failures of the controller.
+apart, as ``invalid``, and so are runs whose faulty link never let the flight finish
+(``link failed``: the handshake before arming did not get through); neither is a failure
+of the controller.
 
 Figures (matplotlib, drawn on ``Figure`` objects with the Agg canvas; no pyplot state):
 - ``success_vs_parameters.png``: success rate against each varied parameter (binned);
@@ -23,18 +25,25 @@ import numpy as np
 from mavctl.control.base import AXES
 
 if TYPE_CHECKING:
-    from mavctl.campaign import CampaignSpec, Row
+    from mavctl.campaign_spec import CampaignSpec, Row
 
 BINS = 5
 ENVELOPE_BINS = 6
 # A bin "holds" when at least this fraction of its runs settled.
 HOLD_FRACTION = 0.9
 INVALID = "invalid plant"
+LINK_FAILED = "link failed"
+NOT_FLOWN = (INVALID, LINK_FAILED)
 
 
 def failure_kind(reason: str) -> str:
     """The category of a failure reason ("not settled: roll" -> "not settled")."""
     return reason.split(":", 1)[0] if reason else ""
+
+
+def flown(row: Row) -> bool:
+    """The run was flown and can be judged (neither an invalid plant nor a failed link)."""
+    return failure_kind(row["failure"] or "") not in NOT_FLOWN
 
 
 def stepped_axes(rows: Sequence[Row]) -> list[str]:
@@ -180,10 +189,14 @@ def summarise(
     invalid_samples = len(
         {r["sample"] for r in rows if failure_kind(r["failure"] or "") == INVALID}
     )
+    link_failed_samples = len(
+        {r["sample"] for r in rows if failure_kind(r["failure"] or "") == LINK_FAILED}
+    )
     controllers: dict[str, Any] = {}
     for c in spec.controllers:
         mine = [r for r in rows if r["controller"] == c]
-        valid = [r for r in mine if failure_kind(r["failure"] or "") != INVALID]
+        valid = [r for r in mine if flown(r)]
+        invalid = sum(failure_kind(r["failure"] or "") == INVALID for r in mine)
         settled = sum(bool(r["settled"]) for r in valid)
         failures: dict[str, int] = {}
         for r in valid:
@@ -197,7 +210,8 @@ def summarise(
         }
         controllers[c] = {
             "runs": len(mine),
-            "invalid": len(mine) - len(valid),
+            "invalid": invalid,
+            "link_failed": len(mine) - len(valid) - invalid,
             "settled": settled,
             "success_rate": settled / len(valid) if valid else None,
             "failures": dict(sorted(failures.items())),
@@ -216,10 +230,12 @@ def summarise(
         "seed": spec.seed,
         "base_scenario": spec.scenario.name,
         "output": spec.output,
+        "timing": spec.timing,
         "samples": samples,
         "samples_done": done,
         "complete": complete,
         "invalid_samples": invalid_samples,
+        "link_failed_samples": link_failed_samples,
         "stepped_axes": axes,
         "parameters": {p.name: p.describe() for p in spec.parameters},
         "envelope": list(spec.envelope) if spec.envelope else None,
@@ -245,7 +261,7 @@ def write_figures(spec: CampaignSpec, rows: Sequence[Row], folder: Path) -> list
         import matplotlib  # noqa: F401
     except ImportError:
         return []
-    valid = [r for r in rows if failure_kind(r["failure"] or "") != INVALID]
+    valid = [r for r in rows if flown(r)]
     paths = [
         _success_figure(spec, valid, folder / "success_vs_parameters.png"),
         _metrics_figure(spec, valid, folder / "metric_distributions.png"),
@@ -324,7 +340,7 @@ def _envelope_figure(spec: CampaignSpec, controller: str, rows: Sequence[Row], p
     kx, ky = spec.envelope
     x, y = _values(rows, kx), _values(rows, ky)
     ok = np.array([bool(r["settled"]) for r in rows], dtype=bool)
-    invalid = np.array([failure_kind(r["failure"] or "") == INVALID for r in rows], dtype=bool)
+    invalid = np.array([not flown(r) for r in rows], dtype=bool)
     fig = _figure(6.4, 5.0)
     ax = fig.subplots()
     good = np.isfinite(x) & np.isfinite(y) & ~invalid
@@ -353,7 +369,7 @@ def _envelope_figure(spec: CampaignSpec, controller: str, rows: Sequence[Row], p
     ax.scatter(x[good & ok], y[good & ok], s=4, c="k", alpha=0.35, label="settled")
     ax.scatter(x[good & ~ok], y[good & ~ok], s=10, c="k", marker="x", label="failed")
     if invalid.any():
-        ax.scatter(x[invalid], y[invalid], s=10, c="0.5", marker="s", label="invalid plant")
+        ax.scatter(x[invalid], y[invalid], s=10, c="0.5", marker="s", label="not flown")
     ax.set_xlabel(kx)
     ax.set_ylabel(ky)
     ax.legend(fontsize=7, loc="upper right")

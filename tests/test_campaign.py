@@ -104,16 +104,6 @@ def test_grid_is_a_full_factorial_repeated_over_the_samples(tmp_path: Path) -> N
     assert cmp.sample_parameters(spec, 7) == cmp.sample_parameters(spec, 1)
 
 
-@pytest.mark.parametrize("key", ["link_loss_fraction", "link_delay_ms", "link_jitter_ms"])
-def test_link_faults_are_refused_not_ignored(tmp_path: Path, key: str) -> None:
-    path = tmp_path / "s.toml"
-    path.write_text(SCENARIO, encoding="utf-8")
-    table = _spec_table(path)
-    table["vary"][key] = {"distribution": "uniform", "low": 0.0, "high": 0.1}
-    with pytest.raises(cmp.CampaignError, match="not supported yet"):
-        cmp.parse_campaign(table, str(path))
-
-
 @pytest.mark.parametrize(
     ("vary", "message"),
     [
@@ -186,6 +176,23 @@ def test_judge_names_the_reason() -> None:
     assert cmp.judge({"roll": late, "pitch": flat, "yaw": flat}) == (False, "not settled: roll")
     lost = dict(flat, steady_state_error_deg=-95.0)
     assert cmp.judge({"roll": ok, "pitch": lost, "yaw": flat}) == (False, "diverged: pitch")
+    # with a deadline (settle_within_s), a step that settles after it is late
+    assert cmp.judge({"roll": ok, "pitch": flat, "yaw": flat}, 0.5) == (True, "")
+    slow = cmp.judge({"roll": ok, "pitch": flat, "yaw": flat}, 0.4)
+    assert slow == (False, "late: roll 0.50 s (limit 0.4 s)")
+    assert cmp.judge({"roll": late, "pitch": flat, "yaw": flat}, 0.4)[1] == "not settled: roll"
+
+
+def test_settle_within_s_is_validated_and_fingerprinted(spec: cmp.CampaignSpec) -> None:
+    table = _spec_table(Path(spec.scenario.source), settle_within_s=2.5)
+    deadline = cmp.parse_campaign(table, spec.source)
+    assert deadline.settle_within_s == 2.5
+    assert deadline.fingerprint() != spec.fingerprint()
+    assert replace(deadline, settle_within_s=None).fingerprint() == spec.fingerprint()
+    for bad in (0.0, -1.0, "2"):
+        table["settle_within_s"] = bad
+        with pytest.raises(cmp.CampaignError, match="settle_within_s"):
+            cmp.parse_campaign(table, spec.source)
 
 
 # --- backends, worker loss, resume -----------------------------------------------------------
@@ -354,9 +361,14 @@ def test_command_line_writes_table_summary_and_figures(
     assert {"envelope-aqcsm.png", "envelope-pid.png"} <= set(summary["figures"])
     assert (out / summary["table"]).exists()
     bad = tmp_path / "bad.toml"
-    bad.write_text(spec_file.read_text() + "[vary.link_delay_ms]\ndistribution='uniform'\n")
+    bad.write_text(
+        spec_file.read_text() + "[vary.link_loss_fraction]\ndistribution='uniform'\n"
+        "low=0.0\nhigh=1.5\n"
+    )
     assert cli_main(["campaign", str(bad), "--out", str(tmp_path / "b")]) == 2
-    assert "not supported yet" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "link_loss_fraction must be in [0, 1), the spec allows 1.5" in err
+    assert not (tmp_path / "b").exists()
 
 
 def test_uniform_draws_cover_the_range(spec: cmp.CampaignSpec) -> None:
