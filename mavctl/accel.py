@@ -24,7 +24,6 @@ Safety rules:
 from __future__ import annotations
 
 import hashlib
-import importlib.abc
 import importlib.machinery
 import importlib.util
 import json
@@ -33,7 +32,6 @@ import shutil
 import subprocess
 import sys
 import sysconfig
-import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -113,7 +111,7 @@ class State:
         }
 
 
-class _Finder(importlib.abc.MetaPathFinder):
+class _Finder:
     """Serves the compiled extension of each hot module (and mypyc's runtime library)."""
 
     def __init__(self, files: dict[str, Path]) -> None:
@@ -236,6 +234,8 @@ def fingerprint() -> dict[str, str]:
     Covers every output mode and the three controller families on paper-nominal and on
     a run with sensor noise, a disturbance and a payload.
     """
+    import tempfile
+
     from mavctl.loop import run_inprocess
     from mavctl.runner import RunSpec
     from sitl_plant.scenario import load_scenario
@@ -339,6 +339,8 @@ def build(quiet: bool = False) -> Path:
 
     Returns the build folder. Raises AccelError with a one-line reason.
     """
+    import tempfile
+
     mypy_version = _have_mypyc()
     if shutil.which(os.environ.get("CC", "cc")) is None and shutil.which("gcc") is None:
         raise AccelError("no C compiler found (cc or gcc; mypyc needs one)")

@@ -1567,6 +1567,8 @@ def build_manifest(
         },
         "platform": platform.platform(),
         "dependencies": dependency_versions(),
+        # the per-step modules compiled (mavctl accel) or run from source: same results
+        "compiled_hot_path": _accel_state(),
         "command": command,
         "argv": list(argv),
         "cwd": os.getcwd(),
@@ -1584,6 +1586,13 @@ def build_manifest(
         "exit_code": None,
         **(extra or {}),
     }
+
+
+def _accel_state() -> dict[str, Any]:
+    from mavctl import accel
+
+    s = accel.state()
+    return {"active": s.active, "key": s.key}
 
 
 def finish_manifest(
