@@ -42,6 +42,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
+from mavctl import accel
 from mavctl.campaign_exec import (
     BACKENDS,
     BATCH_ATTEMPTS,
@@ -311,6 +312,9 @@ def run_campaign(
         "worker_seconds_per_sample": run_s / run_count if run_count else None,
         "worker_cpu_seconds_per_sample": cpu_s / run_count if run_count else None,
         "worker_losses": losses,
+        # the per-step modules compiled (mavctl accel) in this process; workers import the
+        # same build (results are the same either way, only the speed differs)
+        "compiled_hot_path": accel.state().active,
     }
     from mavctl.campaign_report import summarise, write_figures
 
@@ -403,6 +407,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def command(args: argparse.Namespace) -> int:
     spec = load_campaign(args.spec)
+    if not accel.state().active:
+        print(
+            "mavctl: running the per-step modules from source; `mavctl accel build` compiles "
+            "them (about 3x the samples per second, same results)",
+            file=sys.stderr,
+        )
     try:
         result = run_campaign(
             spec,
