@@ -544,3 +544,18 @@ def test_fast_path_takes_the_common_frames() -> None:
         assert rx.frame is frame and rx.sysid == 7 and rx.compid == 3
         assert dec.stats.frames_ok == 1 and dec.stats.datagrams == 1
         assert _decode_both(frame)[0] == _decode_both(frame)[1]
+
+
+@given(
+    st.lists(st.sampled_from(range(6)), min_size=1, max_size=4),
+    st.lists(st.tuples(st.integers(0, 400), st.integers(0, 255)), max_size=2),
+)
+def test_multi_frame_fast_path_decodes_like_the_general_path(
+    which: list[int], flips: list[tuple[int, int]]
+) -> None:
+    frames = _sample_frames()
+    datagram = bytearray(b"".join(frames[w] for w in which))
+    for pos, value in flips:
+        datagram[pos % len(datagram)] = value
+    fast, general = _decode_both(bytes(datagram))
+    assert fast == general

@@ -600,41 +600,50 @@ class Decoder:
         self.verifier: FrameVerifier | None = None
 
     def feed(self, datagram: bytes) -> list[Received]:
-        # The common datagram, one whole unsigned frame of a modelled message, decoded
-        # directly; anything else (or a CRC or payload that fails) takes the general path,
-        # which counts it. Both give the same messages and counts (tests/test_fastpath.py).
+        # The common datagram, whole unsigned frames of modelled messages back to back
+        # (one, or a vehicle's telemetry of one period), decoded directly. Anything else,
+        # or a CRC or payload that fails, takes the general path over the whole datagram,
+        # which counts it: both give the same messages and counts (tests/test_fastpath.py).
         n = len(datagram)
-        if (
-            n >= HEADER_V2_LEN + 2
-            and datagram[0] == MAGIC_V2
-            and n == HEADER_V2_LEN + 2 + datagram[1]
-            and not datagram[2] & INCOMPAT_SIGNED
-            and self.verifier is None
-            and n <= self.max_datagram
-        ):
-            msgid = datagram[7] | (datagram[8] << 8) | (datagram[9] << 16)
+        if self.verifier is not None or n > self.max_datagram:
+            return self._feed(datagram)
+        out: list[Received] = []
+        i = 0
+        while i < n:
+            if n - i < HEADER_V2_LEN + 2 or datagram[i] != MAGIC_V2:
+                return self._feed(datagram)
+            end = i + HEADER_V2_LEN + 2 + datagram[i + 1]
+            if end > n or datagram[i + 2] & INCOMPAT_SIGNED:
+                return self._feed(datagram)
+            msgid = datagram[i + 7] | (datagram[i + 8] << 8) | (datagram[i + 9] << 16)
             spec = _BY_ID.get(msgid)
-            if spec is not None and (datagram[n - 2] | (datagram[n - 1] << 8)) == _crc16(
-                _BYTE[spec.crc_extra], _crc16(datagram[1 : n - 2])
+            if spec is None or (datagram[end - 2] | (datagram[end - 1] << 8)) != _crc16(
+                _BYTE[spec.crc_extra], _crc16(datagram[i + 1 : end - 2])
             ):
-                payload = datagram[HEADER_V2_LEN : n - 2]
-                size = spec.packer.size
-                if len(payload) < size:
-                    payload = payload + bytes(size - len(payload))
-                elif len(payload) > size:
-                    payload = payload[:size]
-                try:
-                    msg = spec.from_wire(spec.packer.unpack(payload))
-                except (struct.error, ValueError, UnicodeError):
-                    return self._feed(datagram)
-                stats = self.stats
-                stats.datagrams += 1
-                stats.frames_ok += 1
-                by_name = stats.by_name
-                by_name[spec.name] = by_name.get(spec.name, 0) + 1
-                frame = bytes(datagram)
-                return [Received(msg, frame[5], frame[6], frame[4], msgid, False, frame)]
-        return self._feed(datagram)
+                return self._feed(datagram)
+            payload = datagram[i + HEADER_V2_LEN : end - 2]
+            size = spec.packer.size
+            if len(payload) < size:
+                payload = payload + bytes(size - len(payload))
+            elif len(payload) > size:
+                payload = payload[:size]
+            try:
+                msg = spec.from_wire(spec.packer.unpack(payload))
+            except (struct.error, ValueError, UnicodeError):
+                return self._feed(datagram)
+            frame = bytes(datagram[i:end])
+            out.append(Received(msg, frame[5], frame[6], frame[4], msgid, False, frame))
+            i = end
+        if not out:  # an empty datagram
+            return self._feed(datagram)
+        stats = self.stats
+        stats.datagrams += 1
+        stats.frames_ok += len(out)
+        by_name = stats.by_name
+        for rx in out:
+            name = _BY_ID[rx.msgid].name
+            by_name[name] = by_name.get(name, 0) + 1
+        return out
 
     def _feed(self, datagram: bytes) -> list[Received]:
         """Every datagram: frames split, checked, resynchronised and counted."""
