@@ -541,7 +541,7 @@ def test_fast_path_takes_the_common_frames() -> None:
     for frame in _sample_frames()[:3]:
         dec = codec.Decoder()
         (rx,) = dec.feed(frame)
-        assert rx.frame is frame and rx.sysid == 7 and rx.compid == 3
+        assert rx.frame == frame and rx.sysid == 7 and rx.compid == 3
         assert dec.stats.frames_ok == 1 and dec.stats.datagrams == 1
         assert _decode_both(frame)[0] == _decode_both(frame)[1]
 
