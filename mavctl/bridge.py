@@ -9,16 +9,41 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import signal
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Protocol, cast
 
-from mavctl.link.faults import FaultInjector
+from mavctl.link.faults import DelayedSender, FaultInjector
 from mavctl.link.session import BridgeSession
 
 Address = tuple[str, int]
 TIMER_S = 0.05
+
+
+@contextlib.contextmanager
+def quiet_gc() -> Iterator[None]:
+    """Keep the garbage collector's pauses short while a loop flies at 1 kHz.
+
+    A full collection scans every object alive: with the modules, the plant or the
+    controller loaded that is 10 to 20 ms, during which nothing is sent or received (about
+    once per 5 s flight in each endpoint). Everything alive when the flight starts is
+    collected once and then frozen (``gc.freeze``), so the collections during the flight
+    scan only what the flight itself allocated (about a millisecond at most);
+    ``gc.unfreeze`` after. Nothing is changed when something else had already frozen
+    objects.
+    """
+    if gc.get_freeze_count():
+        yield
+        return
+    gc.collect()
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
 
 
 class BridgeError(Exception):
@@ -53,6 +78,7 @@ class BridgeProtocol(asyncio.DatagramProtocol):
         self.session = session
         self.faults = faults  # injected on what this side sends (link time: since start)
         self._t0 = time.monotonic()
+        self._delayed: DelayedSender | None = None  # the copies the injector delays
         self.recorder = recorder
         self.vehicle = vehicle
         self.done = done
@@ -63,7 +89,13 @@ class BridgeProtocol(asyncio.DatagramProtocol):
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = cast(asyncio.DatagramTransport, transport)
+        if self.faults is not None:
+            self._delayed = DelayedSender(self.faults, self._send_late, t0_s=self._t0)
         self.send(self.session.start(time.monotonic()))
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        if self._delayed is not None:
+            self._delayed.close()
 
     def datagram_received(self, data: bytes, addr: Address) -> None:
         if addr != self.vehicle:
@@ -90,19 +122,13 @@ class BridgeProtocol(asyncio.DatagramProtocol):
             return
         if self.recorder is not None and datagrams:
             self.recorder.on_tx(datagrams, time.perf_counter())
-        faults = self.faults
-        if faults is None:
+        delayed = self._delayed
+        if delayed is None:
             for d in datagrams:
                 self.transport.sendto(d, self.vehicle)
             return
-        now = time.monotonic() - self._t0
-        loop = asyncio.get_running_loop()
         for d in datagrams:
-            for t_rx, data in faults.push(d, now):
-                if t_rx <= now:
-                    self.transport.sendto(data, self.vehicle)
-                else:
-                    loop.call_later(t_rx - now, self._send_late, data)
+            delayed.submit(d)  # each copy leaves at the deadline the injector draws
 
     def _send_late(self, data: bytes) -> None:
         if self.transport is not None and not self.transport.is_closing():
@@ -127,6 +153,21 @@ async def run_bridge(
     ``recorder`` sees every datagram in and out and is called on the service's timer;
     ``faults`` (tests, demonstrations) is applied to every datagram this side sends.
     """
+    with quiet_gc():
+        return await _run_bridge(
+            session, vehicle, timeout_s=timeout_s, local=local, recorder=recorder, faults=faults
+        )
+
+
+async def _run_bridge(
+    session: BridgeSession,
+    vehicle: Address,
+    *,
+    timeout_s: float,
+    local: Address,
+    recorder: LinkRecorder | None,
+    faults: FaultInjector | None,
+) -> BridgeResult:
     loop = asyncio.get_running_loop()
     done: asyncio.Future[None] = loop.create_future()
     transport, proto = await loop.create_datagram_endpoint(

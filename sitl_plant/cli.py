@@ -160,9 +160,15 @@ async def _main(args: argparse.Namespace) -> int:
             flush=True,
         )
     stats = await server
+    realtime = (
+        f", {stats.realtime_late_periods} periods sent late (caught up), "
+        f"{stats.realtime_skipped_periods} skipped"
+        if args.timing == "realtime"
+        else ""
+    )
     print(
         f"sitl-plant: stopped after {vehicle.time_s:.3f} s vehicle time, "
-        f"{stats.datagrams_in} datagrams in, {stats.datagrams_out} out",
+        f"{stats.datagrams_in} datagrams in, {stats.datagrams_out} out{realtime}",
         file=sys.stderr,
     )
     print(f"sitl-plant: link {_link_summary(vehicle, injector)}", file=sys.stderr)
@@ -206,6 +212,12 @@ def _link_summary(vehicle: Vehicle, injector: object) -> str:
     stats = getattr(injector, "stats", None)
     if stats is not None:
         parts.append(f"injected {stats}")
+    delivery = getattr(injector, "delivery", None)
+    if delivery is not None and delivery.sent:
+        parts.append(
+            f"delivered {delivery.sent} copies, late mean {delivery.late_mean_s * 1e3:.3f} ms, "
+            f"max {delivery.late_max_s * 1e3:.3f} ms, {delivery.late_over_1ms} over 1 ms"
+        )
     return "; ".join(parts)
 
 

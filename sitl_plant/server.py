@@ -13,15 +13,17 @@ import asyncio
 import contextlib
 import signal
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import cast
 
-from mavctl.link.faults import FaultInjector
+from mavctl.bridge import quiet_gc
+from mavctl.link.faults import DeadlineTimer, DelayedSender, FaultInjector
 from sitl_plant.vehicle import LOCKSTEP, Vehicle
 
 Address = tuple[str, int]
 IDLE_HEARTBEAT_S = 1.0
+MAX_LAG_PERIODS = 50  # realtime: further behind than this, skip ahead instead of catching up
 MAX_DATAGRAM = 1400  # keep under a typical MTU
 
 
@@ -30,7 +32,8 @@ class ServerStats:
     datagrams_in: int = 0
     datagrams_out: int = 0
     send_errors: int = 0
-    realtime_skipped_periods: int = 0
+    realtime_skipped_periods: int = 0  # armed: lagged > MAX_LAG_PERIODS, skipped ahead
+    realtime_late_periods: int = 0  # armed: telemetry sent a period or more after its time
 
 
 def pack_datagrams(frames: list[bytes]) -> list[bytes]:
@@ -59,6 +62,9 @@ class PlantProtocol(asyncio.DatagramProtocol):
         self.vehicle = vehicle
         self.faults = faults  # injected on what the plant sends (link time: since start)
         self._t0 = time.monotonic()
+        self._delayed: DelayedSender | None = None  # the copies the injector delays
+        self._period_us = vehicle.period_us
+        self.on_period_change: Callable[[], None] | None = None  # the realtime loop's wake-up
         self.peers: list[Address] = list(push_to)
         self.stats = ServerStats()
         self.transport: asyncio.DatagramTransport | None = None
@@ -66,6 +72,12 @@ class PlantProtocol(asyncio.DatagramProtocol):
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = cast(asyncio.DatagramTransport, transport)
+        if self.faults is not None:
+            self._delayed = DelayedSender(self.faults, self._send_now, t0_s=self._t0)
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        if self._delayed is not None:
+            self._delayed.close()
 
     def datagram_received(self, data: bytes, addr: Address) -> None:
         self.stats.datagrams_in += 1
@@ -75,6 +87,10 @@ class PlantProtocol(asyncio.DatagramProtocol):
             out.extend(self.vehicle.greet())
             self.peer_seen.set()
         out.extend(self.vehicle.on_datagram(data, time.monotonic()))
+        if self.vehicle.period_us != self._period_us:  # a new control rate: re-arm now
+            self._period_us = self.vehicle.period_us
+            if self.on_period_change is not None:
+                self.on_period_change()
         if self.vehicle.config.timing == LOCKSTEP:
             while self.vehicle.lockstep_ready:
                 out.extend(self.vehicle.step_lockstep())
@@ -87,19 +103,14 @@ class PlantProtocol(asyncio.DatagramProtocol):
     def send(self, frames: list[bytes]) -> None:
         if not frames or self.transport is None:
             return
-        faults = self.faults
+        delayed = self._delayed
         for datagram in pack_datagrams(frames):
-            if faults is None:
+            if delayed is None:
                 for peer in self.peers:
                     self.transport.sendto(datagram, peer)
                     self.stats.datagrams_out += 1
                 continue
-            now = time.monotonic() - self._t0
-            for t_rx, data in faults.push(datagram, now):
-                if t_rx <= now:
-                    self._send_now(data)
-                else:
-                    asyncio.get_running_loop().call_later(t_rx - now, self._send_now, data)
+            delayed.submit(datagram)  # each copy leaves at the deadline the injector draws
 
     def _send_now(self, datagram: bytes) -> None:
         if self.transport is None or self.transport.is_closing():
@@ -119,7 +130,20 @@ async def serve(
     faults: FaultInjector | None = None,
 ) -> ServerStats:
     """Serve ``vehicle`` on ``listen`` until ``stop`` is set (or SIGINT/SIGTERM);
-    ``faults`` is applied to every datagram the plant sends."""
+    ``faults`` is applied to every datagram the plant sends. The garbage collector is kept
+    to short pauses meanwhile (``mavctl.bridge.quiet_gc``)."""
+    with quiet_gc():
+        return await _serve(vehicle, listen, push_to, stop, ready, faults)
+
+
+async def _serve(
+    vehicle: Vehicle,
+    listen: Address,
+    push_to: Iterable[Address],
+    stop: asyncio.Event | None,
+    ready: asyncio.Future[Address] | None,
+    faults: FaultInjector | None,
+) -> ServerStats:
     loop = asyncio.get_running_loop()
     stop = stop if stop is not None else asyncio.Event()
     transport, proto = await loop.create_datagram_endpoint(
@@ -165,27 +189,63 @@ async def _lockstep_idle(vehicle: Vehicle, proto: PlantProtocol, stop: asyncio.E
         last_steps = steps
 
 
+def realtime_step(
+    time_us: int, period_us: int, now_us: float, max_lag_periods: int = MAX_LAG_PERIODS
+) -> tuple[int, int] | None:
+    """Where a realtime vehicle at ``time_us`` goes when it wakes at ``now_us`` (vehicle
+    time): None before its next period boundary; else that boundary and 0. A wake-up late
+    by up to ``max_lag_periods`` thus catches up one period per step, each sample with its
+    own time (as a sensor's FIFO would deliver them), the datagrams that came meanwhile
+    handled between the steps. Later than that, the vehicle skips to the latest boundary:
+    (that boundary, the periods skipped)."""
+    next_us = time_us + period_us
+    if now_us < next_us:
+        return None
+    lag = int((now_us - next_us) // period_us)
+    if lag > max_lag_periods:
+        return next_us + lag * period_us, lag
+    return next_us, 0
+
+
 async def _realtime(vehicle: Vehicle, proto: PlantProtocol, stop: asyncio.Event) -> None:
     """Advance vehicle time one control period at a time, following the wall clock.
 
-    Each period's telemetry carries that period's vehicle time, so the bridge sees a
-    regular sample clock even when the event loop wakes late; if the loop falls behind by
-    more than ``max_lag_periods`` the vehicle skips ahead and counts the skipped periods.
+    Period ``k`` is due at the absolute time ``start + k * period`` and the loop sleeps on
+    a ``DeadlineTimer`` until it: microseconds late, not the 0 to 1 ms an event-loop timer
+    rounds its wait up to, and since every deadline is absolute that lateness never adds
+    up into periods that have to be caught up. Each period's telemetry carries that
+    period's vehicle time, so the bridge sees a regular sample clock; after a real stall
+    (``realtime_step``) the periods are caught up one per loop iteration, datagrams handled
+    in between, and counted (``realtime_late_periods``). A new control rate wakes the loop
+    at once, so the new period starts from there.
     """
     loop = asyncio.get_running_loop()
-    start = loop.time() - vehicle.time_s
-    max_lag_periods = 50
-    while not stop.is_set():
-        period_s = vehicle.period_us * 1e-6
-        now_vehicle_s = loop.time() - start
-        next_s = vehicle.time_s + period_s
-        if now_vehicle_s < next_s:
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(stop.wait(), next_s - now_vehicle_s)
-            continue
-        lag = int((now_vehicle_s - next_s) / period_s)
-        if lag > max_lag_periods:
-            proto.stats.realtime_skipped_periods += lag
-            next_s += lag * period_s
-        proto.send(vehicle.advance_to(next_s))
-        await asyncio.sleep(0)
+    wake: asyncio.Future[None] | None = None
+
+    def ring() -> None:
+        if wake is not None and not wake.done():
+            wake.set_result(None)
+
+    timer = DeadlineTimer(loop, ring)
+    proto.on_period_change = ring
+    stopper = loop.create_task(stop.wait())
+    stopper.add_done_callback(lambda _: ring())
+    start = time.monotonic() - vehicle.time_s
+    try:
+        while not stop.is_set():
+            now_us = (time.monotonic() - start) * 1e6
+            step = realtime_step(vehicle.time_us, vehicle.period_us, now_us)
+            if step is not None:
+                target_us, skipped = step
+                if vehicle.armed:
+                    proto.stats.realtime_skipped_periods += skipped
+                    if now_us - target_us >= vehicle.period_us:
+                        proto.stats.realtime_late_periods += 1
+                proto.send(vehicle.advance_to(target_us * 1e-6))
+            wake = loop.create_future()
+            timer.arm(start + (vehicle.time_us + vehicle.period_us) * 1e-6)
+            await wake
+    finally:
+        proto.on_period_change = None
+        timer.close()
+        stopper.cancel()

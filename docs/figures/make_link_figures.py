@@ -205,6 +205,24 @@ def lockstep_runs() -> dict[str, Any]:
     return {"rows": rows}
 
 
+def delay_margin() -> list[dict[str, Any]]:
+    """The 10 % loss + 5 ms jitter + 1 % duplication case with a fixed extra one-way delay
+    in both directions: how much the real link may add before seeds stop settling."""
+    rows = []
+    for extra_ms in (0.0, 0.05, 0.1, 0.2, 0.3, 0.4, 0.6, 1.0):
+        f = DirectionFaults(loss=0.1, jitter_ms=5.0, duplicate=0.01, delay_ms=extra_ms)
+        runs = [_settle_or_none(spec(), LinkFaults.both(f, s)) for s in SEEDS]
+        rows.append(
+            {
+                "extra_delay_ms": extra_ms,
+                "settled_runs": sum(all_settle(t) for t in runs),
+                "runs": len(runs),
+            }
+        )
+        print(f"  extra delay {extra_ms} ms: {rows[-1]}")
+    return rows
+
+
 def udp_runs() -> dict[str, Any]:
     from mavctl.sitl import run_sitl
 
@@ -283,6 +301,7 @@ def main(argv: list[str] | None = None) -> int:
     results["realtime"]["jitter_only"] = jit
     pid = sweep(DirectionFaults(jitter_ms=5.0, duplicate=0.01), [0.1], controller="pid")
     results["realtime"]["pid_10loss_5jitter_1dup"] = pid
+    results["realtime"]["delay_margin_10loss_5jitter_1dup"] = delay_margin()
     fig_sweep(clean, mixed, "+ 5 ms jitter, 1 % dup")
     if args.udp:
         print("UDP")

@@ -1,4 +1,4 @@
-"""Seeded link faults, one direction at a time, sans I/O.
+"""Seeded link faults, one direction at a time (sans I/O), and their delivery on a socket.
 
 ``FaultInjector`` takes each datagram a sender is about to send and says when (if ever)
 the receiver gets it, and with which bytes: independent loss, burst loss (a two-state
@@ -13,13 +13,30 @@ are in that clock.
 
 Draws come from the ``random.Random`` given to the injector, in a fixed order per
 datagram, so the same seed and the same traffic give the same faults.
+
+Over real sockets a copy must leave at the time the injector drew for it, and not later:
+``DelayLine`` (sans I/O) keeps the copies in flight in deadline order, and
+``DelayedSender`` drives one on an asyncio event loop with a single ``DeadlineTimer``
+armed at the earliest absolute deadline. The timer is a Linux timerfd (microsecond
+wake-ups): the event loop's own timers go through epoll, whose timeout is whole
+milliseconds rounded up, so ``loop.call_at`` fires 0 to 1 ms late (0.5 ms on average),
+which at 1 kHz is half a control period added to every jittered datagram. Everything but
+``DeadlineTimer`` and ``DelayedSender`` is sans I/O.
 """
 
 from __future__ import annotations
 
+import asyncio
+import ctypes
+import heapq
 import math
+import os
 import random
+import sys
+import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, fields
+from typing import Protocol
 
 TO_VEHICLE = "to_vehicle"
 TO_BRIDGE = "to_bridge"
@@ -134,12 +151,36 @@ class FaultStats:
 
 
 @dataclass(slots=True)
+class DeliveryStats:
+    """How late the copies left against the deadlines the injector drew for them."""
+
+    sent: int = 0
+    late_sum_s: float = 0.0
+    late_max_s: float = 0.0
+    late_over_1ms: int = 0  # copies that left more than a millisecond after their deadline
+
+    @property
+    def late_mean_s(self) -> float:
+        return self.late_sum_s / self.sent if self.sent else 0.0
+
+    def as_dict(self) -> dict[str, float]:
+        return {
+            "sent": self.sent,
+            "late_mean_ms": self.late_mean_s * 1e3,
+            "late_max_ms": self.late_max_s * 1e3,
+            "late_over_1ms": self.late_over_1ms,
+        }
+
+
+@dataclass(slots=True)
 class FaultInjector:
     """One direction of a faulty link. ``push`` says when each copy of a datagram arrives."""
 
     faults: DirectionFaults
     rng: random.Random
     stats: FaultStats = field(default_factory=FaultStats)
+    # how punctually the copies left (a real-socket endpoint's ``DelayedSender`` fills it)
+    delivery: DeliveryStats = field(default_factory=DeliveryStats)
     _bad: bool = False
 
     def push(self, datagram: bytes, now_s: float) -> list[tuple[float, bytes]]:
@@ -189,6 +230,248 @@ class FaultInjector:
             out.append((at, datagram))
         st.delivered += copies
         return out
+
+
+# ---------------------------------------------------------------------------------------
+# Delivery at the drawn deadlines (real sockets)
+
+
+@dataclass(slots=True)
+class DelayLine:
+    """Copies in flight, handed on in deadline order (sans I/O; deadlines in any clock).
+
+    Copies with equal deadlines leave in the order they were put. ``pop_due`` takes every
+    copy due at ``now_s`` and counts how late each one is, against its own deadline.
+    """
+
+    stats: DeliveryStats = field(default_factory=DeliveryStats)
+    _heap: list[tuple[float, int, bytes]] = field(default_factory=list)
+    _seq: int = 0
+
+    def __len__(self) -> int:
+        return len(self._heap)
+
+    def put(self, at_s: float, data: bytes) -> bool:
+        """Queue a copy due at ``at_s``; True when it is now the earliest (re-arm)."""
+        self._seq += 1
+        heapq.heappush(self._heap, (at_s, self._seq, data))
+        return self._heap[0][1] == self._seq
+
+    def next_due_s(self) -> float | None:
+        return self._heap[0][0] if self._heap else None
+
+    def pop_due(self, now_s: float) -> list[bytes]:
+        """Every copy due by ``now_s``, earliest deadline first."""
+        heap = self._heap
+        st = self.stats
+        out = []
+        while heap and heap[0][0] <= now_s:
+            at, _, data = heapq.heappop(heap)
+            late = now_s - at
+            st.sent += 1
+            st.late_sum_s += late
+            if late > st.late_max_s:
+                st.late_max_s = late
+            if late > 1e-3:
+                st.late_over_1ms += 1
+            out.append(data)
+        return out
+
+    def clear(self) -> None:
+        self._heap.clear()
+
+
+class Timer(Protocol):
+    """What ``DelayedSender`` needs from a timer (``DeadlineTimer``, or a fake in tests)."""
+
+    def arm(self, deadline_s: float) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class _Timespec(ctypes.Structure):
+    _fields_ = (("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long))
+
+
+class _Itimerspec(ctypes.Structure):
+    _fields_ = (("it_interval", _Timespec), ("it_value", _Timespec))
+
+
+_CLOCK_MONOTONIC = 1
+_TFD_TIMER_ABSTIME = 1
+_libc: ctypes.CDLL | None = None
+
+
+def _timerfd_libc() -> ctypes.CDLL | None:
+    """libc with timerfd, when time.monotonic() is CLOCK_MONOTONIC (Linux); else None."""
+    global _libc
+    if _libc is not None:
+        return _libc
+    if not sys.platform.startswith("linux"):
+        return None
+    if time.get_clock_info("monotonic").implementation != "clock_gettime(CLOCK_MONOTONIC)":
+        return None
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.timerfd_create.argtypes = (ctypes.c_int, ctypes.c_int)
+        libc.timerfd_create.restype = ctypes.c_int
+        libc.timerfd_settime.argtypes = (
+            ctypes.c_int,
+            ctypes.c_int,
+            ctypes.POINTER(_Itimerspec),
+            ctypes.c_void_p,
+        )
+        libc.timerfd_settime.restype = ctypes.c_int
+    except (OSError, AttributeError):
+        return None
+    _libc = libc
+    return libc
+
+
+class DeadlineTimer:
+    """Calls ``callback()`` once at an absolute ``time.monotonic()`` deadline.
+
+    One deadline at a time: ``arm`` replaces the pending one, a deadline already past
+    fires on the next loop iteration. On Linux it is a timerfd on CLOCK_MONOTONIC with
+    an absolute expiry, watched by the loop like a socket, so the loop wakes within
+    microseconds of the deadline. Elsewhere (or with ``precise=False``) it is
+    ``loop.call_at``, which a selector's millisecond timeout makes up to 1 ms late. The
+    callback may come early only when re-armed while the old expiry was being reported;
+    callers compare the clock with their deadlines anyway.
+    """
+
+    def __init__(
+        self,
+        loop: asyncio.AbstractEventLoop,
+        callback: Callable[[], None],
+        *,
+        precise: bool = True,
+    ) -> None:
+        self._loop = loop
+        self._callback = callback
+        self._handle: asyncio.TimerHandle | None = None
+        self._fd = -1
+        self._libc = _timerfd_libc() if precise else None
+        if self._libc is not None:
+            fd = self._libc.timerfd_create(_CLOCK_MONOTONIC, os.O_NONBLOCK | os.O_CLOEXEC)
+            if fd >= 0:
+                self._fd = fd
+                loop.add_reader(fd, self._expired)
+            else:
+                self._libc = None
+        self._spec = _Itimerspec()
+
+    @property
+    def backend(self) -> str:
+        return "timerfd" if self._fd >= 0 else "call_at"
+
+    def arm(self, deadline_s: float) -> None:
+        if self._fd >= 0 and self._libc is not None:
+            # an absolute expiry at or before 0 would mean "disarmed": keep it positive
+            t = max(deadline_s, 1e-9)
+            sec = int(t)
+            spec = self._spec
+            spec.it_value.tv_sec = sec
+            spec.it_value.tv_nsec = min(int((t - sec) * 1e9), 999_999_999)
+            if self._libc.timerfd_settime(self._fd, _TFD_TIMER_ABSTIME, spec, None) == 0:
+                return
+            # settime refused (it should not): fall back for good
+            self._close_fd()
+        if self._handle is not None:
+            self._handle.cancel()
+        loop = self._loop
+        self._handle = loop.call_at(loop.time() + (deadline_s - time.monotonic()), self._fired)
+
+    def _expired(self) -> None:
+        try:
+            os.read(self._fd, 8)
+        except BlockingIOError:
+            return  # re-armed since the expiry was reported: not due yet
+        self._callback()
+
+    def _fired(self) -> None:
+        self._handle = None
+        self._callback()
+
+    def _close_fd(self) -> None:
+        if self._fd >= 0:
+            self._loop.remove_reader(self._fd)
+            os.close(self._fd)
+            self._fd = -1
+
+    def close(self) -> None:
+        if self._handle is not None:
+            self._handle.cancel()
+            self._handle = None
+        self._close_fd()
+
+
+class DelayedSender:
+    """One direction of a faulty link on a real socket: ``submit`` each datagram, and
+    ``send`` gets every copy at the absolute deadline the injector drew for it.
+
+    All copies in flight wait in one ``DelayLine`` behind one timer, armed at the earliest
+    deadline. A wake-up sends every copy then due, earliest first, and re-arms at the next
+    copy's own deadline: a late wake never delays the copies after it (lateness does not
+    add up), and two copies leave in the order of their deadlines whatever the order of
+    their timers. Copies without delay leave at once, in order. Link time is
+    ``clock() - t0_s`` (``t0_s`` in ``clock``'s time).
+    """
+
+    def __init__(
+        self,
+        injector: FaultInjector,
+        send: Callable[[bytes], None],
+        *,
+        t0_s: float,
+        clock: Callable[[], float] = time.monotonic,
+        timer: Callable[[Callable[[], None]], Timer] | None = None,
+        loop: asyncio.AbstractEventLoop | None = None,
+    ) -> None:
+        self.injector = injector
+        self.line = DelayLine(injector.delivery)
+        self._send = send
+        self._t0 = t0_s
+        self._clock = clock
+        if timer is None:
+            ev = loop if loop is not None else asyncio.get_running_loop()
+            self._timer: Timer = DeadlineTimer(ev, self._wake)
+        else:
+            self._timer = timer(self._wake)
+        self._armed_s: float | None = None
+        self.closed = False
+
+    def submit(self, datagram: bytes) -> None:
+        if self.closed:
+            return
+        now = self._clock()
+        t0 = self._t0
+        line = self.line
+        for at, data in self.injector.push(datagram, now - t0):
+            line.put(t0 + at, data)
+        self._service(now)
+
+    def _wake(self) -> None:
+        self._armed_s = None
+        if not self.closed:
+            self._service(self._clock())
+
+    def _service(self, now: float) -> None:
+        line = self.line
+        due = line.next_due_s()
+        if due is not None and due <= now:
+            for data in line.pop_due(now):
+                self._send(data)
+            due = line.next_due_s()
+        if due is not None and due != self._armed_s:
+            self._armed_s = due
+            self._timer.arm(due)
+
+    def close(self) -> None:
+        """Stop: copies still in flight are dropped (as by a link that goes down)."""
+        self.closed = True
+        self.line.clear()
+        self._timer.close()
 
 
 # ---------------------------------------------------------------------------------------

@@ -200,3 +200,22 @@ def _short(tmp_path: Path) -> Path:
     path = tmp_path / "short.toml"
     path.write_text(SHORT)
     return path
+
+
+@pytest.mark.udp
+def test_udp_realtime_with_jitter_delivers_every_copy_at_its_deadline_both_ways(
+    tmp_path: Path,
+) -> None:
+    spec = RunSpec(load_scenario(str(_short(tmp_path))), timing="realtime")
+    faults = LinkFaults.both(DirectionFaults(loss=0.05, jitter_ms=2.0, duplicate=0.01), seed=2)
+    injector = faults.injector(TO_VEHICLE)
+    plant_args = ["--loss", "0.05", "--jitter-ms", "2", "--duplicate", "0.01", "--link-seed", "2"]
+    udp = asyncio.run(run_sitl(spec, timeout_s=60.0, plant_args=plant_args, faults=injector))
+    st = injector.stats
+    assert st.lost_random > 0
+    # every copy the injector let through left the socket, but those still in flight when
+    # the run ended (a few milliseconds of traffic)
+    assert 0 <= st.delivered - injector.delivery.sent <= 20
+    assert udp.session.stats.commands_sent > 500
+    assert "delivered " in udp.plant_stderr and " over 1 ms" in udp.plant_stderr
+    assert "periods sent late (caught up)" in udp.plant_stderr
