@@ -583,6 +583,17 @@ _MAGICS = (MAGIC_V2, MAGIC_V1)
 _CRC = struct.Struct("<H")
 
 
+def _from_payload(spec: _Spec, payload: bytes) -> Message:
+    """The message in a frame's payload: MAVLink 2 drops trailing zeros, so the payload is
+    zero-extended (or cut) to the wire size first. Raises what unpacking raises."""
+    size = spec.packer.size
+    if len(payload) < size:
+        payload = payload + bytes(size - len(payload))
+    elif len(payload) > size:
+        payload = payload[:size]
+    return spec.from_wire(spec.packer.unpack(payload))
+
+
 class Decoder:
     """Splits datagrams into MAVLink 2 frames, checks CRCs and decodes known messages.
 
@@ -621,14 +632,8 @@ class Decoder:
                 _BYTE[spec.crc_extra], _crc16(datagram[i + 1 : end - 2])
             ):
                 return self._feed(datagram)
-            payload = datagram[i + HEADER_V2_LEN : end - 2]
-            size = spec.packer.size
-            if len(payload) < size:
-                payload = payload + bytes(size - len(payload))
-            elif len(payload) > size:
-                payload = payload[:size]
             try:
-                msg = spec.from_wire(spec.packer.unpack(payload))
+                msg = _from_payload(spec, datagram[i + HEADER_V2_LEN : end - 2])
             except (struct.error, ValueError, UnicodeError):
                 return self._feed(datagram)
             frame = bytes(datagram[i:end])
@@ -726,13 +731,8 @@ class Decoder:
             if spec is None:
                 msg = RawMessage(msgid, bytes(payload))
             else:
-                size = spec.packer.size
-                if len(payload) < size:
-                    payload = payload + bytes(size - len(payload))
-                elif len(payload) > size:
-                    payload = payload[:size]
                 try:
-                    msg = spec.from_wire(spec.packer.unpack(payload))
+                    msg = _from_payload(spec, payload)
                 except (struct.error, ValueError, UnicodeError):
                     stats.bad_payload += 1
                     continue
