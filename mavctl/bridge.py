@@ -180,6 +180,8 @@ async def _run_bridge(
         if not done.done():
             done.set_result(None)
 
+    # the handlers the process had (restored after: a signal between flights keeps its meaning)
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
     for sig in (signal.SIGINT, signal.SIGTERM):
         with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
             loop.add_signal_handler(sig, on_signal)
@@ -203,9 +205,11 @@ async def _run_bridge(
         ticker.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await ticker
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+        for sig, handler in previous.items():
+            with contextlib.suppress(NotImplementedError, RuntimeError, ValueError, TypeError):
                 loop.remove_signal_handler(sig)
+                if handler is not None:
+                    signal.signal(sig, handler)
         transport.close()
     if session.error:
         raise BridgeError(session.error)
