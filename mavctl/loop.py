@@ -70,9 +70,8 @@ def run_inprocess(
         for d in to_vehicle:
             to_bridge.extend(vehicle.on_datagram(d, clock))
         to_vehicle = []
-        while vehicle.lockstep_ready:
+        if vehicle.lockstep_ready:
             to_bridge.extend(vehicle.step_lockstep())
-            break
         if not to_bridge:
             # nothing in flight: let the session's timers resend what is unanswered
             clock += 0.05

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 import random
+from collections import deque
 from dataclasses import dataclass, field, replace
 
 from mavctl.airframe import (
@@ -189,7 +190,7 @@ class Vehicle:
         self._sample_frames: list[bytes] = []  # lockstep: the latest ATTITUDE + HIGHRES_IMU
         self._sample_sent_s: float | None = None  # adapter time they were (re)sent
         self._last_rx_s: float | None = None  # adapter time of the latest datagram
-        self._recent_commands: list[bytes] = []  # latest COMMAND_LONG frames
+        self._recent_commands: deque[bytes] = deque(maxlen=16)  # latest COMMAND_LONG frames
         self._last_saturation_report_us = -(10**12)
         self.last_saturated = False
         self.outbox: list[bytes] = []
@@ -252,13 +253,10 @@ class Vehicle:
         if isinstance(msg, codec.CommandLong):
             # a datagram the link duplicated: the very same frame (same sequence number)
             # is answered once, so that every ACK answers one distinct request
-            recent = self._recent_commands
-            if rx.frame in recent:
+            if rx.frame in self._recent_commands:
                 self.link.duplicate_commands += 1
                 return
-            recent.append(rx.frame)
-            if len(recent) > 16:
-                del recent[0]
+            self._recent_commands.append(rx.frame)
             self._command_long(msg)
         elif isinstance(msg, codec.SetActuatorControlTarget):
             self._actuator_target(msg)

@@ -619,6 +619,7 @@ class Decoder:
         if self.verifier is not None or n > self.max_datagram:
             return self._feed(datagram)
         out: list[Received] = []
+        names: list[str] = []
         i = 0
         while i < n:
             if n - i < HEADER_V2_LEN + 2 or datagram[i] != MAGIC_V2:
@@ -638,6 +639,7 @@ class Decoder:
                 return self._feed(datagram)
             frame = bytes(datagram[i:end])
             out.append(Received(msg, frame[5], frame[6], frame[4], msgid, False, frame))
+            names.append(spec.name)
             i = end
         if not out:  # an empty datagram
             return self._feed(datagram)
@@ -645,8 +647,7 @@ class Decoder:
         stats.datagrams += 1
         stats.frames_ok += len(out)
         by_name = stats.by_name
-        for rx in out:
-            name = _BY_ID[rx.msgid].name
+        for name in names:
             by_name[name] = by_name.get(name, 0) + 1
         return out
 

@@ -19,6 +19,7 @@ ATTITUDE alone (its rates, and ``time_boot_ms``).
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -162,7 +163,7 @@ class BridgeSession:
         # Configuration rounds: an ACK does not say which message interval it is for, so a
         # round in which a request had to be resent is ambiguous and is repeated.
         self._config_round_clean = True
-        self._recent_ack_seqs: list[int] = []  # frame sequence numbers of recent ACKs
+        self._recent_ack_seqs: deque[int] = deque(maxlen=8)  # sequence numbers of recent ACKs
         self._stale_timeout_us = config.stale_timeout_s * 1e6
         self._resume: Callable[[], None] = resume_hook(controller)
         hover = config.hover_thrust_n
@@ -222,13 +223,10 @@ class BridgeSession:
                 continue
             if rx.msgid == COMMAND_ACK_ID:
                 # the link may duplicate a datagram: the same ACK frame counts once
-                seqs = self._recent_ack_seqs
-                if rx.seq in seqs:
+                if rx.seq in self._recent_ack_seqs:
                     self.stats.duplicate_acks += 1
                     continue
-                seqs.append(rx.seq)
-                if len(seqs) > 8:
-                    del seqs[0]
+                self._recent_ack_seqs.append(rx.seq)
             out.extend(self._handle(rx.msg, now_s))
         return out
 
