@@ -20,9 +20,7 @@ import argparse
 import asyncio
 import json
 import os
-import signal
 import sys
-import threading
 import time
 from collections.abc import Awaitable, Callable
 from pathlib import Path
@@ -300,11 +298,6 @@ async def _fly(
     run = _recording(args, command, spec, folder, session)
     try:
         wall_s, interrupted = await fly(run.recorder)
-    except (KeyboardInterrupt, asyncio.CancelledError):
-        # SIGINT/SIGTERM before or after the bridge's own handlers (starting the plant)
-        run.finish(session, status="interrupted", exit_code=EXIT_INTERRUPTED)
-        print("mavctl: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
     except BaseException as exc:
         run.finish(session, status="failed", exit_code=EXIT_FAILED, error=str(exc) or repr(exc))
         raise
@@ -416,21 +409,6 @@ def main(argv: list[str] | None = None) -> int:
 
         return accel_main(argv[1:])
     args = parser.parse_args(argv)
-    if args.command not in ("sitl", "run") or threading.current_thread() is not (
-        threading.main_thread()
-    ):
-        return _command(args, parser)
-    # SIGTERM ends a flight like Ctrl-C at any moment: the bridge handles both while it flies;
-    # before and after (starting the plant, finishing the files) SIGTERM raises
-    # KeyboardInterrupt like SIGINT does, and the run is finished as interrupted.
-    previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
-    try:
-        return _command(args, parser)
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
-def _command(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     try:
         if args.command == "sitl":
             return asyncio.run(_sitl(args))
