@@ -125,9 +125,9 @@ def wait_until_idle(limit_cpus: float, max_wait_s: float = 60.0) -> float | None
         print(f"  waiting: the rest of the machine uses {bg:.2f} CPUs", file=sys.stderr)
 
 
-def run_one(faults: dict[str, float], seed: int) -> dict[str, Any]:
+def run_one(faults: dict[str, float], seed: int, compensation: str = "auto") -> dict[str, Any]:
     """One realtime run over UDP with ``faults`` in both directions."""
-    spec = RunSpec(load_scenario(SCENARIO), timing="realtime")
+    spec = RunSpec(load_scenario(SCENARIO), timing="realtime", latency_compensation=compensation)
     session = make_session(spec)
     changes: dict[str, Any] = dict(faults)
     link = LinkFaults.both(DirectionFaults(**changes), seed)
@@ -156,6 +156,7 @@ def run_one(faults: dict[str, float], seed: int) -> dict[str, Any]:
         "commands_resent": st.commands_resent,
         "stale_events": st.stale_events,
         "latency_ms_p99": m["loop"]["latency_ms_p99"],
+        "latency_compensation": m["link"].get("latency_compensation"),
         "bridge_delivery": delivery.as_dict() if delivery is not None and delivery.sent else None,
         "plant": plant_summary(result.plant_stderr),
         "load_average_1min": load,
@@ -254,6 +255,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--jitter-ms", type=float, default=5.0)
     p.add_argument("--duplicate", type=float, default=0.01)
     p.add_argument("--clean", action="store_true", help="also fly the fault-free realtime run")
+    p.add_argument(
+        "--latency-compensation",
+        choices=("auto", "off"),
+        default="auto",
+        help="the bridge's latency compensation (default auto: on, as `mavctl sitl --timing "
+        "realtime` flies); off: act on each sample as it arrives",
+    )
     p.add_argument("--out", type=Path, default=RESULTS)
     p.add_argument(
         "--idle-below",
@@ -274,8 +282,10 @@ def main(argv: list[str] | None = None) -> int:
         "machine": machine(),
         "case": (
             f"loss as listed + {args.jitter_ms:g} ms jitter + {args.duplicate:g} duplication, "
-            f"both ways, seeds {seeds.start}-{seeds.stop - 1}"
+            f"both ways, seeds {seeds.start}-{seeds.stop - 1}, latency compensation "
+            f"{'on' if args.latency_compensation == 'auto' else 'off'}"
         ),
+        "latency_compensation": args.latency_compensation,
         "runs": {},
         "summary": {},
     }
@@ -284,7 +294,7 @@ def main(argv: list[str] | None = None) -> int:
         for seed in seeds:
             if args.idle_below is not None:
                 wait_until_idle(args.idle_below)
-            r = run_one(faults, seed)
+            r = run_one(faults, seed, args.latency_compensation)
             runs.append(r)
             s = r["settling_s"]
             print(

@@ -49,6 +49,7 @@ HOT_MODULES: tuple[str, ...] = (
     "mavctl.control.smc",
     "mavctl.control.pid",
     "mavctl.link.codec",
+    "mavctl.link.predict",
     "mavctl.link.session",
     "mavctl.loop",
     "sitl_plant.dynamics",

@@ -14,7 +14,7 @@ import signal
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Protocol, cast
+from typing import Any, Protocol, cast
 
 from mavctl.link.faults import DelayedSender, FaultInjector
 from mavctl.link.session import BridgeSession
@@ -147,15 +147,25 @@ async def run_bridge(
     local: Address = ("127.0.0.1", 0),
     recorder: LinkRecorder | None = None,
     faults: FaultInjector | None = None,
+    stop: asyncio.Event | None = None,
 ) -> BridgeResult:
     """Fly ``session`` against the vehicle at ``vehicle`` until it is done.
 
     ``recorder`` sees every datagram in and out and is called on the service's timer;
     ``faults`` (tests, demonstrations) is applied to every datagram this side sends.
+    ``stop``: the caller owns SIGINT/SIGTERM and sets this event to end the flight as
+    interrupted (already set: the flight does not start). Without it, the bridge handles
+    both signals itself for the flight and restores the process's handlers after.
     """
     with quiet_gc():
         return await _run_bridge(
-            session, vehicle, timeout_s=timeout_s, local=local, recorder=recorder, faults=faults
+            session,
+            vehicle,
+            timeout_s=timeout_s,
+            local=local,
+            recorder=recorder,
+            faults=faults,
+            stop=stop,
         )
 
 
@@ -167,13 +177,16 @@ async def _run_bridge(
     local: Address,
     recorder: LinkRecorder | None,
     faults: FaultInjector | None,
+    stop: asyncio.Event | None,
 ) -> BridgeResult:
     loop = asyncio.get_running_loop()
+    if stop is not None and stop.is_set():
+        return BridgeResult(0.0, True)
     done: asyncio.Future[None] = loop.create_future()
     transport, proto = await loop.create_datagram_endpoint(
         lambda: BridgeProtocol(session, vehicle, done, recorder, faults), local_addr=local
     )
-    interrupted = asyncio.Event()
+    interrupted = stop if stop is not None else asyncio.Event()
 
     def on_signal() -> None:
         interrupted.set()
@@ -181,10 +194,20 @@ async def _run_bridge(
             done.set_result(None)
 
     # the handlers the process had (restored after: a signal between flights keeps its meaning)
-    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
-            loop.add_signal_handler(sig, on_signal)
+    previous: dict[signal.Signals, Any] = {}
+    watcher: asyncio.Task[None] | None = None
+    if stop is None:
+        previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+                loop.add_signal_handler(sig, on_signal)
+    else:
+
+        async def watch() -> None:
+            await stop.wait()
+            on_signal()
+
+        watcher = asyncio.create_task(watch())
 
     async def timer() -> None:
         while not done.done():
@@ -202,9 +225,11 @@ async def _run_bridge(
             f"{session.stats.samples} samples): is a vehicle at {vehicle[0]}:{vehicle[1]}?"
         ) from None
     finally:
-        ticker.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await ticker
+        for task in (ticker, watcher):
+            if task is not None:
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
         for sig, handler in previous.items():
             with contextlib.suppress(NotImplementedError, RuntimeError, ValueError, TypeError):
                 loop.remove_signal_handler(sig)

@@ -18,11 +18,13 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import os
+import signal
 import sys
 import time
-from collections.abc import Awaitable, Callable
+from collections.abc import Awaitable, Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -34,7 +36,13 @@ from mavctl.link.faults import TO_VEHICLE, FaultConfigError, FaultInjector
 from mavctl.link.session import OUTPUTS, BridgeSession
 from mavctl.link.signing import SigningError
 from mavctl.recording import TRUTH_RATE_HZ, Recorder, RecordingError, RunRecording, build_manifest
-from mavctl.runner import RunSpec, format_table, make_session, run_metrics
+from mavctl.runner import (
+    LATENCY_COMPENSATION,
+    RunSpec,
+    format_table,
+    make_session,
+    run_metrics,
+)
 from mavctl.sitl import default_timeout_s, run_sitl
 from sitl_plant.scenario import ScenarioError, bundled_scenarios, load_scenario
 
@@ -89,6 +97,14 @@ def _add_run_options(p: argparse.ArgumentParser, *, sitl: bool) -> None:
         "Default: the scenario's own, else torque",
     )
     p.add_argument("--rate-hz", type=float, default=1000.0, help="control rate (default 1000 Hz)")
+    p.add_argument(
+        "--latency-compensation",
+        choices=LATENCY_COMPENSATION,
+        default="auto",
+        help="predict the attitude and rates at the moment each command will act, from "
+        "the sample's age and the torques already sent (docs/link.md). auto (default): "
+        "on in realtime timing, off in lockstep (nothing is late there); on; off",
+    )
     p.add_argument(
         "--option",
         type=_option,
@@ -215,6 +231,7 @@ def _spec(args: argparse.Namespace, timing: str) -> RunSpec:
         control_rate_hz=args.rate_hz,
         physics_rate_hz=getattr(args, "physics_hz", 1000.0),
         controller_options=dict(args.option),
+        latency_compensation=args.latency_compensation,
     )
 
 
@@ -330,7 +347,33 @@ def _report_link(session: BridgeSession) -> None:
         print(f"mavctl: link: {event}", file=sys.stderr)
 
 
+@contextlib.contextmanager
+def _stop_on_signals() -> Iterator[asyncio.Event]:
+    """SIGINT/SIGTERM set the returned event for the whole command (starting the plant,
+    flying, writing the files), so that a signal at any moment ends the run as
+    interrupted with its files finished; the process's handlers are restored after."""
+    loop = asyncio.get_running_loop()
+    stop = asyncio.Event()
+    installed = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            loop.add_signal_handler(sig, stop.set)
+        except (NotImplementedError, RuntimeError, ValueError):
+            continue  # no loop signal handlers here (not the main thread, Windows)
+        installed.append(sig)
+    try:
+        yield stop
+    finally:
+        for sig in installed:
+            loop.remove_signal_handler(sig)
+
+
 async def _sitl(args: argparse.Namespace) -> int:
+    with _stop_on_signals() as stop:
+        return await _sitl_run(args, stop)
+
+
+async def _sitl_run(args: argparse.Namespace, stop: asyncio.Event) -> int:
     spec = _spec(args, args.timing)
     session = make_session(spec)
     injector = _link(args, spec, session)
@@ -344,6 +387,7 @@ async def _sitl(args: argparse.Namespace) -> int:
             truth_hz=TRUTH_RATE_HZ if recorder is not None else 0.0,
             plant_args=link_options.forward_arguments(args),
             faults=injector,
+            stop=stop,
         )
         _report_link(session)
         return result.wall_s, result.interrupted
@@ -352,6 +396,11 @@ async def _sitl(args: argparse.Namespace) -> int:
 
 
 async def _run(args: argparse.Namespace) -> int:
+    with _stop_on_signals() as stop:
+        return await _run_run(args, stop)
+
+
+async def _run_run(args: argparse.Namespace, stop: asyncio.Event) -> int:
     spec = _spec(args, "realtime")
     session = make_session(spec)
     injector = _link(args, spec, session)
@@ -363,6 +412,7 @@ async def _run(args: argparse.Namespace) -> int:
             timeout_s=_timeout(args, spec),
             recorder=recorder,
             faults=injector,
+            stop=stop,
         )
         _report_link(session)
         return result.wall_s, result.interrupted

@@ -19,10 +19,14 @@ from mavctl.airframe import SOLO, Airframe, torque_authority_nm
 from mavctl.control.base import AXES, ControllerContext
 from mavctl.control.registry import make_controller
 from mavctl.frames import Vec3
+from mavctl.link.predict import PredictorConfig
 from mavctl.link.session import BridgeSession, SessionConfig, Trace
 from sitl_plant.scenario import Scenario
 
 TIMINGS = ("lockstep", "realtime")
+# Latency compensation (mavctl.link.predict): "auto" predicts in realtime timing and is off
+# in lockstep, where the plant waits for every command and nothing is late.
+LATENCY_COMPENSATION = ("auto", "on", "off")
 
 
 @dataclass(frozen=True, slots=True)
@@ -38,14 +42,31 @@ class RunSpec:
     controller_options: dict[str, Any] = field(default_factory=dict)
     torque_full_scale_nm: Vec3 = (5.0, 5.0, 5.0)
     airframe: Airframe = SOLO
+    latency_compensation: str = "auto"
 
     def __post_init__(self) -> None:
         if self.timing not in TIMINGS:
             raise ValueError(f"timing must be one of {TIMINGS}, not {self.timing!r}")
+        if self.latency_compensation not in LATENCY_COMPENSATION:
+            raise ValueError(
+                f"latency compensation must be one of {LATENCY_COMPENSATION}, "
+                f"not {self.latency_compensation!r}"
+            )
+        if self.latency_compensation == "on" and self.timing == "lockstep":
+            raise ValueError(
+                "latency compensation needs realtime timing: in lockstep the plant waits "
+                "for every command, so nothing arrives late"
+            )
         if not (0.0 < self.control_rate_hz <= 10_000.0):
             raise ValueError("control rate must be in (0, 10000] Hz")
         if self.physics_rate_hz < self.control_rate_hz:
             raise ValueError("the physics rate must be at least the control rate")
+
+
+def compensates_latency(spec: RunSpec) -> bool:
+    """Whether the bridge of this run predicts the state its command acts on."""
+    mode = spec.latency_compensation
+    return mode == "on" or (mode == "auto" and spec.timing == "realtime")
 
 
 def hover_thrust_n(spec: RunSpec) -> float:
@@ -86,6 +107,7 @@ def make_session(spec: RunSpec) -> BridgeSession:
         duration_s=spec.scenario.duration_s,
         torque_full_scale_nm=spec.torque_full_scale_nm,
         hover_thrust_n=hover_thrust_n(spec),
+        latency_compensation=PredictorConfig() if compensates_latency(spec) else None,
     )
     scenario = spec.scenario
     return BridgeSession(
@@ -193,7 +215,26 @@ def run_metrics(spec: RunSpec, session: BridgeSession, wall_s: float) -> dict[st
             "rejected_values": session.stats.rejected_values,
             "vehicle_messages": list(session.stats.statustexts),
             **_robustness(session),
+            **_prediction(session),
         },
+    }
+
+
+def _prediction(session: BridgeSession) -> dict[str, Any]:
+    """What latency compensation did (absent when it was off)."""
+    pred = session.predictor
+    if pred is None:
+        return {}
+    st = pred.stats
+    return {
+        "latency_compensation": {
+            "samples": st.samples,
+            "predicted": st.predicted,
+            "horizon_ms_mean": st.horizon_mean_s * 1e3,
+            "horizon_ms_max": st.horizon_max_s * 1e3,
+            "horizon_clipped": st.clipped,
+            "command_delay_ms": pred.command_delay_s() * 1e3,
+        }
     }
 
 
@@ -263,5 +304,12 @@ def format_table(record: dict[str, Any]) -> str:
             f"{loop['missed_periods']} missed periods, latency p50 "
             f"{fmt(loop['latency_ms_p50'], 3)} ms, p99 {fmt(loop['latency_ms_p99'], 3)} ms, "
             f"max {fmt(loop['latency_ms_max'], 3)} ms"
+        )
+    lc = record.get("link", {}).get("latency_compensation")
+    if lc is not None:
+        lines.append(
+            f"latency compensation: {lc['predicted']} of {lc['samples']} samples predicted, "
+            f"horizon mean {lc['horizon_ms_mean']:.3f} ms, max {lc['horizon_ms_max']:.3f} ms "
+            f"(command delay taken as {lc['command_delay_ms']:.3f} ms)"
         )
     return "\n".join(lines)

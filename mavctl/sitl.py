@@ -123,13 +123,15 @@ async def run_sitl(
     truth_hz: float = 0.0,
     plant_args: list[str] | None = None,
     faults: FaultInjector | None = None,
+    stop: asyncio.Event | None = None,
 ) -> SitlResult:
     """Fly ``spec`` against a fresh bundled plant over UDP on 127.0.0.1.
 
     ``recorder`` records the link (see ``mavctl.recording``); ``truth_hz`` > 0 asks the plant
     for its true state (HIL_STATE_QUATERNION) at that rate; ``plant_args`` are more
     ``sitl-plant`` flags (link faults, signing), ``faults`` what the bridge injects on its
-    own commands.
+    own commands. ``stop`` (see ``run_bridge``): set by the caller's signal handler; set
+    while the plant is starting, the plant is stopped again and the run ends interrupted.
     """
     session = session if session is not None else make_session(spec)
     args = [
@@ -145,6 +147,7 @@ async def run_sitl(
             timeout_s=timeout_s if timeout_s is not None else default_timeout_s(spec),
             recorder=recorder,
             faults=faults,
+            stop=stop,
         )
     finally:
         stderr = await stop_plant(proc)

@@ -262,3 +262,32 @@ def test_reference_rate_is_fed_forward() -> None:
 
     assert abs(ramp_error(True)) < math.radians(0.5)
     assert ramp_error(False) == pytest.approx(math.radians(60.0) / 3.84, rel=0.1)
+
+
+def test_a_gap_between_samples_is_integrated_over_two_periods_at_most() -> None:
+    """Decision 10: after a 12 ms gap the integral variant moves U by at most α × 2 ms
+    (the rate it finds at the end of the gap is not applied to the whole gap)."""
+
+    def du_after_gap(max_step_periods: float) -> float:
+        c = AqcsmController(CTX, AqcsmParams(max_step_periods=max_step_periods, adapt=False))
+        ref = Reference(roll_rad=0.2)
+        c.update(0.000, Measurement(0.000, 0.0, 0.0, 0.0, (0.0, 0.0, 0.0)), ref)
+        c.update(0.001, Measurement(0.001, 0.0, 0.0, 0.0, (0.0, 0.0, 0.0)), ref)
+        u0 = c.diagnostics.roll.torque_nm
+        c.update(0.013, Measurement(0.013, 0.0, 0.0, 0.0, (-0.5, 0.0, 0.0)), ref)
+        return c.diagnostics.roll.torque_nm - u0
+
+    alpha = AqcsmParams().alpha0[0]
+    assert 0.0 < du_after_gap(2.0) <= alpha * 0.002 * (1 + 1e-12)
+    assert du_after_gap(math.inf) == pytest.approx(alpha * 0.012, rel=1e-6)
+    with pytest.raises(ValueError, match="max_step_periods"):
+        AqcsmParams(max_step_periods=0.5)
+
+
+def test_the_step_bound_changes_nothing_in_lockstep() -> None:
+    spec = RunSpec(load_scenario("paper-nominal"))
+    a = run_inprocess(spec).session.trace.torque_nm
+    b = run_inprocess(
+        RunSpec(load_scenario("paper-nominal"), controller_options={"max_step_periods": math.inf})
+    ).session.trace.torque_nm
+    assert a == b

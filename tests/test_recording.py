@@ -523,3 +523,29 @@ def test_hil_state_quaternion_round_trip() -> None:
     msg = codec.HilStateQuaternion(123, (1.0, 0.0, 0.0, 0.0), (0.5, -0.25, 0.125))
     (rx,) = codec.Decoder().feed(enc.encode(msg))
     assert rx.msg == msg
+
+
+@pytest.mark.udp
+@pytest.mark.slow
+def test_sigterm_while_starting_finishes_as_interrupted(tmp_path: Path) -> None:
+    # SIGTERM as soon as the run folder has its manifest: mavctl is then starting the plant
+    # (or, on a fast machine, just flying); either way the run ends as interrupted and its
+    # manifest says so (it used to be killed there and leave the manifest "running")
+    folder = tmp_path / "run"
+    scenario = _scenario(tmp_path, 20.0)
+    proc = _realtime_sitl(scenario, folder)
+    manifest_path = folder / "manifest.json"
+    try:
+        deadline = time.monotonic() + 30.0
+        while not manifest_path.exists() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.005)
+        assert manifest_path.exists(), "no manifest.json within 30 s"
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130
+    manifest = json.loads(manifest_path.read_text())
+    assert manifest["status"] == "interrupted" and manifest["exit_code"] == 130

@@ -36,8 +36,15 @@ OUTAGE = (1.5, 3.5)
 SEEDS = range(10)
 
 
-def spec(timing: str = "realtime", controller: str = "aqcsm") -> RunSpec:
-    return RunSpec(load_scenario("paper-nominal"), controller=controller, timing=timing)
+def spec(
+    timing: str = "realtime", controller: str = "aqcsm", compensation: str = "auto"
+) -> RunSpec:
+    return RunSpec(
+        load_scenario("paper-nominal"),
+        controller=controller,
+        timing=timing,
+        latency_compensation=compensation,
+    )
 
 
 def settle(r: NetLoopResult) -> dict[str, float | None]:
@@ -58,12 +65,16 @@ def all_settle(times: dict[str, float | None]) -> bool:
 
 
 def sweep(
-    base: DirectionFaults, losses: list[float], controller: str = "aqcsm"
+    base: DirectionFaults,
+    losses: list[float],
+    controller: str = "aqcsm",
+    compensation: str = "auto",
 ) -> list[dict[str, Any]]:
     rows = []
     for loss in losses:
         f = DirectionFaults(**{**_as_dict(base), "loss": loss})
-        runs = [_settle_or_none(spec(controller=controller), LinkFaults.both(f, s)) for s in SEEDS]
+        sp = spec(controller=controller, compensation=compensation)
+        runs = [_settle_or_none(sp, LinkFaults.both(f, s)) for s in SEEDS]
         ok = sum(all_settle(t) for t in runs)
         worst = {
             a: (max(t[a] for t in runs) if all(t[a] is not None for t in runs) else None)
@@ -88,10 +99,19 @@ def largest_settling_loss(rows: list[dict[str, Any]]) -> float | None:
     return best
 
 
-def fig_sweep(clean: list[dict[str, Any]], jittery: list[dict[str, Any]], label: str) -> None:
+def fig_sweep(
+    clean: list[dict[str, Any]],
+    jittery: list[dict[str, Any]],
+    label: str,
+    bare: list[dict[str, Any]],
+) -> None:
     fig, axs = plt.subplots(1, 3, figsize=(9, 3), sharey=True)
     for ax, name in zip(axs, AXES, strict=True):
-        for rows, style, text in ((clean, "o-", "loss only"), (jittery, "s--", label)):
+        for rows, style, text in (
+            (clean, "o-", "loss only"),
+            (jittery, "s--", label),
+            (bare, "x:", label + ", no latency compensation"),
+        ):
             x = [r["loss"] * 100 for r in rows]
             y = [
                 r["worst_settle_s"][name] if r["worst_settle_s"][name] is not None else np.nan
@@ -205,13 +225,15 @@ def lockstep_runs() -> dict[str, Any]:
     return {"rows": rows}
 
 
-def delay_margin() -> list[dict[str, Any]]:
+def delay_margin(compensation: str = "auto") -> list[dict[str, Any]]:
     """The 10 % loss + 5 ms jitter + 1 % duplication case with a fixed extra one-way delay
     in both directions: how much the real link may add before seeds stop settling."""
     rows = []
-    for extra_ms in (0.0, 0.05, 0.1, 0.2, 0.3, 0.4, 0.6, 1.0):
+    for extra_ms in (0.0, 0.05, 0.1, 0.2, 0.3, 0.4, 0.6, 1.0, 2.0):
         f = DirectionFaults(loss=0.1, jitter_ms=5.0, duplicate=0.01, delay_ms=extra_ms)
-        runs = [_settle_or_none(spec(), LinkFaults.both(f, s)) for s in SEEDS]
+        runs = [
+            _settle_or_none(spec(compensation=compensation), LinkFaults.both(f, s)) for s in SEEDS
+        ]
         rows.append(
             {
                 "extra_delay_ms": extra_ms,
@@ -220,6 +242,20 @@ def delay_margin() -> list[dict[str, Any]]:
             }
         )
         print(f"  extra delay {extra_ms} ms: {rows[-1]}")
+    return rows
+
+
+def jitter_only(compensation: str = "auto") -> list[dict[str, Any]]:
+    rows = []
+    for j in (0.0, 0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 8.0, 10.0):
+        sp = spec(compensation=compensation)
+        runs = [
+            _settle_or_none(sp, LinkFaults.both(DirectionFaults(jitter_ms=j), s)) for s in SEEDS
+        ]
+        rows.append(
+            {"jitter_ms": j, "settled_runs": sum(all_settle(t) for t in runs), "runs": len(runs)}
+        )
+        print(f"  jitter {j} ms: {rows[-1]}")
     return rows
 
 
@@ -276,7 +312,8 @@ def main(argv: list[str] | None = None) -> int:
     print("realtime sweeps")
     losses = [0.0, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7]
     clean = sweep(DirectionFaults(), losses)
-    mixed = sweep(DirectionFaults(jitter_ms=5.0, duplicate=0.01), [0.0, 0.05, 0.1, 0.2])
+    jittery = DirectionFaults(jitter_ms=5.0, duplicate=0.01)
+    mixed = sweep(jittery, [0.0, 0.05, 0.1, 0.2, 0.3, 0.4])
     small_jitter = sweep(DirectionFaults(jitter_ms=1.0, duplicate=0.01), [0.0, 0.05, 0.1, 0.2, 0.3])
     results["realtime"] = {
         "loss_only": clean,
@@ -288,21 +325,19 @@ def main(argv: list[str] | None = None) -> int:
             "with_1ms_jitter_1pct_dup": largest_settling_loss(small_jitter),
         },
     }
-    jit = []
-    for j in (0.0, 0.5, 1.0, 2.0, 3.0, 4.0, 5.0):
-        runs = [
-            settle(run_simulated(spec(), LinkFaults.both(DirectionFaults(jitter_ms=j), s)))
-            for s in SEEDS
-        ]
-        jit.append(
-            {"jitter_ms": j, "settled_runs": sum(all_settle(t) for t in runs), "runs": len(runs)}
-        )
-        print(f"  jitter {j} ms: {jit[-1]}")
-    results["realtime"]["jitter_only"] = jit
+    results["realtime"]["jitter_only"] = jitter_only()
     pid = sweep(DirectionFaults(jitter_ms=5.0, duplicate=0.01), [0.1], controller="pid")
     results["realtime"]["pid_10loss_5jitter_1dup"] = pid
     results["realtime"]["delay_margin_10loss_5jitter_1dup"] = delay_margin()
-    fig_sweep(clean, mixed, "+ 5 ms jitter, 1 % dup")
+    print("realtime, latency compensation off")
+    bare = sweep(jittery, [0.0, 0.05, 0.1, 0.2, 0.3, 0.4], compensation="off")
+    results["realtime_uncompensated"] = {
+        "with_5ms_jitter_1pct_dup": bare,
+        "largest_settling_loss": {"with_5ms_jitter_1pct_dup": largest_settling_loss(bare)},
+        "jitter_only": jitter_only("off"),
+        "delay_margin_10loss_5jitter_1dup": delay_margin("off"),
+    }
+    fig_sweep(clean, mixed, "+ 5 ms jitter, 1 % dup", bare)
     if args.udp:
         print("UDP")
         results["udp"] = udp_runs()

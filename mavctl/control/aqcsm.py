@@ -29,6 +29,10 @@ does not run as printed (see docs/decisions.md). The decisions taken here:
    piecewise constant, so a step produces no impulse).
 9. Kinematics: Θ̇ = H⁻¹ ω by default (``kinematics = "full"``); ``"small-angle"`` uses
    the paper's ω ≈ Θ̇.
+10. Gaps between samples: one Euler step of U and α spans the sample interval, at most
+   ``max_step_periods`` control periods (default 2). The new command acts for the coming
+   period; integrating a rate found at the end of a 12 ms gap over all of it kicked the
+   torque by α × 12 ms. Lockstep (every interval one period) is unaffected.
 """
 
 from __future__ import annotations
@@ -65,6 +69,9 @@ class AqcsmParams:
     variant: str = "integral"
     kinematics: str = "full"
     adapt: bool = True  # False freezes α at α0 (a plain QCSM)
+    # Euler steps of U (``integral``) and α span at most this many control periods
+    # (decision 10): a longer gap between samples is not integrated in one step
+    max_step_periods: float = 2.0
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
@@ -74,6 +81,8 @@ class AqcsmParams:
         for name in ("lambda_", "omega_bar", "alpha_min", "beta", "alpha_max"):
             if any(not (v > 0.0 and math.isfinite(v)) for v in getattr(self, name)):
                 raise ValueError(f"aqcsm {name} must be positive and finite")
+        if not (self.max_step_periods >= 1.0):  # NaN fails too; inf turns the bound off
+            raise ValueError("aqcsm max_step_periods must be at least 1")
         for lo, a0, hi in zip(self.alpha_min, self.alpha0, self.alpha_max, strict=True):
             if not lo <= a0 <= hi:
                 raise ValueError("aqcsm needs alpha_min <= alpha0 <= alpha_max on every axis")
@@ -154,6 +163,7 @@ class AqcsmController:
         self._limit = context.torque_limit_nm
         self._axes = _axis_constants(self.params, self._limit)
         self._axes_of = self.params  # the params _axes was made from
+        self._max_step_s = self.params.max_step_periods / context.control_rate_hz
         self.reset()
 
     def reset(self) -> None:
@@ -180,12 +190,16 @@ class AqcsmController:
         )
         dt = 0.0 if self._t_prev is None else now_s - self._t_prev
         first = self._sigma_prev is None or dt <= 0.0
+        # the integration step: the sample interval, at most max_step_periods periods
+        h = dt if dt <= self._max_step_s else self._max_step_s
         variant = prm.variant
         sigma_prev = self._sigma_prev
         sigmas = [0.0, 0.0, 0.0]
         ref_rate = reference.rate_rad_s
         if self._axes_of is not prm:
             self._axes, self._axes_of = _axis_constants(prm, self._limit), prm
+            self._max_step_s = prm.max_step_periods / self.context.control_rate_hz
+            h = dt if dt <= self._max_step_s else self._max_step_s
         for i, (lam, beta, limit, alpha_lo, alpha_hi, omega_bar, epsilon, eta) in enumerate(
             self._axes
         ):
@@ -198,7 +212,7 @@ class AqcsmController:
             if variant == "integral":
                 u = self._u[i]
                 if not first:
-                    u += dt * alpha * qc_ratio(sigma_dot, sigma, beta)
+                    u += h * alpha * qc_ratio(sigma_dot, sigma, beta)
             elif variant == "tde":
                 b = self._b[i]
                 if first:
@@ -226,7 +240,7 @@ class AqcsmController:
                     rate = omega_bar * abs_s * (1.0 if abs_s > epsilon else -1.0)
                 else:
                     rate = eta
-                alpha += dt * rate
+                alpha += h * rate
                 self._alpha[i] = (
                     alpha_lo if alpha < alpha_lo else (alpha_hi if alpha > alpha_hi else alpha)
                 )

@@ -31,6 +31,7 @@ from mavctl.airframe import (
 from mavctl.control.base import Command, Controller, Measurement, Reference
 from mavctl.frames import Vec3
 from mavctl.link import codec
+from mavctl.link.predict import LatencyPredictor, PredictorConfig
 
 OUTPUTS = ("torque", "motors", "attitude-target")
 TraceRow = tuple[Vec3, Vec3, Vec3, tuple[bool, bool, bool]]
@@ -70,6 +71,8 @@ class SessionConfig:
     torque_full_scale_nm: Vec3 = (5.0, 5.0, 5.0)  # must match the vehicle's (torque output)
     rate_loop_bandwidth_rad_s: Vec3 = (40.0, 40.0, 20.0)  # the vehicle's (attitude-target)
     hover_thrust_n: float | None = None  # default: nominal mass x g
+    # Predict the state at the time the command acts (mavctl.link.predict); None: off
+    latency_compensation: PredictorConfig | None = None
 
     def __post_init__(self) -> None:
         if self.output not in OUTPUTS:
@@ -159,6 +162,7 @@ class BridgeSession:
         self._last_command: bytes | None = None  # the answer to the latest sample
         self._last_torque: Command = Command((0.0, 0.0, 0.0))  # what a held answer repeats
         self._last_rates: Vec3 = (0.0, 0.0, 0.0)
+        self._last_ctrl_s: float | None = None  # controller time of the last step
         self._rejected_att_ms: int | None = None  # ATTITUDE refused; its IMU pair is held
         # Configuration rounds: an ACK does not say which message interval it is for, so a
         # round in which a request had to be resent is ambiguous and is repeated.
@@ -166,6 +170,8 @@ class BridgeSession:
         self._recent_ack_seqs: deque[int] = deque(maxlen=8)  # sequence numbers of recent ACKs
         self._stale_timeout_us = config.stale_timeout_s * 1e6
         self._resume: Callable[[], None] = resume_hook(controller)
+        lc = config.latency_compensation
+        self.predictor = None if lc is None else LatencyPredictor(airframe.inertia_diag(), lc)
         hover = config.hover_thrust_n
         self._hover_thrust_n = (
             hover if hover is not None else airframe.mass_kg * airframe.gravity_m_s2
@@ -365,15 +371,23 @@ class BridgeSession:
         self._last_fresh_s = now_s
         self.stale = False
         t = (stamp_us - self._t0_us) * 1e-6
-        ref = self.reference_at(t)
         meas = Measurement(t, att.roll_rad, att.pitch_rad, att.yaw_rad, rates)
+        pred = self.predictor
+        if pred is None:
+            t_ctrl = t
+            used = meas
+        else:
+            t_ctrl, used = self._predicted(pred, stamp_us, meas, now_s)
+        ref = self.reference_at(t_ctrl)
         rate_at = self.reference_rate_at
         reference = (
             Reference(ref[0], ref[1], ref[2])
             if rate_at is None
-            else Reference(ref[0], ref[1], ref[2], rate_at(t))
+            else Reference(ref[0], ref[1], ref[2], rate_at(t_ctrl))
         )
-        cmd = self.controller.update(t, meas, reference)
+        cmd = self.controller.update(t_ctrl, used, reference)
+        if pred is not None:
+            pred.commanded(self._t0_us * 1e-6 + t_ctrl, cmd.torque_frd_nm)
         self.stats.samples += 1
         command = self._encode_command(stamp_us, cmd, rates)
         self._last_command = command
@@ -381,12 +395,31 @@ class BridgeSession:
         self._last_rates = rates
         out = [command]
         self.stats.commands_sent += 1
-        self._record(t, meas, ref, cmd, now_s)
+        # the trace compares the measured sample with the reference at its own time
+        self._record(t, meas, ref if t_ctrl == t else self.reference_at(t), cmd, now_s)
         if t >= self.config.duration_s:
             out.append(self._send_command(codec.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,), now_s))
             self._pending.clear()
             self.state = DONE
         return out
+
+    def _predicted(
+        self, pred: LatencyPredictor, stamp_us: int, meas: Measurement, now_s: float
+    ) -> tuple[float, Measurement]:
+        """Scenario time at which this step's command acts, and the state predicted there."""
+        stamp_s = stamp_us * 1e-6
+        pred.observe(now_s, stamp_s)
+        target = pred.target_s(now_s)
+        t0 = self._t0_us * 1e-6 if self._t0_us is not None else stamp_s
+        last = self._last_ctrl_s
+        if last is not None and target - t0 <= last:
+            target = t0 + last + 1e-6  # never go back in controller time
+        angles, rates, horizon = pred.predict(
+            stamp_s, (meas.roll_rad, meas.pitch_rad, meas.yaw_rad), meas.rate_frd_rad_s, target
+        )
+        t_ctrl = meas.time_s + horizon
+        self._last_ctrl_s = t_ctrl
+        return t_ctrl, Measurement(t_ctrl, angles[0], angles[1], angles[2], rates)
 
     def _hold(self, stamp_us: int, now_s: float) -> list[bytes]:
         """Answer a sample whose values were refused: repeat the last torque, stamped with
@@ -414,6 +447,8 @@ class BridgeSession:
         """Fresh telemetry after a gap longer than the stale timeout: restart the
         controller's sample-to-sample history (see ``resume_hook``) before using it."""
         self._resume()
+        if self.predictor is not None:
+            self.predictor.forget()
         gap_s = gap_us * 1e-6
         self.stats.resumes += 1
         self.stats.longest_gap_s = max(self.stats.longest_gap_s, gap_s)

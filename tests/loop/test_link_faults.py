@@ -60,11 +60,15 @@ def test_two_second_telemetry_outage_stops_levels_and_resumes_without_a_kick(
     assert st.commands_sent == st.samples and t[-1] >= 4.99
 
 
-def test_without_the_resume_rule_the_integral_law_would_kick() -> None:
-    """The check above can fail: the same outage with the resume rule switched off makes
-    the integral law integrate U̇ over the whole gap, a torque step above the peak."""
+@pytest.mark.parametrize("step_bound", [True, False])
+def test_without_the_resume_rule_the_integral_law_would_kick(step_bound: bool) -> None:
+    """The check above can fail: the same outage with the resume rule switched off *and*
+    AQCSM's integration-step bound (decision 10) switched off makes the integral law
+    integrate U̇ over the whole gap, a torque step above the peak. Either one alone
+    prevents it."""
     faults = LinkFaults(to_bridge=DirectionFaults(outages=(OUTAGE,)))
-    spec = RunSpec(load_scenario("paper-nominal"), timing="realtime")
+    options = {} if step_bound else {"max_step_periods": math.inf}
+    spec = RunSpec(load_scenario("paper-nominal"), timing="realtime", controller_options=options)
     session = make_session(spec)
     session._resume = lambda: None
     r = run_simulated(spec, faults, session=session)
@@ -72,7 +76,7 @@ def test_without_the_resume_rule_the_integral_law_would_kick() -> None:
     first_after = next(i for i, ts in enumerate(t) if ts > OUTAGE[1] - 0.1)
     tq = r.session.trace.torque_nm
     kicks = [abs(tq[first_after][a]) > max(abs(x[a]) for x in tq[:first_after]) for a in range(3)]
-    assert any(kicks)
+    assert any(kicks) != step_bound
 
 
 # ---------------------------------------------------------------------------------------

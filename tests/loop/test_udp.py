@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from mavctl.link.session import BridgeSession
 from mavctl.loop import run_inprocess
 from mavctl.runner import RunSpec, make_session, run_metrics
 from mavctl.sitl import run_sitl
@@ -55,6 +56,53 @@ def test_udp_realtime_closes_the_loop_and_reports_latency(tmp_path: Path, output
     # the loop is closed: the 5 deg roll step is held at the end (realtime on a shared
     # machine adds delay jitter, so this asserts closure, not performance)
     assert m["axes"]["roll"]["steady_state_error_deg"] < 1.5
+
+
+def test_a_stop_set_while_the_plant_starts_ends_the_run_interrupted(tmp_path: Path) -> None:
+    """The CLI owns SIGINT/SIGTERM for the whole command and hands the bridge a stop event:
+    set before the flight (a signal while the plant was starting), nothing flies, the plant
+    is stopped again and the run says it was interrupted."""
+    path = tmp_path / "short.toml"
+    path.write_text(SHORT)
+    spec = RunSpec(load_scenario(str(path)), timing="realtime")
+
+    async def go() -> tuple[bool, int, str]:
+        stop = asyncio.Event()
+        stop.set()
+        r = await run_sitl(spec, timeout_s=60.0, stop=stop)
+        return r.interrupted, r.session.stats.commands_sent, r.plant_stderr
+
+    interrupted, sent, plant = asyncio.run(go())
+    assert interrupted and sent == 0
+    assert "Traceback" not in plant
+
+
+def test_a_stop_set_mid_flight_ends_the_run_interrupted(tmp_path: Path) -> None:
+    path = tmp_path / "short.toml"
+    path.write_text(SHORT.replace("2.0", "30.0"))
+    spec = RunSpec(load_scenario(str(path)), timing="realtime")
+    session = make_session(spec)
+    stop = asyncio.Event()
+
+    class StopAfter:
+        """A recorder that sets the stop event, as the CLI's signal handler would."""
+
+        def on_rx(self, datagram: bytes, t_s: float) -> None:
+            pass
+
+        def on_tx(self, datagrams: list[bytes], t_s: float) -> None:
+            pass
+
+        def on_timer(self, s: BridgeSession) -> None:
+            if s.stats.commands_sent >= 500:
+                stop.set()
+
+    r = asyncio.run(
+        run_sitl(spec, session=session, timeout_s=120.0, stop=stop, recorder=StopAfter())
+    )
+    assert r.interrupted
+    assert 500 <= session.stats.commands_sent < 25_000  # stopped long before the 30 s end
+    assert not session.done
 
 
 def test_a_missing_vehicle_gives_a_clear_error() -> None:
