@@ -20,7 +20,7 @@ from typing import Any
 from bench import loops, micro
 from bench.common import machine
 
-SECTIONS = ("controllers", "plant", "codec", "lockstep", "realtime", "scaling")
+SECTIONS = ("controllers", "plant", "codec", "predictor", "lockstep", "realtime", "scaling")
 RESULTS = Path(__file__).with_name("results.json")
 
 TARGETS = {
@@ -68,6 +68,10 @@ def table(results: dict[str, Any]) -> str:
                 f"   {name:<28} {_m(v['ours_encode_us']):5.2f} / {_m(v['ours_decode_us']):5.2f}"
                 f"   vs {_m(v['pymavlink_encode_us']):5.2f} / {_m(v['pymavlink_decode_us']):5.2f}"
             )
+    if "predictor" in r:
+        add("3b. latency compensation, µs per fresh sample (realtime only)")
+        for name, v in r["predictor"].items():
+            add(f"   {name:<16} {_pm(v['sample_us'])}")
     if "lockstep" in r:
         add("4. lockstep, paper-nominal 1 kHz: steps/s (RTF) vs bare UDP ping-pong round trips/s")
         for name, v in r["lockstep"].items():
@@ -197,6 +201,7 @@ def main(argv: list[str] | None = None) -> int:
         "controllers": lambda: micro.controllers(runs),
         "plant": lambda: micro.plant(runs),
         "codec": lambda: micro.codec_costs(runs),
+        "predictor": lambda: micro.predictor(runs),
         "lockstep": lambda: loops.lockstep(runs),
         "realtime": lambda: loops.realtime(realtime_s),
         "scaling": lambda: loops.scaling(max(1, runs - 2)),

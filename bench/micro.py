@@ -1,4 +1,5 @@
-"""Micro-benchmarks: controller update, plant step, MAVLink encode/decode (sections 1-3)."""
+"""Micro-benchmarks: controller update, plant step, MAVLink encode/decode (sections 1-3),
+latency compensation (section 3b)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from bench.common import loop_us, per_call_us
 from mavctl.control.base import ControllerContext, Measurement, Reference
 from mavctl.control.registry import make_controller
 from mavctl.link import codec
+from mavctl.link.predict import LatencyPredictor
 from mavctl.loop import run_inprocess
 from mavctl.runner import RunSpec
 from sitl_plant.dynamics import ideal_torque_input, initial_state, motor_input
@@ -150,4 +152,26 @@ def codec_costs(runs: int, calls: int = 20000) -> dict[str, Any]:
             "pymavlink_encode_us": per_call_us(py_encode, calls, runs),
             "pymavlink_decode_us": per_call_us(py_decode, calls, runs),
         }
+    return out
+
+
+def predictor(runs: int, calls: int = 20000) -> dict[str, Any]:
+    """µs per fresh sample of latency compensation (observe + target + predict + record the
+    command), at the horizons 5 ms of uniform jitter gives (median 3.5 ms, up to 7)."""
+    out: dict[str, Any] = {}
+    for horizon_ms in (1.0, 3.5, 7.0):
+        p = LatencyPredictor((0.00885, 0.0155, 0.02309))
+        h = horizon_ms * 1e-3
+        state = {"k": 0}
+
+        def step(p: LatencyPredictor = p, h: float = h, state: dict[str, int] = state) -> object:
+            k = state["k"] = state["k"] + 1
+            stamp = k * 0.001
+            p.observe(stamp + h, stamp)  # every sample as late: age 0, delay = h
+            target = stamp + h
+            r = p.predict(stamp, (0.1, -0.05, 0.3), (0.2, -0.1, 0.05), target)
+            p.commanded(target, (0.01, -0.02, 0.005))
+            return r
+
+        out[f"horizon {horizon_ms:g} ms"] = {"sample_us": per_call_us(step, calls, runs)}
     return out

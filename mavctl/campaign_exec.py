@@ -155,6 +155,7 @@ def run_controller(spec: CampaignSpec, sample: Sample, controller: str) -> Row:
             control_rate_hz=sample.control_rate_hz,
             physics_rate_hz=max(1000.0, sample.control_rate_hz),
             controller_options=dict(spec.controller_options.get(controller, {})),
+            latency_compensation=spec.latency_compensation,
         )
         if spec.timing == "realtime":
             net = run_simulated(run, link)

@@ -24,6 +24,7 @@ from mavctl.control.base import AXES
 from mavctl.control.registry import REGISTRY
 from mavctl.link.faults import FaultConfigError, with_overrides
 from mavctl.metrics import AXIS_METRIC_KEYS
+from mavctl.runner import LATENCY_COMPENSATION
 from mavctl.tomlfiles import bundled_names, read_named_toml
 from sitl_plant.scenario import (
     PAPER_DELTA_I,
@@ -215,6 +216,7 @@ class CampaignSpec:
     source: str = ""
     timing: str = "lockstep"
     settle_within_s: float | None = None  # a run settles only if every step settles by then
+    latency_compensation: str = "auto"  # the bridge's (mavctl.link.predict), as RunSpec's
 
     @property
     def link_parameters(self) -> tuple[str, ...]:
@@ -250,6 +252,8 @@ class CampaignSpec:
             data["timing"] = self.timing
         if self.settle_within_s is not None:
             data["settle_within_s"] = self.settle_within_s
+        if self.latency_compensation != "auto":
+            data["latency_compensation"] = self.latency_compensation
         text = json.dumps(data, sort_keys=True, default=repr)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -389,6 +393,7 @@ def parse_campaign(data: dict[str, Any], source: str = "", where: str = "campaig
             "control_rate_hz",
             "timing",
             "settle_within_s",
+            "latency_compensation",
             "vary",
             "envelope",
         },
@@ -450,6 +455,17 @@ def parse_campaign(data: dict[str, Any], source: str = "", where: str = "campaig
         deadline = _number(data, "settle_within_s", where)
         if deadline <= 0.0:
             raise CampaignError(f"{where}: settle_within_s must be positive")
+    compensation = data.get("latency_compensation", "auto")
+    if compensation not in LATENCY_COMPENSATION:
+        raise CampaignError(
+            f"{where}: latency_compensation must be one of {LATENCY_COMPENSATION}, "
+            f"not {compensation!r}"
+        )
+    if compensation == "on" and timing == "lockstep":
+        raise CampaignError(
+            f"{where}: latency_compensation = 'on' needs timing = 'realtime' "
+            "(in lockstep nothing arrives late)"
+        )
     return CampaignSpec(
         name=str(data.get("name", Path(source).stem if source else "campaign")),
         description=str(data.get("description", "")),
@@ -465,6 +481,7 @@ def parse_campaign(data: dict[str, Any], source: str = "", where: str = "campaig
         source=source,
         timing=timing,
         settle_within_s=deadline,
+        latency_compensation=str(compensation),
     )
 
 

@@ -110,6 +110,12 @@ def reference(spec: cmp.CampaignSpec, tmp_path_factory: pytest.TempPathFactory) 
             r"timing = 'lockstep' with link_jitter_ms: .* use timing = 'realtime'$",
         ),
         ({}, {"timing": "wallclock"}, r"timing must be one of \('lockstep', 'realtime'\)"),
+        ({}, {"latency_compensation": "yes"}, r"latency_compensation must be one of"),
+        (
+            {},
+            {"latency_compensation": "on"},
+            r"latency_compensation = 'on' needs timing = 'realtime'",
+        ),
     ],
 )
 def test_bad_link_specs_are_refused_in_one_line(
@@ -160,6 +166,23 @@ def test_timing_enters_the_fingerprint_only_when_realtime(spec: cmp.CampaignSpec
     bundled = cmp.load_campaign("paper-robustness")
     assert bundled.timing == "lockstep"
     assert bundled.fingerprint() == "d3fdb0f01fe63517"  # unchanged: old folders resume
+
+
+def test_latency_compensation_reaches_the_runs_and_the_fingerprint(
+    spec: cmp.CampaignSpec, scenario_path: Path
+) -> None:
+    off = cmp.parse_campaign(_table(scenario_path, latency_compensation="off"), str(scenario_path))
+    assert spec.latency_compensation == "auto" and off.latency_compensation == "off"
+    assert off.fingerprint() != spec.fingerprint()  # "auto" leaves earlier folders as they were
+    rows = {
+        c: cmp.run_controller(s, cmp.build_sample(s, 1), "aqcsm")
+        for c, s in (("auto", spec), ("off", off))
+    }
+    for r in rows.values():  # flown (settled or not), not an error
+        assert not r["failure"].startswith(("exception", "diverged", "link failed")), r
+        assert r["control_steps"]
+    # the same sample and link, flown with and without prediction: different trajectories
+    assert rows["auto"]["roll_iae_rad_s"] != rows["off"]["roll_iae_rad_s"]
 
 
 def test_bundled_link_robustness_spec() -> None:

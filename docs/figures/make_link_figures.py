@@ -15,6 +15,7 @@ import asyncio
 import json
 import math
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -135,9 +136,17 @@ def outage_runs() -> dict[str, Any]:
     fig, axs = plt.subplots(2, 2, figsize=(9, 5), sharex=True)
     for col, controller in enumerate(("aqcsm", "pid")):
         r = run_simulated(spec(controller=controller), faults)
-        s = make_session(spec(controller=controller))
-        s._resume = lambda: None  # the counterfactual: no resume rule
-        bare = run_simulated(spec(controller=controller), faults, session=s)
+        # the counterfactual: no resume rule, and for AQCSM no integration-step bound
+        # either (decision 10; it alone would stop most of the kick)
+        sp = spec(controller=controller)
+        if controller == "aqcsm":
+            sp = replace(sp, controller_options={"max_step_periods": math.inf})
+        s = make_session(sp)
+        s._resume = lambda: None
+        bare = run_simulated(sp, faults, session=s)
+        s2 = make_session(spec(controller=controller))
+        s2._resume = lambda: None
+        rule_off = run_simulated(spec(controller=controller), faults, session=s2)
         for res, style, text in ((r, "-", "resume rule"), (bare, ":", "without it")):
             a = _with_gaps(trace_arrays(res.session.trace))
             axs[0, col].plot(
@@ -165,6 +174,11 @@ def outage_runs() -> dict[str, Any]:
             "pre_outage_peak_torque_nm": pre_peak.round(4).tolist(),
             "first_torque_after_nm": after.round(4).tolist(),
             "first_torque_after_without_rule_nm": np.abs(b["torque_nm"][first_b]).round(4).tolist(),
+            "first_torque_after_without_rule_with_step_bound_nm": np.abs(
+                trace_arrays(rule_off.session.trace)["torque_nm"][first_b]
+            )
+            .round(4)
+            .tolist(),
             "settling_s": settle(r),
         }
         for ax in axs[:, col]:

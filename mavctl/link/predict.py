@@ -19,7 +19,8 @@ the delay that every datagram shares (propagation, the peer's processing) is not
 
 Command delay. The bridge cannot see how long its command takes to arrive. The predictor
 assumes the link is symmetric: the command arrives after the mean age of recent samples
-(an exponential mean over about ``mean_samples`` fresh samples), unless ``command_delay_s`` is given.
+(an exponential mean over about ``mean_samples`` fresh samples), unless ``command_delay_s``
+is given.
 
 Prediction. The target time is ``T = now − floor + command delay`` on the vehicle's clock
 (monotonic in ``now``). From the sample's time to T the nominal rigid body
@@ -42,7 +43,7 @@ class PredictorConfig:
     drift: float = 1e-4  # s/s the offset floor may rise (clock drift, route changes)
     mean_samples: int = 500  # the mean sample age weighs about this many recent samples
     command_delay_s: float | None = None  # None: the mean sample age (symmetric link)
-    max_horizon_s: float = 0.05  # never predict further than this
+    max_horizon_s: float = 0.25  # never predict further than this (the stale timeout)
     max_step_s: float = 0.001  # integration step
     min_horizon_s: float = 1e-6  # below this the sample is used as it is
 
