@@ -8,8 +8,9 @@ encoder as one ``marshal``-ed batch down a pipe to a writer child process (never
 blocking: what the pipe does not take waits for the next tick). The writer decodes the
 frames with its own decoder (the session's statistics stay untouched), encodes JSON with
 fixed templates, appends MCAP messages to the open chunk and tlog records to a buffer. At
-least every ``flush_interval_s`` (0.5 s) the chunk is closed, compressed and written, and
-the tlog buffer is written. When the pipe reaches EOF (the last batch, or the bridge was
+least every ``flush_interval_s`` (0.5 s), and as soon as it holds ``CHUNK_BYTES`` (1 MiB)
+of messages after a batch, the chunk is closed, compressed and written, and the tlog buffer
+is written. When the pipe reaches EOF (the last batch, or the bridge was
 killed) the writer writes the summary and footer. With a live sink (or a custom opener)
 the same encoder runs in the bridge process on the timer instead.
 
@@ -78,6 +79,10 @@ MANIFEST_NAME = "manifest.json"
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 COMPRESSIONS = ("zstd", "lz4", "none")
 FLUSH_INTERVAL_S = 0.5  # data reaches the OS at least this often (the issue asks for 1 s)
+# ... and a chunk is closed once it holds this many bytes of messages, so that what a crash
+# can cost stays bounded however fast the loop runs (lockstep over UDP flies up to ~8x real
+# time, in-process far more)
+CHUNK_BYTES = 1 << 20
 LINK_STATS_INTERVAL_S = 0.25  # wall time between /link/stats messages
 TRUTH_RATE_HZ = 50.0  # HIL_STATE_QUATERNION rate asked of the bundled plant
 _OP_MESSAGE = 0x05
@@ -1063,6 +1068,7 @@ class _Encoder:
         self._tlog_out = tlog_out
         self.mcap = mcap
         self.flush_interval_s = flush_interval_s
+        self.chunk_bytes = CHUNK_BYTES  # a chunk closes at this size too
         self.live = live
         self.error: str | None = None
         self.closed = False
@@ -1121,7 +1127,7 @@ class _Encoder:
         self.flush_if_due()
 
     def flush_if_due(self) -> None:
-        if self._clock() >= self.next_flush_s:
+        if self._clock() >= self.next_flush_s or self.mcap.pending_bytes >= self.chunk_bytes:
             self.flush()
 
     def flush(self) -> None:

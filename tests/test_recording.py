@@ -549,3 +549,24 @@ def test_sigterm_while_starting_finishes_as_interrupted(tmp_path: Path) -> None:
     assert proc.returncode == 130
     manifest = json.loads(manifest_path.read_text())
     assert manifest["status"] == "interrupted" and manifest["exit_code"] == 130
+
+
+@pytest.mark.udp
+def test_a_chunk_closes_at_its_size_bound_whatever_the_clock(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A recorder whose clock never reaches the next flush still closes chunks by size,
+    so a fast loop cannot pile a whole run into one unwritten chunk."""
+    from mavctl import recording
+
+    monkeypatch.setattr(recording, "CHUNK_BYTES", 200_000)
+    folder = tmp_path / "run"
+    rec = Recorder(folder, flush_interval_s=1e9, clock=lambda: 0.0, in_process=True)
+    _fly(folder, _scenario(tmp_path, 2.0), rec)
+    with open(folder / MCAP_NAME, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    sizes = [c.uncompressed_size for c in summary.chunk_indexes]
+    assert len(sizes) >= 3, sizes  # without the bound: one chunk, written at the end
+    # each closed at the first batch that took it past the bound (a batch is one 50 ms tick)
+    assert all(size < 200_000 + 400_000 for size in sizes[:-1]), sizes
