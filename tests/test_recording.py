@@ -15,6 +15,7 @@ import subprocess
 import sys
 import time
 from collections import Counter
+from collections.abc import Iterator
 from io import BytesIO
 from pathlib import Path
 from typing import IO, Any
@@ -410,21 +411,28 @@ def _realtime_sitl(scenario: Path, folder: Path) -> subprocess.Popen[bytes]:
     )
 
 
+@contextlib.contextmanager
+def _flying(scenario: Path, folder: Path) -> Iterator[subprocess.Popen[bytes]]:
+    """``_realtime_sitl``, killed at the end if the test left it running."""
+    proc = _realtime_sitl(scenario, folder)
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
 @pytest.mark.udp
 @pytest.mark.slow
 def test_sigkill_mid_run_then_recover(tmp_path: Path) -> None:
     folder = tmp_path / "run"
     scenario = _scenario(tmp_path, 20.0)
-    proc = _realtime_sitl(scenario, folder)
-    try:
+    with _flying(scenario, folder) as proc:
         _wait_for_growth(folder / MCAP_NAME, proc, 30.0, growths=3)
         time.sleep(0.2)  # a little more flight, shorter than one flush interval
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
     assert proc.returncode == -signal.SIGKILL
     killed_at = time.time_ns()
     manifest = json.loads((folder / "manifest.json").read_text())
@@ -459,15 +467,10 @@ def test_sigkill_mid_run_then_recover(tmp_path: Path) -> None:
 def test_sigterm_finishes_the_files(tmp_path: Path) -> None:
     folder = tmp_path / "run"
     scenario = _scenario(tmp_path, 20.0)
-    proc = _realtime_sitl(scenario, folder)
-    try:
+    with _flying(scenario, folder) as proc:
         _wait_for_growth(folder / MCAP_NAME, proc, 30.0, growths=3)  # flying, not starting
         proc.send_signal(signal.SIGTERM)
         proc.wait(timeout=20)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
     assert proc.returncode == 130
     manifest = json.loads((folder / "manifest.json").read_text())
     assert manifest["status"] == "interrupted" and manifest["exit_code"] == 130
@@ -533,19 +536,14 @@ def test_sigterm_while_starting_finishes_as_interrupted(tmp_path: Path) -> None:
     # manifest says so (it used to be killed there and leave the manifest "running")
     folder = tmp_path / "run"
     scenario = _scenario(tmp_path, 20.0)
-    proc = _realtime_sitl(scenario, folder)
     manifest_path = folder / "manifest.json"
-    try:
+    with _flying(scenario, folder) as proc:
         deadline = time.monotonic() + 30.0
         while not manifest_path.exists() and proc.poll() is None and time.monotonic() < deadline:
             time.sleep(0.005)
         assert manifest_path.exists(), "no manifest.json within 30 s"
         proc.send_signal(signal.SIGTERM)
         proc.wait(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
     assert proc.returncode == 130
     manifest = json.loads(manifest_path.read_text())
     assert manifest["status"] == "interrupted" and manifest["exit_code"] == 130
