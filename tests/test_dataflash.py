@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from tools.dataflash import parse_dataflash, read_dataflash
@@ -172,6 +172,7 @@ def test_truncation_keeps_prefix(cut: int) -> None:
     where=st.lists(st.integers(min_value=30_000, max_value=1_000_000), min_size=1, max_size=8),
     seed=st.integers(0, 2**32 - 1),
 )
+@example(where=[95777], seed=0)  # a type byte turned into FMT's (see the test below)
 def test_flipped_bytes_lose_little(where: list[int], seed: int) -> None:
     _need(SOLO)
     solo_bytes, solo_log = _solo_bytes(), _solo_log()
@@ -184,6 +185,22 @@ def test_flipped_bytes_lose_little(where: list[int], seed: int) -> None:
     # each flipped byte costs at most a few records (resync at the next header)
     assert after >= before - 40 * len(where)
     assert after <= before + 5 * len(where)
+
+
+@pytest.mark.parametrize("name", ["XKF9", "IMU", "ATT"])
+def test_a_byte_flipped_into_a_fmt_header_keeps_the_earlier_format(
+    solo_bytes: bytes, solo_log: FlightLog, name: str
+) -> None:
+    """A record whose type byte turns into FMT's (0x80) reads as a FMT with a garbage
+    name. It used to replace the real format of the type it named, and every later
+    record of that type was dropped (4,320 of 26,499 records, found by Hypothesis)."""
+    data = bytearray(solo_bytes)
+    for ofs in solo_log.messages[name].offsets[[10, len(solo_log.messages[name].offsets) // 2]]:
+        data[int(ofs) + 2] = 0x80
+    log = parse_dataflash(bytes(data))
+    assert log.message_count >= solo_log.message_count - 2 * 40
+    assert sum(d.kind == "bad_format" for d in log.damage) == 2  # both reported
+    assert not [d for d in log.damage if d.kind == "undecodable"]  # no type lost
 
 
 def test_zeroed_block_is_reported(solo_bytes: bytes, solo_log: FlightLog) -> None:

@@ -191,6 +191,24 @@ def _walk(data: bytes, max_records: int) -> _Walk:
                         offsets.pop()
                         format_ids.pop()
                         damage.append(Damage(ofs, length, "bad_format", "FMT record unusable"))
+                    elif (
+                        fmt.problem
+                        and current[fmt.type_id] >= 0
+                        and formats[current[fmt.type_id]].dtype is not None
+                    ):
+                        # an unusable FMT (a corrupted record, or a byte flipped into a
+                        # FMT header) never replaces a usable definition of its type
+                        offsets.pop()
+                        format_ids.pop()
+                        damage.append(
+                            Damage(
+                                ofs,
+                                length,
+                                "bad_format",
+                                f"FMT of {fmt.name!r}: {fmt.problem}; the earlier "
+                                f"definition of type {fmt.type_id} is kept",
+                            )
+                        )
                     else:
                         if fmt.problem:
                             damage.append(
