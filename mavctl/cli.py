@@ -103,7 +103,9 @@ def _add_run_options(p: argparse.ArgumentParser, *, sitl: bool) -> None:
         default="auto",
         help="predict the attitude and rates at the moment each command will act, from "
         "the sample's age and the torques already sent (docs/link.md). auto (default): "
-        "on in realtime timing, off in lockstep (nothing is late there); on; off",
+        "on in realtime timing for controllers with a torque continuous in time (aqcsm, "
+        "pid; not the switching smc laws), off in lockstep (nothing is late there); "
+        "on: for any controller (realtime only); off",
     )
     p.add_argument(
         "--option",

@@ -24,8 +24,9 @@ from mavctl.link.session import BridgeSession, SessionConfig, Trace
 from sitl_plant.scenario import Scenario
 
 TIMINGS = ("lockstep", "realtime")
-# Latency compensation (mavctl.link.predict): "auto" predicts in realtime timing and is off
-# in lockstep, where the plant waits for every command and nothing is late.
+# Latency compensation (mavctl.link.predict): "auto" predicts in realtime timing for the
+# controllers whose torque is continuous in time, and is off in lockstep, where the plant
+# waits for every command and nothing is late.
 LATENCY_COMPENSATION = ("auto", "on", "off")
 
 
@@ -63,10 +64,12 @@ class RunSpec:
             raise ValueError("the physics rate must be at least the control rate")
 
 
-def compensates_latency(spec: RunSpec) -> bool:
-    """Whether the bridge of this run predicts the state its command acts on."""
+def compensates_latency(spec: RunSpec, smooth_torque: bool = True) -> bool:
+    """Whether the bridge of this run predicts the state its command acts on: "on", or
+    "auto" in realtime for a controller whose torque is continuous in time (a switching
+    law flies worse with it, docs/link.md)."""
     mode = spec.latency_compensation
-    return mode == "on" or (mode == "auto" and spec.timing == "realtime")
+    return mode == "on" or (mode == "auto" and spec.timing == "realtime" and smooth_torque)
 
 
 def hover_thrust_n(spec: RunSpec) -> float:
@@ -107,7 +110,11 @@ def make_session(spec: RunSpec) -> BridgeSession:
         duration_s=spec.scenario.duration_s,
         torque_full_scale_nm=spec.torque_full_scale_nm,
         hover_thrust_n=hover_thrust_n(spec),
-        latency_compensation=PredictorConfig() if compensates_latency(spec) else None,
+        latency_compensation=(
+            PredictorConfig()
+            if compensates_latency(spec, bool(getattr(controller, "smooth_torque", False)))
+            else None
+        ),
     )
     scenario = spec.scenario
     return BridgeSession(

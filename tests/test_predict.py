@@ -115,12 +115,20 @@ def test_config_is_checked(kwargs: dict[str, float]) -> None:
         PredictorConfig(**kwargs)
 
 
-def test_auto_is_on_in_realtime_and_off_in_lockstep() -> None:
+def test_auto_is_on_in_realtime_for_smooth_torques_and_off_in_lockstep() -> None:
     sc = load_scenario("paper-nominal")
     assert compensates_latency(RunSpec(sc, timing="realtime"))
     assert not compensates_latency(RunSpec(sc, timing="lockstep"))
     assert not compensates_latency(RunSpec(sc, timing="realtime", latency_compensation="off"))
     assert make_session(RunSpec(sc, timing="lockstep")).predictor is None
+
+    def predicts(controller: str, mode: str = "auto") -> bool:
+        spec = RunSpec(sc, controller=controller, timing="realtime", latency_compensation=mode)
+        return make_session(spec).predictor is not None
+
+    assert predicts("aqcsm") and predicts("aqcsm-integral") and predicts("pid")
+    for switching in ("smc", "smc-bl", "aqcsm-tde", "aqcsm-direct"):
+        assert not predicts(switching) and predicts(switching, "on"), switching
     with pytest.raises(ValueError, match="needs realtime timing"):
         RunSpec(sc, timing="lockstep", latency_compensation="on")
     with pytest.raises(ValueError, match="latency compensation must be one of"):

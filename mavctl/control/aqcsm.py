@@ -159,6 +159,8 @@ class AqcsmController:
         self.name = {"integral": "aqcsm", "tde": "aqcsm-tde", "direct": "aqcsm-direct"}[
             self.params.variant
         ]
+        # only the integral variant's torque is continuous in time (latency compensation)
+        self.smooth_torque = self.params.variant == "integral"
         self._b = tuple(1.0 / i for i in context.inertia_kgm2)
         self._limit = context.torque_limit_nm
         self._axes = _axis_constants(self.params, self._limit)

@@ -95,6 +95,10 @@ class ControllerContext:
 
 
 class Controller(Protocol):
+    """A controller may also have ``smooth_torque: bool``: True when its torque is
+    continuous in time (``integral`` AQCSM, PID), which makes the bridge's latency
+    compensation its default in realtime (docs/link.md); absent means False."""
+
     name: str
 
     def reset(self) -> None:

@@ -437,6 +437,7 @@ class PidController:
 
     def __init__(self, context: ControllerContext, gains: PidGains | None = None) -> None:
         self.context = context
+        self.smooth_torque = True  # filtered, slew-limited: latency compensation's model holds
         if gains is None:
             gains = gains_from_options(context.options)
         self.gains = gains

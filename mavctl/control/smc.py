@@ -43,6 +43,9 @@ class SmcController:
     def __init__(self, context: ControllerContext, params: SmcParams | None = None) -> None:
         self.params = params if params is not None else SmcParams()
         self.name = "smc" if self.params.variant == "sign" else "smc-bl"
+        # a switching law: its torque jumps from sample to sample, so the bridge's latency
+        # compensation (which assumes each command lands after the mean delay) hurts it
+        self.smooth_torque = False
         self._limit = context.torque_limit_nm
         self.reset()
 
