@@ -37,13 +37,14 @@ from typing import Any
 
 from bench.common import machine
 from mavctl.link.faults import TO_VEHICLE, DirectionFaults, LinkFaults
+from mavctl.link.options import FAULT_FLAGS
+from mavctl.paper import SETTLE_TARGET_S
 from mavctl.runner import RunSpec, make_session, run_metrics
 from mavctl.sitl import run_sitl
 from sitl_plant.scenario import load_scenario
 
 RESULTS = Path(__file__).with_name("results_link_udp.json")
 AXES = ("roll", "pitch", "yaw")
-LIMIT_S = 2.5
 SCENARIO = "paper-nominal"
 
 _STALE = re.compile(r"(\d+) stale, (\d+) future")
@@ -54,7 +55,7 @@ _DELIVERED = re.compile(
 
 
 def settles(times: dict[str, float | None]) -> bool:
-    return all(t is not None and t <= LIMIT_S for t in times.values())
+    return all(t is not None and t <= SETTLE_TARGET_S for t in times.values())
 
 
 def plant_summary(stderr: str) -> dict[str, Any]:
@@ -80,10 +81,14 @@ def plant_summary(stderr: str) -> dict[str, Any]:
     return out
 
 
+_FLAG_OF = {name: flag for flag, name in FAULT_FLAGS.items()}
+
+
 def flags(faults: dict[str, float], seed: int) -> list[str]:
+    """The ``sitl-plant`` flags that inject ``faults`` on the plant's side."""
     out = ["--link-seed", str(seed)]
     for key, value in faults.items():
-        out += ["--" + key.replace("_", "-"), repr(value)]
+        out += [_FLAG_OF[key], repr(value)]
     return out
 
 
@@ -129,8 +134,7 @@ def run_one(faults: dict[str, float], seed: int, compensation: str = "auto") -> 
     """One realtime run over UDP with ``faults`` in both directions."""
     spec = RunSpec(load_scenario(SCENARIO), timing="realtime", latency_compensation=compensation)
     session = make_session(spec)
-    changes: dict[str, Any] = dict(faults)
-    link = LinkFaults.both(DirectionFaults(**changes), seed)
+    link = LinkFaults.both(DirectionFaults(**faults), seed)
     injector = link.injector(TO_VEHICLE) if link.to_vehicle.active else None
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     busy0, ours0, t0 = _busy_s(), _ours_s(), time.perf_counter()
@@ -144,7 +148,7 @@ def run_one(faults: dict[str, float], seed: int, compensation: str = "auto") -> 
     m = run_metrics(spec, session, result.wall_s)
     times = {a: m["axes"][a]["settling_time_s"] if a in m["axes"] else None for a in AXES}
     st = session.stats
-    delivery = getattr(injector, "delivery", None) if injector is not None else None
+    delivery = injector.delivery if injector is not None else None
     return {
         "seed": seed,
         "faults": faults,

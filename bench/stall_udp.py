@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import math
 import os
 import subprocess
 import sys
@@ -23,10 +24,9 @@ from pathlib import Path
 from typing import Any
 
 from bench.common import machine
-from bench.link_udp import AXES, settles
-from mavctl.bridge import run_bridge
+from bench.link_udp import AXES, plant_summary, settles
 from mavctl.runner import RunSpec, make_session, run_metrics
-from mavctl.sitl import default_timeout_s, start_plant, stop_plant
+from mavctl.sitl import run_sitl
 from sitl_plant.scenario import load_scenario
 
 RESULTS = Path(__file__).with_name("results_stall_udp.json")
@@ -58,31 +58,33 @@ class _StallAt:
         )
 
 
-async def _fly(compensation: str, who: str, stall_ms: float, at_s: float) -> dict[str, Any]:
+def _fly(compensation: str, who: str, stall_ms: float, at_s: float) -> dict[str, Any]:
     spec = RunSpec(
         load_scenario("paper-nominal"), timing="realtime", latency_compensation=compensation
     )
     session = make_session(spec)
-    args = ["--accept-from", f"{session.config.system_id}:{session.config.component_id}"]
-    proc, addr = await start_plant(spec, extra_args=args)
-    pids = {"plant": [proc.pid], "bridge": [os.getpid()], "both": [proc.pid, os.getpid()]}[who]
-    staller = _StallAt(pids, at_s, stall_ms / 1000.0)
-    try:
-        result = await run_bridge(
-            session, addr, timeout_s=default_timeout_s(spec), recorder=staller
-        )
-    finally:
-        stderr = await stop_plant(proc)
+    staller = _StallAt([os.getpid()] if who != "plant" else [], at_s, stall_ms / 1000.0)
+
+    def stall_the_plant_too(proc: asyncio.subprocess.Process) -> None:
+        if who != "bridge":
+            staller.pids.append(proc.pid)
+
+    result = asyncio.run(
+        run_sitl(spec, session=session, recorder=staller, on_plant=stall_the_plant_too)
+    )
     m = run_metrics(spec, session, result.wall_s)
-    times = {a: m["axes"][a]["settling_time_s"] for a in AXES}
-    late = [line for line in stderr.splitlines() if "periods sent late" in line]
+    times = {a: m["axes"][a]["settling_time_s"] if a in m["axes"] else None for a in AXES}
     return {
         "settling_s": times,
         "settles": settles(times),
         "stalled": staller.done,
         "latency_compensation": m["link"].get("latency_compensation"),
-        "plant": late[-1] if late else "",
+        "plant": plant_summary(result.plant_stderr),
     }
+
+
+def _or_inf(t: float | None) -> float:
+    return math.inf if t is None else t  # never settled
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -100,11 +102,11 @@ def main(argv: list[str] | None = None) -> int:
     for stall_ms in args.stall_ms:
         for who in args.who:
             for comp in ("auto", "off"):
-                runs = [asyncio.run(_fly(comp, who, stall_ms, args.at_s)) for _ in range(args.runs)]
+                runs = [_fly(comp, who, stall_ms, args.at_s) for _ in range(args.runs)]
                 name = f"{stall_ms:g} ms {who} {'on' if comp == 'auto' else 'off'}"
                 results["cases"][name] = runs
                 ok = sum(r["settles"] for r in runs)
-                worst = [max((r["settling_s"][a] or float("inf")) for r in runs) for a in AXES]
+                worst = [max(_or_inf(r["settling_s"][a]) for r in runs) for a in AXES]
                 line = (
                     f"{stall_ms:>5g} ms         {who:<7} {'on' if comp == 'auto' else 'off':<12}"
                     f"  {ok:>2}/{len(runs):<2}    " + " / ".join(f"{w:.2f}" for w in worst)

@@ -9,41 +9,18 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import gc
 import signal
 import time
-from collections.abc import Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol, cast
 
 from mavctl.link.faults import DelayedSender, FaultInjector
 from mavctl.link.session import BridgeSession
+from mavctl.realtime import quiet_gc
 
 Address = tuple[str, int]
 TIMER_S = 0.05
-
-
-@contextlib.contextmanager
-def quiet_gc() -> Iterator[None]:
-    """Keep the garbage collector's pauses short while a loop flies at 1 kHz.
-
-    A full collection scans every object alive: with the modules, the plant or the
-    controller loaded that is 10 to 20 ms, during which nothing is sent or received (about
-    once per 5 s flight in each endpoint). Everything alive when the flight starts is
-    collected once and then frozen (``gc.freeze``), so the collections during the flight
-    scan only what the flight itself allocated (about a millisecond at most);
-    ``gc.unfreeze`` after. Nothing is changed when something else had already frozen
-    objects.
-    """
-    if gc.get_freeze_count():
-        yield
-        return
-    gc.collect()
-    gc.freeze()
-    try:
-        yield
-    finally:
-        gc.unfreeze()
 
 
 class BridgeError(Exception):
@@ -79,6 +56,7 @@ class BridgeProtocol(asyncio.DatagramProtocol):
         self.faults = faults  # injected on what this side sends (link time: since start)
         self._t0 = time.monotonic()
         self._delayed: DelayedSender | None = None  # the copies the injector delays
+        self._out: Callable[[bytes], None] = self._send_late  # one datagram out
         self.recorder = recorder
         self.vehicle = vehicle
         self.done = done
@@ -91,6 +69,7 @@ class BridgeProtocol(asyncio.DatagramProtocol):
         self.transport = cast(asyncio.DatagramTransport, transport)
         if self.faults is not None:
             self._delayed = DelayedSender(self.faults, self._send_late, t0_s=self._t0)
+            self._out = self._delayed.submit  # each copy leaves at its drawn deadline
         self.send(self.session.start(time.monotonic()))
 
     def connection_lost(self, exc: Exception | None) -> None:
@@ -122,13 +101,9 @@ class BridgeProtocol(asyncio.DatagramProtocol):
             return
         if self.recorder is not None and datagrams:
             self.recorder.on_tx(datagrams, time.perf_counter())
-        delayed = self._delayed
-        if delayed is None:
-            for d in datagrams:
-                self.transport.sendto(d, self.vehicle)
-            return
+        out = self._out
         for d in datagrams:
-            delayed.submit(d)  # each copy leaves at the deadline the injector draws
+            out(d)
 
     def _send_late(self, data: bytes) -> None:
         if self.transport is not None and not self.transport.is_closing():
@@ -157,85 +132,55 @@ async def run_bridge(
     interrupted (already set: the flight does not start). Without it, the bridge handles
     both signals itself for the flight and restores the process's handlers after.
     """
-    with quiet_gc():
-        return await _run_bridge(
-            session,
-            vehicle,
-            timeout_s=timeout_s,
-            local=local,
-            recorder=recorder,
-            faults=faults,
-            stop=stop,
-        )
-
-
-async def _run_bridge(
-    session: BridgeSession,
-    vehicle: Address,
-    *,
-    timeout_s: float,
-    local: Address,
-    recorder: LinkRecorder | None,
-    faults: FaultInjector | None,
-    stop: asyncio.Event | None,
-) -> BridgeResult:
     loop = asyncio.get_running_loop()
     if stop is not None and stop.is_set():
         return BridgeResult(0.0, True)
-    done: asyncio.Future[None] = loop.create_future()
-    transport, proto = await loop.create_datagram_endpoint(
-        lambda: BridgeProtocol(session, vehicle, done, recorder, faults), local_addr=local
-    )
     interrupted = stop if stop is not None else asyncio.Event()
-
-    def on_signal() -> None:
-        interrupted.set()
-        if not done.done():
-            done.set_result(None)
-
-    # the handlers the process had (restored after: a signal between flights keeps its meaning)
+    # without a caller's stop event, the bridge owns the two signals for the flight; the
+    # process's handlers are restored after (a signal between flights keeps its meaning)
     previous: dict[signal.Signals, Any] = {}
-    watcher: asyncio.Task[None] | None = None
     if stop is None:
         previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        for sig in previous:
             with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
-                loop.add_signal_handler(sig, on_signal)
-    else:
+                loop.add_signal_handler(sig, interrupted.set)
+    with quiet_gc():
+        done: asyncio.Future[None] = loop.create_future()
+        transport, proto = await loop.create_datagram_endpoint(
+            lambda: BridgeProtocol(session, vehicle, done, recorder, faults), local_addr=local
+        )
 
         async def watch() -> None:
-            await stop.wait()
-            on_signal()
+            await interrupted.wait()
+            if not done.done():
+                done.set_result(None)
 
-        watcher = asyncio.create_task(watch())
+        async def timer() -> None:
+            while not done.done():
+                await asyncio.sleep(TIMER_S)
+                proto.send(session.on_timer(time.monotonic()))
+                if recorder is not None:
+                    recorder.on_timer(session)
 
-    async def timer() -> None:
-        while not done.done():
-            await asyncio.sleep(TIMER_S)
-            proto.send(session.on_timer(time.monotonic()))
-            if recorder is not None:
-                recorder.on_timer(session)
-
-    ticker = asyncio.create_task(timer())
-    try:
-        await asyncio.wait_for(asyncio.shield(done), timeout_s)
-    except TimeoutError:
-        raise BridgeError(
-            f"no end within {timeout_s:g} s (state {session.state}, "
-            f"{session.stats.samples} samples): is a vehicle at {vehicle[0]}:{vehicle[1]}?"
-        ) from None
-    finally:
-        for task in (ticker, watcher):
-            if task is not None:
+        tasks = (asyncio.create_task(timer()), asyncio.create_task(watch()))
+        try:
+            await asyncio.wait_for(asyncio.shield(done), timeout_s)
+        except TimeoutError:
+            raise BridgeError(
+                f"no end within {timeout_s:g} s (state {session.state}, "
+                f"{session.stats.samples} samples): is a vehicle at {vehicle[0]}:{vehicle[1]}?"
+            ) from None
+        finally:
+            for task in tasks:
                 task.cancel()
                 with contextlib.suppress(asyncio.CancelledError):
                     await task
-        for sig, handler in previous.items():
-            with contextlib.suppress(NotImplementedError, RuntimeError, ValueError, TypeError):
-                loop.remove_signal_handler(sig)
-                if handler is not None:
-                    signal.signal(sig, handler)
-        transport.close()
+            for sig, handler in previous.items():
+                with contextlib.suppress(NotImplementedError, RuntimeError, ValueError, TypeError):
+                    loop.remove_signal_handler(sig)
+                    if handler is not None:
+                        signal.signal(sig, handler)
+            transport.close()
     if session.error:
         raise BridgeError(session.error)
     wall = 0.0

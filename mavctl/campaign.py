@@ -72,7 +72,6 @@ from mavctl.campaign_spec import (
     LINK_COLUMNS,
     LINK_FIELDS,
     PARAMETERS,
-    TIMINGS,
     CampaignError,
     CampaignSpec,
     Parameter,
@@ -100,6 +99,7 @@ from mavctl.campaign_store import (
     sorted_rows,
     write_table,
 )
+from mavctl.runner import TIMINGS
 
 __all__ = [
     "BACKENDS",
@@ -360,8 +360,6 @@ EXIT_INTERRUPTED = 130
 
 
 def _positive_int(text: str) -> int:
-    import argparse
-
     try:
         value = int(text)
     except ValueError:

@@ -53,12 +53,15 @@ def _finite(x: Any) -> float | None:
 
 
 def judge(
-    axes: dict[str, dict[str, Any]], settle_within_s: float | None = None
+    axes: dict[str, dict[str, Any]], settle_within_s: float | None = None, refused: int = 0
 ) -> tuple[bool, str]:
     """Settled (every stepped axis has a settling time, no later than ``settle_within_s``
-    after its step when given) and the failure reason if not."""
+    after its step when given) and the failure reason if not. ``refused``: telemetry
+    samples the bridge refused as implausible on a link that corrupts nothing, so the
+    vehicle's own state was out of range: the run diverged."""
+    out_of_range = f"diverged: telemetry out of range ({refused} samples refused)"
     if not axes:
-        return False, "no samples"
+        return False, out_of_range if refused else "no samples"
     diverged = []
     unsettled = []
     late = []
@@ -76,6 +79,8 @@ def judge(
             late.append(f"{axis} {settling:.2f} s")
     if diverged:
         return False, "diverged: " + ", ".join(diverged)
+    if refused:
+        return False, out_of_range
     if unsettled:
         return False, "not settled: " + ", ".join(unsettled)
     if late:
@@ -161,6 +166,7 @@ def run_controller(spec: CampaignSpec, sample: Sample, controller: str) -> Row:
             net = run_simulated(run, link)
             metrics = net.metrics
             row["link_datagrams_lost"] = _lost_datagrams(net.faults)
+            row["control_steps"] = int(metrics["steps"])
         else:
             metrics = run_inprocess(run).metrics
     except SimulationStalled as exc:
@@ -176,19 +182,14 @@ def run_controller(spec: CampaignSpec, sample: Sample, controller: str) -> Row:
             row["failure"] = f"exception: {type(exc).__name__}: {exc}"
         return row
     axes = metrics["axes"]
-    if "control_steps" in row:
-        row["control_steps"] = int(metrics["steps"])
     for axis, m in axes.items():
         for key in AXIS_METRIC_KEYS:
             row[f"{axis}_{key}"] = _finite(m.get(key))
-    row["settled"], row["failure"] = judge(axes, spec.settle_within_s)
-    refused = int(metrics["link"]["rejected_values"])
+    # The bridge refuses implausible telemetry (non-finite, rates beyond 1000 rad/s); with
+    # no corruption on the link, only the vehicle's own state can be that.
     corrupting = link.to_vehicle.corrupt > 0.0 or link.to_bridge.corrupt > 0.0
-    if refused and not corrupting and not row["failure"].startswith("diverged"):
-        # The bridge refuses implausible telemetry (non-finite, rates beyond 1000 rad/s);
-        # with no corruption on the link, only the vehicle's own state can be that.
-        row["settled"] = False
-        row["failure"] = f"diverged: telemetry out of range ({refused} samples refused)"
+    refused = 0 if corrupting else int(metrics["link"]["rejected_values"])
+    row["settled"], row["failure"] = judge(axes, spec.settle_within_s, refused)
     return row
 
 

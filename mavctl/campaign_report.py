@@ -231,6 +231,7 @@ def summarise(
         "base_scenario": spec.scenario.name,
         "output": spec.output,
         "timing": spec.timing,
+        "run_options": spec.run_options(),
         "samples": samples,
         "samples_done": done,
         "complete": complete,

@@ -24,7 +24,7 @@ from mavctl.control.base import AXES
 from mavctl.control.registry import REGISTRY
 from mavctl.link.faults import FaultConfigError, with_overrides
 from mavctl.metrics import AXIS_METRIC_KEYS
-from mavctl.runner import LATENCY_COMPENSATION
+from mavctl.runner import check_timing
 from mavctl.tomlfiles import bundled_names, read_named_toml
 from sitl_plant.scenario import (
     PAPER_DELTA_I,
@@ -36,7 +36,6 @@ from sitl_plant.scenario import (
 )
 
 DISTRIBUTIONS = ("uniform", "normal", "choice", "grid")
-TIMINGS = ("lockstep", "realtime")
 
 Row = dict[str, Any]
 
@@ -234,6 +233,18 @@ class CampaignSpec:
     def parameter_names(self) -> tuple[str, ...]:
         return tuple(p.name for p in self.parameters)
 
+    def run_options(self) -> dict[str, Any]:
+        """How each run is flown and judged, where it differs from the defaults (the
+        fingerprint, the folder's manifest and summary.json all record these)."""
+        out: dict[str, Any] = {}
+        if self.timing != "lockstep":
+            out["timing"] = self.timing
+        if self.settle_within_s is not None:
+            out["settle_within_s"] = self.settle_within_s
+        if self.latency_compensation != "auto":
+            out["latency_compensation"] = self.latency_compensation
+        return out
+
     def fingerprint(self) -> str:
         """What makes two runs of this spec comparable (everything but the sample count)."""
         scenario = asdict(self.scenario)
@@ -248,12 +259,7 @@ class CampaignSpec:
             "controller_options": self.controller_options,
         }
         # (keys added later enter only when set, so earlier campaigns keep their fingerprint)
-        if self.timing != "lockstep":
-            data["timing"] = self.timing
-        if self.settle_within_s is not None:
-            data["settle_within_s"] = self.settle_within_s
-        if self.latency_compensation != "auto":
-            data["latency_compensation"] = self.latency_compensation
+        data.update(self.run_options())
         text = json.dumps(data, sort_keys=True, default=repr)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -456,16 +462,10 @@ def parse_campaign(data: dict[str, Any], source: str = "", where: str = "campaig
         if deadline <= 0.0:
             raise CampaignError(f"{where}: settle_within_s must be positive")
     compensation = data.get("latency_compensation", "auto")
-    if compensation not in LATENCY_COMPENSATION:
-        raise CampaignError(
-            f"{where}: latency_compensation must be one of {LATENCY_COMPENSATION}, "
-            f"not {compensation!r}"
-        )
-    if compensation == "on" and timing == "lockstep":
-        raise CampaignError(
-            f"{where}: latency_compensation = 'on' needs timing = 'realtime' "
-            "(in lockstep nothing arrives late)"
-        )
+    try:
+        check_timing(timing, compensation)  # what RunSpec checks, said about the spec
+    except ValueError as exc:
+        raise CampaignError(f"{where}: {exc}") from None
     return CampaignSpec(
         name=str(data.get("name", Path(source).stem if source else "campaign")),
         description=str(data.get("description", "")),
@@ -490,8 +490,6 @@ def _timing(data: dict[str, Any], params: tuple[Parameter, ...], where: str) -> 
     varied, else lockstep; lockstep with a varied link parameter is refused."""
     link = [p.name for p in params if p.name in LINK_FIELDS]
     timing = data.get("timing", "realtime" if link else "lockstep")
-    if timing not in TIMINGS:
-        raise CampaignError(f"{where}: timing must be one of {TIMINGS}, not {timing!r}")
     if timing == "lockstep" and link:
         raise CampaignError(
             f"{where}: timing = 'lockstep' with {', '.join(link)}: lockstep waits out every "

@@ -32,6 +32,7 @@ def prepare_folder(folder: Path, spec: CampaignSpec) -> None:
         "controllers": list(spec.controllers),
         "timing": spec.timing,
         "settle_within_s": spec.settle_within_s,
+        "latency_compensation": spec.latency_compensation,
         "parameters": {p.name: p.describe() for p in spec.parameters},
     }
     if manifest.exists():

@@ -370,12 +370,15 @@ def _stop_on_signals() -> Iterator[asyncio.Event]:
             loop.remove_signal_handler(sig)
 
 
-async def _sitl(args: argparse.Namespace) -> int:
+async def _with_signals(
+    command: Callable[[argparse.Namespace, asyncio.Event], Awaitable[int]],
+    args: argparse.Namespace,
+) -> int:
     with _stop_on_signals() as stop:
-        return await _sitl_run(args, stop)
+        return await command(args, stop)
 
 
-async def _sitl_run(args: argparse.Namespace, stop: asyncio.Event) -> int:
+async def _sitl(args: argparse.Namespace, stop: asyncio.Event) -> int:
     spec = _spec(args, args.timing)
     session = make_session(spec)
     injector = _link(args, spec, session)
@@ -397,12 +400,7 @@ async def _sitl_run(args: argparse.Namespace, stop: asyncio.Event) -> int:
     return await _fly(args, "sitl", spec, session, fly)
 
 
-async def _run(args: argparse.Namespace) -> int:
-    with _stop_on_signals() as stop:
-        return await _run_run(args, stop)
-
-
-async def _run_run(args: argparse.Namespace, stop: asyncio.Event) -> int:
+async def _run(args: argparse.Namespace, stop: asyncio.Event) -> int:
     spec = _spec(args, "realtime")
     session = make_session(spec)
     injector = _link(args, spec, session)
@@ -463,9 +461,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         if args.command == "sitl":
-            return asyncio.run(_sitl(args))
+            return asyncio.run(_with_signals(_sitl, args))
         if args.command == "run":
-            return asyncio.run(_run(args))
+            return asyncio.run(_with_signals(_run, args))
         if args.command == "campaign":
             from mavctl.campaign import command as campaign_command
 

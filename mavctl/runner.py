@@ -46,25 +46,30 @@ class RunSpec:
     latency_compensation: str = "auto"
 
     def __post_init__(self) -> None:
-        if self.timing not in TIMINGS:
-            raise ValueError(f"timing must be one of {TIMINGS}, not {self.timing!r}")
-        if self.latency_compensation not in LATENCY_COMPENSATION:
-            raise ValueError(
-                f"latency compensation must be one of {LATENCY_COMPENSATION}, "
-                f"not {self.latency_compensation!r}"
-            )
-        if self.latency_compensation == "on" and self.timing == "lockstep":
-            raise ValueError(
-                "latency compensation needs realtime timing: in lockstep the plant waits "
-                "for every command, so nothing arrives late"
-            )
+        check_timing(self.timing, self.latency_compensation)
         if not (0.0 < self.control_rate_hz <= 10_000.0):
             raise ValueError("control rate must be in (0, 10000] Hz")
         if self.physics_rate_hz < self.control_rate_hz:
             raise ValueError("the physics rate must be at least the control rate")
 
 
-def compensates_latency(spec: RunSpec, smooth_torque: bool = True) -> bool:
+def check_timing(timing: str, latency_compensation: str) -> None:
+    """ValueError unless the timing and the latency compensation go together."""
+    if timing not in TIMINGS:
+        raise ValueError(f"timing must be one of {TIMINGS}, not {timing!r}")
+    if latency_compensation not in LATENCY_COMPENSATION:
+        raise ValueError(
+            f"latency_compensation must be one of {LATENCY_COMPENSATION}, "
+            f"not {latency_compensation!r}"
+        )
+    if latency_compensation == "on" and timing == "lockstep":
+        raise ValueError(
+            "latency_compensation = 'on' needs timing = 'realtime': in lockstep the plant "
+            "waits for every command, so nothing arrives late"
+        )
+
+
+def compensates_latency(spec: RunSpec, *, smooth_torque: bool) -> bool:
     """Whether the bridge of this run predicts the state its command acts on: "on", or
     "auto" in realtime for a controller whose torque is continuous in time (a switching
     law flies worse with it, docs/link.md)."""
@@ -112,7 +117,9 @@ def make_session(spec: RunSpec) -> BridgeSession:
         hover_thrust_n=hover_thrust_n(spec),
         latency_compensation=(
             PredictorConfig()
-            if compensates_latency(spec, bool(getattr(controller, "smooth_torque", False)))
+            if compensates_latency(
+                spec, smooth_torque=bool(getattr(controller, "smooth_torque", False))
+            )
             else None
         ),
     )

@@ -8,6 +8,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -124,6 +125,7 @@ async def run_sitl(
     plant_args: list[str] | None = None,
     faults: FaultInjector | None = None,
     stop: asyncio.Event | None = None,
+    on_plant: Callable[[asyncio.subprocess.Process], None] | None = None,
 ) -> SitlResult:
     """Fly ``spec`` against a fresh bundled plant over UDP on 127.0.0.1.
 
@@ -132,6 +134,7 @@ async def run_sitl(
     ``sitl-plant`` flags (link faults, signing), ``faults`` what the bridge injects on its
     own commands. ``stop`` (see ``run_bridge``): set by the caller's signal handler; set
     while the plant is starting, the plant is stopped again and the run ends interrupted.
+    ``on_plant`` is called with the plant's process once it listens (benchmarks use its pid).
     """
     session = session if session is not None else make_session(spec)
     args = [
@@ -141,6 +144,8 @@ async def run_sitl(
     ]
     proc, addr = await start_plant(spec, scenario_arg, truth_hz=truth_hz, extra_args=args)
     try:
+        if on_plant is not None:
+            on_plant(proc)
         result = await run_bridge(
             session,
             addr,

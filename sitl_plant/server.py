@@ -17,8 +17,8 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import cast
 
-from mavctl.bridge import quiet_gc
-from mavctl.link.faults import DeadlineTimer, DelayedSender, FaultInjector
+from mavctl.link.faults import DelayedSender, FaultInjector
+from mavctl.realtime import DeadlineTimer, quiet_gc
 from sitl_plant.vehicle import LOCKSTEP, Vehicle
 
 Address = tuple[str, int]
@@ -63,6 +63,7 @@ class PlantProtocol(asyncio.DatagramProtocol):
         self.faults = faults  # injected on what the plant sends (link time: since start)
         self._t0 = time.monotonic()
         self._delayed: DelayedSender | None = None  # the copies the injector delays
+        self._out: Callable[[bytes], None] = self._send_now  # one datagram out
         self._period_us = vehicle.period_us
         self.on_period_change: Callable[[], None] | None = None  # the realtime loop's wake-up
         self.peers: list[Address] = list(push_to)
@@ -74,6 +75,7 @@ class PlantProtocol(asyncio.DatagramProtocol):
         self.transport = cast(asyncio.DatagramTransport, transport)
         if self.faults is not None:
             self._delayed = DelayedSender(self.faults, self._send_now, t0_s=self._t0)
+            self._out = self._delayed.submit  # each copy leaves at its drawn deadline
 
     def connection_lost(self, exc: Exception | None) -> None:
         if self._delayed is not None:
@@ -87,14 +89,13 @@ class PlantProtocol(asyncio.DatagramProtocol):
             out.extend(self.vehicle.greet())
             self.peer_seen.set()
         out.extend(self.vehicle.on_datagram(data, time.monotonic()))
-        if self.vehicle.period_us != self._period_us:  # a new control rate: re-arm now
-            self._period_us = self.vehicle.period_us
-            if self.on_period_change is not None:
-                self.on_period_change()
-        if self.vehicle.config.timing == LOCKSTEP:
-            while self.vehicle.lockstep_ready:
-                out.extend(self.vehicle.step_lockstep())
-                break  # one step per answer; the next answer comes with the next datagram
+        changed = self.on_period_change  # set while the realtime loop runs
+        if changed is not None and self.vehicle.period_us != self._period_us:
+            self._period_us = self.vehicle.period_us  # a new control rate: re-arm now
+            changed()
+        if self.vehicle.config.timing == LOCKSTEP and self.vehicle.lockstep_ready:
+            # one step per answer; the next answer comes with the next datagram
+            out.extend(self.vehicle.step_lockstep())
         self.send(out)
 
     def error_received(self, exc: Exception) -> None:
@@ -103,14 +104,9 @@ class PlantProtocol(asyncio.DatagramProtocol):
     def send(self, frames: list[bytes]) -> None:
         if not frames or self.transport is None:
             return
-        delayed = self._delayed
+        out = self._out
         for datagram in pack_datagrams(frames):
-            if delayed is None:
-                for peer in self.peers:
-                    self.transport.sendto(datagram, peer)
-                    self.stats.datagrams_out += 1
-                continue
-            delayed.submit(datagram)  # each copy leaves at the deadline the injector draws
+            out(datagram)
 
     def _send_now(self, datagram: bytes) -> None:
         if self.transport is None or self.transport.is_closing():
@@ -131,39 +127,28 @@ async def serve(
 ) -> ServerStats:
     """Serve ``vehicle`` on ``listen`` until ``stop`` is set (or SIGINT/SIGTERM);
     ``faults`` is applied to every datagram the plant sends. The garbage collector is kept
-    to short pauses meanwhile (``mavctl.bridge.quiet_gc``)."""
-    with quiet_gc():
-        return await _serve(vehicle, listen, push_to, stop, ready, faults)
-
-
-async def _serve(
-    vehicle: Vehicle,
-    listen: Address,
-    push_to: Iterable[Address],
-    stop: asyncio.Event | None,
-    ready: asyncio.Future[Address] | None,
-    faults: FaultInjector | None,
-) -> ServerStats:
+    to short pauses meanwhile (``mavctl.realtime.quiet_gc``)."""
     loop = asyncio.get_running_loop()
     stop = stop if stop is not None else asyncio.Event()
-    transport, proto = await loop.create_datagram_endpoint(
-        lambda: PlantProtocol(vehicle, push_to, faults), local_addr=listen
-    )
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
-            loop.add_signal_handler(sig, stop.set)
-    if ready is not None and not ready.done():
-        ready.set_result(transport.get_extra_info("sockname")[:2])
-    try:
-        if vehicle.config.timing == LOCKSTEP:
-            await _lockstep_idle(vehicle, proto, stop)
-        else:
-            await _realtime(vehicle, proto, stop)
-    finally:
+    with quiet_gc():
+        transport, proto = await loop.create_datagram_endpoint(
+            lambda: PlantProtocol(vehicle, push_to, faults), local_addr=listen
+        )
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
-                loop.remove_signal_handler(sig)
-        transport.close()
+                loop.add_signal_handler(sig, stop.set)
+        if ready is not None and not ready.done():
+            ready.set_result(transport.get_extra_info("sockname")[:2])
+        try:
+            if vehicle.config.timing == LOCKSTEP:
+                await _lockstep_idle(vehicle, proto, stop)
+            else:
+                await _realtime(vehicle, proto, stop)
+        finally:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+                    loop.remove_signal_handler(sig)
+            transport.close()
     return proto.stats
 
 
@@ -234,16 +219,17 @@ async def _realtime(vehicle: Vehicle, proto: PlantProtocol, stop: asyncio.Event)
     try:
         while not stop.is_set():
             now_us = (time.monotonic() - start) * 1e6
-            step = realtime_step(vehicle.time_us, vehicle.period_us, now_us)
+            period_us = vehicle.period_us
+            step = realtime_step(vehicle.time_us, period_us, now_us)
             if step is not None:
                 target_us, skipped = step
                 if vehicle.armed:
                     proto.stats.realtime_skipped_periods += skipped
-                    if now_us - target_us >= vehicle.period_us:
+                    if now_us - target_us >= period_us:
                         proto.stats.realtime_late_periods += 1
                 proto.send(vehicle.advance_to(target_us * 1e-6))
             wake = loop.create_future()
-            timer.arm(start + (vehicle.time_us + vehicle.period_us) * 1e-6)
+            timer.arm(start + (vehicle.time_us + period_us) * 1e-6)
             await wake
     finally:
         proto.on_period_change = None

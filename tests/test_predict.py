@@ -117,9 +117,11 @@ def test_config_is_checked(kwargs: dict[str, float]) -> None:
 
 def test_auto_is_on_in_realtime_for_smooth_torques_and_off_in_lockstep() -> None:
     sc = load_scenario("paper-nominal")
-    assert compensates_latency(RunSpec(sc, timing="realtime"))
-    assert not compensates_latency(RunSpec(sc, timing="lockstep"))
-    assert not compensates_latency(RunSpec(sc, timing="realtime", latency_compensation="off"))
+    smooth = {"smooth_torque": True}
+    assert compensates_latency(RunSpec(sc, timing="realtime"), **smooth)
+    assert not compensates_latency(RunSpec(sc, timing="lockstep"), **smooth)
+    off = RunSpec(sc, timing="realtime", latency_compensation="off")
+    assert not compensates_latency(off, **smooth)
     assert make_session(RunSpec(sc, timing="lockstep")).predictor is None
 
     def predicts(controller: str, mode: str = "auto") -> bool:
@@ -129,9 +131,9 @@ def test_auto_is_on_in_realtime_for_smooth_torques_and_off_in_lockstep() -> None
     assert predicts("aqcsm") and predicts("aqcsm-integral") and predicts("pid")
     for switching in ("smc", "smc-bl", "aqcsm-tde", "aqcsm-direct"):
         assert not predicts(switching) and predicts(switching, "on"), switching
-    with pytest.raises(ValueError, match="needs realtime timing"):
+    with pytest.raises(ValueError, match="needs timing = 'realtime'"):
         RunSpec(sc, timing="lockstep", latency_compensation="on")
-    with pytest.raises(ValueError, match="latency compensation must be one of"):
+    with pytest.raises(ValueError, match="latency_compensation must be one of"):
         RunSpec(sc, timing="realtime", latency_compensation="maybe")
 
 

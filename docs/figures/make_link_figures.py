@@ -27,12 +27,12 @@ import numpy as np
 
 from mavctl.link.faults import TO_BRIDGE, TO_VEHICLE, DirectionFaults, LinkFaults
 from mavctl.netloop import NetLoopResult, SimulationStalled, run_simulated
+from mavctl.paper import SETTLE_TARGET_S as LIMIT_S
 from mavctl.runner import RunSpec, make_session, run_metrics, trace_arrays
 from sitl_plant.scenario import load_scenario
 
 HERE = Path(__file__).resolve().parent
 AXES = ("roll", "pitch", "yaw")
-LIMIT_S = 2.5
 OUTAGE = (1.5, 3.5)
 SEEDS = range(10)
 

@@ -192,8 +192,6 @@ class AqcsmController:
         )
         dt = 0.0 if self._t_prev is None else now_s - self._t_prev
         first = self._sigma_prev is None or dt <= 0.0
-        # the integration step: the sample interval, at most max_step_periods periods
-        h = dt if dt <= self._max_step_s else self._max_step_s
         variant = prm.variant
         sigma_prev = self._sigma_prev
         sigmas = [0.0, 0.0, 0.0]
@@ -201,7 +199,8 @@ class AqcsmController:
         if self._axes_of is not prm:
             self._axes, self._axes_of = _axis_constants(prm, self._limit), prm
             self._max_step_s = prm.max_step_periods / self.context.control_rate_hz
-            h = dt if dt <= self._max_step_s else self._max_step_s
+        # the integration step: the sample interval, at most max_step_periods periods
+        h = dt if dt <= self._max_step_s else self._max_step_s
         for i, (lam, beta, limit, alpha_lo, alpha_hi, omega_bar, epsilon, eta) in enumerate(
             self._axes
         ):

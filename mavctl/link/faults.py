@@ -16,27 +16,24 @@ datagram, so the same seed and the same traffic give the same faults.
 
 Over real sockets a copy must leave at the time the injector drew for it, and not later:
 ``DelayLine`` (sans I/O) keeps the copies in flight in deadline order, and
-``DelayedSender`` drives one on an asyncio event loop with a single ``DeadlineTimer``
-armed at the earliest absolute deadline. The timer is a Linux timerfd (microsecond
-wake-ups): the event loop's own timers go through epoll, whose timeout is whole
-milliseconds rounded up, so ``loop.call_at`` fires 0 to 1 ms late (0.5 ms on average),
-which at 1 kHz is half a control period added to every jittered datagram. Everything but
-``DeadlineTimer`` and ``DelayedSender`` is sans I/O.
+``DelayedSender`` drives one on an asyncio event loop with a single
+``mavctl.realtime.DeadlineTimer`` armed at the earliest absolute deadline (a timerfd:
+``loop.call_at`` fires 0 to 1 ms late, half a control period at 1 kHz added to every
+jittered datagram). Everything but ``DelayedSender`` is sans I/O.
 """
 
 from __future__ import annotations
 
 import asyncio
-import ctypes
 import heapq
 import math
-import os
 import random
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from typing import Protocol
+
+from mavctl.realtime import DeadlineTimer
 
 TO_VEHICLE = "to_vehicle"
 TO_BRIDGE = "to_bridge"
@@ -289,123 +286,6 @@ class Timer(Protocol):
     def close(self) -> None: ...
 
 
-class _Timespec(ctypes.Structure):
-    _fields_ = (("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long))
-
-
-class _Itimerspec(ctypes.Structure):
-    _fields_ = (("it_interval", _Timespec), ("it_value", _Timespec))
-
-
-_CLOCK_MONOTONIC = 1
-_TFD_TIMER_ABSTIME = 1
-_libc: ctypes.CDLL | None = None
-
-
-def _timerfd_libc() -> ctypes.CDLL | None:
-    """libc with timerfd, when time.monotonic() is CLOCK_MONOTONIC (Linux); else None."""
-    global _libc
-    if _libc is not None:
-        return _libc
-    if not sys.platform.startswith("linux"):
-        return None
-    if time.get_clock_info("monotonic").implementation != "clock_gettime(CLOCK_MONOTONIC)":
-        return None
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.timerfd_create.argtypes = (ctypes.c_int, ctypes.c_int)
-        libc.timerfd_create.restype = ctypes.c_int
-        libc.timerfd_settime.argtypes = (
-            ctypes.c_int,
-            ctypes.c_int,
-            ctypes.POINTER(_Itimerspec),
-            ctypes.c_void_p,
-        )
-        libc.timerfd_settime.restype = ctypes.c_int
-    except (OSError, AttributeError):
-        return None
-    _libc = libc
-    return libc
-
-
-class DeadlineTimer:
-    """Calls ``callback()`` once at an absolute ``time.monotonic()`` deadline.
-
-    One deadline at a time: ``arm`` replaces the pending one, a deadline already past
-    fires on the next loop iteration. On Linux it is a timerfd on CLOCK_MONOTONIC with
-    an absolute expiry, watched by the loop like a socket, so the loop wakes within
-    microseconds of the deadline. Elsewhere (or with ``precise=False``) it is
-    ``loop.call_at``, which a selector's millisecond timeout makes up to 1 ms late. The
-    callback may come early only when re-armed while the old expiry was being reported;
-    callers compare the clock with their deadlines anyway.
-    """
-
-    def __init__(
-        self,
-        loop: asyncio.AbstractEventLoop,
-        callback: Callable[[], None],
-        *,
-        precise: bool = True,
-    ) -> None:
-        self._loop = loop
-        self._callback = callback
-        self._handle: asyncio.TimerHandle | None = None
-        self._fd = -1
-        self._libc = _timerfd_libc() if precise else None
-        if self._libc is not None:
-            fd = self._libc.timerfd_create(_CLOCK_MONOTONIC, os.O_NONBLOCK | os.O_CLOEXEC)
-            if fd >= 0:
-                self._fd = fd
-                loop.add_reader(fd, self._expired)
-            else:
-                self._libc = None
-        self._spec = _Itimerspec()
-
-    @property
-    def backend(self) -> str:
-        return "timerfd" if self._fd >= 0 else "call_at"
-
-    def arm(self, deadline_s: float) -> None:
-        if self._fd >= 0 and self._libc is not None:
-            # an absolute expiry at or before 0 would mean "disarmed": keep it positive
-            t = max(deadline_s, 1e-9)
-            sec = int(t)
-            spec = self._spec
-            spec.it_value.tv_sec = sec
-            spec.it_value.tv_nsec = min(int((t - sec) * 1e9), 999_999_999)
-            if self._libc.timerfd_settime(self._fd, _TFD_TIMER_ABSTIME, spec, None) == 0:
-                return
-            # settime refused (it should not): fall back for good
-            self._close_fd()
-        if self._handle is not None:
-            self._handle.cancel()
-        loop = self._loop
-        self._handle = loop.call_at(loop.time() + (deadline_s - time.monotonic()), self._fired)
-
-    def _expired(self) -> None:
-        try:
-            os.read(self._fd, 8)
-        except BlockingIOError:
-            return  # re-armed since the expiry was reported: not due yet
-        self._callback()
-
-    def _fired(self) -> None:
-        self._handle = None
-        self._callback()
-
-    def _close_fd(self) -> None:
-        if self._fd >= 0:
-            self._loop.remove_reader(self._fd)
-            os.close(self._fd)
-            self._fd = -1
-
-    def close(self) -> None:
-        if self._handle is not None:
-            self._handle.cancel()
-            self._handle = None
-        self._close_fd()
-
-
 class DelayedSender:
     """One direction of a faulty link on a real socket: ``submit`` each datagram, and
     ``send`` gets every copy at the absolute deadline the injector drew for it.
@@ -426,7 +306,6 @@ class DelayedSender:
         t0_s: float,
         clock: Callable[[], float] = time.monotonic,
         timer: Callable[[Callable[[], None]], Timer] | None = None,
-        loop: asyncio.AbstractEventLoop | None = None,
     ) -> None:
         self.injector = injector
         self.line = DelayLine(injector.delivery)
@@ -434,8 +313,7 @@ class DelayedSender:
         self._t0 = t0_s
         self._clock = clock
         if timer is None:
-            ev = loop if loop is not None else asyncio.get_running_loop()
-            self._timer: Timer = DeadlineTimer(ev, self._wake)
+            self._timer: Timer = DeadlineTimer(asyncio.get_running_loop(), self._wake)
         else:
             self._timer = timer(self._wake)
         self._armed_s: float | None = None

@@ -82,12 +82,9 @@ class LatencyPredictor:
         self._floor: float | None = None  # smallest now − stamp, drifting up
         self._floor_now = 0.0
         self._mean_age = 0.0
+        self._last_target: float | None = None
         # (vehicle time from which it acts, torque) of the commands sent, oldest first
         self._commands: deque[tuple[float, Vec3]] = deque(maxlen=256)
-
-    @property
-    def mean_age_s(self) -> float:
-        return self._mean_age
 
     def observe(self, now_s: float, stamp_s: float) -> float:
         """Take a fresh sample's arrival; return its age (s) against the floor."""
@@ -115,9 +112,15 @@ class LatencyPredictor:
         return self._mean_age if d is None else d
 
     def target_s(self, now_s: float) -> float:
-        """Vehicle time at which a command sent now is expected to act."""
+        """Vehicle time at which a command sent now is expected to act; it never goes back
+        (a lower floor or a shorter mean delay cannot move the controller's time back)."""
         floor = self._floor if self._floor is not None else 0.0
-        return now_s - floor + self.command_delay_s()
+        target = now_s - floor + self.command_delay_s()
+        last = self._last_target
+        if last is not None and target <= last:
+            target = last + 1e-6
+        self._last_target = target
+        return target
 
     def commanded(self, acts_from_s: float, torque_nm: Vec3) -> None:
         """Record a command sent, acting on the vehicle from ``acts_from_s`` (its time)."""
@@ -138,14 +141,10 @@ class LatencyPredictor:
         horizon = target_s - stamp_s
         if horizon < cfg.min_horizon_s:
             return angles_rad, rates_rad_s, 0.0  # nothing to predict (or clock rounding)
+        st = self.stats
         if horizon > cfg.max_horizon_s:
             horizon = cfg.max_horizon_s
-            self.stats.clipped += 1
-        st = self.stats
-        st.predicted += 1
-        st.horizon_sum_s += horizon
-        if horizon > st.horizon_max_s:
-            st.horizon_max_s = horizon
+            st.clipped += 1
         cmds = self._commands
         while len(cmds) > 1 and cmds[1][0] <= stamp_s:
             cmds.popleft()  # superseded before this sample: never needed again
@@ -156,6 +155,10 @@ class LatencyPredictor:
         if out is None or not all(math.isfinite(v) for v in out[0] + out[1]):
             st.failed += 1
             return angles_rad, rates_rad_s, 0.0
+        st.predicted += 1
+        st.horizon_sum_s += horizon
+        if horizon > st.horizon_max_s:
+            st.horizon_max_s = horizon
         return out[0], out[1], horizon
 
     def _integrate(
@@ -170,11 +173,13 @@ class LatencyPredictor:
         k = 0
         n = len(cmds)
         torque: Vec3 = (0.0, 0.0, 0.0)
-        while k < n and cmds[k][0] <= t:
-            torque = cmds[k][1]
-            k += 1
         max_step = cfg.max_step_s
-        while t < end:
+        while True:
+            while k < n and cmds[k][0] <= t:  # the command acting from t on
+                torque = cmds[k][1]
+                k += 1
+            if t >= end:
+                return (roll, pitch, yaw), (p, q, r)
             nxt = end if end - t <= max_step else t + max_step
             if k < n and cmds[k][0] < nxt:
                 nxt = cmds[k][0]
@@ -193,7 +198,3 @@ class LatencyPredictor:
                 yaw += dyaw * dt
                 p, q, r = p1, q1, r1
             t = nxt
-            while k < n and cmds[k][0] <= t:
-                torque = cmds[k][1]
-                k += 1
-        return (roll, pitch, yaw), (p, q, r)

@@ -162,7 +162,6 @@ class BridgeSession:
         self._last_command: bytes | None = None  # the answer to the latest sample
         self._last_torque: Command = Command((0.0, 0.0, 0.0))  # what a held answer repeats
         self._last_rates: Vec3 = (0.0, 0.0, 0.0)
-        self._last_ctrl_s: float | None = None  # controller time of the last step
         self._rejected_att_ms: int | None = None  # ATTITUDE refused; its IMU pair is held
         # Configuration rounds: an ACK does not say which message interval it is for, so a
         # round in which a request had to be resent is ambiguous and is repeated.
@@ -373,11 +372,15 @@ class BridgeSession:
         t = (stamp_us - self._t0_us) * 1e-6
         meas = Measurement(t, att.roll_rad, att.pitch_rad, att.yaw_rad, rates)
         pred = self.predictor
+        target = 0.0  # vehicle time at which the command acts (when predicting)
         if pred is None:
             t_ctrl = t
             used = meas
         else:
-            t_ctrl, used = self._predicted(pred, stamp_us, meas, now_s)
+            pred.observe(now_s, stamp_us * 1e-6)
+            target = pred.target_s(now_s)
+            used = self._predicted(pred, stamp_us, meas, target)
+            t_ctrl = used.time_s
         ref = self.reference_at(t_ctrl)
         rate_at = self.reference_rate_at
         reference = (
@@ -387,7 +390,7 @@ class BridgeSession:
         )
         cmd = self.controller.update(t_ctrl, used, reference)
         if pred is not None:
-            pred.commanded(self._t0_us * 1e-6 + t_ctrl, cmd.torque_frd_nm)
+            pred.commanded(target, cmd.torque_frd_nm)
         self.stats.samples += 1
         command = self._encode_command(stamp_us, cmd, rates)
         self._last_command = command
@@ -404,22 +407,17 @@ class BridgeSession:
         return out
 
     def _predicted(
-        self, pred: LatencyPredictor, stamp_us: int, meas: Measurement, now_s: float
-    ) -> tuple[float, Measurement]:
-        """Scenario time at which this step's command acts, and the state predicted there."""
-        stamp_s = stamp_us * 1e-6
-        pred.observe(now_s, stamp_s)
-        target = pred.target_s(now_s)
-        t0 = self._t0_us * 1e-6 if self._t0_us is not None else stamp_s
-        last = self._last_ctrl_s
-        if last is not None and target - t0 <= last:
-            target = t0 + last + 1e-6  # never go back in controller time
+        self, pred: LatencyPredictor, stamp_us: int, meas: Measurement, target_s: float
+    ) -> Measurement:
+        """The state predicted at ``target_s``, timed in scenario time."""
         angles, rates, horizon = pred.predict(
-            stamp_s, (meas.roll_rad, meas.pitch_rad, meas.yaw_rad), meas.rate_frd_rad_s, target
+            stamp_us * 1e-6,
+            (meas.roll_rad, meas.pitch_rad, meas.yaw_rad),
+            meas.rate_frd_rad_s,
+            target_s,
         )
         t_ctrl = meas.time_s + horizon
-        self._last_ctrl_s = t_ctrl
-        return t_ctrl, Measurement(t_ctrl, angles[0], angles[1], angles[2], rates)
+        return Measurement(t_ctrl, angles[0], angles[1], angles[2], rates)
 
     def _hold(self, stamp_us: int, now_s: float) -> list[bytes]:
         """Answer a sample whose values were refused: repeat the last torque, stamped with

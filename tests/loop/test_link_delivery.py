@@ -17,12 +17,12 @@ from typing import Any, TypeVar
 import pytest
 
 from mavctl.link.faults import (
-    DeadlineTimer,
     DelayedSender,
     DelayLine,
     DirectionFaults,
     FaultInjector,
 )
+from mavctl.realtime import DeadlineTimer
 from sitl_plant.server import realtime_step
 
 T = TypeVar("T")
@@ -285,12 +285,15 @@ def test_delayed_sender_on_a_real_loop_sends_every_copy_in_deadline_order() -> N
 
 
 def test_quiet_gc_freezes_what_is_alive_for_the_flight_and_undoes_it() -> None:
-    from mavctl.bridge import quiet_gc
+    from mavctl.realtime import quiet_gc
 
     assert gc.get_freeze_count() == 0
     with quiet_gc():
         frozen = gc.get_freeze_count()
         assert frozen > 1000  # the modules and everything else alive before the flight
+        with quiet_gc():  # a second flight in the same process (bench topologies)
+            pass
+        assert gc.get_freeze_count() == frozen  # the inner end did not unfreeze the outer
     assert gc.get_freeze_count() == 0
     gc.freeze()  # somebody else's freeze is left alone
     try:
