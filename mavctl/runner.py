@@ -10,6 +10,7 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass, field
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -179,29 +180,34 @@ def _clean(value: float | None) -> float | None:
     return float(value)
 
 
+def axes_metrics(scenario: Scenario, arr: Mapping[str, np.ndarray]) -> dict[str, Any]:
+    """The per-axis metrics of a trace (``trace_arrays``; the batched engine's too)."""
+    axes: dict[str, Any] = {}
+    if len(arr["time_s"]) < 2:
+        return axes
+    for i, (name, (step_time, step_rad)) in enumerate(zip(AXES, _steps(scenario), strict=True)):
+        alpha = arr["alpha"][:, i]
+        axes[name] = metrics.axis_metrics(
+            arr["time_s"],
+            arr["angle_rad"][:, i],
+            arr["ref_rad"][:, i],
+            arr["torque_nm"][:, i],
+            step_time_s=step_time,
+            step_rad=step_rad,
+            sigma=arr["sigma"][:, i],
+            alpha=alpha if np.all(np.isfinite(alpha)) else None,
+            saturated=arr["saturated"][:, i],
+        )
+    return axes
+
+
 def run_metrics(spec: RunSpec, session: BridgeSession, wall_s: float) -> dict[str, Any]:
     """The metrics.json record of a finished run."""
     trace = session.trace
     arr = trace_arrays(trace)
     n = len(trace.time_s)
     duration = float(arr["time_s"][-1]) if n else 0.0
-    axes: dict[str, Any] = {}
-    if n >= 2:
-        for i, (name, (step_time, step_rad)) in enumerate(
-            zip(AXES, _steps(spec.scenario), strict=True)
-        ):
-            alpha = arr["alpha"][:, i]
-            axes[name] = metrics.axis_metrics(
-                arr["time_s"],
-                arr["angle_rad"][:, i],
-                arr["ref_rad"][:, i],
-                arr["torque_nm"][:, i],
-                step_time_s=step_time,
-                step_rad=step_rad,
-                sigma=arr["sigma"][:, i],
-                alpha=alpha if np.all(np.isfinite(alpha)) else None,
-                saturated=arr["saturated"][:, i],
-            )
+    axes = axes_metrics(spec.scenario, arr)
     lat = np.asarray(trace.latency_s, dtype=float) * 1e3
     loop = {
         "achieved_rate_hz": (n / wall_s) if wall_s > 0 else None,
