@@ -48,7 +48,9 @@ from mavctl.campaign_exec import (
     BATCH_ATTEMPTS,
     BLOW_UPS,
     DIVERGED_ERROR_DEG,
+    ENGINES,
     MAX_BATCH,
+    MAX_ENGINE_BATCH,
     Backend,
     BatchJob,
     BatchResult,
@@ -57,6 +59,7 @@ from mavctl.campaign_exec import (
     LocalBackend,
     WorkerLost,
     batch_size_for,
+    batchable,
     blow_up,
     default_workers,
     execute,
@@ -114,7 +117,9 @@ __all__ = [
     "LINK_COLUMNS",
     "LINK_FIELDS",
     "MANIFEST",
+    "ENGINES",
     "MAX_BATCH",
+    "MAX_ENGINE_BATCH",
     "PARAMETERS",
     "TIMINGS",
     "Backend",
@@ -135,6 +140,7 @@ __all__ = [
     "WorkerLost",
     "add_arguments",
     "batch_size_for",
+    "batchable",
     "blow_up",
     "build_sample",
     "bundled_campaigns",
@@ -249,13 +255,24 @@ def run_campaign(
     parquet: bool | None = None,
     crash: CrashOnce | None = None,
     on_batch: Callable[[BatchResult], None] | None = None,
+    engine_name: str = "auto",
 ) -> CampaignResult:
     """Run (or resume) ``spec`` into ``folder`` and write the table, summary and figures.
 
     ``samples`` overrides the spec's count; ``limit`` runs at most that many new samples and
     stops (the campaign is then incomplete and resumable). ``on_batch`` is called after each
-    batch is on disk.
+    batch is on disk. ``engine_name``: "auto" flies the samples with the batched engine
+    (mavctl.batch) when the campaign allows it, "batch" requires it, "scalar" never uses it
+    (the rows are the same either way, only the speed differs).
     """
+    if engine_name not in ENGINES:
+        raise CampaignError(f"engine must be one of {ENGINES}, not {engine_name!r}")
+    batched = engine_name != "scalar" and batchable(spec)
+    if engine_name == "batch" and not batched:
+        raise CampaignError(
+            "the batched engine flies lockstep campaigns without [link] faults, torque or "
+            "motors output only"
+        )
     n = samples if samples is not None else spec.samples
     if n < 1:
         raise CampaignError("the number of samples must be positive")
@@ -272,16 +289,18 @@ def run_campaign(
     t0 = time.perf_counter()
     run_s = 0.0
     cpu_s = 0.0
+    batched_runs = 0
     used_workers = 0
     if todo:
         journal = Journal(journal_path, valid)
         bar = Progress(progress, n, skipped, spec.name)
         engine = make_backend(backend, workers, scheduler)
         used_workers = engine.workers
-        size = batch_size or batch_size_for(len(todo), engine.workers)
+        size = batch_size or batch_size_for(len(todo), engine.workers, batched)
 
         def on_done(result: BatchResult) -> None:
-            nonlocal run_count, run_s, cpu_s
+            nonlocal run_count, run_s, cpu_s, batched_runs
+            batched_runs += result.batched_runs
             fresh = [r for r in result.rows if (r["sample"], r["controller"]) not in rows]
             journal.append(fresh)
             for r in fresh:
@@ -294,7 +313,7 @@ def run_campaign(
                 on_batch(result)
 
         try:
-            losses = execute(engine, spec, todo, size, on_done, crash)
+            losses = execute(engine, spec, todo, size, on_done, crash, batched)
         finally:
             bar.close()
             engine.close()
@@ -315,6 +334,9 @@ def run_campaign(
         # the per-step modules compiled (mavctl accel) in this process; workers import the
         # same build (results are the same either way, only the speed differs)
         "compiled_hot_path": accel.state().active,
+        # runs flown by the batched engine (mavctl.batch); the rest took the message path
+        "engine": "batch" if batched else "scalar",
+        "batched_runs": batched_runs,
     }
     from mavctl.campaign_report import summarise, write_figures
 
@@ -392,7 +414,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--batch-size",
         type=_positive_int,
         default=None,
-        help=f"samples per task (default: about 8 tasks per worker, at most {MAX_BATCH})",
+        help=f"samples per task (default: about 8 tasks per worker, at most {MAX_BATCH}; "
+        f"batched engine: one per worker, at most {MAX_ENGINE_BATCH})",
     )
     p.add_argument(
         "--limit",
@@ -401,11 +424,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="run at most this many new samples, then stop (resume later)",
     )
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    p.add_argument(
+        "--engine",
+        choices=ENGINES,
+        default="auto",
+        help="auto: fly lockstep samples without link faults N at a time (mavctl.batch), "
+        "the others on the message path; scalar: every run on the message path (same rows)",
+    )
 
 
 def command(args: argparse.Namespace) -> int:
     spec = load_campaign(args.spec)
-    if not accel.state().active:
+    engine_name = getattr(args, "engine", "auto")
+    if not accel.state().active and (engine_name == "scalar" or not batchable(spec)):
         print(
             "mavctl: running the per-step modules from source; `mavctl accel build` compiles "
             "them (about 3x the samples per second, same results)",
@@ -423,6 +454,7 @@ def command(args: argparse.Namespace) -> int:
             limit=args.limit,
             progress=sys.stderr,
             figures=not args.no_figures,
+            engine_name=engine_name,
         )
     except KeyboardInterrupt:
         print(

@@ -39,6 +39,10 @@ DIVERGED_ERROR_DEG = 30.0
 BATCH_ATTEMPTS = 2
 # Largest number of samples in a batch (bounds the work lost to a dying worker).
 MAX_BATCH = 8
+# Largest batch of samples the batched engine flies together (its traces take about 0.6 MB
+# per vehicle for 5 s at 1 kHz).
+MAX_ENGINE_BATCH = 500
+ENGINES = ("auto", "batch", "scalar")
 
 
 # ---------------------------------------------------------------------------------------
@@ -152,16 +156,7 @@ def run_controller(spec: CampaignSpec, sample: Sample, controller: str) -> Row:
         return row
     link = sample.scenario.link
     try:
-        run = RunSpec(
-            sample.scenario,
-            controller=controller,
-            output=spec.output,
-            timing=spec.timing,
-            control_rate_hz=sample.control_rate_hz,
-            physics_rate_hz=max(1000.0, sample.control_rate_hz),
-            controller_options=dict(spec.controller_options.get(controller, {})),
-            latency_compensation=spec.latency_compensation,
-        )
+        run = run_spec(spec, sample, controller)
         if spec.timing == "realtime":
             net = run_simulated(run, link)
             metrics = net.metrics
@@ -181,6 +176,28 @@ def run_controller(spec: CampaignSpec, sample: Sample, controller: str) -> Row:
         else:
             row["failure"] = f"exception: {type(exc).__name__}: {exc}"
         return row
+    return fill_row(spec, row, sample, metrics)
+
+
+def run_spec(spec: CampaignSpec, sample: Sample, controller: str) -> Any:
+    """The ``RunSpec`` of ``sample`` flown with ``controller``."""
+    from mavctl.runner import RunSpec
+
+    return RunSpec(
+        sample.scenario,
+        controller=controller,
+        output=spec.output,
+        timing=spec.timing,
+        control_rate_hz=sample.control_rate_hz,
+        physics_rate_hz=max(1000.0, sample.control_rate_hz),
+        controller_options=dict(spec.controller_options.get(controller, {})),
+        latency_compensation=spec.latency_compensation,
+    )
+
+
+def fill_row(spec: CampaignSpec, row: Row, sample: Sample, metrics: dict[str, Any]) -> Row:
+    """``row`` with the metrics of a finished run and the verdict on them."""
+    link = sample.scenario.link
     axes = metrics["axes"]
     for axis, m in axes.items():
         for key in AXIS_METRIC_KEYS:
@@ -191,6 +208,56 @@ def run_controller(spec: CampaignSpec, sample: Sample, controller: str) -> Row:
     refused = 0 if corrupting else int(metrics["link"]["rejected_values"])
     row["settled"], row["failure"] = judge(axes, spec.settle_within_s, refused)
     return row
+
+
+def batchable(spec: CampaignSpec) -> bool:
+    """Whether the batched engine (mavctl.batch) can fly this campaign's samples: lockstep,
+    an output it has, and no [link] faults in the spec (a sample with faults of its own
+    still takes the message path)."""
+    from mavctl.batch.engine import OUTPUTS
+
+    return (
+        spec.timing == "lockstep"
+        and spec.output in OUTPUTS
+        and not spec.scenario.link.active
+        and not spec.link_parameters
+    )
+
+
+def run_samples_batched(spec: CampaignSpec, samples: Sequence[Sample]) -> tuple[list[Row], int]:
+    """The rows of ``samples`` (every controller), each controller's runs flown together by
+    the batched engine; a run that leaves the batch (or cannot join it) is flown alone by
+    ``run_controller``, so its row is the message path's. Returns the rows and how many
+    runs the batch flew."""
+    from mavctl.batch.engine import fly, supports
+
+    rows: dict[tuple[int, str], Row] = {}
+    batched = 0
+    for controller in spec.controllers:
+        members = []
+        for sample in samples:
+            if sample.invalid:
+                continue
+            run = run_spec(spec, sample, controller)
+            if supports(run) is None:
+                members.append((sample, run))
+        groups: dict[Any, list[tuple[Sample, Any]]] = {}
+        for sample, run in members:
+            groups.setdefault((run.control_rate_hz, run.physics_rate_hz), []).append((sample, run))
+        for group in groups.values():
+            flight = fly([run for _, run in group])
+            for (sample, _), metrics in zip(group, flight.metrics, strict=True):
+                if metrics is None:
+                    continue
+                row = _blank_row(spec, sample, controller)
+                rows[(sample.index, controller)] = fill_row(spec, row, sample, metrics)
+                batched += 1
+    out = []
+    for sample in samples:
+        for controller in spec.controllers:
+            row = rows.get((sample.index, controller))
+            out.append(row if row is not None else run_controller(spec, sample, controller))
+    return out, batched
 
 
 @dataclass(frozen=True, slots=True)
@@ -208,6 +275,7 @@ class BatchJob:
     spec: CampaignSpec
     indices: tuple[int, ...]
     crash: CrashOnce | None = None
+    batched: bool = False  # fly the samples with the batched engine (mavctl.batch)
 
 
 @dataclass(frozen=True, slots=True)
@@ -216,6 +284,7 @@ class BatchResult:
     rows: list[Row]
     run_s: float  # worker wall time spent on the batch
     cpu_s: float = 0.0  # worker CPU time spent on the batch (contention does not inflate it)
+    batched_runs: int = 0  # runs the batched engine flew (the others took the message path)
 
 
 def run_batch(job: BatchJob) -> BatchResult:
@@ -223,6 +292,7 @@ def run_batch(job: BatchJob) -> BatchResult:
     t0 = time.perf_counter()
     c0 = time.process_time()
     rows: list[Row] = []
+    samples = []
     for index in job.indices:
         crash = job.crash
         if (
@@ -232,9 +302,16 @@ def run_batch(job: BatchJob) -> BatchResult:
         ):
             Path(crash.marker).touch()
             os._exit(17)
-        sample = build_sample(job.spec, index)
-        rows.extend(run_controller(job.spec, sample, c) for c in job.spec.controllers)
-    return BatchResult(job.indices, rows, time.perf_counter() - t0, time.process_time() - c0)
+        samples.append(build_sample(job.spec, index))
+    batched = 0
+    if job.batched:
+        rows, batched = run_samples_batched(job.spec, samples)
+    else:
+        for sample in samples:
+            rows.extend(run_controller(job.spec, sample, c) for c in job.spec.controllers)
+    return BatchResult(
+        job.indices, rows, time.perf_counter() - t0, time.process_time() - c0, batched
+    )
 
 
 def lost_rows(spec: CampaignSpec, index: int, attempts: int) -> list[Row]:
@@ -398,8 +475,12 @@ class _Batch:
     alone: bool = False  # run with nothing else in flight (to find a sample that kills)
 
 
-def batch_size_for(remaining: int, workers: int) -> int:
-    """About eight batches per worker, at most MAX_BATCH samples each."""
+def batch_size_for(remaining: int, workers: int, batched: bool = False) -> int:
+    """About eight batches per worker, at most MAX_BATCH samples each; with the batched
+    engine, one batch per worker of at most MAX_ENGINE_BATCH samples (its cost per vehicle
+    falls with the batch size, docs/performance.md)."""
+    if batched:
+        return max(1, min(MAX_ENGINE_BATCH, math.ceil(remaining / workers)))
     return max(1, min(MAX_BATCH, math.ceil(remaining / (workers * 8))))
 
 
@@ -410,6 +491,7 @@ def execute(
     batch_size: int,
     on_done: Callable[[BatchResult], None],
     crash: CrashOnce | None = None,
+    batched: bool = False,
 ) -> int:
     """Run ``indices`` in batches on ``backend``; call ``on_done`` per finished batch.
 
@@ -425,7 +507,7 @@ def execute(
             if queue[0].alone and inflight:
                 break
             b = queue.popleft()
-            inflight[backend.submit(BatchJob(spec, b.indices, crash))] = b
+            inflight[backend.submit(BatchJob(spec, b.indices, crash, batched))] = b
             if b.alone:
                 break
         lost: list[_Batch] = []

@@ -192,7 +192,8 @@ class Flight:
     metrics: list[dict[str, Any] | None]
     trace: BatchTrace
     active: np.ndarray  # True: the vehicle flew to the end in the batch
-    wall_s: float
+    wall_s: float  # the whole flight, metrics included
+    loop_s: float  # the stepping alone
 
 
 def fly(specs: Sequence[RunSpec], *, keep_rates: bool = False) -> Flight:
@@ -317,6 +318,7 @@ def fly(specs: Sequence[RunSpec], *, keep_rates: bool = False) -> Flight:
                 plant.torque = c * fs
             plant.disturbance = dist.at(t)
     wall = time.perf_counter() - wall0
+    loop_s = wall
     metrics: list[dict[str, Any] | None] = []
     for v, spec in enumerate(specs):
         if not active[v]:
@@ -333,7 +335,7 @@ def fly(specs: Sequence[RunSpec], *, keep_rates: bool = False) -> Flight:
             "saturated": tr.saturated[:end, :, v],
         }
         metrics.append(_record(spec, arr, wall / n))
-    return Flight(metrics, tr, active, wall)
+    return Flight(metrics, tr, active, time.perf_counter() - wall0, loop_s)
 
 
 def _record(spec: RunSpec, arr: Mapping[str, Any], wall_s: float) -> dict[str, Any]:
