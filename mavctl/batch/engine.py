@@ -151,7 +151,7 @@ class _References:
         return ref, rate
 
 
-def _mix(airframe: Any, tq: list[F64], thrust_n: float) -> F64:
+def _mix(airframe: Any, tq: list[F64], thrust_n: F64) -> F64:
     """``mavctl.airframe.mix_with_limits`` element-wise: the motor thrusts, (4, N)."""
     mixing = _mixing(airframe)
     fmax = mixing.fmax
@@ -244,8 +244,7 @@ def fly(specs: Sequence[RunSpec], *, keep_rates: bool = False) -> Flight:
     refs = _References(scenarios)
     fs = np.array(first.torque_full_scale_nm)[:, None]
     airframe = first.airframe
-    hover = [s.config.hover_thrust_n for s in sessions]
-    hover_n = hover[0] if all(h == hover[0] for h in hover) else None
+    hover_n = np.array([s._hover_thrust_n for s in sessions])
     inv_fmax_nominal = 1.0 / airframe.motor_max_thrust_n
     shape = (samples, 3, n)
     tr = BatchTrace(
