@@ -1,7 +1,10 @@
 """``python -m bench``: every benchmark, a table, and ``bench/results.json``.
 
-Sections: controllers, plant, codec, lockstep, realtime, scaling (and ``logs``, the log
-readers' benchmark in ``bench.bench_logs``, only with ``--with-logs``: it takes minutes).
+Sections: controllers, plant, codec, predictor, lockstep, realtime, scaling, batch (the
+batched engine: throughput against batch size, memory, scalar against batched), campaign
+(paper-robustness 1,000 x 3 on 2 workers) and ardupilot (ArduCopter SITL's top speed-up
+from ../shared/ardupilot, the same run's yardstick; skipped when absent). ``logs``, the log
+readers' benchmark in ``bench.bench_logs``, runs only with ``--with-logs`` (minutes).
 Each figure is the median of several runs with its spread. ``--quick`` shortens the
 realtime runs to a few seconds and uses fewer repetitions. The targets of the loop and the
 controller are checked at the end of the table.
@@ -17,15 +20,29 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bench import loops, micro
+from bench import ardupilot, batch, loops, micro
 from bench.common import machine
 
-SECTIONS = ("controllers", "plant", "codec", "predictor", "lockstep", "realtime", "scaling")
+SECTIONS = (
+    "controllers",
+    "plant",
+    "codec",
+    "predictor",
+    "lockstep",
+    "realtime",
+    "scaling",
+    "batch",
+    "campaign",
+    "ardupilot",
+)
 RESULTS = Path(__file__).with_name("results.json")
 
 TARGETS = {
     "lockstep_fraction_of_pingpong": 0.60,
-    "in_process_realtime_factor": 50.0,
+    # in-process lockstep at 1 kHz: compiled (mavctl accel), and from sources
+    "in_process_realtime_factor": 60.0,
+    "in_process_realtime_factor_sources": 20.0,
+    "campaign_wall_s": 30.0,  # paper-robustness 1,000 x 3 on 2 workers
     "aqcsm_update_us": 20.0,
     "realtime_1khz_missed_pct": 0.1,
     "realtime_1khz_p99_ms": 1.0,
@@ -108,6 +125,56 @@ def table(results: dict[str, Any]) -> str:
                 f"   {name} vehicle(s): aggregate {_m(v['aggregate_steps_per_s']):.0f} steps/s, "
                 f"slowest vehicle RTF {_m(v['slowest_vehicle_realtime_factor']):.1f}"
             )
+    if "batch" in r:
+        b = r["batch"]
+        th = b["throughput"]
+        add(
+            f"7. batched engine, vehicle-steps/s on one core vs batch size "
+            f"({th['flight_s']:g}-s flights; stepping / with metrics)"
+        )
+        for ctl, curve in th["controllers"].items():
+            cells = "  ".join(
+                f"{n}: {_m(v['vehicle_steps_per_s']):.0f}"
+                f"/{_m(v['vehicle_steps_per_s_with_metrics']):.0f}"
+                for n, v in curve.items()
+            )
+            add(f"   {ctl:<6} {cells}")
+        mem = b["memory"]
+        for k, v in mem.items():
+            if isinstance(v, dict):
+                add(
+                    f"   memory, {mem['vehicles']} vehicles, {k} flight: "
+                    f"{v['peak_bytes_per_vehicle'] / 1024:.0f} KiB peak per vehicle "
+                    f"({v['trace_bytes_per_vehicle_sample']:.0f} B of trace per sample)"
+                )
+        for ctl, v in b["scalar_vs_batched"].items():
+            src = v["scalar_sources"].get("steps_per_s") if v["scalar_sources"] else None
+            comp = v["scalar_compiled"]["steps_per_s"] if v["scalar_compiled"] else None
+            add(
+                f"   {ctl:<6} 5-s flight, vehicle-steps/s: batch of 1000 "
+                f"{v['batched_1000_with_metrics_vehicle_steps_per_s']:.0f} (metrics included); "
+                f"scalar sources {_m(src) if src else float('nan'):.0f}, "
+                f"compiled {_m(comp) if comp else float('nan'):.0f}"
+            )
+    if "campaign" in r:
+        c = r["campaign"]
+        bt, sc = c["batched"], c["scalar"]
+        add(
+            f"8. campaign {c['spec']} {c['samples']} x 3 on {c['workers']} workers: batched "
+            f"{bt['wall_s']:.1f} s ({bt['batched_runs']}/{bt['runs']} runs in the batch); "
+            f"message path projected {sc['projected_wall_s'] or float('nan'):.0f} s "
+            f"(from {sc['samples']} samples)"
+        )
+    if "ardupilot" in r:
+        a = r["ardupilot"]
+        if "speedup" in a:
+            add(
+                f"9. ArduCopter SITL (same run): {a['speedup']:.1f}x real time "
+                f"(SITL_SPEEDUP={a['requested_speedup']:g}, {a['simulated_s']:.0f} s in "
+                f"{a['window_wall_s']:.1f} s)"
+            )
+        else:
+            add(f"9. ArduCopter SITL: {a.get('skipped') or a.get('error')}")
     if results.get("targets"):
         add("targets")
         for name, t in results["targets"].items():
@@ -135,11 +202,29 @@ def check_targets(r: dict[str, Any]) -> dict[str, Any]:
                     TARGETS["lockstep_fraction_of_pingpong"],
                     True,
                 )
+        compiled = bool(r.get("_compiled"))
         put(
-            "in-process RTF at 1 kHz",
+            "in-process RTF at 1 kHz" + (" (compiled)" if compiled else " (sources)"),
             _m(r["lockstep"]["in-process"]["realtime_factor"]),
-            TARGETS["in_process_realtime_factor"],
+            TARGETS[
+                "in_process_realtime_factor" if compiled else "in_process_realtime_factor_sources"
+            ],
             True,
+        )
+        a = r.get("ardupilot", {})
+        if "speedup" in a:
+            put(
+                "in-process RTF / ArduCopter SITL (same run)",
+                _m(r["lockstep"]["in-process"]["realtime_factor"]) / a["speedup"],
+                1.0,
+                True,
+            )
+    if "campaign" in r and r["campaign"]["samples"] == 1000:
+        put(
+            "paper-robustness 1000 x 3 wall s (2 workers)",
+            r["campaign"]["batched"]["wall_s"],
+            TARGETS["campaign_wall_s"],
+            False,
         )
     if "controllers" in r:
         value = _m(r["controllers"]["aqcsm"]["update_us"])
@@ -179,6 +264,12 @@ def main(argv: list[str] | None = None) -> int:
         help=f"run only these sections: {', '.join(SECTIONS)}",
     )
     p.add_argument("--with-logs", action="store_true", help="also run bench.bench_logs")
+    p.add_argument(
+        "--campaign-samples",
+        type=int,
+        default=None,
+        help="samples of the campaign section (default: the spec's 1,000)",
+    )
     p.add_argument("--out", type=Path, default=RESULTS, help=f"default {RESULTS}")
     p.add_argument(
         "--table", type=Path, default=None, help="only print the table of a results file"
@@ -205,6 +296,9 @@ def main(argv: list[str] | None = None) -> int:
         "lockstep": lambda: loops.lockstep(runs),
         "realtime": lambda: loops.realtime(realtime_s),
         "scaling": lambda: loops.scaling(max(1, runs - 2)),
+        "batch": lambda: batch.batch(max(1, runs - 2)),
+        "campaign": lambda: batch.campaign(args.campaign_samples),
+        "ardupilot": lambda: ardupilot.speedup(),
     }
     for name in sections:
         t0 = time.perf_counter()
@@ -217,7 +311,8 @@ def main(argv: list[str] | None = None) -> int:
             [sys.executable, "-m", "bench.bench_logs", "--out", str(logs_out)], check=False
         )
         results["logs"] = {"see": logs_out.name}
-    results["targets"] = check_targets(results["results"])
+    hot = results["machine"].get("compiled_hot_path") or {}
+    results["targets"] = check_targets({**results["results"], "_compiled": hot.get("active")})
     results["elapsed_s"] = time.time() - started
     args.out.write_text(json.dumps(results, indent=1) + "\n", encoding="utf-8")
     print(table(results))

@@ -148,7 +148,6 @@ def run_controller(spec: CampaignSpec, sample: Sample, controller: str) -> Row:
     """
     from mavctl.loop import run_inprocess
     from mavctl.netloop import SimulationStalled, run_simulated
-    from mavctl.runner import RunSpec
 
     row = _blank_row(spec, sample, controller)
     if sample.invalid:
@@ -246,17 +245,17 @@ def run_samples_batched(spec: CampaignSpec, samples: Sequence[Sample]) -> tuple[
             groups.setdefault((run.control_rate_hz, run.physics_rate_hz), []).append((sample, run))
         for group in groups.values():
             flight = fly([run for _, run in group])
-            for (sample, _), metrics in zip(group, flight.metrics, strict=True):
-                if metrics is None:
+            for (sample, _), record in zip(group, flight.metrics, strict=True):
+                if record is None:
                     continue
                 row = _blank_row(spec, sample, controller)
-                rows[(sample.index, controller)] = fill_row(spec, row, sample, metrics)
+                rows[(sample.index, controller)] = fill_row(spec, row, sample, record)
                 batched += 1
     out = []
     for sample in samples:
         for controller in spec.controllers:
-            row = rows.get((sample.index, controller))
-            out.append(row if row is not None else run_controller(spec, sample, controller))
+            done = rows.get((sample.index, controller))
+            out.append(done if done is not None else run_controller(spec, sample, controller))
     return out, batched
 
 

@@ -93,9 +93,7 @@ def test_options_per_vehicle_and_a_run_that_leaves_the_batch() -> None:
     wild = dataclasses.replace(
         base, disturbances=(Disturbance("constant", (60.0, 0.0, 0.0)),)
     )  # far beyond the 5 N·m the controller has: spins up until telemetry is refused
-    results = simulate_batch(
-        [base, base, wild], "aqcsm", [{}, {"beta": 2.0, "alpha_max": 5.0}, {}]
-    )
+    results = simulate_batch([base, base, wild], "aqcsm", [{}, {"beta": 2.0, "alpha_max": 5.0}, {}])
     assert [r.engine for r in results] == ["batch", "batch", "scalar"]
     for r, opts in zip(results[:2], [{}, {"beta": 2.0, "alpha_max": 5.0}], strict=True):
         want = run_inprocess(RunSpec(base, controller_options=opts)).metrics

@@ -114,7 +114,10 @@ class BatchAqcsm:
         self.eta = _cols([p.eta for p in prms])
         self.b = _cols([tuple(1.0 / i for i in c.context.inertia_kgm2) for c in controllers])
         self.max_step_s = np.array(
-            [p.max_step_periods / c.context.control_rate_hz for p, c in zip(prms, controllers, strict=True)]
+            [
+                p.max_step_periods / c.context.control_rate_hz
+                for p, c in zip(prms, controllers, strict=True)
+            ]
         )
         n = len(controllers)
         self.alpha = _cols([p.alpha0 for p in prms])
@@ -125,7 +128,7 @@ class BatchAqcsm:
         self.sat = [np.zeros(n, dtype=bool) for _ in range(3)]
 
     def update(
-        self, now_s: float, m: Sequence[F64], ref: Sequence[F64], ref_rate: Sequence[F64], blown: B
+        self, now_s: float, m: Sequence[F64], ref: F64, ref_rate: F64, blown: B
     ) -> tuple[list[F64], list[F64]]:
         roll, pitch, yaw, p, q, r = m
         dtheta = euler_rates(roll, pitch, p, q, r, blown) if self.full else (p, q, r)
@@ -195,7 +198,7 @@ class BatchSmc:
         self.sat = [np.zeros(n, dtype=bool) for _ in range(3)]
 
     def update(
-        self, now_s: float, m: Sequence[F64], ref: Sequence[F64], ref_rate: Sequence[F64], blown: B
+        self, now_s: float, m: Sequence[F64], ref: F64, ref_rate: F64, blown: B
     ) -> tuple[list[F64], list[F64]]:
         roll, pitch, yaw, p, q, r = m
         dtheta = euler_rates(roll, pitch, p, q, r, blown)
@@ -246,9 +249,7 @@ def _shape_angle(error: F64, p: F64, accel_max: F64, rate_prev: F64, dt_s: float
     return np.where(accel_max > 0.0, limited, desired)
 
 
-def _ang_vel_limit(
-    x: F64, y: F64, z: F64, rmax: F64, pmax: F64, ymax: F64
-) -> tuple[F64, F64, F64]:
+def _ang_vel_limit(x: F64, y: F64, z: F64, rmax: F64, pmax: F64, ymax: F64) -> tuple[F64, F64, F64]:
     both = (rmax > 0.0) & (pmax > 0.0)
     with np.errstate(divide="ignore", invalid="ignore"):
         nx, ny = x / rmax, y / pmax
@@ -271,17 +272,15 @@ class BatchPid:
         self.n = n
         self.ff_enabled = np.array([g.rate_ff_enabled for g in gains])
         self.accel_max = _cols([c._accel_max_rad_s2 for c in controllers])
-        self.accel_ok = (self.accel_max[0] > 0.0) & (self.accel_max[1] > 0.0) & (
-            self.accel_max[2] > 0.0
+        self.accel_ok = (
+            (self.accel_max[0] > 0.0) & (self.accel_max[1] > 0.0) & (self.accel_max[2] > 0.0)
         )
         self.angle_accel = _cols([c._angle_accel_rad_s2 for c in controllers])
         self.rate_max = _cols([c._rate_max_rad_s for c in controllers])
         self.rate_limited = np.array([c._rate_limited for c in controllers])
         self.any_rate_limited = bool(self.rate_limited.any())
         self.slew = np.array([c._slew_yaw_rad_s for c in controllers])
-        self.input_p = np.array(
-            [1.0 / max(g.input_tc_s, pidmod.INPUT_TC_MIN_S) for g in gains]
-        )
+        self.input_p = np.array([1.0 / max(g.input_tc_s, pidmod.INPUT_TC_MIN_S) for g in gains])
         self.angle_p = _cols([(g.angle_roll_p, g.angle_pitch_p, g.angle_yaw_p) for g in gains])
         self.torque_k = _cols([c._torque_limit_nm for c in controllers])
         axes = [[g.rate_roll, g.rate_pitch, g.rate_yaw] for g in gains]
@@ -324,7 +323,7 @@ class BatchPid:
         return self.alphas
 
     def update(
-        self, now_s: float, m: Sequence[F64], ref: Sequence[F64], ref_rate: Sequence[F64], blown: B
+        self, now_s: float, m: Sequence[F64], ref: F64, ref_rate: F64, blown: B
     ) -> tuple[list[F64], list[F64]]:
         roll, pitch, yaw, gx, gy, gz = m
         last = self.last_time
@@ -353,7 +352,9 @@ class BatchPid:
         svp = _shape_angle(wrap_pi(ref_p - tp), ip, acc_p, vp, dt)
         svy = _shape_angle(wrap_pi(ref_y - ty), ip, acc_y, vy, dt)
         slew = self.slew
-        svy = np.where(slew > 0.0, np.where(svy > slew, slew, np.where(svy < -slew, -slew, svy)), svy)
+        svy = np.where(
+            slew > 0.0, np.where(svy > slew, slew, np.where(svy < -slew, -slew, svy)), svy
+        )
         if self.any_rate_limited:
             mr, mp, my = self.rate_max
             bx, by, bz = body_rates(tr, tp, svr, svp, svy)
@@ -395,9 +396,7 @@ class BatchPid:
         scale = 1.0 - (thrust_error - te) / te
         wx_n = np.where(far, wx, np.where(mid, wx + fx * scale, wx + fx))
         wy_n = np.where(far, wy, np.where(mid, wy + fy * scale, wy + fy))
-        wz_n = np.where(
-            far, gz, np.where(mid, gz * (1.0 - scale) + (wz + fz) * scale, wz + fz)
-        )
+        wz_n = np.where(far, gz, np.where(mid, gz * (1.0 - scale) + (wz + fz) * scale, wz + fz))
 
         # 3. rate loop
         outs = []
@@ -417,7 +416,7 @@ class BatchPid:
                 self.f_error[i] = fe
                 integ = self.integ[i]
                 limited = self.sat[i]
-                move = ~limited | ((integ > 0.0) & (0.0 > fe)) | ((integ < 0.0) & (0.0 < fe))
+                move = ~limited | ((integ > 0.0) & (fe < 0.0)) | ((integ < 0.0) & (fe > 0.0))
                 grown = integ + fe * self.ki[i] * dt
                 imax = self.imax[i]
                 grown = np.where(grown > imax, imax, np.where(grown < -imax, -imax, grown))

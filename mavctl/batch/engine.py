@@ -204,12 +204,17 @@ def fly(specs: Sequence[RunSpec], *, keep_rates: bool = False) -> Flight:
             raise BatchUnsupported(why)
     first = specs[0]
     for spec in specs:
-        if (spec.controller, spec.output, spec.control_rate_hz, spec.physics_rate_hz) != (
-            first.controller,
-            first.output,
-            first.control_rate_hz,
-            first.physics_rate_hz,
-        ) or spec.torque_full_scale_nm != first.torque_full_scale_nm or spec.airframe != first.airframe:
+        if (
+            (spec.controller, spec.output, spec.control_rate_hz, spec.physics_rate_hz)
+            != (
+                first.controller,
+                first.output,
+                first.control_rate_hz,
+                first.physics_rate_hz,
+            )
+            or spec.torque_full_scale_nm != first.torque_full_scale_nm
+            or spec.airframe != first.airframe
+        ):
             raise BatchUnsupported("a batch flies one controller, output and rate")
     wall0 = time.perf_counter()
     n = len(specs)
@@ -390,7 +395,8 @@ def simulate_batch(
     options = list(params_list) if params_list is not None else [{}] * len(scenarios)
     if len(options) != len(scenarios):
         raise ValueError(
-            f"{len(scenarios)} scenarios but {len(options)} parameter sets: give one of each per run"
+            f"{len(scenarios)} scenarios but {len(options)} parameter sets: "
+            "give one of each per run"
         )
     if not scenarios:
         return []
@@ -433,4 +439,12 @@ def _scalar(spec: RunSpec) -> VehicleResult:
         return VehicleResult(None, f"{type(exc).__name__}: {exc}", "scalar")
 
 
-__all__ = ["AXES", "BatchUnsupported", "Flight", "VehicleResult", "fly", "simulate_batch", "supports"]
+__all__ = [
+    "AXES",
+    "BatchUnsupported",
+    "Flight",
+    "VehicleResult",
+    "fly",
+    "simulate_batch",
+    "supports",
+]

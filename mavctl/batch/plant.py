@@ -177,7 +177,9 @@ class BatchPlant:
             if pg is not False:
                 total = np.zeros(self.n)
                 for s, f in zip(self.spin, (f1, f2, f3, f4), strict=True):
-                    total = np.where(f > 0.0, total + s * np.sqrt(np.maximum(f, 0.0) * self.inv_kf), total)
+                    total = np.where(
+                        f > 0.0, total + s * np.sqrt(np.maximum(f, 0.0) * self.inv_kf), total
+                    )
                 ir = self.rotor_inertia * total
                 if pg is True:
                     mx = mx + ir * q
@@ -286,9 +288,7 @@ class SensorNoiseTable:
                 if self.has_gyro[v]:
                     self.gyro[k, :, v] = (g(0.0, g_sd), g(0.0, g_sd), g(0.0, g_sd))
 
-    def reading(
-        self, plant: BatchPlant, k: int
-    ) -> tuple[F64, F64, F64, F64, F64, F64]:
+    def reading(self, plant: BatchPlant, k: int) -> tuple[F64, F64, F64, F64, F64, F64]:
         """``SensorModel.measure`` element-wise, with sample ``k``'s draws."""
         x = plant.x
         qw, qx, qy, qz = x[0], x[1], x[2], x[3]
