@@ -224,29 +224,36 @@ class BatchSmc:
         return self.nan, self.sat
 
 
-def _sqrt_controller(error: F64, p: F64, accel_max: F64, dt_s: float) -> F64:
-    """``mavctl.control.pid.sqrt_controller`` element-wise."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        linear_dist = accel_max / (p * p)
+def _sqrt_controller(error: F64, p: F64, accel_max: F64, dt_s: float, simple: bool = False) -> F64:
+    """``mavctl.control.pid.sqrt_controller`` element-wise. ``simple``: every vehicle has
+    ``accel_max > 0`` and ``p != 0``, so only the square-root branch can be taken."""
+    linear_dist = accel_max / (p * p)
+    if simple:
+        up = np.sqrt(2.0 * accel_max * (error - 0.5 * linear_dist))
+        down = -np.sqrt(2.0 * accel_max * (-error - 0.5 * linear_dist))
+        rate = np.where(error > linear_dist, up, np.where(error < -linear_dist, down, error * p))
+    else:
         up = np.sqrt(np.maximum(2.0 * accel_max * (error - 0.5 * linear_dist), 0.0))
         down = -np.sqrt(np.maximum(2.0 * accel_max * (-error - 0.5 * linear_dist), 0.0))
         zero_p = np.copysign(np.sqrt(2.0 * accel_max * np.abs(error)), error)
-    shaped = np.where(error > linear_dist, up, np.where(error < -linear_dist, down, error * p))
-    rate = np.where(accel_max <= 0.0, error * p, np.where(p == 0.0, zero_p, shaped))
+        shaped = np.where(error > linear_dist, up, np.where(error < -linear_dist, down, error * p))
+        rate = np.where(accel_max <= 0.0, error * p, np.where(p == 0.0, zero_p, shaped))
     if dt_s > 0.0:
         limit = np.abs(error) / dt_s
         rate = np.where(rate > limit, limit, np.where(rate < -limit, -limit, rate))
     return rate
 
 
-def _shape_angle(error: F64, p: F64, accel_max: F64, rate_prev: F64, dt_s: float) -> F64:
+def _shape_angle(
+    error: F64, p: F64, accel_max: F64, rate_prev: F64, dt_s: float, simple: bool = False
+) -> F64:
     """``shape_angle`` with ``p = 1 / max(input_tc_s, INPUT_TC_MIN_S)`` precomputed."""
-    desired = _sqrt_controller(error, p, accel_max, dt_s)
+    desired = _sqrt_controller(error, p, accel_max, dt_s, simple)
     delta = accel_max * dt_s
     hi = rate_prev + delta
     lo = rate_prev - delta
     limited = np.where(desired > hi, hi, np.where(desired < lo, lo, desired))
-    return np.where(accel_max > 0.0, limited, desired)
+    return limited if simple else np.where(accel_max > 0.0, limited, desired)
 
 
 def _ang_vel_limit(x: F64, y: F64, z: F64, rmax: F64, pmax: F64, ymax: F64) -> tuple[F64, F64, F64]:
@@ -296,6 +303,16 @@ class BatchPid:
         self.imax = [col(i, "imax") for i in range(3)]
         self.i_zero = [k == 0.0 for k in self.ki]
         self.filt = [[col(i, f) for f in ("filt_t_hz", "filt_e_hz", "filt_d_hz")] for i in range(3)]
+        # Branches no vehicle of the batch can take are not computed (the values are equal).
+        self.shaping_simple = bool(self.accel_ok.all())  # euler_accel_limit keeps them > 0
+        self.angle_simple = [
+            bool((k != 0.0).all() and (a > 0.0).all())
+            for k, a in zip(self.angle_p, self.angle_accel, strict=True)
+        ]
+        self.all_ff = bool(self.ff_enabled.all())
+        self.all_slew = bool((self.slew > 0.0).all())
+        self.no_slew = bool((self.slew <= 0.0).all())
+        self.no_i_zero = [not bool(z.any()) for z in self.i_zero]
         self.alphas: list[list[F64]] | None = None
         self.alphas_dt = -1.0
         self.last_time: float | None = None
@@ -348,13 +365,14 @@ class BatchPid:
         # 1. input shaping
         acc_r, acc_p, acc_y = self._euler_accel_limit(tr, tp)
         ip = self.input_p
-        svr = _shape_angle(wrap_pi(ref_r - tr), ip, acc_r, vr, dt)
-        svp = _shape_angle(wrap_pi(ref_p - tp), ip, acc_p, vp, dt)
-        svy = _shape_angle(wrap_pi(ref_y - ty), ip, acc_y, vy, dt)
+        simple = self.shaping_simple
+        svr = _shape_angle(wrap_pi(ref_r - tr), ip, acc_r, vr, dt, simple)
+        svp = _shape_angle(wrap_pi(ref_p - tp), ip, acc_p, vp, dt, simple)
+        svy = _shape_angle(wrap_pi(ref_y - ty), ip, acc_y, vy, dt, simple)
         slew = self.slew
-        svy = np.where(
-            slew > 0.0, np.where(svy > slew, slew, np.where(svy < -slew, -slew, svy)), svy
-        )
+        if not self.no_slew:
+            slewed = np.where(svy > slew, slew, np.where(svy < -slew, -slew, svy))
+            svy = slewed if self.all_slew else np.where(slew > 0.0, slewed, svy)
         if self.any_rate_limited:
             mr, mp, my = self.rate_max
             bx, by, bz = body_rates(tr, tp, svr, svp, svy)
@@ -362,13 +380,16 @@ class BatchPid:
             er, ep, ey_ = euler_rates(tr, tp, lx, ly, lz, blown)
             rl = self.rate_limited
             svr, svp, svy = np.where(rl, er, svr), np.where(rl, ep, svp), np.where(rl, ey_, svy)
-        ff = self.ff_enabled
-        tr = np.where(ff, tr, ref_r)
-        tp = np.where(ff, tp, ref_p)
-        ty = np.where(ff, ty, ref_y)
-        vr = np.where(ff, svr, 0.0)
-        vp = np.where(ff, svp, 0.0)
-        vy = np.where(ff, svy, 0.0)
+        if self.all_ff:
+            vr, vp, vy = svr, svp, svy
+        else:
+            ff = self.ff_enabled
+            tr = np.where(ff, tr, ref_r)
+            tp = np.where(ff, tp, ref_p)
+            ty = np.where(ff, ty, ref_y)
+            vr = np.where(ff, svr, 0.0)
+            vp = np.where(ff, svp, 0.0)
+            vy = np.where(ff, svy, 0.0)
         self.tgt = [tr, tp, ty]
         self.tgt_rate = [vr, vp, vy]
 
@@ -377,9 +398,10 @@ class BatchPid:
             roll, pitch, wrap_pi(tr - roll), wrap_pi(tp - pitch), wrap_pi(ty - yaw)
         )
         a_r, a_p, a_y = self.angle_accel
-        wx = _sqrt_controller(ex, self.angle_p[0], a_r, dt)
-        wy = _sqrt_controller(ey, self.angle_p[1], a_p, dt)
-        wz = _sqrt_controller(ez, self.angle_p[2], a_y, dt)
+        asim = self.angle_simple
+        wx = _sqrt_controller(ex, self.angle_p[0], a_r, dt, asim[0])
+        wy = _sqrt_controller(ey, self.angle_p[1], a_p, dt, asim[1])
+        wz = _sqrt_controller(ez, self.angle_p[2], a_y, dt, asim[2])
         cy = pidmod.YAW_COUPLING_ERROR_MAX_RAD
         wx = wx + np.where(ey > cy, cy, np.where(ey < -cy, -cy, ey)) * gz
         wy = wy - np.where(ex > cy, cy, np.where(ex < -cy, -cy, ex)) * gz
@@ -421,7 +443,7 @@ class BatchPid:
                 imax = self.imax[i]
                 grown = np.where(grown > imax, imax, np.where(grown < -imax, -imax, grown))
                 integ = np.where(move, grown, integ)
-                self.integ[i] = np.where(self.i_zero[i], 0.0, integ)
+                self.integ[i] = integ if self.no_i_zero[i] else np.where(self.i_zero[i], 0.0, integ)
             out = (
                 self.kp[i] * self.f_error[i]
                 + self.integ[i]

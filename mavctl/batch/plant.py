@@ -30,6 +30,17 @@ B = npt.NDArray[np.bool_]
 GIMBAL_LOCK_COS2 = 1e-16  # mavctl.frames._GIMBAL_LOCK_COS2
 PI = math.pi
 TWO_PI = 2.0 * math.pi
+# omega x h = (q hz - r hy, r hx - p hz, p hy - q hx): rows picked from (p, q, r) and h
+_CROSS_A = [1, 2, 0]
+_CROSS_B = [2, 0, 1]
+# q_dot = 0.5 q * (0, omega), per row a1 b1 + a2 b2 - a3 b3, with the quaternion rows
+# extended by -qx, -qy (indices 4, 5) so that row 0, (-qx p - qy q) - qz r, fits the pattern
+_Q1 = [4, 0, 0, 0]
+_W1 = [0, 0, 1, 2]
+_Q2 = [5, 2, 3, 1]
+_W2 = [1, 2, 0, 1]
+_Q3 = [3, 3, 1, 2]
+_W3 = [2, 1, 2, 0]
 
 
 def wrap_pi(a: F64) -> F64:
@@ -113,6 +124,11 @@ class BatchPlant:
         self.inv_kf = _col([1.0 / thrust_coefficient_n_s2(p.airframe) for p in params])
         self.k_aero = [_col([p.aero_friction_nm_s2[a] for p in params]) for a in range(3)]
         self.gravity = _col([p.airframe.gravity_m_s2 for p in params])
+        # the same numbers stacked by column, for the row-wise expressions of _rates
+        self.i_cols = [np.array([self.i[a][b] for a in range(3)]) for b in range(3)]
+        self.j_cols = [np.array([self.j[a][b] for a in range(3)]) for b in range(3)]
+        self.mix_cols = [np.array([self.mix[row][k] for row in range(3)]) for k in range(4)]
+        self.k_aero_rows = np.array(self.k_aero)
         # state: rows qw qx qy qz p q r (f1 f2 f3 f4 in motor mode)
         rows = 11 if use_motors else 7
         x = np.zeros((rows, n))
@@ -133,83 +149,62 @@ class BatchPlant:
     # -- derivative -------------------------------------------------------------------
 
     def _rates(self, x: F64) -> F64:
-        qw, qx, qy, qz, p, q, r = x[0], x[1], x[2], x[3], x[4], x[5], x[6]
-        (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = self.i
-        d = self.disturbance
+        # Rows are stacked where the scalar code repeats one expression per axis, so one
+        # numpy operation does three (or four) of its scalar ones, element by element.
+        w = x[4:7]
+        p, q, r = x[4], x[5], x[6]
         bg = self.body_gyroscopic
         if bg is False:
-            mx = 0.0 + d[0]
-            my = 0.0 + d[1]
-            mz = 0.0 + d[2]
+            m = 0.0 + self.disturbance
         else:
-            hx = i00 * p + i01 * q + i02 * r
-            hy = i10 * p + i11 * q + i12 * r
-            hz = i20 * p + i21 * q + i22 * r
-            gx = -(q * hz - r * hy)
-            gy = -(r * hx - p * hz)
-            gz = -(p * hy - q * hx)
+            ic0, ic1, ic2 = self.i_cols
+            h = ic0 * p + ic1 * q + ic2 * r  # (hx, hy, hz) = I omega
+            g = -(w[_CROSS_A] * h[_CROSS_B] - w[_CROSS_B] * h[_CROSS_A])  # -(omega x I omega)
             if bg is not True:
-                gx = np.where(bg, gx, 0.0)
-                gy = np.where(bg, gy, 0.0)
-                gz = np.where(bg, gz, 0.0)
-            mx = gx + d[0]
-            my = gy + d[1]
-            mz = gz + d[2]
+                g = np.where(bg, g, 0.0)
+            m = g + self.disturbance
         out = np.empty_like(x)
         if self.use_motors:
             c = self.motor_cmd  # already clamped to [0, fmax] (as integrate() does)
             lag = self.motor_lag
             if lag is True:
-                f1, f2, f3, f4 = x[7], x[8], x[9], x[10]
-                out[7:11] = (c - x[7:11]) * self.k_lag
+                f = x[7:11]
+                out[7:11] = (c - f) * self.k_lag
             elif lag is False:
-                f1, f2, f3, f4 = c[0], c[1], c[2], c[3]
+                f = c
                 out[7:11] = 0.0
             else:
-                fs = np.where(lag, x[7:11], c)
-                f1, f2, f3, f4 = fs[0], fs[1], fs[2], fs[3]
+                f = np.where(lag, x[7:11], c)
                 out[7:11] = np.where(lag, (c - x[7:11]) * self.k_lag, 0.0)
-            ro, pi_, ya = self.mix
-            mx = mx + (ro[0] * f1 + ro[1] * f2 + ro[2] * f3 + ro[3] * f4)
-            my = my + (pi_[0] * f1 + pi_[1] * f2 + pi_[2] * f3 + pi_[3] * f4)
-            mz = mz + (ya[0] * f1 + ya[1] * f2 + ya[2] * f3 + ya[3] * f4)
+            f1, f2, f3, f4 = f[0], f[1], f[2], f[3]
+            mc = self.mix_cols
+            m = m + (mc[0] * f1 + mc[1] * f2 + mc[2] * f3 + mc[3] * f4)
             pg = self.propeller_gyroscopic
             if pg is not False:
                 total = np.zeros(self.n)
-                for s, f in zip(self.spin, (f1, f2, f3, f4), strict=True):
-                    total = np.where(
-                        f > 0.0, total + s * np.sqrt(np.maximum(f, 0.0) * self.inv_kf), total
-                    )
+                for s, fi in zip(self.spin, (f1, f2, f3, f4), strict=True):
+                    root = np.sqrt(np.maximum(fi, 0.0) * self.inv_kf)
+                    total = np.where(fi > 0.0, total + s * root, total)
                 ir = self.rotor_inertia * total
+                mx, my, mz = m[0], m[1], m[2]
                 if pg is True:
                     mx = mx + ir * q
                     my = my - ir * p
                 else:
                     mx = np.where(pg, mx + ir * q, mx)
                     my = np.where(pg, my - ir * p, my)
+                m = np.array([mx, my, mz])
         else:
-            t = self.torque
-            mx = mx + t[0]
-            my = my + t[1]
-            mz = mz + t[2]
+            m = m + self.torque
         af = self.aero_friction
         if af is not False:
-            kx, ky, kz = self.k_aero
-            ax = mx - kx * p * np.abs(p)
-            ay = my - ky * q * np.abs(q)
-            az = mz - kz * r * np.abs(r)
-            if af is True:
-                mx, my, mz = ax, ay, az
-            else:
-                mx, my, mz = np.where(af, ax, mx), np.where(af, ay, my), np.where(af, az, mz)
-        (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = self.j
-        out[0] = 0.5 * (-qx * p - qy * q - qz * r)
-        out[1] = 0.5 * (qw * p + qy * r - qz * q)
-        out[2] = 0.5 * (qw * q + qz * p - qx * r)
-        out[3] = 0.5 * (qw * r + qx * q - qy * p)
-        out[4] = j00 * mx + j01 * my + j02 * mz
-        out[5] = j10 * mx + j11 * my + j12 * mz
-        out[6] = j20 * mx + j21 * my + j22 * mz
+            a = m - self.k_aero_rows * w * np.abs(w)
+            m = a if af is True else np.where(af, a, m)
+        qe = np.concatenate((x[0:4], -x[1:3]))  # qw qx qy qz -qx -qy
+        we = x[4:7]
+        out[0:4] = 0.5 * (qe[_Q1] * we[_W1] + qe[_Q2] * we[_W2] - qe[_Q3] * we[_W3])
+        jc0, jc1, jc2 = self.j_cols
+        out[4:7] = jc0 * m[0] + jc1 * m[1] + jc2 * m[2]
         return out
 
     def step(self) -> None:
