@@ -265,8 +265,8 @@ def fly(specs: Sequence[RunSpec], *, keep_rates: bool = False) -> Flight:
     )
     active = np.ones(n, dtype=bool)
     a_lim = sessionmod.ANGLE_LIMIT_RAD
-    p_lim = sessionmod.PITCH_LIMIT_RAD
     r_lim = sessionmod.RATE_LIMIT_RAD_S
+    limits = np.array([a_lim, sessionmod.PITCH_LIMIT_RAD, a_lim, r_lim, r_lim, r_lim])[:, None]
     with np.errstate(all="ignore"):  # vehicles that left the batch may overflow
         for k, t in enumerate(times):
             if k > 0:
@@ -276,14 +276,12 @@ def fly(specs: Sequence[RunSpec], *, keep_rates: bool = False) -> Flight:
             else:
                 reading = plant.true_reading()
             roll, pitch, yaw, p, q, r = reading
-            yaw = wrap_pi(yaw)
-            raw = (roll, pitch, yaw, p, q, r)
-            ok = np.ones(n, dtype=bool)
-            for a in raw:
-                ok &= _representable(a)
-            m = [_f32(a) for a in raw]
-            ok &= (np.abs(m[0]) <= a_lim) & (np.abs(m[1]) <= p_lim) & (np.abs(m[2]) <= a_lim)
-            ok &= (np.abs(m[3]) <= r_lim) & (np.abs(m[4]) <= r_lim) & (np.abs(m[5]) <= r_lim)
+            raw = np.array((roll, pitch, wrap_pi(yaw), p, q, r))
+            # what the codec can pack, then the session's plausibility limits (NaN fails)
+            ok = _representable(raw).all(axis=0)
+            m6 = _f32(raw)
+            ok &= (np.abs(m6) <= limits).all(axis=0)
+            m = [m6[0], m6[1], m6[2], m6[3], m6[4], m6[5]]
             ref, ref_rate = refs.at(t)
             blown = plant.blown
             try:
@@ -291,14 +289,14 @@ def fly(specs: Sequence[RunSpec], *, keep_rates: bool = False) -> Flight:
             except Blown:
                 blown[:] = True
                 torque, sigma = [np.zeros(n)] * 3, [np.zeros(n)] * 3
-            for i in range(3):
-                ok &= np.isfinite(torque[i])
+            torque_rows = np.array(torque)
+            ok &= np.isfinite(torque_rows).all(axis=0)
             alpha, sat = ctl.columns()
             active &= ok & ~blown
-            tr.angle_rad[k] = m[0:3]
-            tr.rate_rad_s[k] = m[3:6]
+            tr.angle_rad[k] = m6[0:3]
+            tr.rate_rad_s[k] = m6[3:6]
             tr.ref_rad[k] = ref
-            tr.torque_nm[k] = torque
+            tr.torque_nm[k] = torque_rows
             tr.sigma[k] = sigma
             tr.alpha[k] = alpha
             tr.saturated[k] = sat
@@ -308,15 +306,13 @@ def fly(specs: Sequence[RunSpec], *, keep_rates: bool = False) -> Flight:
             if k == samples - 1:
                 break
             # the command, through the link and the vehicle
-            tq = [np.where(active, torque[i], 0.0) for i in range(3)]
+            tq = np.where(active, torque_rows, 0.0)
             if use_motors:
-                if hover_n is None:
-                    raise BatchUnsupported("motor output needs one hover thrust for the batch")
-                thrusts = _mix(airframe, tq, hover_n)
+                thrusts = _mix(airframe, [tq[0], tq[1], tq[2]], hover_n)
                 outputs = _f32(np.minimum(np.maximum(thrusts * inv_fmax_nominal, 0.0), 1.0))
                 plant.motor_cmd = np.minimum(np.maximum(outputs, 0.0), 1.0) * plant.fmax
             else:
-                c = _f32(np.array(tq) / fs)
+                c = _f32(tq / fs)
                 active &= (np.abs(c) <= CONTROL_LIMIT).all(axis=0)
                 c = np.where(c > 1.0, 1.0, np.where(c < -1.0, -1.0, c))
                 plant.torque = c * fs
