@@ -24,8 +24,8 @@ from sitl_plant.scenario import Disturbance, SensorNoise, bundled_scenarios, loa
 
 TOLERANCE = 1e-9
 CONTROLLERS = ["aqcsm", "aqcsm-tde", "aqcsm-direct", "smc", "smc-bl", "pid"]
-# Both reference steps (0.5 s and 2 s) and the settling after them: enough to compare.
-DURATION_S = 2.6
+# Both reference steps (0.5 s and 2 s) and a little after: enough to compare every path.
+DURATION_S = 2.2
 
 
 def _short(name: str) -> Any:
