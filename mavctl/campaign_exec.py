@@ -245,19 +245,11 @@ def run_samples_batched(spec: CampaignSpec, samples: Sequence[Sample]) -> tuple[
             groups.setdefault((run.control_rate_hz, run.physics_rate_hz), []).append((sample, run))
         for group in groups.values():
             flight = fly([run for _, run in group])
-            for (sample, _), record, exc in zip(
-                group, flight.metrics, flight.failures, strict=True
-            ):
-                row = _blank_row(spec, sample, controller)
-                what = blow_up(exc) if exc is not None else None
-                if record is not None:
-                    rows[(sample.index, controller)] = fill_row(spec, row, sample, record)
-                elif exc is not None and what is not None:
-                    # the exception the message path ends this run with (run_controller)
-                    row["failure"] = f"diverged: {what} ({exc})"
-                    rows[(sample.index, controller)] = row
-                else:
+            for (sample, _), record in zip(group, flight.metrics, strict=True):
+                if record is None:
                     continue
+                row = _blank_row(spec, sample, controller)
+                rows[(sample.index, controller)] = fill_row(spec, row, sample, record)
                 batched += 1
     out = []
     for sample in samples:

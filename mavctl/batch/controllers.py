@@ -40,15 +40,14 @@ def _one(values: Sequence[Any], what: str) -> Any:
     return first
 
 
-def euler_rates(roll: F64, pitch: F64, p: F64, q: F64, r: F64, singular: B) -> tuple[F64, F64, F64]:
-    """``mavctl.frames.euler_rates_from_body_rates``; the vehicles for which it raises
-    (pitch at ±90°) are marked in ``singular``."""
+def euler_rates(roll: F64, pitch: F64, p: F64, q: F64, r: F64, blown: B) -> tuple[F64, F64, F64]:
+    """``mavctl.frames.euler_rates_from_body_rates``; vehicles at pitch ±90° are marked."""
     cf, sf = np.cos(roll), np.sin(roll)
     ct, st = np.cos(pitch), np.sin(pitch)
-    here = np.abs(ct) < 1e-9
-    if bool(here.any()):
-        singular |= here
-        ct = np.where(here, 1.0, ct)
+    singular = np.abs(ct) < 1e-9
+    if bool(singular.any()):
+        blown |= singular
+        ct = np.where(singular, 1.0, ct)
     tt = st / ct
     return p + sf * tt * q + cf * tt * r, cf * q - sf * r, (sf * q + cf * r) / ct
 
@@ -129,10 +128,10 @@ class BatchAqcsm:
         self.sat = [np.zeros(n, dtype=bool) for _ in range(3)]
 
     def update(
-        self, now_s: float, m: Sequence[F64], ref: F64, ref_rate: F64, singular: B
+        self, now_s: float, m: Sequence[F64], ref: F64, ref_rate: F64, blown: B
     ) -> tuple[list[F64], list[F64]]:
         roll, pitch, yaw, p, q, r = m
-        dtheta = euler_rates(roll, pitch, p, q, r, singular) if self.full else (p, q, r)
+        dtheta = euler_rates(roll, pitch, p, q, r, blown) if self.full else (p, q, r)
         e = (ref[0] - roll, ref[1] - pitch, wrap_pi(ref[2] - yaw))
         dt = 0.0 if self.t_prev is None else now_s - self.t_prev
         first = self.sigma_prev is None or dt <= 0.0
@@ -199,10 +198,10 @@ class BatchSmc:
         self.sat = [np.zeros(n, dtype=bool) for _ in range(3)]
 
     def update(
-        self, now_s: float, m: Sequence[F64], ref: F64, ref_rate: F64, singular: B
+        self, now_s: float, m: Sequence[F64], ref: F64, ref_rate: F64, blown: B
     ) -> tuple[list[F64], list[F64]]:
         roll, pitch, yaw, p, q, r = m
-        dtheta = euler_rates(roll, pitch, p, q, r, singular)
+        dtheta = euler_rates(roll, pitch, p, q, r, blown)
         e = (ref[0] - roll, ref[1] - pitch, wrap_pi(ref[2] - yaw))
         torques, sigmas = [], []
         for i in range(3):
@@ -341,7 +340,7 @@ class BatchPid:
         return self.alphas
 
     def update(
-        self, now_s: float, m: Sequence[F64], ref: F64, ref_rate: F64, singular: B
+        self, now_s: float, m: Sequence[F64], ref: F64, ref_rate: F64, blown: B
     ) -> tuple[list[F64], list[F64]]:
         roll, pitch, yaw, gx, gy, gz = m
         last = self.last_time
@@ -378,7 +377,7 @@ class BatchPid:
             mr, mp, my = self.rate_max
             bx, by, bz = body_rates(tr, tp, svr, svp, svy)
             lx, ly, lz = _ang_vel_limit(bx, by, bz, mr, mp, my)
-            er, ep, ey_ = euler_rates(tr, tp, lx, ly, lz, singular)
+            er, ep, ey_ = euler_rates(tr, tp, lx, ly, lz, blown)
             rl = self.rate_limited
             svr, svp, svy = np.where(rl, er, svr), np.where(rl, ep, svp), np.where(rl, ey_, svy)
         if self.all_ff:

@@ -22,7 +22,6 @@ scalar path's, exception included.
 from __future__ import annotations
 
 import math
-import struct
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -40,20 +39,6 @@ from sitl_plant.scenario import Scenario
 from sitl_plant.vehicle import CONTROL_LIMIT, plant_params_for
 
 FLOAT32_MAX = float(np.finfo(np.float32).max)
-
-
-def _overflow_error() -> OverflowError:
-    """What ``struct.pack('<f')`` raises for a finite value beyond float32."""
-    try:
-        struct.pack("<f", 1e300)
-    except OverflowError as exc:
-        return exc
-    raise AssertionError("struct.pack('<f', 1e300) did not overflow")
-
-
-_OVERFLOW = _overflow_error()
-# mavctl.frames.euler_rates_from_body_rates at pitch ±90°
-_SINGULAR = ValueError("Euler rates are undefined at pitch = +-90 deg")
 OUTPUTS = ("torque", "motors")
 
 
@@ -90,6 +75,11 @@ class BatchTrace:
 def _f32(a: F64) -> F64:
     with np.errstate(over="ignore", invalid="ignore"):
         return a.astype(np.float32).astype(np.float64)
+
+
+def _representable(a: F64) -> np.ndarray:
+    """Finite and within float32 (``struct.pack('<f')`` refuses the rest)."""
+    return np.isfinite(a) & (np.abs(a) <= FLOAT32_MAX)
 
 
 class _Disturbances:
@@ -204,9 +194,6 @@ class Flight:
     active: np.ndarray  # True: the vehicle flew to the end in the batch
     wall_s: float  # the whole flight, metrics included
     loop_s: float  # the stepping alone
-    # per vehicle that left the batch: the exception its message-path run raises, or None
-    # when it must be flown on the message path to know
-    failures: list[BaseException | None]
 
 
 def fly(specs: Sequence[RunSpec], *, keep_rates: bool = False) -> Flight:
@@ -277,54 +264,35 @@ def fly(specs: Sequence[RunSpec], *, keep_rates: bool = False) -> Flight:
         saturated=np.zeros(shape, dtype=bool),
     )
     active = np.ones(n, dtype=bool)
-    # why a vehicle left the batch: the exception its message-path run raises there, or
-    # None when only the message path can say what happens next (held commands, stalls)
-    failures: list[BaseException | None] = [None] * n
-
-    def leave(mask: np.ndarray, exc: BaseException | None) -> None:
-        for w in np.flatnonzero(mask & active):
-            failures[w] = exc
-        active[mask] = False
-
     a_lim = sessionmod.ANGLE_LIMIT_RAD
     r_lim = sessionmod.RATE_LIMIT_RAD_S
     limits = np.array([a_lim, sessionmod.PITCH_LIMIT_RAD, a_lim, r_lim, r_lim, r_lim])[:, None]
     with np.errstate(all="ignore"):  # vehicles that left the batch may overflow
         for k, t in enumerate(times):
-            running = k <= last_k  # vehicles whose run has not ended before this sample
             if k > 0:
                 plant.step()
-                for w in np.flatnonzero(plant.degenerated & active & running):
-                    failures[w] = ValueError(
-                        "attitude quaternion degenerated during integration "
-                        f"(norm {float(plant.degenerated_norm[w])!r})"
-                    )
-                    active[w] = False
-                leave(plant.blown & running, None)
             if noise.active:
                 reading = noise.reading(plant, k)
             else:
                 reading = plant.true_reading()
-            leave(plant.blown & running, None)
             roll, pitch, yaw, p, q, r = reading
             raw = np.array((roll, pitch, wrap_pi(yaw), p, q, r))
+            # what the codec can pack, then the session's plausibility limits (NaN fails)
+            ok = _representable(raw).all(axis=0)
             m6 = _f32(raw)
-            # the codec cannot pack a finite value beyond float32 (the vehicle raises)
-            leave((np.isfinite(raw) & np.isinf(m6)).any(axis=0) & running, _OVERFLOW)
-            # the session's plausibility limits (NaN fails): it holds the last command
-            leave(~(np.abs(m6) <= limits).all(axis=0) & running, None)
+            ok &= (np.abs(m6) <= limits).all(axis=0)
             m = [m6[0], m6[1], m6[2], m6[3], m6[4], m6[5]]
             ref, ref_rate = refs.at(t)
-            singular = np.zeros(n, dtype=bool)
+            blown = plant.blown
             try:
-                torque, sigma = ctl.update(t, m, ref, ref_rate, singular)
+                torque, sigma = ctl.update(t, m, ref, ref_rate, blown)
             except Blown:
-                leave(running, None)
+                blown[:] = True
                 torque, sigma = [np.zeros(n)] * 3, [np.zeros(n)] * 3
-            leave(singular & running, _SINGULAR)
             torque_rows = np.array(torque)
-            leave(~np.isfinite(torque_rows).all(axis=0) & running, None)
+            ok &= np.isfinite(torque_rows).all(axis=0)
             alpha, sat = ctl.columns()
+            active &= ok & ~blown
             tr.angle_rad[k] = m6[0:3]
             tr.rate_rad_s[k] = m6[3:6]
             tr.ref_rad[k] = ref
@@ -335,8 +303,8 @@ def fly(specs: Sequence[RunSpec], *, keep_rates: bool = False) -> Flight:
             if tr.sigma_dot is not None:
                 sd = getattr(ctl, "sigma_dot", None)
                 tr.sigma_dot[k] = sd if sd is not None else np.nan
-            if k == samples - 1 or not active.any():
-                break  # the end, or every vehicle has left the batch
+            if k == samples - 1:
+                break
             # the command, through the link and the vehicle
             tq = np.where(active, torque_rows, 0.0)
             if use_motors:
@@ -345,7 +313,7 @@ def fly(specs: Sequence[RunSpec], *, keep_rates: bool = False) -> Flight:
                 plant.motor_cmd = np.minimum(np.maximum(outputs, 0.0), 1.0) * plant.fmax
             else:
                 c = _f32(tq / fs)
-                leave(~(np.abs(c) <= CONTROL_LIMIT).all(axis=0) & (k < last_k), None)
+                active &= (np.abs(c) <= CONTROL_LIMIT).all(axis=0)
                 c = np.where(c > 1.0, 1.0, np.where(c < -1.0, -1.0, c))
                 plant.torque = c * fs
             plant.disturbance = dist.at(t)
@@ -367,7 +335,7 @@ def fly(specs: Sequence[RunSpec], *, keep_rates: bool = False) -> Flight:
             "saturated": tr.saturated[:end, :, v],
         }
         metrics.append(_record(spec, arr, wall / n))
-    return Flight(metrics, tr, active, time.perf_counter() - wall0, loop_s, failures)
+    return Flight(metrics, tr, active, time.perf_counter() - wall0, loop_s)
 
 
 def _record(spec: RunSpec, arr: Mapping[str, Any], wall_s: float) -> dict[str, Any]:
@@ -445,13 +413,8 @@ def simulate_batch(
     results: list[VehicleResult | None] = [None] * len(specs)
     for ix in groups.values():
         flight = fly([specs[v] for v in ix])
-        for v, rec, exc in zip(ix, flight.metrics, flight.failures, strict=True):
-            if rec is not None:
-                results[v] = VehicleResult(rec, None, "batch")
-            elif exc is not None:
-                results[v] = VehicleResult(None, f"{type(exc).__name__}: {exc}", "batch")
-            else:
-                results[v] = _scalar(specs[v])
+        for v, rec in zip(ix, flight.metrics, strict=True):
+            results[v] = VehicleResult(rec, None, "batch") if rec is not None else _scalar(specs[v])
     return [r for r in results if r is not None]
 
 

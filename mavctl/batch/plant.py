@@ -141,9 +141,6 @@ class BatchPlant:
             x[7:11] = motors
         self.x = x
         self.blown = np.zeros(n, dtype=bool)
-        # the norm at which a vehicle's quaternion first degenerated (NaN: it has not)
-        self.degenerated_norm = np.full(n, np.nan)
-        self.degenerated = np.zeros(n, dtype=bool)
         # the held input of the period (set by the engine before each step)
         self.torque = np.zeros((3, n))
         self.motor_cmd = np.zeros((4, n))
@@ -242,9 +239,6 @@ class BatchPlant:
                 norm = np.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
             ok = (norm > 0.0) & np.isfinite(norm)
             if not ok.all():
-                first = ~ok & ~self.blown
-                self.degenerated |= first
-                self.degenerated_norm = np.where(first, norm, self.degenerated_norm)
                 self.blown |= ~ok
                 norm = np.where(ok, norm, 1.0)
             inv_n = 1.0 / norm
