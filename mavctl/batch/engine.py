@@ -303,8 +303,8 @@ def fly(specs: Sequence[RunSpec], *, keep_rates: bool = False) -> Flight:
             if tr.sigma_dot is not None:
                 sd = getattr(ctl, "sigma_dot", None)
                 tr.sigma_dot[k] = sd if sd is not None else np.nan
-            if k == samples - 1:
-                break
+            if k == samples - 1 or not active.any():
+                break  # the end, or every vehicle has left the batch
             # the command, through the link and the vehicle
             tq = np.where(active, torque_rows, 0.0)
             if use_motors:
