@@ -39,6 +39,8 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
+from mavctl.errors import MavctlError
+
 # The modules compiled, in dependency order. Each is plain typed Python that mypyc
 # compiles unchanged; the list is the whole per-step path of the in-process loop.
 HOT_MODULES: tuple[str, ...] = (
@@ -64,7 +66,7 @@ MANIFEST = "manifest.json"
 _ROOT = Path(__file__).resolve().parent.parent  # the folder holding mavctl/ and sitl_plant/
 
 
-class AccelError(Exception):
+class AccelError(MavctlError):
     """The compiled build cannot be made or used; the message says why."""
 
 

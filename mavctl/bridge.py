@@ -15,6 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol, cast
 
+from mavctl.errors import LinkError
 from mavctl.link.faults import DelayedSender, FaultInjector
 from mavctl.link.session import BridgeSession
 from mavctl.realtime import quiet_gc
@@ -23,7 +24,7 @@ Address = tuple[str, int]
 TIMER_S = 0.05
 
 
-class BridgeError(Exception):
+class BridgeError(LinkError):
     """The run could not complete (no vehicle, refused, timed out)."""
 
 

@@ -22,6 +22,7 @@ import numpy as np
 
 from mavctl.control.base import AXES
 from mavctl.control.registry import REGISTRY
+from mavctl.errors import ConfigError
 from mavctl.link.faults import FaultConfigError, with_overrides
 from mavctl.metrics import AXIS_METRIC_KEYS
 from mavctl.runner import check_timing
@@ -40,7 +41,7 @@ DISTRIBUTIONS = ("uniform", "normal", "choice", "grid")
 Row = dict[str, Any]
 
 
-class CampaignError(ValueError):
+class CampaignError(ConfigError, ValueError):
     """A campaign spec or output folder is unusable; the message says what and where."""
 
 

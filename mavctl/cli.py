@@ -24,17 +24,19 @@ import os
 import signal
 import sys
 import time
+import traceback
 from collections.abc import Awaitable, Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 from mavctl import __version__
-from mavctl.bridge import BridgeError, run_bridge
+from mavctl.bridge import run_bridge
 from mavctl.control.registry import REGISTRY
+from mavctl.errors import MavctlError, UsageError
+from mavctl.exitcodes import ExitCode, for_verdict
 from mavctl.link import options as link_options
-from mavctl.link.faults import TO_VEHICLE, FaultConfigError, FaultInjector
+from mavctl.link.faults import TO_VEHICLE, FaultInjector
 from mavctl.link.session import OUTPUTS, BridgeSession
-from mavctl.link.signing import SigningError
 from mavctl.recording import TRUTH_RATE_HZ, Recorder, RecordingError, RunRecording, build_manifest
 from mavctl.runner import (
     LATENCY_COMPENSATION,
@@ -44,15 +46,18 @@ from mavctl.runner import (
     run_metrics,
 )
 from mavctl.sitl import default_timeout_s, run_sitl
-from sitl_plant.scenario import ScenarioError, bundled_scenarios, load_scenario
+from sitl_plant.scenario import bundled_scenarios, load_scenario
 
-EXIT_OK = 0
-EXIT_FAILED = 1
-EXIT_USAGE = 2
-EXIT_INTERRUPTED = 130
+# The exit status of every command: mavctl.exitcodes (docs/judge.md).
+EXIT_OK = ExitCode.OK
+EXIT_FAILED = ExitCode.ERROR
+EXIT_USAGE = ExitCode.USAGE
+EXIT_FLIGHT_FAILED = ExitCode.FLIGHT_FAILED
+EXIT_INTERNAL = ExitCode.INTERNAL
+EXIT_INTERRUPTED = ExitCode.INTERRUPTED
 
 
-class CliError(Exception):
+class CliError(UsageError):
     """A user-facing failure: printed as one line, exit code 2."""
 
 
@@ -117,6 +122,12 @@ def _add_run_options(p: argparse.ArgumentParser, *, sitl: bool) -> None:
     )
     p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<time>-...)")
     p.add_argument("--json", action="store_true", help="print metrics.json to stdout")
+    p.add_argument(
+        "--allow-failed",
+        action="store_true",
+        help="exit 0 even when the flight judge says failed (scripted sweeps); the "
+        "verdict is still printed and written to metrics.json (docs/judge.md)",
+    )
     p.add_argument(
         "--no-record",
         action="store_true",
@@ -225,16 +236,39 @@ def build_parser() -> argparse.ArgumentParser:
 def _spec(args: argparse.Namespace, timing: str) -> RunSpec:
     scenario = load_scenario(args.scenario)
     output = args.output or scenario.output or "torque"
-    return RunSpec(
-        scenario=scenario,
-        controller=args.controller,
-        output=output,
-        timing=timing,
-        control_rate_hz=args.rate_hz,
-        physics_rate_hz=getattr(args, "physics_hz", 1000.0),
-        controller_options=dict(args.option),
-        latency_compensation=args.latency_compensation,
-    )
+    try:
+        return RunSpec(
+            scenario=scenario,
+            controller=args.controller,
+            output=output,
+            timing=timing,
+            control_rate_hz=args.rate_hz,
+            physics_rate_hz=getattr(args, "physics_hz", 1000.0),
+            controller_options=dict(args.option),
+            latency_compensation=args.latency_compensation,
+        )
+    except ValueError as exc:  # the arguments do not make a run
+        raise UsageError(str(exc)) from None
+
+
+def _session(spec: RunSpec) -> BridgeSession:
+    try:
+        return make_session(spec)
+    except ValueError as exc:  # a bad controller option
+        raise UsageError(f"{spec.controller}: {exc}") from None
+
+
+def verdict_exit(
+    record: dict[str, Any], *, allow_failed: bool = False, prog: str = "mavctl"
+) -> ExitCode:
+    """The exit status of a judged flight; a degraded or failed one says so on stderr."""
+    judgement = record.get("judgement") or {}
+    verdict = str(judgement.get("verdict", "failed"))
+    if verdict != "ok":
+        reasons = "; ".join(judgement.get("reasons") or ["not judged"])
+        note = " (exit 0: --allow-failed)" if verdict == "failed" and allow_failed else ""
+        print(f"{prog}: flight {verdict}: {reasons}{note}", file=sys.stderr)
+    return for_verdict(verdict, allow_failed=allow_failed)
 
 
 def _run_folder(args: argparse.Namespace, spec: RunSpec) -> Path:
@@ -320,13 +354,18 @@ async def _fly(
     except BaseException as exc:
         run.finish(session, status="failed", exit_code=EXIT_FAILED, error=str(exc) or repr(exc))
         raise
-    code = EXIT_INTERRUPTED if interrupted else EXIT_OK
+    record = run_metrics(spec, session, wall_s)
+    verdict = str(record["judgement"]["verdict"])
     try:
-        _finish(args, spec, run_metrics(spec, session, wall_s), folder)
+        _finish(args, spec, record, folder)
     except OSError as exc:
         print(f"mavctl: cannot write metrics.json: {exc.strerror or exc}", file=sys.stderr)
-        code = code or EXIT_FAILED
-    run.finish(session, status="interrupted" if interrupted else "ok", exit_code=code)
+        code: int = EXIT_FAILED
+    else:
+        code = verdict_exit(record, allow_failed=args.allow_failed)
+    if interrupted:
+        code = EXIT_INTERRUPTED
+    run.finish(session, status="interrupted" if interrupted else verdict, exit_code=code)
     if run.error:
         print(f"mavctl: the flight completed but {run.error}", file=sys.stderr)
         code = code or EXIT_FAILED
@@ -380,7 +419,7 @@ async def _with_signals(
 
 async def _sitl(args: argparse.Namespace, stop: asyncio.Event) -> int:
     spec = _spec(args, args.timing)
-    session = make_session(spec)
+    session = _session(spec)
     injector = _link(args, spec, session)
 
     async def fly(recorder: Recorder | None) -> tuple[float, bool]:
@@ -402,7 +441,7 @@ async def _sitl(args: argparse.Namespace, stop: asyncio.Event) -> int:
 
 async def _run(args: argparse.Namespace, stop: asyncio.Event) -> int:
     spec = _spec(args, "realtime")
-    session = make_session(spec)
+    session = _session(spec)
     injector = _link(args, spec, session)
 
     async def fly(recorder: Recorder | None) -> tuple[float, bool]:
@@ -435,8 +474,30 @@ def _recover(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def run_command(prog: str, command: Callable[[], int]) -> int:
+    """Run a command's body with the one error policy of every entry point: a
+    ``MavctlError`` is one line on stderr and its exit code; Ctrl-C exits 130; any other
+    exception is a bug: its traceback, exit 70 (mavctl.exitcodes)."""
+    try:
+        return int(command())
+    except MavctlError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return int(exc.exit_code)
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return int(EXIT_INTERRUPTED)
+    except Exception:
+        traceback.print_exc()
+        print(f"{prog}: internal error (a bug; the traceback is above)", file=sys.stderr)
+        return int(EXIT_INTERNAL)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    return run_command("mavctl", lambda: _main(argv))
+
+
+def _main(argv: list[str]) -> int:
     parser = build_parser()
     if argv and argv[0] == "log":
         from tools.logcli import main as log_main
@@ -459,40 +520,26 @@ def main(argv: list[str] | None = None) -> int:
 
         return accel_main(argv[1:])
     args = parser.parse_args(argv)
-    try:
-        if args.command == "sitl":
-            return asyncio.run(_with_signals(_sitl, args))
-        if args.command == "run":
-            return asyncio.run(_with_signals(_run, args))
-        if args.command == "campaign":
-            from mavctl.campaign import command as campaign_command
+    if args.command == "sitl":
+        return asyncio.run(_with_signals(_sitl, args))
+    if args.command == "run":
+        return asyncio.run(_with_signals(_run, args))
+    if args.command == "campaign":
+        from mavctl.campaign import command as campaign_command
 
-            return campaign_command(args)
-        if args.command == "recover":
-            return _recover(args)
-        if args.command == "controllers":
-            for name, (_, text) in REGISTRY.items():
-                print(f"{name:<16} {text}")
-            return EXIT_OK
-        if args.command == "scenarios":
-            for name in bundled_scenarios():
-                print(f"{name:<28} {load_scenario(name).description}")
-            return EXIT_OK
-        parser.print_help()
-        return EXIT_USAGE
-    except (
-        CliError,
-        BridgeError,
-        ScenarioError,
-        SigningError,
-        FaultConfigError,
-        ValueError,
-    ) as exc:
-        print(f"mavctl: {exc}", file=sys.stderr)
-        return EXIT_USAGE if not isinstance(exc, BridgeError) else EXIT_FAILED
-    except KeyboardInterrupt:
-        print("mavctl: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return campaign_command(args)
+    if args.command == "recover":
+        return _recover(args)
+    if args.command == "controllers":
+        for name, (_, text) in REGISTRY.items():
+            print(f"{name:<16} {text}")
+        return EXIT_OK
+    if args.command == "scenarios":
+        for name in bundled_scenarios():
+            print(f"{name:<28} {load_scenario(name).description}")
+        return EXIT_OK
+    parser.print_help()
+    return EXIT_USAGE
 
 
 if __name__ == "__main__":

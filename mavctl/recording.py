@@ -69,6 +69,7 @@ from mcap.records import (
 
 from mavctl import __version__
 from mavctl.control.base import AXES
+from mavctl.errors import MavctlError
 from mavctl.frames import euler_zyx_from_quat
 from mavctl.link import codec
 from mavctl.link.session import BridgeSession
@@ -93,7 +94,7 @@ _INDEX_HEAD = struct.Struct("<BQHI")
 _MESSAGE_HEAD_LEN = 2 + 4 + 8 + 8
 
 
-class RecordingError(Exception):
+class RecordingError(MavctlError):
     """The run folder or its files cannot be written (raised before the loop starts)."""
 
 

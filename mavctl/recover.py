@@ -21,11 +21,13 @@ from mcap.records import Channel, Chunk, Message, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
+from mavctl.errors import InputError
+
 MAGIC = b"\x89MCAP0\r\n"
 MAX_RECORD = 1 << 30  # no record of ours comes near this
 
 
-class RecoverError(Exception):
+class RecoverError(InputError):
     """The input is not an MCAP file (or cannot be read at all)."""
 
 

@@ -19,6 +19,7 @@ from mavctl.airframe import SOLO, Airframe, torque_authority_nm
 from mavctl.control.base import AXES, ControllerContext
 from mavctl.control.registry import make_controller
 from mavctl.frames import Vec3
+from mavctl.judge import Judgement, judge_arrays, verdict_line
 from mavctl.link.predict import PredictorConfig
 from mavctl.link.session import BridgeSession, SessionConfig, Trace
 from sitl_plant.scenario import Scenario
@@ -210,7 +211,7 @@ def run_metrics(spec: RunSpec, session: BridgeSession, wall_s: float) -> dict[st
         "latency_ms_p99": _clean(float(np.percentile(lat, 99))) if lat.size else None,
         "latency_ms_max": _clean(float(lat.max())) if lat.size else None,
     }
-    return {
+    record: dict[str, Any] = {
         "scenario": spec.scenario.name,
         "controller": spec.controller,
         "output": spec.output,
@@ -232,6 +233,48 @@ def run_metrics(spec: RunSpec, session: BridgeSession, wall_s: float) -> dict[st
             **_prediction(session),
         },
     }
+    judge_record(record, judge_run(spec, arr, record.get("health")))
+    return record
+
+
+# Step metrics that describe a response; on a diverged or inverted axis there is none, so
+# they say which instead of a number.
+STEP_METRIC_KEYS = ("rise_time_s", "settling_time_s", "overshoot_pct", "steady_state_error_deg")
+
+
+def disturbed_mask(spec: RunSpec, time_s: np.ndarray) -> np.ndarray | None:
+    """(n, 3) bool: where the scenario's disturbance torque acts on each axis (None when
+    the scenario has none)."""
+    scenario = spec.scenario
+    if not scenario.disturbances:
+        return None
+    torques = np.array([scenario.disturbance_at(float(t)) for t in time_s], dtype=float)
+    return np.asarray(torques.reshape(-1, 3) != 0.0)
+
+
+def judge_run(
+    spec: RunSpec, arrays: dict[str, np.ndarray], health: dict[str, Any] | None = None
+) -> Judgement:
+    """The flight judge's verdict on a run's trace (thresholds from the scenario)."""
+    return judge_arrays(
+        arrays,
+        disturbed=disturbed_mask(spec, arrays["time_s"]),
+        health=health,
+        thresholds=spec.scenario.judge_thresholds(),
+    )
+
+
+def judge_record(record: dict[str, Any], judgement: Judgement) -> None:
+    """Put ``judgement`` into a metrics record: ``record["judgement"]``, and the step
+    metrics of a diverged or inverted axis replaced by that word."""
+    record["judgement"] = judgement.as_dict()
+    for name, m in record.get("axes", {}).items():
+        state = judgement.axis_state(name)
+        m["state"] = state
+        if state != "ok":
+            for key in STEP_METRIC_KEYS:
+                if key in m:
+                    m[key] = state
 
 
 def _prediction(session: BridgeSession) -> dict[str, Any]:
@@ -296,6 +339,8 @@ def format_table(record: dict[str, Any]) -> str:
     lines = [head, "  ".join(f.format(c) for c, f in cols)]
 
     def fmt(v: Any, digits: int) -> str:
+        if isinstance(v, str):
+            return v
         return "-" if v is None else f"{v:.{digits}f}"
 
     for name, m in record["axes"].items():
@@ -326,4 +371,21 @@ def format_table(record: dict[str, Any]) -> str:
             f"horizon mean {lc['horizon_ms_mean']:.3f} ms, max {lc['horizon_ms_max']:.3f} ms "
             f"(command delay taken as {lc['command_delay_ms']:.3f} ms)"
         )
+    judgement = record.get("judgement")
+    if judgement is not None:
+        env = judgement.get("envelope", {})
+        parts = []
+        for name, a in env.get("axes", {}).items():
+            d = a.get("max_excursion_deg")
+            if d is not None:
+                part = f"{name} {d:.1f} deg"
+                dist = a.get("disturbance_deviation_deg")
+                if dist is not None:
+                    part += f" (disturbed hold {dist:.1f})"
+                parts.append(part)
+        if parts:
+            tilt = env.get("max_tilt_deg")
+            tilt_s = f"; tilt max {tilt:.1f} deg" if tilt is not None else ""
+            lines.append("largest excursion from the reference: " + ", ".join(parts) + tilt_s)
+        lines.append(verdict_line(judgement))
     return "\n".join(lines)

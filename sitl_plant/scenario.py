@@ -15,7 +15,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mavctl.errors import ConfigError
 from mavctl.frames import Vec3
+from mavctl.judge import JudgeConfigError, Thresholds
 from mavctl.link.faults import FaultConfigError, LinkFaults, link_faults_from_table
 from mavctl.tomlfiles import bundled_names, read_named_toml
 
@@ -23,7 +25,7 @@ Matrix3 = tuple[Vec3, Vec3, Vec3]
 DISTURBANCE_KINDS = ("constant", "step", "sine")
 
 
-class ScenarioError(ValueError):
+class ScenarioError(ConfigError, ValueError):
     """A scenario file is missing, malformed or inconsistent."""
 
 
@@ -108,6 +110,9 @@ class Scenario:
     output: str | None = None  # preferred output path ("torque", "motors", ...), if any
     source: str = ""  # where it was loaded from
     link: LinkFaults = field(default_factory=LinkFaults)  # [link]: faults (none by default)
+    # [judge]: thresholds of the flight judge replaced for this scenario, as (name, value)
+    # pairs (mavctl.judge.Thresholds; docs/judge.md).
+    judge: tuple[tuple[str, float], ...] = ()
 
     # Derived: the reference as a timeline of (time, angles, rates) after each step, so
     # that a lookup is a bisection (logged trajectories have thousands of steps).
@@ -158,6 +163,10 @@ class Scenario:
         """dΘd/dt at ``t_s``: the rate given by the step that last set each axis (0 if none)."""
         state = self._state_at(t_s)
         return (0.0, 0.0, 0.0) if state is None else state[1]
+
+    def judge_thresholds(self) -> Thresholds:
+        """The flight judge's thresholds for this scenario (defaults with [judge] applied)."""
+        return Thresholds().with_overrides(dict(self.judge))
 
     def disturbance_at(self, t_s: float) -> Vec3:
         x = y = z = 0.0
@@ -256,6 +265,7 @@ def load_scenario(name_or_path: str) -> Scenario:
             "sensors",
             "output",
             "link",
+            "judge",
         },
         where,
     )
@@ -383,6 +393,13 @@ def load_scenario(name_or_path: str) -> Scenario:
         link = link_faults_from_table(link_t, f"{where} [link]")
     except FaultConfigError as exc:
         raise ScenarioError(str(exc)) from None
+    judge_t = data.get("judge", {})
+    if not isinstance(judge_t, dict):
+        raise ScenarioError(f"{where}: [judge] must be a table")
+    try:
+        Thresholds().with_overrides(judge_t, f"{where} [judge]")
+    except JudgeConfigError as exc:
+        raise ScenarioError(str(exc)) from None
     output = data.get("output")
     if output is not None and output not in ("torque", "motors", "attitude-target"):
         raise ScenarioError(f"{where}: output must be torque, motors or attitude-target")
@@ -398,4 +415,5 @@ def load_scenario(name_or_path: str) -> Scenario:
         output=output,
         source=source,
         link=link,
+        judge=tuple((str(k), float(v)) for k, v in judge_t.items()),
     )

@@ -43,6 +43,7 @@ import numpy as np
 import numpy.typing as npt
 
 from mavctl.airframe import SOLO, Airframe
+from mavctl.errors import UsageError
 from mavctl.loop import run_inprocess
 from mavctl.runner import RunSpec
 from mavctl.sitl import run_sitl
@@ -72,7 +73,7 @@ SHAPER_MIN_ACCEL_RAD_S2 = math.radians(10.0)
 DEG = 180.0 / math.pi
 
 
-class CompareError(Exception):
+class CompareError(UsageError):
     """The comparison cannot be made (no such manoeuvre, unusable log, bad constants)."""
 
 

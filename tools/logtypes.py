@@ -16,11 +16,13 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
+from mavctl.errors import InputError
+
 DEFAULT_MAX_BYTES = 1 << 30
 """Default size limit of a log file, in bytes (1 GiB)."""
 
 
-class LogError(Exception):
+class LogError(InputError):
     """Base class of every error raised by the log readers."""
 
 

@@ -37,6 +37,7 @@ import numpy.typing as npt
 from mavctl.airframe import SOLO, torque_authority_nm
 from mavctl.control.base import ControllerContext, Measurement, Reference
 from mavctl.control.registry import REGISTRY, make_controller
+from mavctl.errors import UsageError
 from mavctl.frames import wrap_pi
 from mavctl.link import codec
 from tools.attitude_view import AttitudeView, attitude_view
@@ -53,7 +54,7 @@ PROGRESS_INTERVAL_S = 10.0  # of log time between progress lines
 _MODE_NUMBERS = {name: number for number, name in COPTER_MODES.items()}
 
 
-class ReplayError(Exception):
+class ReplayError(UsageError):
     """The replay cannot run (bad address, empty slice, unusable log)."""
 
 

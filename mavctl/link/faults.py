@@ -33,6 +33,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from typing import Protocol
 
+from mavctl.errors import ConfigError
 from mavctl.realtime import DeadlineTimer
 
 TO_VEHICLE = "to_vehicle"
@@ -40,7 +41,7 @@ TO_BRIDGE = "to_bridge"
 DIRECTIONS = (TO_VEHICLE, TO_BRIDGE)
 
 
-class FaultConfigError(ValueError):
+class FaultConfigError(ConfigError, ValueError):
     """A link fault description is out of range."""
 
 

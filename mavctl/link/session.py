@@ -29,6 +29,7 @@ from mavctl.airframe import (
     motor_outputs_from_thrusts,
 )
 from mavctl.control.base import Command, Controller, Measurement, Reference
+from mavctl.errors import PeerError
 from mavctl.frames import Vec3
 from mavctl.link import codec
 from mavctl.link.predict import LatencyPredictor, PredictorConfig
@@ -52,7 +53,7 @@ FLYING = "flying"
 DONE = "done"
 
 
-class SessionError(Exception):
+class SessionError(PeerError):
     """The vehicle refused something the bridge needs (e.g. the control rate)."""
 
 

@@ -28,6 +28,8 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
+from mavctl.errors import ConfigError
+
 EPOCH_2015_UNIX_S = 1_420_070_400  # 2015-01-01T00:00:00Z
 TICKS_PER_S = 100_000  # 10 µs units
 KEY_LEN = 32
@@ -46,7 +48,7 @@ Clock = Callable[[], float]
 _LINK_TS = struct.Struct("<BQ")
 
 
-class SigningError(Exception):
+class SigningError(ConfigError):
     """A key or state file could not be read or is malformed."""
 
 

@@ -1,0 +1,526 @@
+"""The flight judge: one verdict on a whole flight, from its trace (pure, numpy only).
+
+Every command that flies (``mavctl sitl``, ``run``, ``paper``, ``compare``, ``campaign``,
+``replay --bridge``) judges its flight here and writes the result into its metrics record
+as ``record["judgement"] = judgement.as_dict()``::
+
+    {"verdict": "ok" | "degraded" | "failed",
+     "reasons": ["roll: 22.4 deg from the reference at t = 0.31 s (limit 15)", ...],
+     "envelope": {"axes": {"roll": {...}, "pitch": {...}, "yaw": {...}},
+                  "max_tilt_deg": ..., "max_tilt_t_s": ..., "inverted_t_s": ...,
+                  "diverged_t_s": ..., "health": {...}, "samples": ..., "duration_s": ...}}
+
+API (stable):
+
+- :class:`Thresholds`: every limit the judge uses, with its default; a scenario overrides
+  any of them in a ``[judge]`` table (``Thresholds.with_overrides``, which rejects
+  unknown keys and bad values with :class:`JudgeConfigError`).
+- :func:`judge_flight`: the verdict of a flight from arrays: ``time_s`` (n,), and (n, 3)
+  arrays in roll, pitch, yaw order: ``ref_rad``, ``angle_rad``, and optionally
+  ``rate_rad_s``, ``torque_nm``, ``saturated`` (bool), ``alpha``; ``disturbed`` (n,) or
+  (n, 3) bool: where an external disturbance acts; ``health``: the link-health mapping
+  (keys ``stale_s``, ``failsafe_s``, ``behind_s``, ``dropped_stale_samples``,
+  ``prediction_suspended_s``, ``requested_rate_hz``, ``granted_rate_hz``, ``events``;
+  missing keys mean 0 / none).
+- :func:`judge_arrays`: the same from a mapping with those keys (``mavctl.runner.
+  trace_arrays`` gives one).
+- :class:`Judgement`: ``verdict``, ``reasons``, ``envelope``, ``axis_state(axis)``
+  (``"ok"``, ``"diverged"`` or ``"inverted"``), ``as_dict()``.
+
+What is measured, per axis (the tracking error is ``e = wrap(ref - angle)``):
+
+- ``max_deviation_deg`` / ``max_deviation_t_s``: the largest |e| over the whole run (a
+  step itself counts here: this is a description, not a criterion).
+- ``max_excursion_deg`` / ``_t_s``: the largest distance of the attitude from the
+  reference, where any value between a reference and the one before it counts as on
+  the way (a step being flown): while the reference holds that is |e|; after a step,
+  only overshoot beyond the new reference, or motion away from both, counts. This is
+  the criterion for tracking (``deviation_degraded_deg``, ``deviation_failed_deg``).
+- ``max_lag_deg`` / ``_t_s``: the largest distance still to go to a reference more
+  than ``step_allowance_s`` after it changed (a step flown too slowly; degraded past
+  ``deviation_degraded_deg``).
+- ``hold_deviation_deg`` / ``_t_s``: the largest |e| while the axis's reference has
+  held for at least ``step_allowance_s`` (or since the start of the run).
+- ``disturbance_deviation_deg`` / ``_t_s``: the same, restricted to samples where a
+  disturbance acts: disturbance rejection, before, between and after steps (None when
+  no disturbance acts while the reference holds).
+- ``final_deviation_deg``: |e| at the last sample (failed past ``deviation_failed_deg``).
+- ``saturation_share``: the share of samples with the axis's torque saturated.
+- ``moved_share``: the range the attitude covered over the range the reference covered
+  (0: never moved); None when the reference moves by less than
+  ``reference_move_min_deg``. Below ``follow_share_min`` the vehicle did not follow.
+- ``peak_rate_deg_s``, ``finite``, ``state`` (``ok`` / ``diverged`` / ``inverted``).
+
+Over the whole vehicle: the largest tilt (the angle between body z and the vertical,
+``cos(tilt) = cos(roll) cos(pitch)``), inversion (tilt past 90 deg, i.e. roll or pitch
+past 90 deg), divergence (non-finite state, a body rate past ``rate_diverged_deg_s``, or
+an excursion past ``runaway_deg`` that is still the largest at the end of the run).
+
+Verdict: ``failed`` if any of: no samples; divergence; inversion; an excursion past
+``deviation_failed_deg``, or still past it at the end; an axis that did not follow a
+moving reference; stale or
+failsafe time past ``stale_failed_s`` / ``failsafe_failed_s``. Else ``degraded`` if any
+of: an excursion or a lag past ``deviation_degraded_deg``; saturation past
+``saturation_degraded``; stale time past ``stale_degraded_s``; any failsafe time; any
+time behind, stale samples dropped, prediction suspended, or a rate granted below the
+rate requested. Else ``ok``. The judge reads only; it never changes a trajectory.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from mavctl.errors import ConfigError
+
+AXES = ("roll", "pitch", "yaw")
+VERDICTS = ("ok", "degraded", "failed")
+_RANK = {v: i for i, v in enumerate(VERDICTS)}
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+
+class JudgeConfigError(ConfigError, ValueError):
+    """A ``[judge]`` table names an unknown threshold or gives a bad value."""
+
+
+@dataclass(frozen=True, slots=True)
+class Thresholds:
+    """The limits of the flight judge (defaults; a scenario's ``[judge]`` table overrides).
+
+    Angles in degrees, times in seconds, shares in [0, 1].
+    """
+
+    # An excursion from the allowed band (see the module doc) past this is degraded...
+    deviation_degraded_deg: float = 5.0
+    # ... and past this, failed.
+    deviation_failed_deg: float = 15.0
+    # How long after a reference change the response may lie anywhere between the old
+    # and the new reference (the time a step is given to be flown).
+    step_allowance_s: float = 1.0
+    # A body rate past this is divergence (a gyro's usual full scale is 2000 deg/s).
+    rate_diverged_deg_s: float = 2000.0
+    # An excursion past this that is still the largest at the end of the run: runaway.
+    runaway_deg: float = 45.0
+    # A share of samples with the torque saturated past this is degraded.
+    saturation_degraded: float = 0.5
+    # An axis whose reference moves by at least this much ...
+    reference_move_min_deg: float = 1.0
+    # ... must move over at least this share of the reference's range, or it did not
+    # follow (the flight failed).
+    follow_share_min: float = 0.5
+    # Time with stale telemetry: past the first degraded, past the second failed.
+    stale_degraded_s: float = 0.1
+    stale_failed_s: float = 1.0
+    # Time in failsafe: any is degraded, past this failed.
+    failsafe_failed_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not math.isfinite(value) or value < 0.0:
+                raise JudgeConfigError(f"judge threshold {f.name} must be a finite number >= 0")
+        if self.deviation_failed_deg < self.deviation_degraded_deg:
+            raise JudgeConfigError("deviation_failed_deg must be at least deviation_degraded_deg")
+        if self.stale_failed_s < self.stale_degraded_s:
+            raise JudgeConfigError("stale_failed_s must be at least stale_degraded_s")
+        if self.saturation_degraded > 1.0:
+            raise JudgeConfigError("saturation_degraded is a share, at most 1")
+
+    def with_overrides(self, table: Mapping[str, Any], where: str = "[judge]") -> Thresholds:
+        """These thresholds with the entries of ``table`` replaced (JudgeConfigError on an
+        unknown key or a value that is not a number)."""
+        known = {f.name for f in fields(self)}
+        unknown = sorted(set(table) - known)
+        if unknown:
+            raise JudgeConfigError(f"{where}: unknown key(s) {unknown}; allowed {sorted(known)}")
+        values: dict[str, float] = {}
+        for key, value in table.items():
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise JudgeConfigError(f"{where}: {key!r} must be a number, not {value!r}")
+            values[key] = float(value)
+        try:
+            return replace(self, **values)
+        except JudgeConfigError as exc:
+            raise JudgeConfigError(f"{where}: {exc}") from None
+
+    def as_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+
+DEFAULT_THRESHOLDS = Thresholds()
+
+
+@dataclass(slots=True)
+class Judgement:
+    """The verdict on a flight, why, and what was measured."""
+
+    verdict: str
+    reasons: list[str] = field(default_factory=list)
+    envelope: dict[str, Any] = field(default_factory=dict)
+
+    def axis_state(self, axis: str) -> str:
+        """``ok``, ``diverged`` or ``inverted`` (inversion is the vehicle's, so it marks the
+        roll and pitch axes)."""
+        state = self.envelope.get("axes", {}).get(axis, {}).get("state", "ok")
+        return str(state)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"verdict": self.verdict, "reasons": list(self.reasons), "envelope": self.envelope}
+
+
+class _Verdict:
+    def __init__(self) -> None:
+        self.verdict = "ok"
+        self.failed: list[str] = []
+        self.degraded: list[str] = []
+
+    def fail(self, reason: str) -> None:
+        self.failed.append(reason)
+        self.verdict = "failed"
+
+    def degrade(self, reason: str) -> None:
+        self.degraded.append(reason)
+        if _RANK[self.verdict] < _RANK["degraded"]:
+            self.verdict = "degraded"
+
+
+def _wrap(a: FloatArray) -> FloatArray:
+    return np.asarray(np.mod(a + math.pi, 2.0 * math.pi) - math.pi, dtype=np.float64)
+
+
+def _cols(values: ArrayLike | None, n: int, name: str, dtype: type = np.float64) -> Any:
+    if values is None:
+        return None
+    a: Any = np.asarray(values, dtype=dtype)
+    if a.ndim == 1 and a.shape[0] == n:
+        a = np.repeat(a[:, None], 3, axis=1)
+    if a.shape != (n, 3):
+        raise ValueError(f"{name} has shape {a.shape}, expected ({n}, 3)")
+    return a
+
+
+def _argmax_at(t: FloatArray, v: FloatArray, mask: BoolArray | None = None) -> tuple[Any, Any]:
+    """(max of v, its time) over ``mask`` (degrees of radians); (None, None) if empty."""
+    if mask is not None:
+        if not np.any(mask):
+            return None, None
+        idx = np.flatnonzero(mask)
+        i = int(idx[int(np.argmax(v[idx]))])
+    else:
+        if v.size == 0:
+            return None, None
+        i = int(np.argmax(v))
+    return math.degrees(float(v[i])), float(t[i])
+
+
+def _band(t: FloatArray, ref: FloatArray, allowance_s: float) -> tuple[FloatArray, FloatArray]:
+    """(low, high) per sample: the interval the reference spanned over the last
+    ``allowance_s`` (the allowed band of the module doc)."""
+    lo = ref.copy()
+    hi = ref.copy()
+    changes = np.flatnonzero(np.diff(ref) != 0.0) + 1
+    ends = np.searchsorted(t, t[changes] + allowance_s, side="right")
+    for c, j in zip(changes.tolist(), ends.tolist(), strict=True):
+        old = ref[c - 1]
+        np.minimum(lo[c:j], old, out=lo[c:j])
+        np.maximum(hi[c:j], old, out=hi[c:j])
+    return lo, hi
+
+
+def _previous(ref: FloatArray) -> FloatArray:
+    """Per sample: the reference value before its last change (its own value before any)."""
+    changes = np.flatnonzero(np.diff(ref) != 0.0) + 1
+    seg = np.searchsorted(changes, np.arange(ref.size), side="right") - 1
+    prev = ref.copy()
+    has = seg >= 0
+    prev[has] = ref[changes[seg[has]] - 1]
+    return prev
+
+
+def _held(t: FloatArray, ref: FloatArray, allowance_s: float) -> BoolArray:
+    """Samples whose reference has held for at least ``allowance_s`` (or since t[0])."""
+    held = np.ones(t.shape, dtype=bool)
+    changes = np.flatnonzero(np.diff(ref) != 0.0) + 1
+    ends = np.searchsorted(t, t[changes] + allowance_s, side="left")
+    for c, j in zip(changes.tolist(), ends.tolist(), strict=True):
+        held[c:j] = False
+    return held
+
+
+def _num(health: Mapping[str, Any], key: str) -> float:
+    value = health.get(key, 0.0)
+    if value is None or isinstance(value, bool) or not isinstance(value, (int, float)):
+        return 0.0
+    return float(value) if math.isfinite(value) else math.inf
+
+
+def _judge_health(
+    health: Mapping[str, Any] | None, th: Thresholds, out: _Verdict
+) -> dict[str, Any]:
+    if not health:
+        return {}
+    stale = _num(health, "stale_s")
+    failsafe = _num(health, "failsafe_s")
+    behind = _num(health, "behind_s")
+    dropped = _num(health, "dropped_stale_samples")
+    suspended = _num(health, "prediction_suspended_s")
+    requested = _num(health, "requested_rate_hz")
+    granted = _num(health, "granted_rate_hz")
+    if stale > th.stale_failed_s:
+        out.fail(f"telemetry stale for {stale:.2f} s (limit {th.stale_failed_s:g} s)")
+    elif stale > th.stale_degraded_s:
+        out.degrade(f"telemetry stale for {stale:.2f} s")
+    if failsafe > th.failsafe_failed_s:
+        out.fail(f"in failsafe for {failsafe:.2f} s (limit {th.failsafe_failed_s:g} s)")
+    elif failsafe > 0.0:
+        out.degrade(f"in failsafe for {failsafe:.2f} s")
+    if behind > 0.0:
+        out.degrade(f"the bridge fell behind for {behind:.2f} s")
+    if dropped > 0:
+        out.degrade(f"{int(dropped)} stale samples dropped")
+    if suspended > 0.0:
+        out.degrade(f"latency compensation suspended for {suspended:.2f} s")
+    if requested > 0.0 and 0.0 < granted < requested:
+        out.degrade(f"telemetry rate reduced to {granted:g} Hz of {requested:g} Hz requested")
+    return {
+        "stale_s": stale,
+        "failsafe_s": failsafe,
+        "behind_s": behind,
+        "dropped_stale_samples": int(dropped) if math.isfinite(dropped) else dropped,
+        "prediction_suspended_s": suspended,
+        "requested_rate_hz": requested,
+        "granted_rate_hz": granted,
+        "events": len(health.get("events") or ()),
+    }
+
+
+def judge_flight(
+    time_s: ArrayLike,
+    ref_rad: ArrayLike,
+    angle_rad: ArrayLike,
+    *,
+    rate_rad_s: ArrayLike | None = None,
+    torque_nm: ArrayLike | None = None,
+    saturated: ArrayLike | None = None,
+    alpha: ArrayLike | None = None,
+    disturbed: ArrayLike | None = None,
+    health: Mapping[str, Any] | None = None,
+    thresholds: Thresholds = DEFAULT_THRESHOLDS,
+) -> Judgement:
+    """The verdict on a whole flight (see the module doc for what is measured and how)."""
+    th = thresholds
+    out = _Verdict()
+    t = np.asarray(time_s, dtype=np.float64).reshape(-1)
+    n = int(t.size)
+    health_env = _judge_health(health, th, out)
+    if n < 2:
+        out.fail("no samples" if n == 0 else "only one sample")
+        return Judgement(
+            out.verdict,
+            out.failed + out.degraded,
+            {"axes": {}, "samples": n, "duration_s": 0.0, "health": health_env},
+        )
+    ref = _cols(ref_rad, n, "ref_rad")
+    ang = _cols(angle_rad, n, "angle_rad")
+    rate = _cols(rate_rad_s, n, "rate_rad_s")
+    torque = _cols(torque_nm, n, "torque_nm")
+    sat = _cols(saturated, n, "saturated", bool)
+    dist = _cols(disturbed, n, "disturbed", bool)
+    alph = _cols(alpha, n, "alpha")
+
+    # Where the state stops being finite, the flight diverged; judge the rest before it.
+    bad = ~np.isfinite(ang).all(axis=1) | ~np.isfinite(ref).all(axis=1)
+    if rate is not None:
+        bad |= ~np.isfinite(rate).all(axis=1)
+    if torque is not None:
+        bad |= ~np.isfinite(torque).all(axis=1)
+    first_bad = int(np.argmax(bad)) if np.any(bad) else n
+    diverged_t: float | None = float(t[first_bad]) if first_bad < n else None
+    diverged_axes: set[str] = set()
+    if diverged_t is not None:
+        row_bad = ~np.isfinite(ang[first_bad])
+        if rate is not None:
+            row_bad |= ~np.isfinite(rate[first_bad])
+        if torque is not None:
+            row_bad |= ~np.isfinite(torque[first_bad])
+        diverged_axes |= {AXES[i] for i in range(3) if row_bad[i]} or set(AXES)
+        out.fail(f"diverged: non-finite state at t = {diverged_t:.3f} s")
+    m = first_bad  # samples judged below
+    tt = t[:m]
+
+    # Tilt and inversion (the vehicle's, from roll and pitch).
+    max_tilt_deg = max_tilt_t = inverted_t = None
+    if m:
+        roll = _wrap(ang[:m, 0])
+        pitch = _wrap(ang[:m, 1])
+        cos_tilt = np.clip(np.cos(roll) * np.cos(pitch), -1.0, 1.0)
+        tilt = np.arccos(cos_tilt)
+        max_tilt_deg, max_tilt_t = _argmax_at(tt, tilt)
+        inv = cos_tilt < 0.0
+        if np.any(inv):
+            inverted_t = float(tt[int(np.argmax(inv))])
+            out.fail(f"inverted: roll or pitch past 90 deg at t = {inverted_t:.3f} s")
+
+    axes_env: dict[str, dict[str, Any]] = {}
+    rate_limit = math.radians(th.rate_diverged_deg_s)
+    for i, name in enumerate(AXES):
+        env: dict[str, Any] = {"finite": name not in diverged_axes}
+        if m < 2:
+            env["state"] = "diverged"
+            axes_env[name] = env
+            continue
+        r = ref[:m, i]
+        e = _wrap(r - ang[:m, i])
+        ref_path = np.unwrap(r)
+        response = ref_path - e
+        abs_e = np.abs(e)
+        env["max_deviation_deg"], env["max_deviation_t_s"] = _argmax_at(tt, abs_e)
+        lo, hi = _band(tt, ref_path, th.step_allowance_s)
+        outside = np.maximum(np.maximum(lo - response, response - hi), 0.0)
+        prev = _previous(ref_path)
+        lo_any = np.minimum(lo, prev)
+        hi_any = np.maximum(hi, prev)
+        excursion = np.maximum(np.maximum(lo_any - response, response - hi_any), 0.0)
+        lag = np.where(excursion > 0.0, 0.0, outside)
+        env["max_excursion_deg"], env["max_excursion_t_s"] = _argmax_at(tt, excursion)
+        env["max_lag_deg"], env["max_lag_t_s"] = _argmax_at(tt, lag)
+        held = _held(tt, ref_path, th.step_allowance_s)
+        env["hold_deviation_deg"], env["hold_deviation_t_s"] = _argmax_at(tt, abs_e, held)
+        if dist is not None:
+            mask = held & dist[:m, i]
+            env["disturbance_deviation_deg"], env["disturbance_deviation_t_s"] = _argmax_at(
+                tt, abs_e, mask
+            )
+        else:
+            env["disturbance_deviation_deg"] = env["disturbance_deviation_t_s"] = None
+        env["final_deviation_deg"] = math.degrees(float(abs_e[-1]))
+        if sat is not None:
+            env["saturation_share"] = float(np.count_nonzero(sat[:m, i])) / float(m)
+        else:
+            env["saturation_share"] = None
+        if rate is not None:
+            peak_rate = float(np.max(np.abs(rate[:m, i])))
+            env["peak_rate_deg_s"] = math.degrees(peak_rate)
+        else:
+            peak_rate = 0.0
+            env["peak_rate_deg_s"] = None
+        if alph is not None:
+            a = alph[:m, i]
+            a = a[np.isfinite(a)]
+            env["alpha_max"] = float(np.max(a)) if a.size else None
+        span = float(np.max(ref_path) - np.min(ref_path))
+        moved: float | None = None
+        if span >= math.radians(th.reference_move_min_deg):
+            moved = float(np.max(response) - np.min(response)) / span
+        env["moved_share"] = moved
+
+        state = "diverged" if name in diverged_axes else "ok"
+        exc_deg = env["max_excursion_deg"]
+        if peak_rate > rate_limit:
+            state = "diverged"
+            out.fail(
+                f"{name}: diverged, body rate {math.degrees(peak_rate):.0f} deg/s "
+                f"(limit {th.rate_diverged_deg_s:g})"
+            )
+        elif exc_deg >= th.runaway_deg and math.degrees(float(excursion[-1])) >= 0.9 * exc_deg:
+            state = "diverged"
+            out.fail(
+                f"{name}: diverged, {math.degrees(float(excursion[-1])):.1f} deg from the "
+                "reference and growing at the end of the run"
+            )
+        if inverted_t is not None and name in ("roll", "pitch") and state == "ok":
+            state = "inverted"
+        env["state"] = state
+        if state == "ok":
+            where = f"at t = {env['max_excursion_t_s']:.2f} s"
+            if exc_deg > th.deviation_failed_deg:
+                out.fail(
+                    f"{name}: {exc_deg:.1f} deg from the reference {where} "
+                    f"(limit {th.deviation_failed_deg:g})"
+                )
+            elif exc_deg > th.deviation_degraded_deg:
+                out.degrade(
+                    f"{name}: {exc_deg:.1f} deg from the reference {where} "
+                    f"(limit {th.deviation_degraded_deg:g})"
+                )
+            final_deg = env["final_deviation_deg"]
+            if moved is not None and moved < th.follow_share_min:
+                out.fail(
+                    f"{name}: did not follow the reference (moved {moved:.0%} of the "
+                    f"reference's {math.degrees(span):.1f} deg, at least "
+                    f"{th.follow_share_min:.0%})"
+                )
+            elif final_deg > th.deviation_failed_deg:
+                out.fail(
+                    f"{name}: still {final_deg:.1f} deg from the reference at the end of "
+                    f"the run (limit {th.deviation_failed_deg:g})"
+                )
+            lag_deg = env["max_lag_deg"]
+            if exc_deg <= th.deviation_degraded_deg and lag_deg > th.deviation_degraded_deg:
+                out.degrade(
+                    f"{name}: {lag_deg:.1f} deg short of the reference "
+                    f"{th.step_allowance_s:g} s after it changed (t = "
+                    f"{env['max_lag_t_s']:.2f} s, limit {th.deviation_degraded_deg:g})"
+                )
+        share = env["saturation_share"]
+        if share is not None and share > th.saturation_degraded:
+            out.degrade(
+                f"{name}: torque saturated {share:.0%} of the time "
+                f"(limit {th.saturation_degraded:.0%})"
+            )
+        axes_env[name] = env
+
+    envelope: dict[str, Any] = {
+        "axes": axes_env,
+        "max_tilt_deg": max_tilt_deg,
+        "max_tilt_t_s": max_tilt_t,
+        "inverted_t_s": inverted_t,
+        "diverged_t_s": diverged_t,
+        "samples": n,
+        "duration_s": float(t[-1] - t[0]),
+        "health": health_env,
+        "thresholds": th.as_dict(),
+    }
+    return Judgement(out.verdict, out.failed + out.degraded, envelope)
+
+
+def judge_arrays(
+    arrays: Mapping[str, Any],
+    *,
+    disturbed: ArrayLike | None = None,
+    health: Mapping[str, Any] | None = None,
+    thresholds: Thresholds = DEFAULT_THRESHOLDS,
+) -> Judgement:
+    """``judge_flight`` of a mapping with keys ``time_s``, ``ref_rad``, ``angle_rad`` and
+    optionally ``rate_rad_s``, ``torque_nm``, ``saturated``, ``alpha``."""
+    return judge_flight(
+        arrays["time_s"],
+        arrays["ref_rad"],
+        arrays["angle_rad"],
+        rate_rad_s=arrays.get("rate_rad_s"),
+        torque_nm=arrays.get("torque_nm"),
+        saturated=arrays.get("saturated"),
+        alpha=arrays.get("alpha"),
+        disturbed=disturbed,
+        health=health,
+        thresholds=thresholds,
+    )
+
+
+def worst(verdicts: Sequence[str]) -> str:
+    """The worst of several verdicts (``ok`` for none)."""
+    return max(verdicts, key=lambda v: _RANK[v], default="ok")
+
+
+def verdict_line(judgement: Mapping[str, Any]) -> str:
+    """One line for a results table: ``verdict: failed -- reason; reason``."""
+    reasons = judgement.get("reasons") or []
+    line = f"verdict: {judgement.get('verdict', '?')}"
+    return line + (" -- " + "; ".join(reasons) if reasons else "")
