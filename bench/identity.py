@@ -135,7 +135,10 @@ def fingerprint(spec: RunSpec) -> dict[str, str]:
     vehicle_h = hashlib.sha256(
         repr((tuple(v.state), v.time_us, v.stats, v.armed, v.failsafe)).encode()
     )
-    metrics = json.dumps(_strip_wall(result.metrics), sort_keys=True)
+    # the judge's verdict is derived from the trace; the fingerprint is of the trajectory
+    # and of the metrics the trajectory gives, so a record made before the judge holds
+    judged = {k: v for k, v in result.metrics.items() if k != "judgement"}
+    metrics = json.dumps(_strip_wall(judged), sort_keys=True)
     return {
         "to_vehicle": to_vehicle.hexdigest(),
         "to_bridge": to_bridge.hexdigest(),

@@ -39,6 +39,7 @@ from mavctl.control.base import (
     Reference,
 )
 from mavctl.control.registry import REGISTRY
+from mavctl.judge import DEFAULT_THRESHOLDS
 from mavctl.runner import RunSpec, make_session, run_metrics, torque_limit_for, trace_arrays
 from mavctl.sitl import run_sitl
 from sitl_plant.scenario import PAPER_DELTA_I, Scenario, load_scenario
@@ -369,6 +370,10 @@ SETTLE_CLAIM_S = 2.0  # "within two seconds" (Sec. 4.1)
 SETTLE_TARGET_S = 2.5
 OVERSHOOT_MAX_PCT = 10.0
 SSE_MAX_DEG = 0.2
+# Disturbance rejection: the largest deviation while the disturbance acts with a held
+# reference (before, between and after the steps; mavctl.judge) may not pass the flight
+# judge's degraded limit.
+DISTURBED_HOLD_MAX_DEG = DEFAULT_THRESHOLDS.deviation_degraded_deg
 PARAM_REL_TOL = 0.20
 OVERSHOOT_ABS_FLOOR_PP = 1.0  # overshoot differences below 1 point count as identical
 CHATTER_RATIO_MAX = 0.1
@@ -447,15 +452,23 @@ def check_overshoot(summary: Summary, sets: tuple[str, str, str], label: str) ->
 
 
 def check_disturbance(summary: Summary, sets: tuple[str, str, str], label: str) -> Check:
+    """Whole-run numbers: the steps' metrics, the largest deviation while the disturbance
+    acts with a held reference (from the flight judge's envelope) and the judge's verdict."""
     sc = sets[1]
     axes = _axes(summary, sc, label)
     if axes is None:
         return None, [f"{sc} × {label} was not run"]
-    good = True
+    judgement = summary[sc][label].get("judgement") or {}
+    envelope = judgement.get("envelope", {}).get("axes", {})
+    verdict = judgement.get("verdict", "failed")
+    good = verdict != "failed"
     lines = []
     for a in AXES:
         m = axes[a]
         ts, sse, os_ = m["settling_time_s"], m["steady_state_error_deg"], m["overshoot_pct"]
+        env = envelope.get(a, {})
+        held = env.get("disturbance_deviation_deg")
+        held_t = env.get("disturbance_deviation_t_s")
         ok = (
             ts is not None
             and ts <= SETTLE_TARGET_S
@@ -463,12 +476,20 @@ def check_disturbance(summary: Summary, sets: tuple[str, str, str], label: str) 
             and sse <= SSE_MAX_DEG
             and os_ is not None
             and os_ <= OVERSHOOT_MAX_PCT
+            and held is not None
+            and held <= DISTURBED_HOLD_MAX_DEG
         )
         good = good and ok
+        at = "" if held_t is None else f" at t = {held_t:.2f} s"
         lines.append(
             f"{sc} {a}: settles {_fmt(ts, ' s', 3)}, overshoot {_fmt(os_, ' %')}, "
-            f"steady error {_fmt(sse, '°', 3)}"
+            f"steady error {_fmt(sse, '°', 3)}, largest deviation under the disturbance "
+            f"with a held reference {_fmt(held, '°', 1)}{at}"
         )
+    lines.append(
+        f"{sc}: flight judge {verdict}"
+        + (" (" + "; ".join(judgement.get("reasons", [])) + ")" if judgement.get("reasons") else "")
+    )
     return good, lines
 
 
@@ -541,7 +562,9 @@ CLAIMS: tuple[Claim, ...] = (
         "robust-disturbance",
         "copes with a 0.5 N·m disturbance on all axes, reaches the references (Sec. 4.2)",
         f"disturbance: every axis settles within {SETTLE_TARGET_S:g} s, overshoot ≤ "
-        f"{OVERSHOOT_MAX_PCT:g} %, steady error ≤ {SSE_MAX_DEG:g}°",
+        f"{OVERSHOOT_MAX_PCT:g} %, steady error ≤ {SSE_MAX_DEG:g}°, and the whole run holds: "
+        f"deviation ≤ {DISTURBED_HOLD_MAX_DEG:g}° while the disturbance acts with a held "
+        "reference (before, between and after the steps), flight judge not failed",
         check_disturbance,
     ),
     Claim(
@@ -620,6 +643,14 @@ class TargetRow:
     passed: bool
 
 
+def _holds_disturbed(summary: Summary, scenario: str, label: str, axis: str) -> bool:
+    """The axis held its reference against the disturbance over the whole run."""
+    judgement = summary[scenario][label].get("judgement") or {}
+    env = judgement.get("envelope", {}).get("axes", {}).get(axis, {})
+    held = env.get("disturbance_deviation_deg")
+    return held is not None and held <= DISTURBED_HOLD_MAX_DEG
+
+
 def target_checks(summary: Summary, set_name: str, label: str = "aqcsm") -> list[TargetRow]:
     """The issue's numeric targets for one controller, per scenario and axis."""
     sets = SCENARIO_SETS[set_name]
@@ -650,6 +681,7 @@ def target_checks(summary: Summary, set_name: str, label: str = "aqcsm") -> list
                 and sse <= SSE_MAX_DEG
                 and (ratio is None or ratio <= CHATTER_RATIO_MAX)
                 and (sc != sets[2] or (rel is not None and abs(rel) <= PARAM_REL_TOL))
+                and (sc != sets[1] or _holds_disturbed(summary, sc, label, a))
             )
             rows.append(TargetRow(sc, a, ts, os_, sse, ratio, rel, ok))
     return rows
@@ -715,23 +747,56 @@ def build_parser() -> Any:
         "--jobs", type=int, default=None, help=f"runs at a time (default {default_jobs()})"
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.add_argument(
+        "--allow-failed",
+        action="store_true",
+        help="exit 0 even when the flight judge says some runs failed (they are still "
+        "listed on stderr and in the report)",
+    )
     return p
 
 
+def judged_exit(study: Study, *, allow_failed: bool) -> int:
+    """The study's exit status from its runs' verdicts (mavctl.exitcodes); the runs that
+    were not ok are listed on stderr."""
+    from mavctl.exitcodes import ExitCode, for_verdict
+    from mavctl.judge import worst
+
+    verdicts = []
+    for r in study.results:
+        judgement = r.record.get("judgement") or {}
+        verdict = str(judgement.get("verdict", "failed"))
+        verdicts.append(verdict)
+        if verdict != "ok":
+            reasons = "; ".join(judgement.get("reasons") or ["not judged"])
+            print(
+                f"mavctl paper: {r.scenario} × {r.entry.label}: flight {verdict}: {reasons}",
+                file=sys.stderr,
+            )
+    code = for_verdict(worst(verdicts), allow_failed=allow_failed)
+    if code == ExitCode.FLIGHT_FAILED:
+        print("mavctl paper: some flights failed (exit 3; --allow-failed exits 0)", file=sys.stderr)
+    return int(code)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """``mavctl paper``: exit 0 when every run finished, 1 on a failed run, 2 on bad usage."""
-    from mavctl.bridge import BridgeError
+    """``mavctl paper``: exit 0 when every run finished and none failed, 3 when the flight
+    judge says some failed (0 with --allow-failed), 1 when a run could not complete, 2 on
+    bad usage (mavctl.exitcodes)."""
+    from mavctl.errors import MavctlError, UsageError
     from mavctl.report import write_report
-    from sitl_plant.scenario import ScenarioError
 
     args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
     try:
-        config = StudyConfig.make(
-            args.scenarios,
-            args.controllers,
-            quick=args.quick,
-            jobs=args.jobs if args.jobs is not None else default_jobs(),
-        )
+        try:
+            config = StudyConfig.make(
+                args.scenarios,
+                args.controllers,
+                quick=args.quick,
+                jobs=args.jobs if args.jobs is not None else default_jobs(),
+            )
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
         for name in config.scenarios:
             load_scenario(name)  # fail early, with the scenario's own message
         args.out.mkdir(parents=True, exist_ok=True)
@@ -744,11 +809,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         t0 = time.perf_counter()
         paths = write_report(study, args.out, command=command.strip())
         report_s = time.perf_counter() - t0
-    except (ScenarioError, ValueError, OSError) as exc:
+    except MavctlError as exc:
         print(f"mavctl paper: {exc}", file=sys.stderr)
-        return 2
-    except BridgeError as exc:
-        print(f"mavctl paper: a run failed: {exc}", file=sys.stderr)
+        return int(exc.exit_code)
+    except OSError as exc:
+        print(f"mavctl paper: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("mavctl paper: interrupted", file=sys.stderr)
@@ -761,4 +826,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         for v in claim_verdicts(study.summary(), set_name):
             if v.status != MISSING:
                 print(f"  [{set_name}] {v.claim.key}: {v.status}")
-    return 130 if study.interrupted else 0
+    if study.interrupted:
+        return 130
+    return judged_exit(study, allow_failed=args.allow_failed)

@@ -89,16 +89,38 @@ def _angles_rates(
         )
         ax[i, 0].set_ylabel(f"{AXES[i]} (°)")
         ax[i, 1].set_ylabel(f"{rate_names[i]} (°/s)")
-        _clip_to_reference(ax[i, 0], np.degrees(ref["ref_rad"][:, i]))
+        held = [
+            np.degrees(a["angle_rad"][:, i])
+            for lab in labels
+            if _axis_ok(study, scenario, lab, AXES[i])
+            and (a := study.arrays(scenario, lab)) is not None
+        ]
+        _clip_to_reference(ax[i, 0], np.degrees(ref["ref_rad"][:, i]), held)
     return _finish_grid(fig, ax, title, path, (0, 0))
 
 
-def _clip_to_reference(axis: Any, ref_deg: np.ndarray) -> None:
-    """Keep the y range readable when a run diverges (the text says so; the plot is clipped)."""
+def _axis_ok(study: paper.Study, scenario: str, label: str, axis: str) -> bool:
+    """The flight judge found the axis neither diverged nor inverted in this run."""
+    rec = study.summary().get(scenario, {}).get(label) or {}
+    env = (rec.get("judgement") or {}).get("envelope", {}).get("axes", {})
+    return bool(env.get(axis, {}).get("state", "ok") == "ok")
+
+
+def _clip_to_reference(
+    axis: Any, ref_deg: np.ndarray, shown_deg: Sequence[np.ndarray] = ()
+) -> None:
+    """Keep the y range readable when a run diverges (the text says so; the plot is
+    clipped), but show the whole excursion of every run that did not (``shown_deg``)."""
     lo, hi = float(np.min(ref_deg)), float(np.max(ref_deg))
     span = max(hi - lo, 5.0)
+    lo, hi = lo - 1.5 * span, hi + 1.5 * span
+    for y in shown_deg:
+        y = y[np.isfinite(y)]
+        if y.size:
+            pad = 0.05 * span
+            lo, hi = min(lo, float(np.min(y)) - pad), max(hi, float(np.max(y)) + pad)
     y0, y1 = axis.get_ylim()
-    axis.set_ylim(max(y0, lo - 1.5 * span), min(y1, hi + 1.5 * span))
+    axis.set_ylim(max(y0, lo), min(y1, hi))
 
 
 def _finish_grid(fig: Any, ax: Any, title: str, path: Path, legend_at: tuple[int, int]) -> bool:

@@ -238,7 +238,8 @@ def run_metrics(spec: RunSpec, session: BridgeSession, wall_s: float) -> dict[st
 
 
 # Step metrics that describe a response; on a diverged or inverted axis there is none, so
-# they say which instead of a number.
+# the table says which instead of a number (metrics.json keeps the numbers beside
+# judgement.envelope.axes[axis].state).
 STEP_METRIC_KEYS = ("rise_time_s", "settling_time_s", "overshoot_pct", "steady_state_error_deg")
 
 
@@ -265,16 +266,25 @@ def judge_run(
 
 
 def judge_record(record: dict[str, Any], judgement: Judgement) -> None:
-    """Put ``judgement`` into a metrics record: ``record["judgement"]``, and the step
-    metrics of a diverged or inverted axis replaced by that word."""
+    """Put ``judgement`` into a metrics record (``record["judgement"]``)."""
     record["judgement"] = judgement.as_dict()
-    for name, m in record.get("axes", {}).items():
-        state = judgement.axis_state(name)
-        m["state"] = state
-        if state != "ok":
-            for key in STEP_METRIC_KEYS:
-                if key in m:
-                    m[key] = state
+
+
+def axis_state(record: dict[str, Any], axis: str) -> str:
+    """``ok``, ``diverged`` or ``inverted``: the judge's word on one axis of a record."""
+    env = (record.get("judgement") or {}).get("envelope", {})
+    return str(env.get("axes", {}).get(axis, {}).get("state", "ok"))
+
+
+def shown_axis_metrics(record: dict[str, Any], axis: str) -> dict[str, Any]:
+    """The metrics of one axis as a table shows them: the step metrics of a diverged or
+    inverted axis replaced by that word."""
+    m = dict(record["axes"][axis])
+    state = axis_state(record, axis)
+    if state != "ok":
+        for key in STEP_METRIC_KEYS:
+            m[key] = state
+    return m
 
 
 def _prediction(session: BridgeSession) -> dict[str, Any]:
@@ -343,7 +353,8 @@ def format_table(record: dict[str, Any]) -> str:
             return v
         return "-" if v is None else f"{v:.{digits}f}"
 
-    for name, m in record["axes"].items():
+    for name in record["axes"]:
+        m = shown_axis_metrics(record, name)
         row = [
             name,
             fmt(m["step_deg"], 1),
