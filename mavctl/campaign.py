@@ -99,6 +99,7 @@ from mavctl.campaign_store import (
     sorted_rows,
     write_table,
 )
+from mavctl.exitcodes import ExitCode
 from mavctl.runner import TIMINGS
 
 __all__ = [
@@ -342,7 +343,11 @@ def iter_samples(spec: CampaignSpec, count: int | None = None) -> Iterator[dict[
 def summary_line(result: CampaignResult) -> str:
     parts = []
     for name, c in result.summary["controllers"].items():
-        parts.append(f"{name} {100.0 * (c['success_rate'] or 0.0):.1f} % settled")
+        v = c["verdicts"]
+        parts.append(
+            f"{name} {100.0 * (c['success_rate'] or 0.0):.1f} % settled (judge: {v['ok']} ok, "
+            f"{v['degraded']} degraded, {v['failed']} failed)"
+        )
     state = "complete" if result.complete else "incomplete (run again to resume)"
     rate = result.summary["run"]["samples_per_s"]
     speed = f", {rate:.2f} samples/s" if rate else ""
@@ -355,8 +360,8 @@ def summary_line(result: CampaignResult) -> str:
 # ---------------------------------------------------------------------------------------
 # Command line (``mavctl campaign``)
 
-EXIT_OK = 0
-EXIT_INTERRUPTED = 130
+EXIT_OK = int(ExitCode.OK)
+EXIT_INTERRUPTED = int(ExitCode.INTERRUPTED)
 
 
 def _positive_int(text: str) -> int:
@@ -401,6 +406,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="run at most this many new samples, then stop (resume later)",
     )
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    p.add_argument(
+        "--allow-failed",
+        action="store_true",
+        help="exit 0 even when the flight judge says some runs failed (the verdicts are "
+        "still in the result table and summary.json)",
+    )
 
 
 def command(args: argparse.Namespace) -> int:
@@ -433,4 +444,15 @@ def command(args: argparse.Namespace) -> int:
         return EXIT_INTERRUPTED
     print(summary_line(result))
     print(f"results: {result.folder}")
+    failed = sum(c["verdicts"]["failed"] for c in result.summary["controllers"].values())
+    degraded = sum(c["verdicts"]["degraded"] for c in result.summary["controllers"].values())
+    if failed or degraded:
+        note = " (--allow-failed: exit 0)" if failed and args.allow_failed else ""
+        print(
+            f"mavctl: flight judge: {failed} runs failed, {degraded} degraded (the verdict "
+            f"column of the result table){note}",
+            file=sys.stderr,
+        )
+    if failed and not args.allow_failed:
+        return int(ExitCode.FLIGHT_FAILED)
     return EXIT_OK

@@ -126,6 +126,8 @@ def _blank_row(spec: CampaignSpec, sample: Sample, controller: str) -> Row:
     row.update(sample.derived)
     row["settled"] = False
     row["failure"] = ""
+    row["verdict"] = None
+    row["verdict_reasons"] = ""
     if spec.timing == "realtime":
         row.update(dict.fromkeys(LINK_COLUMNS))
     row.update(dict.fromkeys(metric_columns()))
@@ -149,7 +151,7 @@ def run_controller(spec: CampaignSpec, sample: Sample, controller: str) -> Row:
     row = _blank_row(spec, sample, controller)
     if sample.invalid:
         row["failure"] = f"invalid plant: {sample.invalid}"
-        return row
+        return row  # not flown: no verdict
     link = sample.scenario.link
     try:
         run = RunSpec(
@@ -173,13 +175,15 @@ def run_controller(spec: CampaignSpec, sample: Sample, controller: str) -> Row:
         if not link.active:
             raise  # no faults: the loop cannot stall, a bug
         row["failure"] = f"link failed: {exc}"
-        return row
+        return row  # not flown: no verdict
     except Exception as exc:  # a failure of this sample, not of the campaign
         what = blow_up(exc)
         if what is not None:
             row["failure"] = f"diverged: {what} ({exc})"
         else:
             row["failure"] = f"exception: {type(exc).__name__}: {exc}"
+        row["verdict"] = "failed"
+        row["verdict_reasons"] = row["failure"]
         return row
     axes = metrics["axes"]
     for axis, m in axes.items():
@@ -190,6 +194,9 @@ def run_controller(spec: CampaignSpec, sample: Sample, controller: str) -> Row:
     corrupting = link.to_vehicle.corrupt > 0.0 or link.to_bridge.corrupt > 0.0
     refused = 0 if corrupting else int(metrics["link"]["rejected_values"])
     row["settled"], row["failure"] = judge(axes, spec.settle_within_s, refused)
+    judgement = metrics.get("judgement") or {}
+    row["verdict"] = judgement.get("verdict")
+    row["verdict_reasons"] = "; ".join(judgement.get("reasons") or [])
     return row
 
 

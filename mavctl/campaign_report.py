@@ -36,6 +36,17 @@ LINK_FAILED = "link failed"
 NOT_FLOWN = (INVALID, LINK_FAILED)
 
 
+def verdict_counts(rows: Sequence[Row]) -> dict[str, int]:
+    """How many runs the flight judge found ok, degraded and failed (runs not flown, which
+    have no verdict, are not counted)."""
+    counts = {"ok": 0, "degraded": 0, "failed": 0}
+    for r in rows:
+        verdict = r.get("verdict")
+        if verdict in counts:
+            counts[verdict] += 1
+    return counts
+
+
 def failure_kind(reason: str) -> str:
     """The category of a failure reason ("not settled: roll" -> "not settled")."""
     return reason.split(":", 1)[0] if reason else ""
@@ -215,6 +226,7 @@ def summarise(
             "settled": settled,
             "success_rate": settled / len(valid) if valid else None,
             "failures": dict(sorted(failures.items())),
+            "verdicts": verdict_counts(mine),
             "settled_runs": {k: _stats(v) for k, v in per_run_metrics(ok, axes).items()},
             "all_runs": {k: _stats(v) for k, v in per_run_metrics(valid, axes).items()},
             "by_parameter": by_param,

@@ -539,6 +539,10 @@ def sample_parameters(spec: CampaignSpec, index: int) -> dict[str, float]:
     }
 
 
+VERDICT_COLUMNS = ["verdict", "verdict_reasons"]
+"""The flight judge's verdict on each run (``ok``, ``degraded``, ``failed``; empty for a
+run that was not flown) and its reasons (mavctl.judge)."""
+
 LINK_COLUMNS = ["control_steps", "link_datagrams_lost"]
 """Columns of realtime campaigns: the samples the controller ran on (a clean link gives
 one per control period) and the datagrams the link lost, both directions."""
@@ -683,6 +687,7 @@ def columns(spec: CampaignSpec) -> list[str]:
         *DERIVED_COLUMNS,
         "settled",
         "failure",
+        *VERDICT_COLUMNS,
         *(LINK_COLUMNS if spec.timing == "realtime" else ()),
         *metric_columns(),
     ]

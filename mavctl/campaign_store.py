@@ -11,7 +11,14 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import IO, Any
 
-from mavctl.campaign_spec import LINK_COLUMNS, CampaignError, CampaignSpec, Row, columns
+from mavctl.campaign_spec import (
+    LINK_COLUMNS,
+    VERDICT_COLUMNS,
+    CampaignError,
+    CampaignSpec,
+    Row,
+    columns,
+)
 
 JOURNAL = "results.jsonl"
 MANIFEST = "campaign.json"
@@ -119,7 +126,7 @@ def sorted_rows(rows: Iterable[Row], spec: CampaignSpec, samples: int) -> list[R
 def _column_type(name: str) -> str:
     if name == "sample" or name in LINK_COLUMNS:
         return "int"
-    if name in ("controller", "failure"):
+    if name in ("controller", "failure", *VERDICT_COLUMNS):
         return "str"
     if name == "settled":
         return "bool"

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from mavctl import campaign as cmp
+from mavctl.campaign_store import read_table
 from mavctl.cli import main as cli_main
 from mavctl.metrics import AXIS_METRIC_KEYS
 
@@ -349,9 +350,22 @@ def test_command_line_writes_table_summary_and_figures(
     spec_file.write_text("\n".join(lines) + "\n", encoding="utf-8")
     out = tmp_path / "out"
     code = cli_main(["campaign", str(spec_file), "--out", str(out), "--workers", "1"])
-    assert code == 0
-    assert "small: 3/3 samples complete" in capsys.readouterr().out
     summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+    # up to 0.8 N·m of roll disturbance tilts some runs past the judge's limits: the
+    # command says so and exits 3 (the result table holds every run's verdict)
+    failed = sum(c["verdicts"]["failed"] for c in summary["controllers"].values())
+    assert failed > 0
+    assert code == 3
+    captured = capsys.readouterr()
+    assert "small: 3/3 samples complete" in captured.out
+    assert f"flight judge: {failed} runs failed" in captured.err
+    rows = read_table(out)
+    assert {r["verdict"] for r in rows} <= {"ok", "degraded", "failed"}
+    assert sum(r["verdict"] == "failed" for r in rows) == failed
+    # resuming the complete campaign for a sweep that wants 0 anyway
+    again = ["campaign", str(spec_file), "--out", str(out), "--workers", "1", "--allow-failed"]
+    assert cli_main(again) == 0
+    capsys.readouterr()
     assert summary["samples_done"] == 3 and summary["envelope"] == [
         "disturbance_roll_nm",
         "payload_kg",

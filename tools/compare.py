@@ -33,6 +33,7 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import sys
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -44,8 +45,10 @@ import numpy.typing as npt
 
 from mavctl.airframe import SOLO, Airframe
 from mavctl.errors import UsageError
+from mavctl.exitcodes import for_verdict
+from mavctl.judge import worst
 from mavctl.loop import run_inprocess
-from mavctl.runner import RunSpec
+from mavctl.runner import RunSpec, judge_run, trace_arrays
 from mavctl.sitl import run_sitl
 from sitl_plant.scenario import (
     AIRFRAME_OVERRIDE_KEYS,
@@ -392,6 +395,7 @@ class SimRun:
     torque_nm: FloatArray  # (n, 3)
     saturated_fraction: float
     wall_s: float
+    judgement: dict[str, Any] | None = None  # mavctl.judge, as in a metrics record
 
 
 def _spec(
@@ -415,8 +419,9 @@ def _spec(
 
 
 def _sim_run(
-    controller: str, kind: ReferenceKind, transport: str, trace: Any, wall: float
+    controller: str, kind: ReferenceKind, transport: str, trace: Any, wall: float, spec: RunSpec
 ) -> SimRun:
+    judgement = judge_run(spec, trace_arrays(trace)).as_dict()
     t = np.asarray(trace.time_s, dtype=np.float64)
     ang = np.asarray(trace.angle_rad, dtype=np.float64).reshape(-1, 3)
     ref = np.asarray(trace.ref_rad, dtype=np.float64).reshape(-1, 3)
@@ -436,6 +441,7 @@ def _sim_run(
         torque_nm=np.asarray(trace.torque_nm, dtype=np.float64).reshape(-1, 3),
         saturated_fraction=float(sat.any(axis=1).mean()) if sat.size else 0.0,
         wall_s=wall,
+        judgement=judgement,
     )
 
 
@@ -460,7 +466,7 @@ def simulate(
         loaded = load_scenario(str(scenario_path))  # what the plant flies, read back
         spec = _spec(window, loaded, controller, constants, rate_hz, output)
         result = asyncio.run(run_sitl(spec, scenario_arg=scenario_path, timeout_s=timeout_s))
-        return _sim_run(controller, reference, transport, result.session.trace, result.wall_s)
+        return _sim_run(controller, reference, transport, result.session.trace, result.wall_s, spec)
     if transport != "inprocess":
         raise CompareError(f"transport must be one of {TRANSPORTS}, not {transport!r}")
     if scenario_path is not None:
@@ -468,7 +474,7 @@ def simulate(
         scenario = load_scenario(str(scenario_path))
     spec = _spec(window, scenario, controller, constants, rate_hz, output)
     res = run_inprocess(spec)
-    return _sim_run(controller, reference, transport, res.session.trace, res.wall_s)
+    return _sim_run(controller, reference, transport, res.session.trace, res.wall_s, spec)
 
 
 # ---------------------------------------------------------------------------------------
@@ -689,6 +695,7 @@ def run_compare(
                 else None
             ),
             "rms_difference_to_log_deg": rms_difference_deg(logged, tr),
+            "judgement": run.judgement,
         }
     record["generated_s"] = time.time()
     path = out_dir / "compare.json"
@@ -1009,11 +1016,15 @@ def build_parser() -> Any:
     p.add_argument("--motor-max-thrust", type=float, default=None, metavar="N")
     p.add_argument("--no-figures", action="store_true")
     p.add_argument("--quiet", action="store_true")
+    p.add_argument(
+        "--allow-failed",
+        action="store_true",
+        help="exit 0 even when the flight judge says a controller's flight failed",
+    )
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    import sys
 
     from mavctl.bridge import BridgeError
     from sitl_plant.scenario import ScenarioError
@@ -1071,7 +1082,21 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     rec = result.record
     print(_summary(rec))
-    return EXIT_OK
+    return _judged_exit(rec, allow_failed=args.allow_failed)
+
+
+def _judged_exit(rec: Mapping[str, Any], *, allow_failed: bool) -> int:
+    """Exit 3 when the flight judge says a controller's flight failed (mavctl.exitcodes);
+    every flight that was not ok is named on stderr."""
+    verdicts = []
+    for name, c in rec["controllers"].items():
+        j = c.get("judgement") or {}
+        verdict = str(j.get("verdict", "failed"))
+        verdicts.append(verdict)
+        if verdict != "ok":
+            reasons = "; ".join(j.get("reasons") or ["not judged"])
+            print(f"mavctl compare: {name}: flight {verdict}: {reasons}", file=sys.stderr)
+    return int(for_verdict(worst(verdicts), allow_failed=allow_failed))
 
 
 def _summary(rec: Mapping[str, Any]) -> str:

@@ -38,7 +38,9 @@ from mavctl.airframe import SOLO, torque_authority_nm
 from mavctl.control.base import ControllerContext, Measurement, Reference
 from mavctl.control.registry import REGISTRY, make_controller
 from mavctl.errors import UsageError
+from mavctl.exitcodes import for_verdict
 from mavctl.frames import wrap_pi
+from mavctl.judge import verdict_line
 from mavctl.link import codec
 from tools.attitude_view import AttitudeView, attitude_view
 from tools.logtypes import COPTER_MODES, FlightLog, LogError, read_log
@@ -367,6 +369,22 @@ class OpenLoopRecorder:
                 row[f"logged_out_{axis}"] = logged
         self.rows.append(row)
 
+    def judgement(self) -> dict[str, Any]:
+        """The flight judge (mavctl.judge) on the logged attitude against the reference the
+        controller was given, with the controller's saturation: the logged flight as this
+        controller saw it (its commands were not flown)."""
+        from mavctl.judge import judge_flight
+
+        def cols(fmt: str) -> FloatArray:
+            deg = [[r[fmt.format(a)] for a in ("roll", "pitch", "yaw")] for r in self.rows]
+            return np.radians(np.asarray(deg, dtype=np.float64)).reshape(-1, 3)
+
+        sat = np.array(
+            [[r[f"sat_{a}"] for a in ("roll", "pitch", "yaw")] for r in self.rows], dtype=bool
+        ).reshape(-1, 3)
+        t = np.array([r["time_s"] for r in self.rows], dtype=np.float64)
+        return judge_flight(t, cols("{}_ref_deg"), cols("{}_deg"), saturated=sat).as_dict()
+
     def summary(self) -> dict[str, Any]:
         out: dict[str, Any] = {
             "controller": self.controller_name,
@@ -393,6 +411,7 @@ class OpenLoopRecorder:
                         out[axis]["correlation_with_logged_output"] = float(
                             np.corrcoef(norm, logged)[0, 1]
                         )
+        out["judgement"] = self.judgement()
         return out
 
     def write(self, out_dir: Path) -> list[Path]:
@@ -459,12 +478,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", type=Path, default=None, help="folder for openloop.csv/json")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument(
+        "--allow-failed",
+        action="store_true",
+        help="--bridge: exit 0 even when the flight judge says the flight failed",
+    )
     return p
 
 
 def main(argv: list[str] | None = None, *, err: TextIO | None = None) -> int:
     err = err if err is not None else sys.stderr
     args = build_parser().parse_args(argv)
+    code = EXIT_OK
     try:
         if args.bridge is not None and args.out is None:
             raise ReplayError("--bridge needs --out DIR")
@@ -505,6 +530,9 @@ def main(argv: list[str] | None = None, *, err: TextIO | None = None) -> int:
                 raise ReplayError("no attitude sample in the selected time range")
             files = rec.write(args.out)
             say(f"{args.bridge} in open loop: {len(rec.rows)} samples -> {files[0]}")
+            judgement = json.loads(files[1].read_text(encoding="utf-8"))["judgement"]
+            print(f"mavctl replay: {verdict_line(judgement)}", file=err)
+            code = for_verdict(judgement["verdict"], allow_failed=args.allow_failed)
     except (LogError, ReplayError, ValueError) as exc:
         print(f"mavctl replay: {exc}", file=err)
         return EXIT_BAD_INPUT
@@ -514,4 +542,4 @@ def main(argv: list[str] | None = None, *, err: TextIO | None = None) -> int:
     except KeyboardInterrupt:
         print("mavctl replay: interrupted", file=err)
         return 130
-    return EXIT_OK
+    return int(code)
