@@ -44,11 +44,12 @@ What is measured, per axis (the tracking error is ``e = wrap(ref - angle)``):
 - ``disturbance_deviation_deg`` / ``_t_s``: the same, restricted to samples where a
   disturbance acts: disturbance rejection, before, between and after steps (None when
   no disturbance acts while the reference holds).
-- ``final_deviation_deg``: |e| at the last sample (failed past ``deviation_failed_deg``).
+- ``final_deviation_deg``: |e| at the last sample (failed past ``deviation_failed_deg``
+  when the reference had held for ``step_allowance_s`` by then).
 - ``saturation_share``: the share of samples with the axis's torque saturated.
 - ``moved_share``: the range the attitude covered over the range the reference covered
-  (0: never moved); None when the reference moves by less than
-  ``reference_move_min_deg``. Below ``follow_share_min`` the vehicle did not follow.
+  up to ``step_allowance_s`` before the end (0: never moved); None when that is less
+  than ``reference_move_min_deg``. Below ``follow_share_min`` the vehicle did not follow.
 - ``peak_rate_deg_s``, ``finite``, ``state`` (``ok`` / ``diverged`` / ``inverted``).
 
 Over the whole vehicle: the largest tilt (the angle between body z and the vertical,
@@ -415,7 +416,9 @@ def judge_flight(
             a = alph[:m, i]
             a = a[np.isfinite(a)]
             env["alpha_max"] = float(np.max(a)) if a.size else None
-        span = float(np.max(ref_path) - np.min(ref_path))
+        # the reference's range as far as it had step_allowance_s to be flown
+        flown = tt <= tt[-1] - th.step_allowance_s
+        span = float(np.ptp(ref_path[flown])) if np.any(flown) else 0.0
         moved: float | None = None
         if span >= math.radians(th.reference_move_min_deg):
             moved = float(np.max(response) - np.min(response)) / span
@@ -457,7 +460,7 @@ def judge_flight(
                     f"reference's {math.degrees(span):.1f} deg, at least "
                     f"{th.follow_share_min:.0%})"
                 )
-            elif final_deg > th.deviation_failed_deg:
+            elif held[-1] and final_deg > th.deviation_failed_deg:
                 out.fail(
                     f"{name}: still {final_deg:.1f} deg from the reference at the end of "
                     f"the run (limit {th.deviation_failed_deg:g})"

@@ -25,8 +25,21 @@ def _axis(settle: float | None, overshoot: float, sse: float, chatter: float) ->
     }
 
 
-def _record(settle: float | None, overshoot: float, sse: float, chatter: float) -> dict[str, Any]:
-    return {"axes": {a: _axis(settle, overshoot, sse, chatter) for a in ("roll", "pitch", "yaw")}}
+def _record(
+    settle: float | None,
+    overshoot: float,
+    sse: float,
+    chatter: float,
+    held_deg: float = 1.0,
+    verdict: str = "ok",
+) -> dict[str, Any]:
+    """A metrics record; ``held_deg``: the largest deviation while the disturbance acts with
+    a held reference, ``verdict``: the flight judge's (mavctl.judge)."""
+    env = {a: {"disturbance_deviation_deg": held_deg} for a in ("roll", "pitch", "yaw")}
+    return {
+        "axes": {a: _axis(settle, overshoot, sse, chatter) for a in ("roll", "pitch", "yaw")},
+        "judgement": {"verdict": verdict, "reasons": [], "envelope": {"axes": env}},
+    }
 
 
 GOOD = _record(1.0, 0.5, 0.01, 20.0)
@@ -76,6 +89,42 @@ def test_settling_claim_uses_two_seconds_and_disturbance_uses_the_targets() -> N
     assert st["robust-disturbance"] == paper.DEVIATION  # 2.1 s <= 2.5 s
     s["paper-disturbance"]["aqcsm"]["axes"]["yaw"]["steady_state_error_deg"] = 0.25
     assert _status(s)["robust-disturbance"] == paper.FAILS
+
+
+def test_disturbance_verdict_uses_the_whole_run() -> None:
+    # the steps settle well, but the vehicle tilted 22.4° before the first step
+    s = _summary({"aqcsm": GOOD, "smc": SMC})
+    assert _status(s)["robust-disturbance"] == paper.DEVIATION  # the default passes
+    s["paper-disturbance"]["aqcsm"] = _record(1.0, 0.5, 0.01, 20.0, held_deg=22.4)
+    verdict = {v.claim.key: v for v in paper.claim_verdicts(s, "ideal")}["robust-disturbance"]
+    assert verdict.status == paper.FAILS
+    assert any("held reference 22.4°" in line for line in verdict.evidence)
+    s["paper-disturbance"]["aqcsm"] = _record(1.0, 0.5, 0.01, 20.0, verdict="failed")
+    assert _status(s)["robust-disturbance"] == paper.FAILS
+    # the targets table agrees
+    s["paper-disturbance"]["aqcsm"] = _record(1.0, 0.5, 0.01, 20.0, held_deg=22.4)
+    rows = paper.target_checks(s, "ideal")
+    assert [(r.scenario, r.passed) for r in rows if r.scenario == "paper-disturbance"] == [
+        ("paper-disturbance", False)
+    ] * 3
+
+
+def test_paper_disturbance_with_aqcsm_as_it_is() -> None:
+    """The 0.5 N·m acts from t = 0: AQCSM tilts 22.4° in roll before the first step (0.5 s)
+    and the step metrics alone do not show it."""
+    spec = RunSpec(load_scenario("paper-disturbance"), controller="aqcsm")
+    record = run_inprocess(spec).metrics
+    judgement = record["judgement"]
+    assert judgement["verdict"] == "failed"
+    roll = judgement["envelope"]["axes"]["roll"]
+    assert roll["disturbance_deviation_deg"] == pytest.approx(22.4, abs=0.05)
+    assert 0.25 < roll["disturbance_deviation_t_s"] < 0.5  # before the first step
+    assert judgement["reasons"][0].startswith("roll: 22.4 deg from the reference at t = 0.3")
+    assert record["axes"]["roll"]["overshoot_pct"] < 0.01  # what the step metrics say
+    s = {"paper-disturbance": {"aqcsm": record}}
+    ok, lines = paper.check_disturbance(s, paper.IDEAL_SET, "aqcsm")
+    assert ok is False
+    assert any("roll" in line and "held reference 22.4°" in line for line in lines)
 
 
 def test_parametric_rule_is_twenty_percent_of_settling_and_a_point_of_overshoot() -> None:
@@ -151,8 +200,11 @@ def test_quick_study_over_udp_writes_everything(
     out = tmp_path / "study"
     argv = ["--out", str(out), "--quick", "--scenarios", "paper-nominal"]
     argv += ["--controllers", "aqcsm", "aqcsm[as-printed]", "--jobs", "2"]
-    assert paper.main(argv) == 0
+    # the law as printed runs away on every axis: the flight judge says failed, so exit 3
+    assert paper.main(argv) == 3
     captured = capsys.readouterr()
+    assert "paper-nominal × aqcsm[as-printed]: flight failed" in captured.err
+    assert "paper-nominal × aqcsm:" not in captured.err  # the default flies ok
     assert "2/2" in captured.err  # the progress bar went to stderr
     assert "2 runs" in captured.out
 

@@ -149,6 +149,51 @@ def test_cli_sitl_writes_metrics_and_prints_json(tmp_path: Path) -> None:
         a = saved["axes"][name]
         assert a["settling_time_s"] <= 2.0 and a["overshoot_pct"] <= 5.0
         assert a["steady_state_error_deg"] <= 0.1
+    assert saved["judgement"]["verdict"] == "ok"
+    assert saved["judgement"]["reasons"] == []
+    assert json.loads((out / "manifest.json").read_text())["status"] == "ok"
+
+
+SHORT_STEP_TOML = """
+name = "short-step"
+description = "a 10 deg roll step at 0.2 s, 1.2 s long"
+duration_s = 1.2
+output = "torque"
+[[reference]]
+time_s = 0.2
+roll_deg = 10.0
+"""
+# The PID with no roll rate gains: deterministic in lockstep, the vehicle never rolls.
+NO_ROLL_GAINS = ["ATC_RAT_RLL_P=0", "ATC_RAT_RLL_I=0", "ATC_RAT_RLL_D=0"]
+
+
+def test_cli_sitl_a_failed_flight_exits_3_and_says_why(tmp_path: Path) -> None:
+    scenario = tmp_path / "short.toml"
+    scenario.write_text(SHORT_STEP_TOML)
+    base = [sys.executable, "-m", "mavctl.cli", "sitl", "--scenario", str(scenario)]
+    base += ["--controller", "pid", "--no-record"]
+    for option in NO_ROLL_GAINS:
+        base += ["--option", option]
+    out = tmp_path / "run"
+    proc = subprocess.run([*base, "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 3, proc.stderr
+    reason = "roll: did not follow the reference (moved 0% of the reference's 10.0 deg"
+    assert proc.stdout.splitlines()[-2].startswith("verdict: failed -- " + reason)
+    assert "mavctl: flight failed: " + reason in proc.stderr
+    assert "Traceback" not in proc.stderr
+    saved = json.loads((out / "metrics.json").read_text())
+    assert saved["judgement"]["verdict"] == "failed"
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["status"] == "failed" and manifest["exit_code"] == 3
+    # a sweep that wants 0 anyway still hears about it
+    proc = subprocess.run(
+        [*base, "--out", str(tmp_path / "again"), "--allow-failed"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "flight failed" in proc.stderr and "--allow-failed" in proc.stderr
 
 
 @pytest.mark.parametrize(
@@ -157,6 +202,7 @@ def test_cli_sitl_writes_metrics_and_prints_json(tmp_path: Path) -> None:
         (["sitl", "--scenario", "no-such-scenario"], "neither a bundled scenario"),
         (["sitl", "--rate-hz", "0"], "control rate"),
         (["run", "--connect", "nonsense"], "HOST:PORT"),
+        (["sitl", "--option", "no_such_option=1"], "unknown aqcsm option"),
     ],
 )
 def test_cli_bad_input_is_one_line_and_non_zero(argv: list[str], message: str) -> None:
