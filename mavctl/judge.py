@@ -208,7 +208,8 @@ def _cols(values: ArrayLike | None, n: int, name: str, dtype: type = np.float64)
 
 
 def _argmax_at(t: FloatArray, v: FloatArray, mask: BoolArray | None = None) -> tuple[Any, Any]:
-    """(max of v, its time) over ``mask`` (degrees of radians); (None, None) if empty."""
+    """(max of v in degrees, its time) over ``mask`` (v in radians); (None, None) if the
+    mask is empty, (0.0, None) if v is 0 throughout."""
     if mask is not None:
         if not np.any(mask):
             return None, None
@@ -218,6 +219,8 @@ def _argmax_at(t: FloatArray, v: FloatArray, mask: BoolArray | None = None) -> t
         if v.size == 0:
             return None, None
         i = int(np.argmax(v))
+    if v[i] == 0.0:
+        return 0.0, None  # never off: no time to name
     return math.degrees(float(v[i])), float(t[i])
 
 
@@ -442,7 +445,8 @@ def judge_flight(
             state = "inverted"
         env["state"] = state
         if state == "ok":
-            where = f"at t = {env['max_excursion_t_s']:.2f} s"
+            exc_t = env["max_excursion_t_s"]
+            where = "" if exc_t is None else f"at t = {exc_t:.2f} s"
             if exc_deg > th.deviation_failed_deg:
                 out.fail(
                     f"{name}: {exc_deg:.1f} deg from the reference {where} "

@@ -388,15 +388,18 @@ def format_table(record: dict[str, Any]) -> str:
         parts = []
         for name, a in env.get("axes", {}).items():
             d = a.get("max_excursion_deg")
-            if d is not None:
-                part = f"{name} {d:.1f} deg"
-                dist = a.get("disturbance_deviation_deg")
-                if dist is not None:
-                    part += f" (disturbed hold {dist:.1f})"
-                parts.append(part)
+            if d is None:
+                continue
+            extra = []
+            if a.get("max_lag_deg"):
+                extra.append(f"lag {a['max_lag_deg']:.1f}")
+            dist = a.get("disturbance_deviation_deg")
+            if dist is not None:
+                extra.append(f"disturbed hold {dist:.1f}")
+            parts.append(f"{name} {d:.1f}" + (f" ({', '.join(extra)})" if extra else ""))
         if parts:
             tilt = env.get("max_tilt_deg")
             tilt_s = f"; tilt max {tilt:.1f} deg" if tilt is not None else ""
-            lines.append("largest excursion from the reference: " + ", ".join(parts) + tilt_s)
+            lines.append("excursion from the reference deg: " + ", ".join(parts) + tilt_s)
         lines.append(verdict_line(judgement))
     return "\n".join(lines)

@@ -214,3 +214,52 @@ def test_a_scenario_overrides_the_thresholds(tmp_path: object) -> None:
     bad.write_text("duration_s = 1.0\n[judge]\nnot_a_threshold = 1\n")
     with pytest.raises(ScenarioError, match="unknown key"):
         load_scenario(str(bad))
+
+
+def test_the_table_names_a_diverged_or_inverted_axis_instead_of_a_number() -> None:
+    from mavctl.loop import run_inprocess
+    from mavctl.runner import RunSpec, format_table, judge_record
+
+    scenario = load_scenario("paper-nominal")
+    short = type(scenario)(
+        name="short", description="", duration_s=0.3, references=scenario.references
+    )
+    record = run_inprocess(RunSpec(short)).metrics
+    t = timeline()
+    ref = np.zeros((t.size, 3))
+    angle = np.zeros_like(ref)
+    angle[:, 0] = np.radians(np.clip((t - 1.5) * 90.0, 0.0, 180.0))  # rolls over
+    angle[4000:, 2] = np.nan  # yaw blows up at 4 s
+    judge_record(record, judge_flight(t, ref, angle))
+    lines = format_table(record).splitlines()
+    rows = {line.split()[0]: line.split() for line in lines[2:5]}
+    assert rows["pitch"][2:6] == ["inverted"] * 4  # rise, settle, overshoot, sse
+    assert rows["yaw"][2:6] == ["diverged"] * 4
+    assert lines[-1].startswith("verdict: failed -- diverged: non-finite state at t = 4.000 s")
+    # metrics.json keeps the numbers; the judgement beside them names the state
+    assert isinstance(record["axes"]["pitch"]["steady_state_error_deg"], float)
+    assert record["judgement"]["envelope"]["axes"]["pitch"]["state"] == "inverted"
+
+
+def test_cli_error_policy(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from mavctl import cli
+    from mavctl.errors import LinkError
+
+    def link_lost() -> list[str]:
+        raise LinkError("the vehicle went away")
+
+    monkeypatch.setattr(cli, "bundled_scenarios", link_lost)
+    assert cli.main(["scenarios"]) == 1
+    err = capsys.readouterr().err
+    assert err == "mavctl: the vehicle went away\n"
+
+    def bug() -> list[str]:
+        raise ZeroDivisionError("a bug")
+
+    monkeypatch.setattr(cli, "bundled_scenarios", bug)
+    assert cli.main(["scenarios"]) == 70
+    err = capsys.readouterr().err
+    assert "Traceback" in err and "ZeroDivisionError: a bug" in err
+    assert "internal error" in err.splitlines()[-1]
