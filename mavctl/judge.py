@@ -20,6 +20,7 @@ API (stable):
   ``rate_rad_s``, ``torque_nm``, ``saturated`` (bool), ``alpha``; ``disturbed`` (n,) or
   (n, 3) bool: where an external disturbance acts; ``health``: the link-health mapping
   (keys ``stale_s``, ``failsafe_s``, ``behind_s``, ``dropped_stale_samples``,
+  ``dropped_late_samples``,
   ``prediction_suspended_s``, ``requested_rate_hz``, ``granted_rate_hz``, ``events``;
   missing keys mean 0 / none).
 - :func:`judge_arrays`: the same from a mapping with those keys (``mavctl.runner.
@@ -63,8 +64,8 @@ moving reference; stale or
 failsafe time past ``stale_failed_s`` / ``failsafe_failed_s``. Else ``degraded`` if any
 of: an excursion or a lag past ``deviation_degraded_deg``; saturation past
 ``saturation_degraded``; stale time past ``stale_degraded_s``; any failsafe time; any
-time behind, stale samples dropped, prediction suspended, or a rate granted below the
-rate requested. Else ``ok``. The judge reads only; it never changes a trajectory.
+time behind, stale or late samples dropped, prediction suspended, or a rate granted
+below the rate requested. Else ``ok``. The judge reads only; it never changes a trajectory.
 """
 
 from __future__ import annotations
@@ -289,6 +290,9 @@ def _judge_health(
         out.degrade(f"the bridge fell behind for {behind:.2f} s")
     if dropped > 0:
         out.degrade(f"{int(dropped)} stale samples dropped")
+    late = _num(health, "dropped_late_samples")
+    if late > 0:
+        out.degrade(f"{int(late)} late samples dropped")
     if suspended > 0.0:
         out.degrade(f"latency compensation suspended for {suspended:.2f} s")
     if requested > 0.0 and 0.0 < granted < requested:
@@ -298,6 +302,7 @@ def _judge_health(
         "failsafe_s": failsafe,
         "behind_s": behind,
         "dropped_stale_samples": int(dropped) if math.isfinite(dropped) else dropped,
+        "dropped_late_samples": int(late) if math.isfinite(late) else late,
         "prediction_suspended_s": suspended,
         "requested_rate_hz": requested,
         "granted_rate_hz": granted,

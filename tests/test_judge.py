@@ -159,6 +159,7 @@ def test_health_stale_and_behind() -> None:
     for health in (
         {"behind_s": 0.2},
         {"dropped_stale_samples": 12},
+        {"dropped_late_samples": 3},
         {"prediction_suspended_s": 1.0},
         {"requested_rate_hz": 1000.0, "granted_rate_hz": 250.0},
     ):
