@@ -250,6 +250,8 @@ class CampaignSpec:
         """What makes two runs of this spec comparable (everything but the sample count)."""
         scenario = asdict(self.scenario)
         scenario.pop("source", None)
+        if not scenario.get("judge"):
+            scenario.pop("judge", None)  # (added later: earlier campaigns keep their print)
         data = {
             "scenario": scenario,
             "controllers": self.controllers,

@@ -156,8 +156,8 @@ def test_cli_sitl_writes_metrics_and_prints_json(tmp_path: Path) -> None:
 
 SHORT_STEP_TOML = """
 name = "short-step"
-description = "a 10 deg roll step at 0.2 s, 1.2 s long"
-duration_s = 1.2
+description = "a 10 deg roll step at 0.2 s, 1.5 s long"
+duration_s = 1.5
 output = "torque"
 [[reference]]
 time_s = 0.2
