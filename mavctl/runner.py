@@ -19,6 +19,7 @@ from mavctl.airframe import SOLO, Airframe, torque_authority_nm
 from mavctl.control.base import AXES, ControllerContext
 from mavctl.control.registry import make_controller
 from mavctl.frames import Vec3
+from mavctl.judge import Judgement, judge_arrays, verdict_line
 from mavctl.link.predict import PredictorConfig
 from mavctl.link.session import BridgeSession, SessionConfig, Trace
 from sitl_plant.scenario import Scenario
@@ -210,7 +211,7 @@ def run_metrics(spec: RunSpec, session: BridgeSession, wall_s: float) -> dict[st
         "latency_ms_p99": _clean(float(np.percentile(lat, 99))) if lat.size else None,
         "latency_ms_max": _clean(float(lat.max())) if lat.size else None,
     }
-    return {
+    record: dict[str, Any] = {
         "scenario": spec.scenario.name,
         "controller": spec.controller,
         "output": spec.output,
@@ -232,6 +233,58 @@ def run_metrics(spec: RunSpec, session: BridgeSession, wall_s: float) -> dict[st
             **_prediction(session),
         },
     }
+    judge_record(record, judge_run(spec, arr, record.get("health")))
+    return record
+
+
+# Step metrics that describe a response; on a diverged or inverted axis there is none, so
+# the table says which instead of a number (metrics.json keeps the numbers beside
+# judgement.envelope.axes[axis].state).
+STEP_METRIC_KEYS = ("rise_time_s", "settling_time_s", "overshoot_pct", "steady_state_error_deg")
+
+
+def disturbed_mask(spec: RunSpec, time_s: np.ndarray) -> np.ndarray | None:
+    """(n, 3) bool: where the scenario's disturbance torque acts on each axis (None when
+    the scenario has none)."""
+    scenario = spec.scenario
+    if not scenario.disturbances:
+        return None
+    torques = np.array([scenario.disturbance_at(float(t)) for t in time_s], dtype=float)
+    return np.asarray(torques.reshape(-1, 3) != 0.0)
+
+
+def judge_run(
+    spec: RunSpec, arrays: dict[str, np.ndarray], health: dict[str, Any] | None = None
+) -> Judgement:
+    """The flight judge's verdict on a run's trace (thresholds from the scenario)."""
+    return judge_arrays(
+        arrays,
+        disturbed=disturbed_mask(spec, arrays["time_s"]),
+        health=health,
+        thresholds=spec.scenario.judge_thresholds(),
+    )
+
+
+def judge_record(record: dict[str, Any], judgement: Judgement) -> None:
+    """Put ``judgement`` into a metrics record (``record["judgement"]``)."""
+    record["judgement"] = judgement.as_dict()
+
+
+def axis_state(record: dict[str, Any], axis: str) -> str:
+    """``ok``, ``diverged`` or ``inverted``: the judge's word on one axis of a record."""
+    env = (record.get("judgement") or {}).get("envelope", {})
+    return str(env.get("axes", {}).get(axis, {}).get("state", "ok"))
+
+
+def shown_axis_metrics(record: dict[str, Any], axis: str) -> dict[str, Any]:
+    """The metrics of one axis as a table shows them: the step metrics of a diverged or
+    inverted axis replaced by that word."""
+    m = dict(record["axes"][axis])
+    state = axis_state(record, axis)
+    if state != "ok":
+        for key in STEP_METRIC_KEYS:
+            m[key] = state
+    return m
 
 
 def _prediction(session: BridgeSession) -> dict[str, Any]:
@@ -296,9 +349,12 @@ def format_table(record: dict[str, Any]) -> str:
     lines = [head, "  ".join(f.format(c) for c, f in cols)]
 
     def fmt(v: Any, digits: int) -> str:
+        if isinstance(v, str):
+            return v
         return "-" if v is None else f"{v:.{digits}f}"
 
-    for name, m in record["axes"].items():
+    for name in record["axes"]:
+        m = shown_axis_metrics(record, name)
         row = [
             name,
             fmt(m["step_deg"], 1),
@@ -326,4 +382,24 @@ def format_table(record: dict[str, Any]) -> str:
             f"horizon mean {lc['horizon_ms_mean']:.3f} ms, max {lc['horizon_ms_max']:.3f} ms "
             f"(command delay taken as {lc['command_delay_ms']:.3f} ms)"
         )
+    judgement = record.get("judgement")
+    if judgement is not None:
+        env = judgement.get("envelope", {})
+        parts = []
+        for name, a in env.get("axes", {}).items():
+            d = a.get("max_excursion_deg")
+            if d is None:
+                continue
+            extra = []
+            if a.get("max_lag_deg"):
+                extra.append(f"lag {a['max_lag_deg']:.1f}")
+            dist = a.get("disturbance_deviation_deg")
+            if dist is not None:
+                extra.append(f"disturbed hold {dist:.1f}")
+            parts.append(f"{name} {d:.1f}" + (f" ({', '.join(extra)})" if extra else ""))
+        if parts:
+            tilt = env.get("max_tilt_deg")
+            tilt_s = f"; tilt max {tilt:.1f} deg" if tilt is not None else ""
+            lines.append("excursion from the reference deg: " + ", ".join(parts) + tilt_s)
+        lines.append(verdict_line(judgement))
     return "\n".join(lines)
