@@ -9,9 +9,10 @@ Subcommands:
   recover      rebuild a damaged run.mcap (after a crash) into a valid file
   campaign     robustness campaign: many sampled scenarios per controller, local or Dask
   paper        the paper's whole simulation study: runs, figures, report with verdicts
+  plot         draw one run folder into plot.png and plot.html (no Foxglove needed)
   accel        optional compiled hot path (mypyc): build, status, clear
-  controllers  list the controllers
-  scenarios    list the bundled scenarios
+  controllers  list the controllers (--options NAME: the options one takes)
+  scenarios    list the bundled scenarios (--show NAME: its TOML, to start your own from)
 """
 
 from __future__ import annotations
@@ -217,8 +218,24 @@ def build_parser() -> argparse.ArgumentParser:
             "summary.json and figures into --out.",
         )
     )
-    sub.add_parser("controllers", help="list the controllers")
-    sub.add_parser("scenarios", help="list the bundled scenarios")
+    sub.add_parser(
+        "plot", help="draw a run folder into plot.png and plot.html", add_help=False
+    ).add_argument("args", nargs=argparse.REMAINDER)
+    pc = sub.add_parser(
+        "controllers",
+        help="list the controllers",
+        description="List the controllers; with --options NAME, the options NAME takes "
+        "(--option KEY=VALUE), each with its accepted range and default.",
+    )
+    pc.add_argument("--options", metavar="NAME", choices=list(REGISTRY), default=None)
+    psc = sub.add_parser(
+        "scenarios",
+        help="list the bundled scenarios",
+        description="List the bundled scenarios; with --show NAME, print NAME's TOML file "
+        "(a starting point for your own: save it, edit it, pass --scenario FILE; the keys "
+        "are described in docs/scenarios.md).",
+    )
+    psc.add_argument("--show", metavar="NAME", default=None)
     return p
 
 
@@ -435,6 +452,34 @@ def _recover(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _controllers(name: str | None) -> int:
+    if name is None:
+        for key, (_, text) in REGISTRY.items():
+            print(f"{key:<16} {text}")
+        print("options of one: mavctl controllers --options NAME")
+        return EXIT_OK
+    from mavctl.control.registry import option_specs
+
+    specs = option_specs(name)
+    width = max(len(s.name) for s in specs)
+    print(f"{name} options (--option KEY=VALUE):")
+    for s in specs:
+        print(f"  {s.name:<{width}}  default {s.default:<22} {s.accepted}")
+    return EXIT_OK
+
+
+def _scenarios(show: str | None) -> int:
+    if show is None:
+        for key in bundled_scenarios():
+            print(f"{key:<28} {load_scenario(key).description}")
+        print("the TOML of one: mavctl scenarios --show NAME")
+        return EXIT_OK
+    from sitl_plant.scenario import bundled_scenario_text
+
+    print(bundled_scenario_text(show), end="")
+    return EXIT_OK
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
@@ -454,6 +499,10 @@ def main(argv: list[str] | None = None) -> int:
         from tools.compare import main as compare_main
 
         return compare_main(argv[1:])
+    if argv and argv[0] == "plot":
+        from mavctl.plot import main as plot_main
+
+        return plot_main(argv[1:])
     if argv and argv[0] == "accel":
         from mavctl.accel import main as accel_main
 
@@ -471,13 +520,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "recover":
             return _recover(args)
         if args.command == "controllers":
-            for name, (_, text) in REGISTRY.items():
-                print(f"{name:<16} {text}")
-            return EXIT_OK
+            return _controllers(args.options)
         if args.command == "scenarios":
-            for name in bundled_scenarios():
-                print(f"{name:<28} {load_scenario(name).description}")
-            return EXIT_OK
+            return _scenarios(args.show)
         parser.print_help()
         return EXIT_USAGE
     except (

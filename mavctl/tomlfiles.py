@@ -34,3 +34,12 @@ def read_named_toml(
         raise error(f"{what} {name_or_path}: invalid TOML: {exc}") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise error(f"{what} {name_or_path}: cannot read: {exc}") from None
+
+
+def bundled_text(package: str, folder: str, name: str, what: str, error: type[Exception]) -> str:
+    """The text of the bundled TOML ``name`` (``error`` naming the bundled ones if absent)."""
+    candidate = resources.files(package) / folder / f"{name}.toml"
+    if not candidate.is_file():
+        known = ", ".join(bundled_names(package, folder))
+        raise error(f"{what} {name!r} is not a bundled {what} ({known})")
+    return candidate.read_text(encoding="utf-8")

@@ -17,7 +17,7 @@ from typing import Any
 
 from mavctl.frames import Vec3
 from mavctl.link.faults import FaultConfigError, LinkFaults, link_faults_from_table
-from mavctl.tomlfiles import bundled_names, read_named_toml
+from mavctl.tomlfiles import bundled_names, bundled_text, read_named_toml
 
 Matrix3 = tuple[Vec3, Vec3, Vec3]
 DISTURBANCE_KINDS = ("constant", "step", "sine")
@@ -175,6 +175,11 @@ class Scenario:
 
 def bundled_scenarios() -> list[str]:
     return bundled_names("sitl_plant", "scenarios")
+
+
+def bundled_scenario_text(name: str) -> str:
+    """The TOML text of a bundled scenario (``mavctl scenarios --show NAME``)."""
+    return bundled_text("sitl_plant", "scenarios", name, "scenario", ScenarioError)
 
 
 def _read(name_or_path: str) -> tuple[dict[str, Any], str]:

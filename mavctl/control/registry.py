@@ -3,35 +3,32 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import fields, replace
 from typing import Any
 
+from mavctl.control.aqcsm import VARIANTS as AQCSM_VARIANTS
 from mavctl.control.aqcsm import AqcsmController, AqcsmParams
 from mavctl.control.base import Controller, ControllerContext
+from mavctl.control.options import (
+    OptionSpec,
+    apply_options,
+    check_pid_options,
+    pid_specs,
+    specs_for,
+)
 from mavctl.control.smc import SmcController, SmcParams
 
 Factory = Callable[[ControllerContext, Mapping[str, Any]], Controller]
 
 
-def _with_options(params: Any, options: Mapping[str, Any], owner: str) -> Any:
-    names = {f.name for f in fields(params)}
-    changes: dict[str, Any] = {}
-    for key, value in options.items():
-        name = "lambda_" if key == "lambda" else key
-        if name not in names:
-            raise ValueError(f"unknown {owner} option {key!r}; known: {sorted(names)}")
-        current = getattr(params, name)
-        if isinstance(current, tuple) and not isinstance(value, (list, tuple)):
-            value = (float(value),) * len(current)
-        elif isinstance(current, tuple):
-            value = tuple(float(v) for v in value)
-        changes[name] = value
-    return replace(params, **changes)
-
-
 def _aqcsm(variant: str) -> Factory:
     def make(context: ControllerContext, options: Mapping[str, Any]) -> Controller:
-        params = _with_options(AqcsmParams(variant=variant), options, "aqcsm")
+        params = apply_options(
+            AqcsmParams(variant=variant),
+            options,
+            "aqcsm",
+            command=_NAMES[("aqcsm", variant)],
+            variant_choices=AQCSM_VARIANTS,
+        )
         return AqcsmController(context, params)
 
     return make
@@ -39,7 +36,14 @@ def _aqcsm(variant: str) -> Factory:
 
 def _smc(variant: str) -> Factory:
     def make(context: ControllerContext, options: Mapping[str, Any]) -> Controller:
-        return SmcController(context, _with_options(SmcParams(variant=variant), options, "smc"))
+        params = apply_options(
+            SmcParams(variant=variant),
+            options,
+            "smc",
+            command=_NAMES[("smc", variant)],
+            variant_choices=SMC_VARIANTS,
+        )
+        return SmcController(context, params)
 
     return make
 
@@ -48,8 +52,18 @@ def _pid(context: ControllerContext, options: Mapping[str, Any]) -> Controller:
     from mavctl.control.pid import PidController, PidGains
 
     # Options are ArduCopter parameter names (ATC_RAT_YAW_P=0.6, ...), as in a log's PARM.
-    gains = PidGains.from_params({k: float(v) for k, v in options.items()}) if options else None
+    gains = PidGains.from_params(check_pid_options(options)) if options else None
     return PidController(context, gains)
+
+
+_NAMES = {
+    ("aqcsm", "integral"): "aqcsm",
+    ("aqcsm", "tde"): "aqcsm-tde",
+    ("aqcsm", "direct"): "aqcsm-direct",
+    ("smc", "sign"): "smc",
+    ("smc", "boundary"): "smc-bl",
+}
+SMC_VARIANTS = ("sign", "boundary")
 
 
 REGISTRY: dict[str, tuple[Factory, str]] = {
@@ -77,3 +91,18 @@ def make_controller(
             f"unknown controller {name!r}; choose one of {', '.join(REGISTRY)}"
         ) from None
     return factory(context, options or {})
+
+
+def option_specs(name: str) -> list[OptionSpec]:
+    """The options ``name`` takes (``mavctl controllers --options NAME``)."""
+    if name not in REGISTRY:
+        raise ValueError(f"unknown controller {name!r}; choose one of {', '.join(REGISTRY)}")
+    if name == "pid":
+        return pid_specs()
+    if name.startswith("aqcsm"):
+        variant = {v: k for k, v in _NAMES.items()}[name if name != "aqcsm-integral" else "aqcsm"][
+            1
+        ]
+        return specs_for(AqcsmParams(variant=variant), AQCSM_VARIANTS)
+    variant = {v: k for k, v in _NAMES.items()}[name][1]
+    return specs_for(SmcParams(variant=variant), SMC_VARIANTS)
