@@ -106,7 +106,7 @@ def test_a_genuine_error_stays_an_exception(tmp_path: Path) -> None:
         controller_options={"aqcsm": {"no_such_gain": 1.0}},
     )
     row = _row(spec, "aqcsm")
-    assert row["failure"].startswith("exception: ValueError: unknown aqcsm option 'no_such_gain'")
+    assert row["failure"].startswith("exception: OptionError: aqcsm option no_such_gain: unknown")
 
 
 # --- the classification, on the exceptions the code really raises ---------------------------
