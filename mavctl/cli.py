@@ -116,7 +116,19 @@ def _add_run_options(p: argparse.ArgumentParser, *, sitl: bool) -> None:
         metavar="KEY=VALUE",
         help="controller option, e.g. epsilon=0.7 or beta=[1,1,1] (repeatable)",
     )
-    p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<time>-...)")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="run folder (default runs/<time>-<scenario>-<controller>-<output>); a folder "
+        "holding an earlier run is refused unless --overwrite",
+    )
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="--out may hold an earlier run: its files (metrics, recording, plots) are "
+        "removed first, and named on stderr",
+    )
     p.add_argument("--json", action="store_true", help="print metrics.json to stdout")
     p.add_argument(
         "--no-record",
@@ -255,18 +267,23 @@ def _spec(args: argparse.Namespace, timing: str) -> RunSpec:
 
 
 def _run_folder(args: argparse.Namespace, spec: RunSpec) -> Path:
+    from mavctl.outdir import RUN_FILES, OutDirError, fresh_default, prepare_out
+
     if args.out is not None:
         folder: Path = args.out
     else:
         stamp = time.strftime("%Y%m%d-%H%M%S")
-        folder = Path("runs") / f"{stamp}-{spec.scenario.name}-{spec.controller}-{spec.output}"
+        name = f"{stamp}-{spec.scenario.name}-{spec.controller}-{spec.output}"
+        folder = fresh_default(Path("runs") / name)
     try:
-        folder.mkdir(parents=True, exist_ok=True)
-        probe = folder / ".write-test"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as exc:
-        raise CliError(f"cannot write the run folder {folder}: {exc.strerror or exc}") from None
+        removed = prepare_out(folder, RUN_FILES, overwrite=args.overwrite, what="mavctl run")
+    except OutDirError as exc:
+        raise CliError(str(exc)) from None
+    if removed:
+        names = ", ".join(p.name for p in removed)
+        print(
+            f"mavctl: --overwrite: removed the earlier run's {names} in {folder}", file=sys.stderr
+        )
     return folder
 
 

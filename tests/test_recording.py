@@ -358,7 +358,7 @@ def test_unwritable_folder_fails_before_flying(tmp_path: Path, capsys: Any) -> N
         Recorder(blocker / "run")
     code = cli_main(["sitl", "--out", str(blocker / "run")])
     assert code == 2
-    assert "cannot write the run folder" in capsys.readouterr().err
+    assert "cannot write the output folder" in capsys.readouterr().err
 
 
 def _wait_for_footer(path: Path, timeout_s: float) -> Path:
