@@ -356,7 +356,9 @@ async def _fly(
         raise
     code = EXIT_INTERRUPTED if interrupted else EXIT_OK
     try:
-        _finish(args, spec, run_metrics(spec, session, wall_s), folder)
+        record = run_metrics(spec, session, wall_s)
+        record["interrupted"] = interrupted
+        _finish(args, spec, record, folder)
     except OSError as exc:
         print(f"mavctl: cannot write metrics.json: {exc.strerror or exc}", file=sys.stderr)
         code = code or EXIT_FAILED

@@ -52,7 +52,9 @@ def prepare_out(folder: Path, patterns: Iterable[str], *, overwrite: bool, what:
         folder.mkdir(parents=True, exist_ok=True)
         entries = sorted(folder.iterdir())
     except OSError as exc:
-        raise OutDirError(f"cannot write the output folder {folder}: {exc.strerror or exc}") from None
+        raise OutDirError(
+            f"cannot write the output folder {folder}: {exc.strerror or exc}"
+        ) from None
     ours = [p for p in entries if p.is_file() and _owned(p.name, patterns)]
     foreign = [p.name for p in entries if p not in ours]
     if foreign:

@@ -217,6 +217,7 @@ def run_metrics(spec: RunSpec, session: BridgeSession, wall_s: float) -> dict[st
         "timing": spec.timing,
         "control_rate_hz": spec.control_rate_hz,
         "duration_s": duration,
+        "scenario_duration_s": spec.scenario.duration_s,
         "steps": n,
         "wall_s": wall_s,
         "realtime_factor": (duration / wall_s) if wall_s > 0 else None,
@@ -294,6 +295,13 @@ def format_table(record: dict[str, Any]) -> str:
         ("chatter N·m/s", "{:>13}"),
     ]
     lines = [head, "  ".join(f.format(c) for c, f in cols)]
+    if record.get("interrupted"):
+        lines.insert(
+            1,
+            f"INTERRUPTED at {record['duration_s']:.2f} s of the scenario's "
+            f"{record.get('scenario_duration_s', float('nan')):.2f} s: the numbers below "
+            "cover the part flown",
+        )
 
     def fmt(v: Any, digits: int) -> str:
         return "-" if v is None else f"{v:.{digits}f}"

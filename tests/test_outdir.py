@@ -25,7 +25,7 @@ def test_a_new_or_empty_folder_is_used_as_it_is(tmp_path: Path) -> None:
 
 def test_an_earlier_run_is_refused_and_left_alone(tmp_path: Path) -> None:
     _earlier_run(tmp_path / "r")
-    with pytest.raises(OutDirError, match="holds an earlier mavctl run .*--overwrite"):
+    with pytest.raises(OutDirError, match=r"holds an earlier mavctl run .*--overwrite"):
         prepare_out(tmp_path / "r", RUN_FILES, overwrite=False, what="mavctl run")
     assert (tmp_path / "r" / "run.mcap").read_text() == "old"
 
@@ -47,7 +47,7 @@ def test_a_folder_with_other_files_is_never_cleared(tmp_path: Path) -> None:
     _earlier_run(tmp_path / "r")
     (tmp_path / "r" / "thesis.tex").write_text("mine")
     for overwrite in (False, True):
-        with pytest.raises(OutDirError, match="does not write .*thesis.tex"):
+        with pytest.raises(OutDirError, match=r"does not write .*thesis\.tex"):
             prepare_out(tmp_path / "r", RUN_FILES, overwrite=overwrite, what="mavctl run")
     assert (tmp_path / "r" / "thesis.tex").read_text() == "mine"
     assert (tmp_path / "r" / "run.mcap").exists()

@@ -475,6 +475,9 @@ def test_sigterm_finishes_the_files(tmp_path: Path) -> None:
     manifest = json.loads((folder / "manifest.json").read_text())
     assert manifest["status"] == "interrupted" and manifest["exit_code"] == 130
     assert manifest["recording"]["complete"] is True
+    metrics = json.loads((folder / "metrics.json").read_text())
+    assert metrics["interrupted"] is True
+    assert metrics["duration_s"] < metrics["scenario_duration_s"]
     with open(folder / MCAP_NAME, "rb") as f:
         summary = make_reader(f).get_summary()
     assert summary is not None and summary.statistics is not None
