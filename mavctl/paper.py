@@ -39,6 +39,7 @@ from mavctl.control.base import (
     Reference,
 )
 from mavctl.control.registry import REGISTRY
+from mavctl.outdir import prepare_out
 from mavctl.runner import RunSpec, make_session, run_metrics, torque_limit_for, trace_arrays
 from mavctl.sitl import run_sitl
 from sitl_plant.scenario import PAPER_DELTA_I, Scenario, load_scenario
@@ -297,8 +298,28 @@ def _run_one_blocking(scenario: Scenario, entry: Entry, control_rate_hz: float) 
     return asyncio.run(run_one(scenario, entry, control_rate_hz))
 
 
-async def run_study(config: StudyConfig, progress: Progress | None = None) -> Study:
-    """Run the matrix, ``config.jobs`` runs at a time; stop launching after an interrupt.
+def _worker_ignores_sigint() -> None:
+    """Workers leave Ctrl-C to the parent, which decides what a first and a second mean."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def terminate_workers(pool: ProcessPoolExecutor) -> None:
+    """End a pool's worker processes now (their plants exit when their stdin closes)."""
+    processes: dict[int, Any] = getattr(pool, "_processes", None) or {}
+    for proc in list(processes.values()):
+        proc.terminate()
+    pool.shutdown(wait=False, cancel_futures=True)
+
+
+async def run_study(
+    config: StudyConfig,
+    progress: Progress | None = None,
+    stop: asyncio.Event | None = None,
+) -> Study:
+    """Run the matrix, ``config.jobs`` runs at a time; stop launching once ``stop`` is set
+    (the runs in flight finish). Cancelling the task ends the worker processes at once.
 
     With more than one job each run's bridge runs in a worker process: a lockstep run keeps
     its bridge and its plant busy in turn, so two runs in one process would share one core.
@@ -306,11 +327,15 @@ async def run_study(config: StudyConfig, progress: Progress | None = None) -> St
     scenarios = [load_scenario(name) for name in config.scenarios]
     tasks = [(s, e) for s in scenarios for e in config.entries]
     sem = asyncio.Semaphore(config.jobs)
-    stop = asyncio.Event()
+    stop = stop if stop is not None else asyncio.Event()
     t0 = time.perf_counter()
     loop = asyncio.get_running_loop()
     pool = (
-        ProcessPoolExecutor(config.jobs, mp_context=multiprocessing.get_context("spawn"))
+        ProcessPoolExecutor(
+            config.jobs,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_worker_ignores_sigint,
+        )
         if config.jobs > 1
         else None
     )
@@ -333,6 +358,11 @@ async def run_study(config: StudyConfig, progress: Progress | None = None) -> St
 
     try:
         done = await asyncio.gather(*(one(i, s, e) for i, (s, e) in enumerate(tasks)))
+    except asyncio.CancelledError:
+        if pool is not None:
+            terminate_workers(pool)
+            pool = None
+        raise
     finally:
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
@@ -689,7 +719,18 @@ def build_parser() -> Any:
             "the figures, report.md and report.html into --out."
         ),
     )
-    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        help="output folder; one holding an earlier study is refused unless --overwrite",
+    )
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="--out may hold an earlier study: its summary, figures and report are removed "
+        "first (and named on stderr), so no old figure stays beside the new report",
+    )
     p.add_argument(
         "--controllers",
         nargs="+",
@@ -718,6 +759,53 @@ def build_parser() -> Any:
     return p
 
 
+STUDY_FILES = ("summary.json", "report.md", "report.html", "*.png", "*.tmp")
+
+
+def _report_progress(t0: float) -> Callable[[str], None]:
+    def say(name: str) -> None:
+        print(f"  wrote {name} ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
+
+    return say
+
+
+async def _study_with_signals(config: StudyConfig, progress: Progress | None) -> Study:
+    """The study with Ctrl-C (and SIGTERM) owned here: the first stops launching runs and
+    lets the ones in flight finish (their results go into the report), the second ends the
+    runs in flight at once."""
+    import signal
+
+    loop = asyncio.get_running_loop()
+    stop = asyncio.Event()
+    task = asyncio.current_task()
+    assert task is not None
+
+    def on_signal() -> None:
+        if not stop.is_set():
+            stop.set()
+            print(
+                "\nmavctl paper: interrupted: finishing the runs in flight, then writing the "
+                "report of what ran (Ctrl-C again to stop at once)",
+                file=sys.stderr,
+                flush=True,
+            )
+        else:
+            task.cancel()
+
+    installed = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            loop.add_signal_handler(sig, on_signal)
+        except (NotImplementedError, RuntimeError, ValueError):
+            continue
+        installed.append(sig)
+    try:
+        return await run_study(config, progress, stop)
+    finally:
+        for sig in installed:
+            loop.remove_signal_handler(sig)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """``mavctl paper``: exit 0 when every run finished, 1 on a failed run, 2 on bad usage."""
     from mavctl.bridge import BridgeError
@@ -734,15 +822,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         for name in config.scenarios:
             load_scenario(name)  # fail early, with the scenario's own message
-        args.out.mkdir(parents=True, exist_ok=True)
+        removed = prepare_out(args.out, STUDY_FILES, overwrite=args.overwrite, what="mavctl paper")
+        if removed:
+            names = ", ".join(p.name for p in removed)
+            print(f"mavctl paper: --overwrite: removed {names} in {args.out}", file=sys.stderr)
         total = len(config.scenarios) * len(config.entries)
         progress = None if args.no_progress else Progress(total)
-        study = asyncio.run(run_study(config, progress))
+        study = asyncio.run(_study_with_signals(config, progress))
         command = "mavctl paper " + " ".join(
             str(a) for a in (sys.argv[1:] if argv is None else argv)
         )
         t0 = time.perf_counter()
-        paths = write_report(study, args.out, command=command.strip())
+        say = None if args.no_progress else _report_progress(t0)
+        if say is not None:
+            print("mavctl paper: writing the report", file=sys.stderr, flush=True)
+        paths = write_report(study, args.out, command=command.strip(), progress=say)
         report_s = time.perf_counter() - t0
     except (ScenarioError, ValueError, OSError) as exc:
         print(f"mavctl paper: {exc}", file=sys.stderr)
@@ -751,7 +845,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"mavctl paper: a run failed: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print("mavctl paper: interrupted", file=sys.stderr)
+        print("mavctl paper: interrupted; the report is incomplete", file=sys.stderr)
+        return 130
+    except asyncio.CancelledError:
+        print("mavctl paper: interrupted again: the runs in flight were stopped", file=sys.stderr)
         return 130
     print(
         f"{len(study.results)} runs in {study.wall_s:.1f} s, report in {report_s:.1f} s; "

@@ -12,7 +12,7 @@ import base64
 import html
 import math
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -247,13 +247,19 @@ def _variants(study: paper.Study, scenarios: Sequence[str], title: str, path: Pa
     return True
 
 
-def write_figures(study: paper.Study, out: Path) -> list[Figure]:
-    """Draw every figure the study's runs allow; return them in report order."""
+def write_figures(
+    study: paper.Study, out: Path, progress: Callable[[str], None] | None = None
+) -> list[Figure]:
+    """Draw every figure the study's runs allow; return them in report order.
+
+    ``progress`` is told the name of each figure as it is written."""
     figures: list[Figure] = []
 
     def add(set_name: str, name: str, caption: str, made: bool) -> None:
         if made:
             figures.append(Figure(name, caption, set_name))
+            if progress is not None:
+                progress(name)
 
     for set_name, (nom, dist, par) in paper.SCENARIO_SETS.items():
         sfx = _suffix(set_name)
@@ -688,11 +694,21 @@ def report_html(markdown: str, folder: Path) -> str:
     )
 
 
-def write_report(study: paper.Study, out: Path, *, command: str = "mavctl paper") -> list[Path]:
-    """summary.json, the figures, report.md and report.html into ``out``; the paths written."""
+def write_report(
+    study: paper.Study,
+    out: Path,
+    *,
+    command: str = "mavctl paper",
+    progress: Callable[[str], None] | None = None,
+) -> list[Path]:
+    """summary.json, the figures, report.md and report.html into ``out``; the paths written.
+
+    ``progress`` is told the name of each file as it is written."""
     out.mkdir(parents=True, exist_ok=True)
     paper.write_json(out / "summary.json", study.summary())
-    figures = write_figures(study, out)
+    if progress is not None:
+        progress("summary.json")
+    figures = write_figures(study, out, progress)
     md = report_markdown(study, figures, command=command)
     (out / "report.md").write_text(md, encoding="utf-8")
     (out / "report.html").write_text(report_html(md, out), encoding="utf-8")

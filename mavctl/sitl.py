@@ -71,6 +71,9 @@ async def start_plant(
         stdin=asyncio.subprocess.PIPE,
         stdout=asyncio.subprocess.PIPE,
         stderr=asyncio.subprocess.PIPE,
+        # out of the terminal's process group: Ctrl-C goes to mavctl, which decides how the
+        # flight ends; the plant exits when its stdin closes (mavctl ended, however it ended)
+        start_new_session=True,
     )
     assert proc.stdout is not None
     try:
