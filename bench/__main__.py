@@ -109,7 +109,13 @@ def table(results: dict[str, Any]) -> str:
                 f"slowest vehicle RTF {_m(v['slowest_vehicle_realtime_factor']):.1f}"
             )
     if results.get("targets"):
-        add("targets")
+        if hot is not None and not hot["active"]:
+            add(
+                "targets (set for the compiled hot path, `mavctl accel build`; this run used "
+                "the sources, so a MISS here says little)"
+            )
+        else:
+            add("targets")
         for name, t in results["targets"].items():
             add(
                 f"   {'MET ' if t['met'] else 'MISS'} {name}: {t['value']:.3g} "

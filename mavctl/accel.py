@@ -377,6 +377,7 @@ def build(quiet: bool = False) -> Path:
             "python": sys.version,
             "cflags": CFLAGS,
             "built_unix_s": time.time(),
+            "tree": str(_ROOT),  # the checkout that built it (``accel clear`` removes only its own)
             "verified": False,
         }
         (staging / MANIFEST).write_text(json.dumps(manifest, indent=1))
@@ -406,17 +407,25 @@ def build(quiet: bool = False) -> Path:
     return folder
 
 
-def clear() -> int:
-    """Delete every build; returns how many were removed."""
+def clear(*, every_tree: bool = False) -> tuple[int, int]:
+    """Delete the builds this checkout made (every build with ``every_tree``).
+
+    The cache folder is shared by every checkout of the user; a build records the tree that
+    made it. Returns (removed, kept): kept counts the other checkouts' builds left alone."""
     root = cache_root()
     if not root.is_dir():
-        return 0
-    n = 0
+        return 0, 0
+    removed = kept = 0
     for child in root.iterdir():
-        if child.is_dir():
+        if not child.is_dir():
+            continue
+        manifest = _read_manifest(child) or {}
+        if every_tree or manifest.get("tree") == str(_ROOT):
             shutil.rmtree(child, ignore_errors=True)
-            n += 1
-    return n
+            removed += 1
+        else:
+            kept += 1
+    return removed, kept
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -435,13 +444,20 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("action", choices=("build", "status", "clear"))
     parser.add_argument("--json", action="store_true", help="status as JSON")
+    parser.add_argument(
+        "--all",
+        action="store_true",
+        help="clear: remove the builds of every checkout, not only this one's",
+    )
     args = parser.parse_args(argv)
     try:
         if args.action == "build":
             build()
             return 0
         if args.action == "clear":
-            print(f"accel: removed {clear()} build(s) from {cache_root()}")
+            removed, kept = clear(every_tree=args.all)
+            other = f"; kept {kept} of other checkouts (--all removes them)" if kept else ""
+            print(f"accel: removed {removed} build(s) of {_ROOT} from {cache_root()}{other}")
             return 0
     except AccelError as exc:
         print(f"mavctl accel: {exc}", file=sys.stderr)

@@ -99,3 +99,16 @@ def test_accel_cli_status(tmp_path: Path) -> None:
         check=True,
     )
     assert json.loads(out.stdout)["active"] is False
+
+
+def test_clear_removes_only_this_checkouts_builds(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv(accel.DIR_ENV, str(tmp_path))
+    for name, tree in (("mine", str(accel._ROOT)), ("theirs", "/elsewhere/mavctl")):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / accel.MANIFEST).write_text(json.dumps({"tree": tree}))
+    assert accel.clear() == (1, 1)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["theirs"]
+    assert accel.clear(every_tree=True) == (1, 0)
+    assert list(tmp_path.iterdir()) == []
