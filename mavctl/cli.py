@@ -500,6 +500,18 @@ def _scenarios(show: str | None) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The ``mavctl`` entry point: every subcommand, one exit status."""
+    try:
+        return _main(argv)
+    except BrokenPipeError:
+        # the reader of stdout went away (`mavctl log info X | head`): what was asked for was
+        # read; end quietly, and keep the interpreter's last flush from complaining
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return EXIT_OK
+
+
+def _main(argv: list[str] | None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     if argv and argv[0] == "log":

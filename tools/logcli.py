@@ -73,6 +73,8 @@ def main(argv: list[str] | None = None) -> int:
     except KeyError as exc:
         print(f"mavctl log: {args.file}: no attitude data ({exc.args[0]})", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except BrokenPipeError:
+        raise  # the reader of stdout went away (`| head`): mavctl's entry point ends quietly
     except OSError as exc:
         print(f"mavctl log: {exc.strerror or exc}: {exc.filename or ''}", file=sys.stderr)
         return EXIT_BAD_INPUT
