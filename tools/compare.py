@@ -372,10 +372,14 @@ def resolve_reference(choice: str, controller: str) -> ReferenceKind:
 
 
 def controller_options(controller: str, params: Mapping[str, float]) -> dict[str, Any]:
-    """The log's own ATC_* gains for ``pid`` (the registry takes ArduCopter names)."""
+    """The log's own gains for ``pid``: the ArduCopter parameters the PID uses (the log holds
+    other ATC_* names too, ATC_ANGLE_BOOST say, which the PID has no use for)."""
     if controller != "pid":
         return {}
-    return {k: float(v) for k, v in params.items() if k.startswith("ATC_")}
+    from mavctl.control.pid import PidGains
+
+    used = PidGains.param_names()
+    return {k: float(v) for k, v in params.items() if k in used}
 
 
 @dataclass(slots=True)
