@@ -162,23 +162,23 @@ def test_the_readme_commands_run_from_the_base_install(base_env: Path, tmp_path:
     )  # fmt: skip
 
     # the bundled plant alone, flown by `mavctl run`
-    plant = subprocess.Popen(
+    with subprocess.Popen(
         [str(b / "sitl-plant"), "--listen", "127.0.0.1:0", "--scenario", str(short),
          "--timing", "realtime"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=w,
-    )  # fmt: skip
-    try:
-        assert plant.stdout is not None
-        line = plant.stdout.readline()
-        m = re.search(r"listening on (\S+)", line)
-        assert m, line
-        _run(
-            b, "mavctl", "run", "--connect", m.group(1), "--scenario", str(short),
-            "--out", str(w / "r4"), cwd=w, ok=(0, 3),
-        )  # fmt: skip
-    finally:
-        plant.terminate()
-        plant.wait(timeout=30)
+    ) as plant:  # fmt: skip
+        try:
+            assert plant.stdout is not None
+            line = plant.stdout.readline()
+            m = re.search(r"listening on (\S+)", line)
+            assert m, line
+            _run(
+                b, "mavctl", "run", "--connect", m.group(1), "--scenario", str(short),
+                "--out", str(w / "r4"), cwd=w, ok=(0, 3),
+            )  # fmt: skip
+        finally:
+            plant.terminate()
+            plant.communicate(timeout=30)
 
     # the study, reduced to one run
     _run(
