@@ -14,8 +14,10 @@ import fnmatch
 from collections.abc import Iterable
 from pathlib import Path
 
+from mavctl.errors import UsageError
 
-class OutDirError(ValueError):
+
+class OutDirError(UsageError, ValueError):
     """The output folder cannot be used as it is (one line, exit status 2)."""
 
 

@@ -23,12 +23,13 @@ from pathlib import Path
 from typing import Any
 
 from mavctl.atomic import write_bytes_atomic, write_text_atomic
+from mavctl.errors import InputError
 
 AXES = ("roll", "pitch", "yaw")
 DEG = 180.0 / math.pi
 
 
-class PlotError(ValueError):
+class PlotError(InputError):
     """The run folder cannot be drawn (missing or unreadable files)."""
 
 

@@ -20,8 +20,10 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
+from mavctl.errors import ConfigError
 
-class OptionError(ValueError):
+
+class OptionError(ConfigError, ValueError):
     """A controller option with an unknown name, a wrong type or a value out of range."""
 
 
