@@ -82,8 +82,26 @@ def test_export_csv(tmp_path: Path) -> None:
     with (tmp_path / "ATT.csv").open() as fh:
         rows = list(csv.reader(fh))
     assert rows[0][:3] == ["time_s", "TimeUS", "DesRoll"]
+    # row 2: units from the log's own FMTU/UNIT/MULT records; Roll is logged in centidegrees
+    # and read in degrees, so its multiplier is already applied
+    assert rows[1][:4] == ["s", "1e-06 s", "deg", "deg"]
     assert len(rows) > 700
     assert len(list(tmp_path.glob("*.csv"))) == 61
+    # times to the microsecond, TimeUS/1e6 exactly
+    for row in rows[2:50]:
+        assert row[0] == f"{int(row[1]) / 1e6:.6f}".rstrip("0").rstrip(".")
+
+
+def test_csv_cells_are_shortest_float32_and_tlog_units_come_from_mavlink(tmp_path: Path) -> None:
+    import numpy as np
+
+    from tools.logcli import _cells
+
+    assert _cells(np.array([1235.4, 0.1], dtype=np.float32)) == [1235.4, 0.1]
+    from mavctl.link.codec import field_units
+
+    assert field_units("ATTITUDE")["rollspeed"] == "rad/s"
+    assert field_units("NO_SUCH_MESSAGE") == {}
 
 
 def test_export_mcap(tmp_path: Path) -> None:

@@ -131,15 +131,71 @@ def _manoeuvres(
     out.write(f"{len(found)} manoeuvres (times relative to the first attitude sample)\n")
 
 
+def _cells(values: np.ndarray[Any, Any]) -> list[Any]:
+    """A column as CSV cells: float32 values in their shortest float32 form (1235.4, not
+    1235.4000244140625); everything else as Python gives it."""
+    if values.dtype == np.float32:
+        return [float(np.format_float_positional(v, unique=True, trim="-")) for v in values]
+    return list(values.tolist())
+
+
 def _flat_columns(table: MessageTable) -> dict[str, list[Any]]:
-    cols: dict[str, list[Any]] = {"time_s": table.time_s.tolist()}
+    # times to the microsecond: the resolution of every log clock mavctl reads
+    cols: dict[str, list[Any]] = {"time_s": [round(t, 6) for t in table.time_s.tolist()]}
     for name, values in table.columns.items():
         if values.ndim == 1:
-            cols[name] = values.tolist()
+            cols[name] = _cells(values)
         else:
             for j in range(values.shape[1]):
-                cols[f"{name}[{j}]"] = values[:, j].tolist()
+                cols[f"{name}[{j}]"] = _cells(values[:, j])
     return cols
+
+
+# DataFlash format characters whose values the readers scale (centi-units, 1e-7 degrees):
+# their MULT is already applied to the numbers exported
+_SCALED_FORMATS = frozenset("cCeEL")
+
+
+def _pairs(table: MessageTable, key: str, value: str) -> dict[Any, Any]:
+    return dict(zip(table[key].tolist(), table[value].tolist(), strict=True))
+
+
+def column_units(log: FlightLog) -> dict[str, dict[str, str]]:
+    """Message -> column -> unit, from what the log says of itself: DataFlash FMTU/UNIT/MULT
+    records (ArduPilot 3.6 and later), MAVLink's message definitions for a tlog. A unit
+    with a multiplier other than 1 is written "1e-06 s" (the value times it is in s)."""
+    if log.kind == "tlog":
+        from mavctl.link.codec import field_units
+
+        return {name: field_units(name) for name in log.messages}
+    fmt, fmtu, unit = (log.messages.get(n) for n in ("FMT", "FMTU", "UNIT"))
+    if fmt is None or fmtu is None or unit is None:
+        return {}
+    labels = _pairs(unit, "Id", "Label")
+    mult = log.messages.get("MULT")
+    mults = _pairs(mult, "Id", "Mult") if mult is not None else {}
+    names = _pairs(fmt, "Type", "Name")
+    columns = _pairs(fmt, "Type", "Columns")
+    formats = _pairs(fmt, "Type", "Format")
+    mult_ids = fmtu["MultIds"].tolist() if "MultIds" in fmtu else [""] * len(fmtu)
+    out: dict[str, dict[str, str]] = {}
+    for ftype, unit_ids, mids in zip(
+        fmtu["FmtType"].tolist(), fmtu["UnitIds"].tolist(), mult_ids, strict=True
+    ):
+        if ftype not in names:
+            continue
+        units: dict[str, str] = {}
+        for j, col in enumerate(str(columns[ftype]).split(",")[: len(unit_ids)]):
+            label = str(labels.get(ord(unit_ids[j]), ""))
+            if not label or unit_ids[j] == "-":
+                continue
+            m = float(mults.get(ord(mids[j]), 1.0)) if j < len(mids) else 1.0
+            fmt_chars = str(formats.get(ftype, ""))
+            if j < len(fmt_chars) and fmt_chars[j] in _SCALED_FORMATS:
+                m = 1.0  # the reader already applied the format's scale (as pymavlink does)
+            units[col] = label if m in (0.0, 1.0) else f"{m:g} {label}"
+        out[str(names[ftype])] = units
+    return out
 
 
 def _export(log: FlightLog, to: str, out_dir: Path) -> None:
@@ -149,11 +205,17 @@ def _export(log: FlightLog, to: str, out_dir: Path) -> None:
         _export_mcap(log, out_dir)
         return
     out_dir.mkdir(parents=True, exist_ok=True)
+    units = column_units(log)
     for name, table in sorted(log.messages.items()):
         cols = _flat_columns(table)
+        known = units.get(name, {})
+        # row 2: the unit of each column ("" where the log does not say); skip it when
+        # reading the numbers (pandas: skiprows=[1])
+        unit_row = ["s" if c == "time_s" else known.get(c.split("[")[0], "") for c in cols]
         with (out_dir / f"{_safe(name)}.csv").open("w", newline="") as fh:
             writer = csv.writer(fh)
             writer.writerow(cols)
+            writer.writerow(unit_row)
             writer.writerows(zip(*cols.values(), strict=True))
     print(f"wrote {len(log.messages)} csv files to {out_dir}")
 

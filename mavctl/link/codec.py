@@ -749,3 +749,11 @@ class Decoder:
 def finite(*values: float) -> bool:
     """True when every value is a finite float (rejects NaN and inf)."""
     return all(map(math.isfinite, values))
+
+
+def field_units(name: str) -> dict[str, str]:
+    """The units MAVLink's definition gives the fields of message ``name`` ("ms", "rad",
+    ...); fields without one and messages this dialect does not define are left out."""
+    cls = getattr(_dialect, f"MAVLink_{name.lower()}_message", None)
+    units = getattr(cls, "fieldunits_by_name", None) or {}
+    return {str(k): str(v) for k, v in units.items() if v}
