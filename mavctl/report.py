@@ -655,6 +655,12 @@ def report_html(markdown: str, folder: Path) -> str:
     body: list[str] = []
     in_list = False
     table: list[str] = []
+    paragraph: list[str] = []  # the lines of the paragraph being read (Markdown wraps them)
+
+    def flush_paragraph() -> None:
+        if paragraph:
+            body.append(f"<p>{_inline(' '.join(paragraph))}</p>")
+            paragraph.clear()
 
     def flush_table() -> None:
         if not table:
@@ -671,6 +677,10 @@ def report_html(markdown: str, folder: Path) -> str:
 
     for raw in markdown.splitlines():
         line = raw.rstrip()
+        if paragraph and line and not line.startswith(("|", "#", "![", "- ")):
+            paragraph.append(line.strip())  # a wrapped line continues its paragraph
+            continue
+        flush_paragraph()
         if line.startswith("|"):
             table.append(line)
             continue
@@ -682,7 +692,7 @@ def report_html(markdown: str, folder: Path) -> str:
                 in_list = True
             body.append(f"<li>{_inline(item.group(1))}</li>")
             continue
-        if in_list and line.startswith("   "):
+        if in_list and line.startswith("  "):
             body[-1] = body[-1].removesuffix("</li>") + " " + _inline(line.strip()) + "</li>"
             continue
         if in_list:
@@ -698,7 +708,8 @@ def report_html(markdown: str, folder: Path) -> str:
             level = len(line) - len(line.lstrip("#"))
             body.append(f"<h{level}>{_inline(line[level:].strip())}</h{level}>")
         elif line:
-            body.append(f"<p>{_inline(line)}</p>")
+            paragraph.append(line)
+    flush_paragraph()
     flush_table()
     if in_list:
         body.append("</ul>")
