@@ -240,7 +240,10 @@ def test_quick_study_over_udp_writes_everything(
 def test_the_html_report_keeps_a_wrapped_paragraph_whole(tmp_path: Path) -> None:
     from mavctl.report import report_html
 
-    md = "# Title\n\nA sentence that is\nwrapped over 2. lines.\n\nNext one.\n- item one\n  continued\n"
+    md = (
+        "# Title\n\nA sentence that is\nwrapped over 2. lines.\n\n"
+        "Next one.\n- item one\n  continued\n"
+    )
     page = report_html(md, tmp_path)
     assert "<p>A sentence that is wrapped over 2. lines.</p>" in page
     assert "<p>Next one.</p>" in page
