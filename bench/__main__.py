@@ -176,7 +176,13 @@ def table(results: dict[str, Any]) -> str:
         else:
             add(f"9. ArduCopter SITL: {a.get('skipped') or a.get('error')}")
     if results.get("targets"):
-        add("targets")
+        if hot is not None and not hot["active"]:
+            add(
+                "targets (set for the compiled hot path, `mavctl accel build`; this run used "
+                "the sources, so a MISS here says little)"
+            )
+        else:
+            add("targets")
         for name, t in results["targets"].items():
             add(
                 f"   {'MET ' if t['met'] else 'MISS'} {name}: {t['value']:.3g} "

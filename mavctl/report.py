@@ -12,7 +12,7 @@ import base64
 import html
 import math
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -89,16 +89,38 @@ def _angles_rates(
         )
         ax[i, 0].set_ylabel(f"{AXES[i]} (°)")
         ax[i, 1].set_ylabel(f"{rate_names[i]} (°/s)")
-        _clip_to_reference(ax[i, 0], np.degrees(ref["ref_rad"][:, i]))
+        held = [
+            np.degrees(a["angle_rad"][:, i])
+            for lab in labels
+            if _axis_ok(study, scenario, lab, AXES[i])
+            and (a := study.arrays(scenario, lab)) is not None
+        ]
+        _clip_to_reference(ax[i, 0], np.degrees(ref["ref_rad"][:, i]), held)
     return _finish_grid(fig, ax, title, path, (0, 0))
 
 
-def _clip_to_reference(axis: Any, ref_deg: np.ndarray) -> None:
-    """Keep the y range readable when a run diverges (the text says so; the plot is clipped)."""
+def _axis_ok(study: paper.Study, scenario: str, label: str, axis: str) -> bool:
+    """The flight judge found the axis neither diverged nor inverted in this run."""
+    rec = study.summary().get(scenario, {}).get(label) or {}
+    env = (rec.get("judgement") or {}).get("envelope", {}).get("axes", {})
+    return bool(env.get(axis, {}).get("state", "ok") == "ok")
+
+
+def _clip_to_reference(
+    axis: Any, ref_deg: np.ndarray, shown_deg: Sequence[np.ndarray] = ()
+) -> None:
+    """Keep the y range readable when a run diverges (the text says so; the plot is
+    clipped), but show the whole excursion of every run that did not (``shown_deg``)."""
     lo, hi = float(np.min(ref_deg)), float(np.max(ref_deg))
     span = max(hi - lo, 5.0)
+    lo, hi = lo - 1.5 * span, hi + 1.5 * span
+    for y in shown_deg:
+        y = y[np.isfinite(y)]
+        if y.size:
+            pad = 0.05 * span
+            lo, hi = min(lo, float(np.min(y)) - pad), max(hi, float(np.max(y)) + pad)
     y0, y1 = axis.get_ylim()
-    axis.set_ylim(max(y0, lo - 1.5 * span), min(y1, hi + 1.5 * span))
+    axis.set_ylim(max(y0, lo), min(y1, hi))
 
 
 def _finish_grid(fig: Any, ax: Any, title: str, path: Path, legend_at: tuple[int, int]) -> bool:
@@ -247,13 +269,19 @@ def _variants(study: paper.Study, scenarios: Sequence[str], title: str, path: Pa
     return True
 
 
-def write_figures(study: paper.Study, out: Path) -> list[Figure]:
-    """Draw every figure the study's runs allow; return them in report order."""
+def write_figures(
+    study: paper.Study, out: Path, progress: Callable[[str], None] | None = None
+) -> list[Figure]:
+    """Draw every figure the study's runs allow; return them in report order.
+
+    ``progress`` is told the name of each figure as it is written."""
     figures: list[Figure] = []
 
     def add(set_name: str, name: str, caption: str, made: bool) -> None:
         if made:
             figures.append(Figure(name, caption, set_name))
+            if progress is not None:
+                progress(name)
 
     for set_name, (nom, dist, par) in paper.SCENARIO_SETS.items():
         sfx = _suffix(set_name)
@@ -627,6 +655,12 @@ def report_html(markdown: str, folder: Path) -> str:
     body: list[str] = []
     in_list = False
     table: list[str] = []
+    paragraph: list[str] = []  # the lines of the paragraph being read (Markdown wraps them)
+
+    def flush_paragraph() -> None:
+        if paragraph:
+            body.append(f"<p>{_inline(' '.join(paragraph))}</p>")
+            paragraph.clear()
 
     def flush_table() -> None:
         if not table:
@@ -643,6 +677,10 @@ def report_html(markdown: str, folder: Path) -> str:
 
     for raw in markdown.splitlines():
         line = raw.rstrip()
+        if paragraph and line and not line.startswith(("|", "#", "![", "- ")):
+            paragraph.append(line.strip())  # a wrapped line continues its paragraph
+            continue
+        flush_paragraph()
         if line.startswith("|"):
             table.append(line)
             continue
@@ -654,7 +692,7 @@ def report_html(markdown: str, folder: Path) -> str:
                 in_list = True
             body.append(f"<li>{_inline(item.group(1))}</li>")
             continue
-        if in_list and line.startswith("   "):
+        if in_list and line.startswith("  "):
             body[-1] = body[-1].removesuffix("</li>") + " " + _inline(line.strip()) + "</li>"
             continue
         if in_list:
@@ -670,7 +708,8 @@ def report_html(markdown: str, folder: Path) -> str:
             level = len(line) - len(line.lstrip("#"))
             body.append(f"<h{level}>{_inline(line[level:].strip())}</h{level}>")
         elif line:
-            body.append(f"<p>{_inline(line)}</p>")
+            paragraph.append(line)
+    flush_paragraph()
     flush_table()
     if in_list:
         body.append("</ul>")
@@ -688,11 +727,21 @@ def report_html(markdown: str, folder: Path) -> str:
     )
 
 
-def write_report(study: paper.Study, out: Path, *, command: str = "mavctl paper") -> list[Path]:
-    """summary.json, the figures, report.md and report.html into ``out``; the paths written."""
+def write_report(
+    study: paper.Study,
+    out: Path,
+    *,
+    command: str = "mavctl paper",
+    progress: Callable[[str], None] | None = None,
+) -> list[Path]:
+    """summary.json, the figures, report.md and report.html into ``out``; the paths written.
+
+    ``progress`` is told the name of each file as it is written."""
     out.mkdir(parents=True, exist_ok=True)
     paper.write_json(out / "summary.json", study.summary())
-    figures = write_figures(study, out)
+    if progress is not None:
+        progress("summary.json")
+    figures = write_figures(study, out, progress)
     md = report_markdown(study, figures, command=command)
     (out / "report.md").write_text(md, encoding="utf-8")
     (out / "report.html").write_text(report_html(md, out), encoding="utf-8")

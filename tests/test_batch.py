@@ -57,6 +57,8 @@ def _assert_same(scalar: Any, flight: Any, v: int) -> None:
     assert flight.metrics[v]["axes"] == scalar.metrics["axes"]
     assert flight.metrics[v]["steps"] == scalar.metrics["steps"]
     assert judge(flight.metrics[v]["axes"]) == judge(scalar.metrics["axes"])
+    # the flight judge's verdict, reasons and envelope
+    assert flight.metrics[v]["judgement"] == scalar.metrics["judgement"]
 
 
 @pytest.mark.parametrize("controller", CONTROLLERS)

@@ -33,8 +33,9 @@ from mavctl.airframe import _mixing
 from mavctl.batch.controllers import Blown, batch_controller
 from mavctl.batch.plant import F64, BatchPlant, SensorNoiseTable, wrap_pi
 from mavctl.control.base import AXES
+from mavctl.judge import judge_arrays
 from mavctl.link import session as sessionmod
-from mavctl.runner import RunSpec, axes_metrics, make_session
+from mavctl.runner import RunSpec, axes_metrics, judge_record, make_session
 from sitl_plant.scenario import Scenario
 from sitl_plant.vehicle import CONTROL_LIMIT, plant_params_for
 
@@ -252,6 +253,7 @@ def fly(specs: Sequence[RunSpec], *, keep_rates: bool = False) -> Flight:
     hover_n = np.array([s._hover_thrust_n for s in sessions])
     inv_fmax_nominal = 1.0 / airframe.motor_max_thrust_n
     shape = (samples, 3, n)
+    disturbed = np.zeros(shape, dtype=bool)
     tr = BatchTrace(
         time_s=t_arr,
         angle_rad=np.zeros(shape),
@@ -283,6 +285,8 @@ def fly(specs: Sequence[RunSpec], *, keep_rates: bool = False) -> Flight:
             ok &= (np.abs(m6) <= limits).all(axis=0)
             m = [m6[0], m6[1], m6[2], m6[3], m6[4], m6[5]]
             ref, ref_rate = refs.at(t)
+            dist_now = dist.at(t)  # also what the period from this sample on is flown with
+            disturbed[k] = dist_now != 0.0
             blown = plant.blown
             try:
                 torque, sigma = ctl.update(t, m, ref, ref_rate, blown)
@@ -316,7 +320,7 @@ def fly(specs: Sequence[RunSpec], *, keep_rates: bool = False) -> Flight:
                 active &= (np.abs(c) <= CONTROL_LIMIT).all(axis=0)
                 c = np.where(c > 1.0, 1.0, np.where(c < -1.0, -1.0, c))
                 plant.torque = c * fs
-            plant.disturbance = dist.at(t)
+            plant.disturbance = dist_now
     wall = time.perf_counter() - wall0
     loop_s = wall
     metrics: list[dict[str, Any] | None] = []
@@ -333,21 +337,30 @@ def fly(specs: Sequence[RunSpec], *, keep_rates: bool = False) -> Flight:
             "sigma": tr.sigma[:end, :, v],
             "alpha": tr.alpha[:end, :, v],
             "saturated": tr.saturated[:end, :, v],
+            "rate_rad_s": tr.rate_rad_s[:end, :, v],
         }
-        metrics.append(_record(spec, arr, wall / n))
+        mask = disturbed[:end, :, v] if spec.scenario.disturbances else None
+        metrics.append(_record(spec, arr, mask, wall / n))
     return Flight(metrics, tr, active, time.perf_counter() - wall0, loop_s)
 
 
-def _record(spec: RunSpec, arr: Mapping[str, Any], wall_s: float) -> dict[str, Any]:
+def _record(
+    spec: RunSpec, arr: Mapping[str, Any], disturbed: np.ndarray | None, wall_s: float
+) -> dict[str, Any]:
+    """The metrics record ``run_metrics`` makes, for the parts a batched run has: the axes
+    and the flight judge's verdict (``runner.judge_run`` with the disturbance mask computed
+    in the batch, the same booleans as ``runner.disturbed_mask``; no link health in
+    lockstep)."""
     steps = len(arr["time_s"])
     duration = float(arr["time_s"][-1]) if steps else 0.0
-    return {
+    record: dict[str, Any] = {
         "scenario": spec.scenario.name,
         "controller": spec.controller,
         "output": spec.output,
         "timing": spec.timing,
         "control_rate_hz": spec.control_rate_hz,
         "duration_s": duration,
+        "scenario_duration_s": spec.scenario.duration_s,
         "steps": steps,
         "wall_s": wall_s,
         "realtime_factor": (duration / wall_s) if wall_s > 0 else None,
@@ -355,6 +368,11 @@ def _record(spec: RunSpec, arr: Mapping[str, Any], wall_s: float) -> dict[str, A
         "axes": axes_metrics(spec.scenario, arr),
         "link": {"rejected_values": 0},
     }
+    judgement = judge_arrays(
+        arr, disturbed=disturbed, health=None, thresholds=spec.scenario.judge_thresholds()
+    )
+    judge_record(record, judgement)
+    return record
 
 
 @dataclass(slots=True)
