@@ -33,6 +33,7 @@ from mavctl.airframe import _mixing
 from mavctl.batch.controllers import Blown, batch_controller
 from mavctl.batch.plant import F64, BatchPlant, SensorNoiseTable, wrap_pi
 from mavctl.control.base import AXES
+from mavctl.errors import UsageError
 from mavctl.judge import judge_arrays
 from mavctl.link import session as sessionmod
 from mavctl.runner import RunSpec, axes_metrics, judge_record, make_session
@@ -43,7 +44,7 @@ FLOAT32_MAX = float(np.finfo(np.float32).max)
 OUTPUTS = ("torque", "motors")
 
 
-class BatchUnsupported(ValueError):
+class BatchUnsupported(UsageError):
     """The runs asked for need the per-message path (link faults, realtime timing, ...)."""
 
 
