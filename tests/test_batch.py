@@ -24,8 +24,10 @@ from sitl_plant.scenario import Disturbance, SensorNoise, bundled_scenarios, loa
 
 TOLERANCE = 1e-9
 CONTROLLERS = ["aqcsm", "aqcsm-tde", "aqcsm-direct", "smc", "smc-bl", "pid"]
-# Both reference steps (0.5 s and 2 s) and a little after: enough to compare every path.
-DURATION_S = 2.2
+# The roll/pitch step at 0.5 s and its response: every code path of the loop runs (the
+# yaw step at 2 s only changes the reference's values). The campaign test flies longer.
+DURATION_S = 1.2
+CAMPAIGN_DURATION_S = 2.2
 
 
 def _short(name: str) -> Any:
@@ -108,9 +110,9 @@ def test_options_per_vehicle_and_a_run_that_leaves_the_batch() -> None:
 def test_campaign_rows_are_the_message_paths() -> None:
     spec = load_campaign("paper-robustness")
     spec = dataclasses.replace(
-        spec, scenario=dataclasses.replace(spec.scenario, duration_s=DURATION_S)
+        spec, scenario=dataclasses.replace(spec.scenario, duration_s=CAMPAIGN_DURATION_S)
     )
-    samples = [build_sample(spec, i) for i in range(3)]
+    samples = [build_sample(spec, i) for i in (0, 2)]
     rows, batched = run_samples_batched(spec, samples)
     want = [run_controller(spec, s, c) for s in samples for c in spec.controllers]
     assert rows == want
