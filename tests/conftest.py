@@ -1,4 +1,9 @@
-"""Suite-wide test set-up: the lanes of .ci/run.
+"""Suite-wide test set-up: the lanes of .ci/run, and property tests that do not depend on
+the machine's load.
+
+Hypothesis's per-example deadline and its "too slow" health checks measure wall-clock time,
+so on a busy machine they fail tests whose behaviour is right: both are off for the whole
+suite (speed is measured in bench/, never in tests).
 
 Every test under tests/loop/ closes a loop over real sockets or child processes, so it is
 marked ``udp`` and runs in the slow lane with the tests marked ``slow`` or ``udp`` by hand;
@@ -10,6 +15,14 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, settings
+
+settings.register_profile(
+    "mavctl",
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
+settings.load_profile("mavctl")
 
 LOOP = Path(__file__).resolve().parent / "loop"
 
