@@ -4,9 +4,11 @@ The control step runs through a dozen small, fully typed, plain-float modules: t
 the bridge session, the controllers, the frames and mixers, and the plant (vehicle,
 sensors, dynamics, integrator). ``mavctl accel build`` compiles exactly those source files
 with mypyc (which ships with mypy) into a cache folder, checks that the compiled build
-flies bit-for-bit the same trajectories as the interpreter, and from then on every
-``import mavctl`` or ``import sitl_plant`` loads the compiled modules instead of the
-sources. Nothing else changes: same code, same results, about twice as fast.
+flies bit-for-bit the same trajectories as the interpreter, and from then on the entry
+points (``mavctl``, ``sitl-plant``, ``python -m bench``, their worker processes) load the
+compiled modules instead of the sources: each calls :func:`install` before it imports a hot
+module (importing mavctl alone installs nothing). Nothing else changes: same code, same
+results, about twice as fast.
 
 Safety rules:
 
@@ -96,7 +98,7 @@ def build_key() -> str:
 
 @dataclass(frozen=True, slots=True)
 class State:
-    """What ``import mavctl`` did about the compiled build."""
+    """What :func:`install` did about the compiled build."""
 
     active: bool
     reason: str  # why it is (not) active, one line
@@ -152,7 +154,8 @@ def _read_manifest(folder: Path) -> dict[str, Any] | None:
 def install() -> State:
     """Put the compiled build in front of the sources if it matches them (idempotent).
 
-    Called by ``mavctl/__init__.py`` before any hot module is imported. Never raises: any
+    Called by the entry points (``mavctl.cli``, ``sitl_plant.cli``, ``bench``) and the
+    worker processes they start, before any hot module is imported. Never raises: any
     problem leaves the sources in use and says why in :func:`state`.
     """
     global _state

@@ -31,6 +31,7 @@ from mavctl.campaign_spec import (
 )
 from mavctl.control.base import AXES
 from mavctl.metrics import AXIS_METRIC_KEYS
+from mavctl.workers import start_worker
 
 BACKENDS = ("local", "dask")
 # A run whose final error on any axis is at least this large has lost the attitude.
@@ -301,7 +302,9 @@ class LocalBackend:
         self._pool = self._new_pool()
 
     def _new_pool(self) -> ProcessPoolExecutor:
-        return ProcessPoolExecutor(max_workers=self.workers, mp_context=self._context)
+        return ProcessPoolExecutor(
+            max_workers=self.workers, mp_context=self._context, initializer=start_worker
+        )
 
     def submit(self, job: BatchJob) -> Future[BatchResult]:
         return self._pool.submit(run_batch, job)

@@ -30,6 +30,12 @@ from collections.abc import Awaitable, Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+from mavctl import accel as _accel
+
+# the compiled hot path (mavctl accel), when built for these sources, goes in front of them
+# before the first hot module is imported below
+_accel.install()
+
 from mavctl import __version__
 from mavctl.bridge import run_bridge
 from mavctl.control.registry import REGISTRY

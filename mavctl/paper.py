@@ -43,6 +43,7 @@ from mavctl.judge import DEFAULT_THRESHOLDS
 from mavctl.outdir import prepare_out
 from mavctl.runner import RunSpec, make_session, run_metrics, torque_limit_for, trace_arrays
 from mavctl.sitl import run_sitl
+from mavctl.workers import start_worker
 from sitl_plant.scenario import PAPER_DELTA_I, Scenario, load_scenario
 
 # --- what is run --------------------------------------------------------------------------
@@ -299,13 +300,6 @@ def _run_one_blocking(scenario: Scenario, entry: Entry, control_rate_hz: float) 
     return asyncio.run(run_one(scenario, entry, control_rate_hz))
 
 
-def _worker_ignores_sigint() -> None:
-    """Workers leave Ctrl-C to the parent, which decides what a first and a second mean."""
-    import signal
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
 def terminate_workers(pool: ProcessPoolExecutor) -> None:
     """End a pool's worker processes now (their plants exit when their stdin closes)."""
     processes: dict[int, Any] = getattr(pool, "_processes", None) or {}
@@ -335,7 +329,8 @@ async def run_study(
         ProcessPoolExecutor(
             config.jobs,
             mp_context=multiprocessing.get_context("spawn"),
-            initializer=_worker_ignores_sigint,
+            initializer=start_worker,
+            initargs=(True,),
         )
         if config.jobs > 1
         else None

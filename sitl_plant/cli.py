@@ -10,6 +10,12 @@ import asyncio
 import os
 import sys
 
+from mavctl import accel as _accel
+
+# the compiled hot path (mavctl accel), when built for these sources, goes in front of them
+# before the first hot module is imported below
+_accel.install()
+
 from mavctl.link import options as link_options
 from mavctl.link.faults import TO_BRIDGE, FaultConfigError
 from mavctl.link.signing import SigningError

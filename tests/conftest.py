@@ -17,6 +17,12 @@ from pathlib import Path
 import pytest
 from hypothesis import HealthCheck, settings
 
+from mavctl import accel
+
+# the tests import the project as a program would: the compiled hot path (the second pass of
+# .ci/run) is installed here, before any test module imports a hot module
+accel.install()
+
 settings.register_profile(
     "mavctl",
     deadline=None,

@@ -112,3 +112,24 @@ def test_clear_removes_only_this_checkouts_builds(
     assert sorted(p.name for p in tmp_path.iterdir()) == ["theirs"]
     assert accel.clear(every_tree=True) == (1, 0)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_importing_mavctl_installs_nothing() -> None:
+    code = (
+        "import sys, mavctl.loop, sitl_plant.vehicle, mavctl.accel as a; "
+        "print(a._state is None, any(isinstance(f, a._Finder) for f in sys.meta_path))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["True", "False"]
+
+
+def test_a_worker_installs_before_its_first_task(tmp_path: Path) -> None:
+    code = (
+        "import mavctl.workers as w, mavctl.accel as a; w.start_worker(); print(a.state().reason)"
+    )
+    env = {k: v for k, v in os.environ.items() if k != accel.PURE_ENV}
+    env[accel.DIR_ENV] = str(tmp_path)
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+    )
+    assert "no build for these sources" in out.stdout  # decided, by the worker's own call
