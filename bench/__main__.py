@@ -17,12 +17,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-from mavctl import accel as _accel
-
-# the compiled hot path (mavctl accel), when built for these sources, goes in front of them
-# before the first hot module is imported below
-_accel.install()
-
 from bench import loops, micro
 from bench.common import machine
 
