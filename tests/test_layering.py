@@ -1,0 +1,171 @@
+"""The layering of the packages, enforced: which part may import which.
+
+docs/architecture.md draws the parts and their arrows. Every import counts, at the top of a
+module or inside a function (a deferred import is still a dependency). An arrow not allowed
+here fails the test with the file, the line and the rule it breaks.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("mavctl", "sitl_plant", "tools")
+
+# The pure parts both ends use: conversions, the airframe, errors, file helpers, metrics,
+# the flight judge. They import nothing of the project but each other.
+BASE = {
+    "mavctl.frames",
+    "mavctl.airframe",
+    "mavctl.errors",
+    "mavctl.exitcodes",
+    "mavctl.atomic",
+    "mavctl.tomlfiles",
+    "mavctl.metrics",
+    "mavctl.judge",
+}
+# The asyncio helpers of the adapters (timerfd wake-ups, a quiet GC): I/O, so not base, but
+# used by both ends' adapters.
+IO = {"mavctl.realtime"}
+# The loader of the compiled hot path, which every entry point calls first.
+LOADER = {"mavctl.accel", "mavctl.workers"}
+# The wire: the codec (the one pymavlink import), signing and link faults, which both the
+# bridge and the vehicle speak.
+WIRE = {"mavctl.link.codec", "mavctl.link.signing", "mavctl.link.faults"}
+
+
+def _layer(module: str) -> str:
+    if module in BASE:
+        return "base"
+    if module in IO:
+        return "io"
+    if module in LOADER:
+        return "loader"
+    if module in WIRE:
+        return "wire"
+    if module.startswith("mavctl.control"):
+        return "control"
+    if module.startswith("mavctl.link"):
+        return "link"
+    if module.startswith("sitl_plant"):
+        return "plant"
+    if module.startswith("tools"):
+        return "tools"
+    if module == "mavctl.cli":
+        return "cli"
+    return "service"  # the bridge's services: runner, loops, recording, study, campaigns
+
+
+# layer -> the layers it may import (its own always)
+_EVERYWHERE = {"base", "loader"}
+ALLOWED = {
+    "base": {"base"},
+    "loader": {"base", "loader"},
+    "io": {"base", "io"},
+    "wire": _EVERYWHERE | {"wire"},
+    "control": _EVERYWHERE | {"control"},
+    "link": _EVERYWHERE | {"wire", "control", "link"},
+    "plant": _EVERYWHERE | {"io", "wire", "plant"},
+    "service": _EVERYWHERE | {"io", "wire", "control", "link", "plant", "service"},
+    "tools": _EVERYWHERE | {"io", "wire", "control", "link", "plant", "service", "tools"},
+    "cli": _EVERYWHERE | {"io", "wire", "control", "link", "plant", "service", "tools", "cli"},
+}
+
+# Arrows that break the layering today, each with what removing it takes. An arrow listed
+# here that no longer exists fails the test too, so the list only shrinks.
+_FINGERPRINT = (
+    "the build's fingerprint runs (deferred imports in accel.fingerprint) fly the loop; they "
+    "belong in a service module shared with bench.identity, which has its own copy"
+)
+KNOWN: dict[tuple[str, str], str] = {
+    ("mavctl.accel", "mavctl.loop"): _FINGERPRINT,
+    ("mavctl.accel", "mavctl.runner"): _FINGERPRINT,
+    ("mavctl.accel", "sitl_plant.scenario"): _FINGERPRINT,
+    ("mavctl.link.faults", "mavctl.realtime"): (
+        "the link-fault injector's asyncio delivery (DelayedSender) lives beside the pure "
+        "fault model; it belongs with the adapters"
+    ),
+    ("sitl_plant.cli", "mavctl.link.options"): (
+        "the link-fault and signing flags both command lines share are argparse code in "
+        "link/; they belong in a small module of the wire"
+    ),
+}
+
+
+def _module_name(path: Path) -> str:
+    rel = path.relative_to(ROOT).with_suffix("")
+    parts = list(rel.parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def _imports(path: Path) -> list[tuple[int, str]]:
+    tree = ast.parse(path.read_text(encoding="utf-8"), str(path))
+    me = _module_name(path)
+    package = me if path.name == "__init__.py" else me.rpartition(".")[0]
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out += [(node.lineno, a.name) for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")
+                base = base[: len(base) - node.level + 1]
+                target = ".".join([*base, node.module] if node.module else base)
+            else:
+                target = node.module or ""
+            # `from a.b import c`: the module a.b.c when c is one, else a.b (resolved later)
+            out += [(node.lineno, f"{target}.{a.name}") for a in node.names]
+    return out
+
+
+def _project(target: str, modules: set[str]) -> str | None:
+    """The project module ``target`` names (a module, or a name inside one), if any."""
+    while target:
+        if target in modules:
+            return target
+        target = target.rpartition(".")[0]
+    return None
+
+
+def arrows() -> dict[tuple[str, str], list[str]]:
+    files = [p for pkg in PACKAGES for p in (ROOT / pkg).rglob("*.py")]
+    modules = {_module_name(p) for p in files}
+    found: dict[tuple[str, str], list[str]] = {}
+    for path in files:
+        me = _module_name(path)
+        for line, target in _imports(path):
+            other = _project(target, modules)
+            if other is None or other == me:
+                continue
+            a, b = _layer(me), _layer(other)
+            if b not in ALLOWED[a]:
+                where = f"{path.relative_to(ROOT)}:{line}"
+                found.setdefault((me, other), []).append(where)
+    return found
+
+
+def test_no_arrow_breaks_the_layering() -> None:
+    found = arrows()
+    new = {k: v for k, v in found.items() if k not in KNOWN}
+    lines = [
+        f"{a} ({_layer(a)}) -> {b} ({_layer(b)}) at {', '.join(w)}"
+        for (a, b), w in sorted(new.items())
+    ]
+    assert not lines, "arrows the layering forbids:\n" + "\n".join(lines)
+
+
+def test_the_known_debts_still_exist() -> None:
+    gone = sorted(set(KNOWN) - set(arrows()))
+    assert not gone, f"paid debts: remove them from KNOWN: {gone}"
+
+
+@pytest.mark.parametrize("module", sorted(BASE))
+def test_the_base_imports_no_third_party_io(module: str) -> None:
+    path = ROOT / (module.replace(".", "/") + ".py")
+    names = {t.split(".")[0] for _, t in _imports(path)}
+    assert not names & {"asyncio", "socket", "pymavlink", "mcap", "matplotlib"}, names
