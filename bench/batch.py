@@ -102,6 +102,7 @@ def _trace_bytes(f: Any) -> int:
 _SCALAR_CHILD = """
 import json, sys, time
 from mavctl import accel
+accel.install()  # an entry point: the compiled build when one matches (MAVCTL_PURE: never)
 from mavctl.loop import run_inprocess
 from mavctl.runner import RunSpec
 from sitl_plant.scenario import load_scenario
