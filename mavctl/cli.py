@@ -33,7 +33,9 @@ from mavctl.bridge import BridgeError, run_bridge
 from mavctl.control.registry import REGISTRY
 from mavctl.link import options as link_options
 from mavctl.link.faults import TO_VEHICLE, FaultConfigError, FaultInjector
+from mavctl.autopilot import PROFILES
 from mavctl.link.session import OUTPUTS, BridgeSession
+from mavctl.link.transport import Endpoint, TransportError, parse_endpoint
 from mavctl.link.signing import SigningError
 from mavctl.recording import TRUTH_RATE_HZ, Recorder, RecordingError, RunRecording, build_manifest
 from mavctl.runner import (
@@ -60,6 +62,13 @@ def _address(text: str) -> tuple[str, int]:
     from sitl_plant.cli import parse_address
 
     return parse_address(text)
+
+
+def _endpoint(text: str) -> Endpoint:
+    try:
+        return parse_endpoint(text)
+    except TransportError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _option(text: str) -> tuple[str, Any]:
@@ -179,7 +188,40 @@ def build_parser() -> argparse.ArgumentParser:
             "and disarm at the end."
         ),
     )
-    pr.add_argument("--connect", type=_address, required=True, metavar="HOST:PORT")
+    pr.add_argument(
+        "--connect",
+        type=_endpoint,
+        required=True,
+        metavar="LINK",
+        help="udpout:HOST:PORT (or bare HOST:PORT: send to the vehicle there), "
+        "udpin:HOST:PORT (listen; answer the vehicle that speaks), tcp:HOST:PORT, "
+        "or a serial port /dev/X[,BAUD]",
+    )
+    pr.add_argument(
+        "--profile",
+        choices=PROFILES,
+        default="auto",
+        help="the vehicle's flight procedure; auto (default): from its HEARTBEAT "
+        "(ArduPilot, PX4, this project's plant, generic); docs/ardupilot.md",
+    )
+    pr.add_argument(
+        "--takeoff-m",
+        type=float,
+        default=3.0,
+        help="ArduPilot: climb to this height above home before handing over (default 3)",
+    )
+    pr.add_argument(
+        "--prearm-timeout",
+        type=float,
+        default=90.0,
+        help="give up arming after this many seconds of failing pre-arm checks (default 90)",
+    )
+    pr.add_argument(
+        "--absolute",
+        action="store_true",
+        help="references as written in the scenario (default: relative to the attitude "
+        "at hand-over)",
+    )
     _add_run_options(pr, sitl=False)
     pl = sub.add_parser("log", help="flight logs: info, manoeuvres, export", add_help=False)
     pl.add_argument("args", nargs=argparse.REMAINDER)
@@ -401,23 +443,9 @@ async def _sitl(args: argparse.Namespace, stop: asyncio.Event) -> int:
 
 
 async def _run(args: argparse.Namespace, stop: asyncio.Event) -> int:
-    spec = _spec(args, "realtime")
-    session = make_session(spec)
-    injector = _link(args, spec, session)
+    from mavctl.vehicle_run import run_vehicle
 
-    async def fly(recorder: Recorder | None) -> tuple[float, bool]:
-        result = await run_bridge(
-            session,
-            args.connect,
-            timeout_s=_timeout(args, spec),
-            recorder=recorder,
-            faults=injector,
-            stop=stop,
-        )
-        _report_link(session)
-        return result.wall_s, result.interrupted
-
-    return await _fly(args, "run", spec, session, fly)
+    return await run_vehicle(args, stop)
 
 
 def _recover(args: argparse.Namespace) -> int:

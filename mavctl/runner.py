@@ -100,7 +100,9 @@ def torque_limit_for(spec: RunSpec) -> Vec3:
     return authority_for(spec)
 
 
-def make_session(spec: RunSpec) -> BridgeSession:
+def make_session(spec: RunSpec, **config: Any) -> BridgeSession:
+    """The bridge session of a run; ``config``: further ``SessionConfig`` fields (e.g.
+    what a vehicle profile sets: ``use_highres_imu``, ``attitude_thrust``)."""
     limit = torque_limit_for(spec)
     context = ControllerContext(
         inertia_kgm2=spec.airframe.inertia_diag(),
@@ -122,6 +124,7 @@ def make_session(spec: RunSpec) -> BridgeSession:
             )
             else None
         ),
+        **config,
     )
     scenario = spec.scenario
     return BridgeSession(

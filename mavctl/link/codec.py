@@ -40,6 +40,8 @@ MAV_TYPE_GCS = int(_dialect.MAV_TYPE_GCS)
 MAV_TYPE_ONBOARD_CONTROLLER = int(_dialect.MAV_TYPE_ONBOARD_CONTROLLER)
 MAV_AUTOPILOT_GENERIC = int(_dialect.MAV_AUTOPILOT_GENERIC)
 MAV_AUTOPILOT_INVALID = int(_dialect.MAV_AUTOPILOT_INVALID)
+MAV_AUTOPILOT_ARDUPILOTMEGA = int(_dialect.MAV_AUTOPILOT_ARDUPILOTMEGA)
+MAV_AUTOPILOT_PX4 = int(_dialect.MAV_AUTOPILOT_PX4)
 MAV_MODE_FLAG_SAFETY_ARMED = int(_dialect.MAV_MODE_FLAG_SAFETY_ARMED)
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = int(_dialect.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
 MAV_STATE_STANDBY = int(_dialect.MAV_STATE_STANDBY)
@@ -47,6 +49,8 @@ MAV_STATE_ACTIVE = int(_dialect.MAV_STATE_ACTIVE)
 MAV_STATE_CRITICAL = int(_dialect.MAV_STATE_CRITICAL)
 MAV_CMD_SET_MESSAGE_INTERVAL = int(_dialect.MAV_CMD_SET_MESSAGE_INTERVAL)
 MAV_CMD_COMPONENT_ARM_DISARM = int(_dialect.MAV_CMD_COMPONENT_ARM_DISARM)
+MAV_CMD_DO_SET_MODE = int(_dialect.MAV_CMD_DO_SET_MODE)
+MAV_PARAM_TYPE_REAL32 = int(_dialect.MAV_PARAM_TYPE_REAL32)
 MAV_RESULT_ACCEPTED = int(_dialect.MAV_RESULT_ACCEPTED)
 MAV_RESULT_DENIED = int(_dialect.MAV_RESULT_DENIED)
 MAV_RESULT_UNSUPPORTED = int(_dialect.MAV_RESULT_UNSUPPORTED)
@@ -179,6 +183,47 @@ class HilStateQuaternion:
 
 
 @dataclass(slots=True)
+class GlobalPositionInt:
+    """Position estimate; the project reads the height above home and the climb rate."""
+
+    time_boot_ms: int
+    relative_alt_mm: int
+    vz_cm_s: int  # down positive (NED)
+    lat_e7: int = 0
+    lon_e7: int = 0
+    alt_mm: int = 0
+    vx_cm_s: int = 0
+    vy_cm_s: int = 0
+    hdg_cdeg: int = 0
+
+
+@dataclass(slots=True)
+class ParamValue:
+    param_id: str
+    value: float
+    param_type: int = MAV_PARAM_TYPE_REAL32
+    param_count: int = 0
+    param_index: int = 0
+
+
+@dataclass(slots=True)
+class ParamRequestRead:
+    param_id: str
+    param_index: int = -1  # -1: by name
+    target_system: int = 1
+    target_component: int = 1
+
+
+@dataclass(slots=True)
+class ParamSet:
+    param_id: str
+    value: float
+    param_type: int = MAV_PARAM_TYPE_REAL32
+    target_system: int = 1
+    target_component: int = 1
+
+
+@dataclass(slots=True)
 class RawMessage:
     """A valid frame of a message this codec does not model."""
 
@@ -199,6 +244,10 @@ Message = (
     | CommandAck
     | Statustext
     | HilStateQuaternion
+    | GlobalPositionInt
+    | ParamValue
+    | ParamRequestRead
+    | ParamSet
     | RawMessage
 )
 
@@ -354,7 +403,54 @@ def _build_specs() -> dict[type, _Spec]:
         lambda m: (m.time_usec, *m.q_frd2ned, *m.rate_frd_rad_s, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0),
         lambda v: HilStateQuaternion(v[0], (v[1], v[2], v[3], v[4]), (v[5], v[6], v[7])),
     )
+    add(
+        GlobalPositionInt,
+        "global_position_int",
+        lambda m: (
+            m.time_boot_ms,
+            m.lat_e7,
+            m.lon_e7,
+            m.alt_mm,
+            m.relative_alt_mm,
+            m.vx_cm_s,
+            m.vy_cm_s,
+            m.vz_cm_s,
+            m.hdg_cdeg,
+        ),
+        lambda v: GlobalPositionInt(v[0], v[4], v[7], v[1], v[2], v[3], v[5], v[6], v[8]),
+    )
+    add(
+        ParamValue,
+        "param_value",
+        lambda m: (m.value, m.param_count, m.param_index, _param_id(m.param_id), m.param_type),
+        lambda v: ParamValue(_text(v[3]), v[0], v[4], v[1], v[2]),
+    )
+    add(
+        ParamRequestRead,
+        "param_request_read",
+        lambda m: (m.param_index, m.target_system, m.target_component, _param_id(m.param_id)),
+        lambda v: ParamRequestRead(_text(v[3]), v[0], v[1], v[2]),
+    )
+    add(
+        ParamSet,
+        "param_set",
+        lambda m: (
+            m.value,
+            m.target_system,
+            m.target_component,
+            _param_id(m.param_id),
+            m.param_type,
+        ),
+        lambda v: ParamSet(_text(v[3]), v[0], v[4], v[1], v[2]),
+    )
     return specs
+
+
+def _param_id(name: str) -> bytes:
+    raw = name.encode("ascii")
+    if len(raw) > 16:
+        raise CodecError(f"parameter name longer than 16 characters: {name!r}")
+    return raw
 
 
 _SPECS: dict[type, _Spec] = _build_specs()
@@ -749,3 +845,77 @@ class Decoder:
 def finite(*values: float) -> bool:
     """True when every value is a finite float (rejects NaN and inf)."""
     return all(map(math.isfinite, values))
+
+
+class StreamFramer:
+    """Cuts a byte stream (TCP, serial) into whole MAVLink frames.
+
+    A stream has no datagram boundaries: a frame may be split across reads and a read may
+    hold many frames. ``feed`` keeps the unfinished tail and returns the whole frames of
+    the stream so far as one chunk, ready for ``Decoder.feed`` (which then counts them as
+    one datagram). Frames of known messages are checked by their CRC before they are cut
+    out, so a corrupted length byte costs one resynchronisation, never the frames behind
+    it. Bytes that belong to no frame are counted in ``garbage_bytes``.
+    """
+
+    __slots__ = ("_buf", "garbage_bytes", "max_buffer")
+
+    def __init__(self, max_buffer: int = 1 << 20) -> None:
+        self._buf = bytearray()
+        self.garbage_bytes = 0
+        self.max_buffer = max_buffer
+
+    @property
+    def pending(self) -> int:
+        """Bytes held back: the start of a frame not yet whole."""
+        return len(self._buf)
+
+    def feed(self, data: bytes) -> bytes:
+        buf = self._buf
+        buf += data
+        out = bytearray()
+        i = 0
+        n = len(buf)
+        while i < n:
+            magic = buf[i]
+            if magic != MAGIC_V2 and magic != MAGIC_V1:
+                j = i + 1
+                while j < n and buf[j] != MAGIC_V2 and buf[j] != MAGIC_V1:
+                    j += 1
+                self.garbage_bytes += j - i
+                i = j
+                continue
+            if i + 2 > n:
+                break
+            plen = buf[i + 1]
+            if magic == MAGIC_V1:
+                total = 8 + plen
+                if i + total > n:
+                    break
+                msgid = buf[i + 5]
+                crc_at = i + 6 + plen
+                body = bytes(buf[i + 1 : crc_at])
+            else:
+                if i + HEADER_V2_LEN > n:
+                    break
+                signed = buf[i + 2] & INCOMPAT_SIGNED
+                total = HEADER_V2_LEN + plen + 2 + (SIGNATURE_LEN if signed else 0)
+                if i + total > n:
+                    break
+                msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
+                crc_at = i + HEADER_V2_LEN + plen
+                body = bytes(buf[i + 1 : crc_at])
+            extra = _CRC_EXTRA.get(msgid)
+            if extra is not None:
+                crc_rx = buf[crc_at] | (buf[crc_at + 1] << 8)
+                if _crc16(_BYTE[extra], _crc16(body)) != crc_rx:
+                    self.garbage_bytes += 1  # not a frame start: resynchronise
+                    i += 1
+                    continue
+            out += buf[i : i + total]
+            i += total
+        del buf[:i]
+        if len(buf) > self.max_buffer:  # cannot happen with valid lengths; bound it anyway
+            self.garbage_bytes += len(buf)
+            buf.clear()
+        return bytes(out)

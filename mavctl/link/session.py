@@ -73,6 +73,10 @@ class SessionConfig:
     hover_thrust_n: float | None = None  # default: nominal mass x g
     # Predict the state at the time the command acts (mavctl.link.predict); None: off
     latency_compensation: PredictorConfig | None = None
+    # attitude-target: the thrust field as the vehicle reads it (ArduCopter: a climb-rate
+    # demand, 0.5 = hold); None: hover thrust over the motors' full thrust
+    attitude_thrust: float | None = None
+    disarm_at_end: bool = True  # False: the caller ends the flight (mavctl.autopilot)
 
     def __post_init__(self) -> None:
         if self.output not in OUTPUTS:
@@ -401,10 +405,14 @@ class BridgeSession:
         # the trace compares the measured sample with the reference at its own time
         self._record(t, meas, ref if t_ctrl == t else self.reference_at(t), cmd, now_s)
         if t >= self.config.duration_s:
-            out.append(self._send_command(codec.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,), now_s))
-            self._pending.clear()
-            self.state = DONE
+            self._finish(out, now_s)
         return out
+
+    def _finish(self, out: list[bytes], now_s: float) -> None:
+        if self.config.disarm_at_end:
+            out.append(self._send_command(codec.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,), now_s))
+        self._pending.clear()
+        self.state = DONE
 
     def _predicted(
         self, pred: LatencyPredictor, stamp_us: int, meas: Measurement, target_s: float
@@ -436,9 +444,7 @@ class BridgeSession:
         self.stats.commands_sent += 1
         out = [command]
         if (stamp_us - self._t0_us) * 1e-6 >= self.config.duration_s:
-            out.append(self._send_command(codec.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,), now_s))
-            self._pending.clear()
-            self.state = DONE
+            self._finish(out, now_s)
         return out
 
     def _resume_after(self, gap_us: int) -> None:
@@ -477,7 +483,9 @@ class BridgeSession:
         inertia = self.airframe.inertia_diag()
         bw = cfg.rate_loop_bandwidth_rad_s
         w_sp = tuple(rates[i] + tq[i] / (inertia[i] * bw[i]) for i in range(3))
-        thrust = self._hover_thrust_n / (4.0 * self.airframe.motor_max_thrust_n)
+        thrust = cfg.attitude_thrust
+        if thrust is None:
+            thrust = self._hover_thrust_n / (4.0 * self.airframe.motor_max_thrust_n)
         return self.encoder.encode(
             codec.SetAttitudeTarget(
                 stamp_us // 1000,

@@ -1,0 +1,277 @@
+"""``mavctl run``: the bridge against a vehicle over any transport, with its profile's
+flight procedure around the flight (``mavctl.autopilot``).
+
+Order: open the link -> HEARTBEAT, profile -> stream rate negotiated -> the session is
+built for the granted rate (and the recording started; what came before is replayed into
+it) -> mode, arming, take-off, hand-over -> the session flies the scenario -> the safe end
+(always: done, Ctrl-C, an error).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from mavctl.airframe import Airframe, FrameLayout
+from mavctl.autopilot import (
+    Interrupted,
+    LinkError,
+    Procedure,
+    ProcedureConfig,
+    relative_reference,
+)
+from mavctl.bridge import TIMER_S, BridgeError, LinkRecorder
+from mavctl.link import codec
+from mavctl.link.session import ATTITUDE_ID, FLYING, HIGHRES_IMU_ID, BridgeSession
+from mavctl.link.transport import Endpoint, Link, open_link
+from mavctl.realtime import quiet_gc
+from mavctl.runner import RunSpec, make_session
+
+# ArduPilot's SITL multicopter model ("--model quad", libraries/SITL/SIM_Frame): mass
+# 3.0 kg, diagonal 0.35 m, PLUS frame (FRAME_CLASS 1, FRAME_TYPE 0), hover throttle 0.39;
+# no inertia given, so SITL takes 50 % of the mass on a ring of the half diagonal:
+# Ixx = Iyy = m/4 (d/2)^2, Izz = m/2 (d/2)^2. Assumed here: thrust linear in the
+# (linearised) throttle, so a motor's full thrust is its hover share / 0.39; the yaw
+# reaction per newton of thrust and the motor lag as the Solo's (SITL does not state them).
+_SITL_MASS_KG = 3.0
+_SITL_HALF_DIAGONAL_M = 0.35 / 2.0
+_SITL_IXX = _SITL_MASS_KG * 0.25 * _SITL_HALF_DIAGONAL_M**2
+ARDUCOPTER_SITL_QUAD = Airframe(
+    name="ArduCopter SITL quad",
+    mass_kg=_SITL_MASS_KG,
+    arm_length_m=_SITL_HALF_DIAGONAL_M,
+    inertia_kgm2=(
+        (_SITL_IXX, 0.0, 0.0),
+        (0.0, _SITL_IXX, 0.0),
+        (0.0, 0.0, 2.0 * _SITL_IXX),
+    ),
+    layout=FrameLayout.PLUS,
+    motor_max_thrust_n=_SITL_MASS_KG * 9.80665 / 4.0 / 0.39,
+)
+
+
+def ardupilot_rate_bandwidth(params: dict[str, float], airframe: Airframe) -> tuple[float, ...]:
+    """The bandwidth (rad/s) of ArduCopter's P rate loop per axis, for the bridge's torque ->
+    body-rate inversion: ATC_RAT_*_P (normalised output per rad/s) x the torque one unit
+    of output makes (the mixer scales a unit command to half a motor's thrust range on
+    each side) / inertia."""
+    inertia = airframe.inertia_diag()
+    f = airframe.motor_max_thrust_n
+    lever = airframe.arm_length_m if airframe.layout == FrameLayout.PLUS else (
+        airframe.arm_length_m / math.sqrt(2.0)
+    )
+    roll_nm = 2.0 * 0.5 * f * lever * (1.0 if airframe.layout == FrameLayout.PLUS else 2.0)
+    yaw_nm = 4.0 * 0.5 * f * airframe.yaw_torque_per_thrust_m
+    gains = (
+        params.get("ATC_RAT_RLL_P", 0.135),
+        params.get("ATC_RAT_PIT_P", 0.135),
+        params.get("ATC_RAT_YAW_P", 0.18),
+    )
+    per_unit = (roll_nm, roll_nm, yaw_nm)
+    return tuple(gains[i] * per_unit[i] / inertia[i] for i in range(3))
+
+
+@dataclass(slots=True)
+class FlightResult:
+    wall_s: float
+    interrupted: bool
+
+
+class VehicleFlight:
+    """One link to one vehicle, owned by the procedure, then the session, then the
+    procedure again."""
+
+    def __init__(
+        self,
+        endpoint: Endpoint,
+        config: ProcedureConfig,
+        stop: asyncio.Event,
+        *,
+        log: Callable[[str], None] | None = None,
+        system_id: int = 255,
+        component_id: int = 191,
+    ) -> None:
+        self.endpoint = endpoint
+        self.stop = stop
+        self.encoder = codec.Encoder(system_id, component_id)
+        self.decoder = codec.Decoder()
+        self.link: Link | None = None
+        self.session: BridgeSession | None = None
+        self.recorder: LinkRecorder | None = None
+        self._early: list[tuple[bool, bytes, float]] = []  # (tx, data, t) before recording
+        self._session_flying = False
+        self._quiet = codec.Decoder()  # the procedure's view while the session owns the link
+        self.first_step_s: float | None = None
+        self.last_step_s: float | None = None
+        self.procedure = Procedure(
+            config, self.encoder, self.decoder, self._send, stop, log=log, note=self._note
+        )
+        self._notes: list[tuple[str, str]] = []
+        self._timer: asyncio.Task[None] | None = None
+
+    # --- link -------------------------------------------------------------------------
+
+    async def open(self) -> None:
+        self.link = await open_link(self.endpoint, self._rx)
+
+    def close(self) -> None:
+        if self.link is not None:
+            self.link.close()
+
+    def _send(self, data: bytes) -> None:
+        t = time.perf_counter()
+        if self.recorder is not None:
+            self.recorder.on_tx([data], t)
+        elif self.session is None:
+            self._early.append((True, data, t))
+        if self.link is not None:
+            self.link.send(data)
+
+    def _rx(self, chunk: bytes, t_rx: float) -> None:
+        if self.recorder is not None:
+            self.recorder.on_rx(chunk, t_rx)
+        elif self.session is None:
+            self._early.append((False, chunk, t_rx))
+        session = self.session
+        if session is None or not self._session_flying:
+            self.procedure.on_chunk(chunk, t_rx)
+            return
+        # the session flies; the procedure keeps its view of the vehicle (the safe end
+        # needs the present heading) through a decoder of its own
+        proc = self.procedure
+        for rx in self._quiet.feed(chunk):
+            if (rx.sysid, rx.compid) == proc.target:
+                proc._message(rx.msg)
+        before = session.stats.commands_sent
+        out = session.on_datagram(chunk, time.monotonic())
+        self._send_all(out)
+        if session.stats.commands_sent != before:
+            t_tx = time.perf_counter()
+            session.record_latency(t_tx - t_rx)
+            if self.first_step_s is None:
+                self.first_step_s = t_rx
+            self.last_step_s = t_tx
+        if session.state == FLYING and proc._hold is not None:
+            asyncio.get_running_loop().create_task(proc.stop_hold())
+
+    def _send_all(self, datagrams: list[bytes]) -> None:
+        for d in datagrams:
+            self._send(d)
+
+    def _note(self, kind: str, detail: str) -> None:
+        self._notes.append((kind, detail))
+
+    # --- phases -----------------------------------------------------------------------
+
+    def attach(self, session: BridgeSession, recorder: LinkRecorder | None) -> None:
+        """The session built for the granted rate, and the recording (replays what came
+        before it); the procedure now signs and counts with the session's codec."""
+        self.session = session
+        self.recorder = recorder
+        session.encoder.signer = self.encoder.signer
+        session.decoder.verifier = self.decoder.verifier
+        self.procedure.encoder = session.encoder
+        self.procedure.decoder = session.decoder
+        if recorder is not None:
+            for tx, data, t in self._early:
+                if tx:
+                    recorder.on_tx([data], t)
+                else:
+                    recorder.on_rx(data, t)
+        self._early.clear()
+        self._timer = asyncio.get_running_loop().create_task(self._tick())
+
+    async def _tick(self) -> None:
+        while True:
+            await asyncio.sleep(TIMER_S)
+            session = self.session
+            if session is None:
+                continue
+            if self._session_flying and not session.done:
+                self._send_all(session.on_timer(time.monotonic()))
+            if self.recorder is not None:
+                self.recorder.on_timer(session)
+
+    async def fly_session(self, timeout_s: float, *, absolute: bool) -> FlightResult:
+        session = self.session
+        assert session is not None and self.link is not None
+        if not absolute:
+            session.reference_at = relative_reference(
+                session.reference_at, self.procedure.handover_rad
+            )
+            if session.reference_rate_at is not None:
+                pass  # a trajectory's own rates do not change with a constant offset
+        self._session_flying = True
+        self._send_all(session.start(time.monotonic()))
+        deadline = time.monotonic() + timeout_s
+        with quiet_gc():
+            while not session.done:
+                if self.stop.is_set():
+                    return FlightResult(self._wall(), True)
+                if self.link.closed.done():
+                    raise LinkError(str(self.link.closed.result()))
+                if time.monotonic() > deadline:
+                    raise BridgeError(
+                        f"no end within {timeout_s:g} s (state {session.state}, "
+                        f"{session.stats.samples} samples)"
+                    )
+                await asyncio.sleep(0.02)
+        self._session_flying = False
+        if session.error:
+            raise BridgeError(session.error)
+        return FlightResult(self._wall(), False)
+
+    def _wall(self) -> float:
+        if self.first_step_s is None or self.last_step_s is None:
+            return 0.0
+        return self.last_step_s - self.first_step_s
+
+    async def end(self, reason: str) -> None:
+        """The safe end (bounded), then the timer stops."""
+        self._session_flying = False
+        try:
+            await asyncio.wait_for(
+                self.procedure.safe_end(reason), self.procedure.config.end_timeout_s * 3
+            )
+        except (TimeoutError, Interrupted):
+            self.procedure.step("end", f"{reason}: the safe end timed out")
+        finally:
+            if self._timer is not None:
+                self._timer.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await self._timer
+                self._timer = None
+
+
+def profile_spec(spec: RunSpec, profile: str, granted_hz: float) -> RunSpec:
+    """The run as the profile flies it: the granted rate, the vehicle's airframe."""
+    airframe = ARDUCOPTER_SITL_QUAD if profile == "ardupilot" else spec.airframe
+    physics = max(spec.physics_rate_hz, granted_hz)
+    return dataclasses.replace(
+        spec, control_rate_hz=granted_hz, airframe=airframe, physics_rate_hz=physics
+    )
+
+
+def session_options(profile: str, params: dict[str, float], spec: RunSpec) -> dict[str, Any]:
+    """What the profile changes in the session."""
+    if profile == "ardupilot":
+        thrust_as_throttle = int(params.get("GUID_OPTIONS", 0)) & 8
+        return {
+            "use_highres_imu": False,  # ATTITUDE alone: its own rates and time stamp
+            "attitude_thrust": params.get("MOT_THST_HOVER", 0.5) if thrust_as_throttle else 0.5,
+            "disarm_at_end": False,
+            "rate_loop_bandwidth_rad_s": ardupilot_rate_bandwidth(params, spec.airframe),
+        }
+    if profile == "px4":
+        return {"use_highres_imu": False, "attitude_thrust": 0.5, "disarm_at_end": False}
+    return {}
+
+
+def telemetry_ids(profile: str) -> list[int]:
+    return [ATTITUDE_ID] if profile in ("ardupilot", "px4") else [ATTITUDE_ID, HIGHRES_IMU_ID]

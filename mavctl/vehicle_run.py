@@ -1,0 +1,126 @@
+"""The ``mavctl run`` command: fly a scenario against a vehicle with its profile's flight
+procedure (``mavctl.vehicle_link``), record it and judge it."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import math
+import sys
+from typing import Any
+
+from mavctl import cli
+from mavctl.autopilot import Interrupted, ProcedureConfig
+from mavctl.bridge import BridgeError
+from mavctl.link import options as link_options
+from mavctl.runner import make_session, run_metrics
+from mavctl.vehicle_link import (
+    VehicleFlight,
+    profile_spec,
+    session_options,
+    telemetry_ids,
+)
+
+
+def procedure_record(flight: VehicleFlight) -> dict[str, Any]:
+    proc = flight.procedure
+    return {
+        "profile": proc.profile,
+        "link": str(flight.endpoint),
+        "requested_rate_hz": proc.requested_rate_hz,
+        "granted_rate_hz": proc.granted_rate_hz,
+        "handover_deg": [math.degrees(a) for a in proc.handover_rad],
+        "absolute": proc.config.absolute,
+        "safe_end_mode": proc.safe_end_mode,
+        "steps": [s.as_dict(proc.t0_s) for s in proc.steps],
+    }
+
+
+def health_record(flight: VehicleFlight) -> dict[str, Any]:
+    """The shared link-health keys this command knows (the rest: the session's)."""
+    proc = flight.procedure
+    return {
+        "requested_rate_hz": proc.requested_rate_hz or 0.0,
+        "granted_rate_hz": proc.granted_rate_hz or 0.0,
+        "events": [
+            {"t_s": s.t_s - proc.t0_s, "kind": s.kind, "detail": s.detail} for s in proc.steps
+        ],
+    }
+
+
+async def run_vehicle(args: argparse.Namespace, stop: asyncio.Event) -> int:
+    spec = cli._spec(args, "realtime")
+    faults = link_options.link_faults(args, spec.scenario.link)
+    if faults.to_vehicle.active or faults.to_bridge.active:
+        raise cli.CliError("link faults are injected by `mavctl sitl` only, not on a real link")
+    pconfig = ProcedureConfig(
+        profile=args.profile,
+        takeoff_height_m=args.takeoff_m,
+        prearm_timeout_s=args.prearm_timeout,
+        absolute=args.absolute,
+    )
+    flight = VehicleFlight(args.connect, pconfig, stop)
+    link_options.attach_signing(
+        link_options.signing(args, "bridge"), flight.encoder, flight.decoder
+    )
+    await flight.open()
+    proc = flight.procedure
+    run = None
+    session = None
+    reason = "the flight ended"
+    try:
+        try:
+            profile = await proc.connect()
+            granted = await proc.negotiate_rate(spec.control_rate_hz, telemetry_ids(profile))
+            spec = profile_spec(spec, profile, granted)
+            session = make_session(spec, **session_options(profile, proc.state.params, spec))
+            folder = cli._run_folder(args, spec)
+            run = cli._recording(args, "run", spec, folder, session)
+            flight.attach(session, run.recorder)
+            await proc.prepare_flight()
+            result = await flight.fly_session(cli._timeout(args, spec), absolute=args.absolute)
+            interrupted = result.interrupted
+            if interrupted:
+                reason = "interrupted"
+        except Interrupted:
+            interrupted, reason = True, "interrupted"
+            result = None
+        except BaseException as exc:
+            reason = f"error: {exc}" if str(exc) else f"error: {exc!r}"
+            raise
+        finally:
+            await flight.end(reason)
+            flight.close()
+    except BaseException as exc:
+        if run is not None:
+            run.manifest["procedure"] = procedure_record(flight)
+            run.finish(
+                session, status="failed", exit_code=cli.EXIT_FAILED, error=str(exc) or repr(exc)
+            )
+        raise
+    if session is None or run is None:  # interrupted before the session was built
+        print("mavctl: interrupted before the flight", file=sys.stderr)
+        return cli.EXIT_INTERRUPTED
+    cli._report_link(session)
+    wall_s = result.wall_s if result is not None else flight._wall()
+    record = run_metrics(spec, session, wall_s)
+    record["procedure"] = procedure_record(flight)
+    record["health"] = health_record(flight)
+    code = cli.EXIT_INTERRUPTED if interrupted else cli.EXIT_OK
+    folder = run.folder
+    try:
+        cli._finish(args, spec, record, folder)
+    except OSError as exc:
+        print(f"mavctl: cannot write metrics.json: {exc.strerror or exc}", file=sys.stderr)
+        code = code or cli.EXIT_FAILED
+    run.manifest["procedure"] = record["procedure"]
+    run.finish(session, status="interrupted" if interrupted else "ok", exit_code=code)
+    if run.error:
+        print(f"mavctl: the flight completed but {run.error}", file=sys.stderr)
+        code = code or cli.EXIT_FAILED
+    elif run.recorder is not None:
+        print(f"recording: {folder}", file=sys.stderr)
+    return code
+
+
+__all__ = ["BridgeError", "run_vehicle"]
