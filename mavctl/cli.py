@@ -71,6 +71,16 @@ def _endpoint(text: str) -> Endpoint:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def _triple(text: str) -> tuple[float, float, float]:
+    try:
+        a, b, c = (float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected three numbers A,B,C, got {text!r}") from None
+    if min(a, b, c) <= 0.0:
+        raise argparse.ArgumentTypeError(f"expected positive numbers, got {text!r}")
+    return (a, b, c)
+
+
 def _option(text: str) -> tuple[str, Any]:
     key, sep, value = text.partition("=")
     if not sep or not key:
@@ -221,6 +231,21 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="references as written in the scenario (default: relative to the attitude "
         "at hand-over)",
+    )
+    pr.add_argument(
+        "--rate-loop-bw",
+        type=_triple,
+        default=None,
+        metavar="R,P,Y",
+        help="attitude-target: the vehicle's rate-loop bandwidth in rad/s per axis, used to "
+        "turn torque into a body-rate setpoint (default: the plant's, or for ArduPilot "
+        "estimated from its ATC_RAT_*_P and airframe; docs/ardupilot.md)",
+    )
+    pr.add_argument(
+        "--vehicle-attitude",
+        action="store_true",
+        help="the yardstick: fly the references with the vehicle's own attitude controller "
+        "(quaternion SET_ATTITUDE_TARGET); the chosen controller is only recorded",
     )
     _add_run_options(pr, sitl=False)
     pl = sub.add_parser("log", help="flight logs: info, manoeuvres, export", add_help=False)

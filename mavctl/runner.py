@@ -100,7 +100,9 @@ def torque_limit_for(spec: RunSpec) -> Vec3:
     return authority_for(spec)
 
 
-def make_session(spec: RunSpec, **config: Any) -> BridgeSession:
+def make_session(
+    spec: RunSpec, *, session_type: type[BridgeSession] = BridgeSession, **config: Any
+) -> BridgeSession:
     """The bridge session of a run; ``config``: further ``SessionConfig`` fields (e.g.
     what a vehicle profile sets: ``use_highres_imu``, ``attitude_thrust``)."""
     limit = torque_limit_for(spec)
@@ -127,7 +129,7 @@ def make_session(spec: RunSpec, **config: Any) -> BridgeSession:
         **config,
     )
     scenario = spec.scenario
-    return BridgeSession(
+    return session_type(
         config,
         controller,
         scenario.reference_at,

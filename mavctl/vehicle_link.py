@@ -20,6 +20,7 @@ from typing import Any
 
 from mavctl.airframe import Airframe, FrameLayout
 from mavctl.autopilot import (
+    IGNORE_BODY_RATES,
     Interrupted,
     LinkError,
     Procedure,
@@ -28,6 +29,8 @@ from mavctl.autopilot import (
 )
 from mavctl.bridge import TIMER_S, BridgeError, LinkRecorder
 from mavctl.link import codec
+from mavctl.control.base import Command
+from mavctl.frames import Vec3, quat_from_euler_zyx
 from mavctl.link.session import ATTITUDE_ID, FLYING, HIGHRES_IMU_ID, BridgeSession
 from mavctl.link.transport import Endpoint, Link, open_link
 from mavctl.realtime import quiet_gc
@@ -37,9 +40,13 @@ from mavctl.runner import RunSpec, make_session
 # 3.0 kg, diagonal 0.35 m, PLUS frame (FRAME_CLASS 1, FRAME_TYPE 0), hover throttle 0.39;
 # no inertia given, so SITL takes 50 % of the mass on a ring of the half diagonal:
 # Ixx = Iyy = m/4 (d/2)^2, Izz = m/2 (d/2)^2. Assumed here: thrust linear in the
-# (linearised) throttle, so a motor's full thrust is its hover share / 0.39; the yaw
-# reaction per newton of thrust and the motor lag as the Solo's (SITL does not state them).
+# (linearised) throttle, so a motor's full thrust is its hover share / 0.39. Yaw: SITL's
+# motor model gives each rotor a reaction torque of radians(40) = 0.70 (taken as N·m
+# about the same inertia) per unit of command, here as a reaction per newton of thrust;
+# the motor lag is the Solo's (SITL slews its motors instead).
 _SITL_MASS_KG = 3.0
+_SITL_MOTOR_MAX_N = _SITL_MASS_KG * 9.80665 / 4.0 / 0.39
+_SITL_YAW_NM_PER_COMMAND = math.radians(40.0)
 _SITL_HALF_DIAGONAL_M = 0.35 / 2.0
 _SITL_IXX = _SITL_MASS_KG * 0.25 * _SITL_HALF_DIAGONAL_M**2
 ARDUCOPTER_SITL_QUAD = Airframe(
@@ -52,7 +59,8 @@ ARDUCOPTER_SITL_QUAD = Airframe(
         (0.0, 0.0, 2.0 * _SITL_IXX),
     ),
     layout=FrameLayout.PLUS,
-    motor_max_thrust_n=_SITL_MASS_KG * 9.80665 / 4.0 / 0.39,
+    motor_max_thrust_n=_SITL_MOTOR_MAX_N,
+    yaw_torque_per_thrust_m=_SITL_YAW_NM_PER_COMMAND / _SITL_MOTOR_MAX_N,
 )
 
 
@@ -75,6 +83,30 @@ def ardupilot_rate_bandwidth(params: dict[str, float], airframe: Airframe) -> tu
     )
     per_unit = (roll_nm, roll_nm, yaw_nm)
     return tuple(gains[i] * per_unit[i] / inertia[i] for i in range(3))
+
+
+class AttitudeSetpointSession(BridgeSession):
+    """The yardstick: the vehicle's own attitude controller flies the references. Each
+    sample is answered with the reference attitude as a quaternion SET_ATTITUDE_TARGET
+    (body rates ignored); the controller's torque is recorded but not sent."""
+
+    def _encode_command(self, stamp_us: int, cmd: Command, rates: Vec3) -> bytes:
+        t0 = self.first_sample_us
+        t = 0.0 if t0 is None else (stamp_us - t0) * 1e-6
+        ref = self.reference_at(t)
+        cfg = self.config
+        thrust = 0.5 if cfg.attitude_thrust is None else cfg.attitude_thrust
+        return self.encoder.encode(
+            codec.SetAttitudeTarget(
+                stamp_us // 1000,
+                quat_from_euler_zyx(ref[0], ref[1], ref[2]),
+                (0.0, 0.0, 0.0),
+                thrust,
+                IGNORE_BODY_RATES,
+                cfg.target_system,
+                cfg.target_component,
+            )
+        )
 
 
 @dataclass(slots=True)
@@ -258,8 +290,20 @@ def profile_spec(spec: RunSpec, profile: str, granted_hz: float) -> RunSpec:
     )
 
 
-def session_options(profile: str, params: dict[str, float], spec: RunSpec) -> dict[str, Any]:
-    """What the profile changes in the session."""
+def session_options(
+    profile: str,
+    params: dict[str, float],
+    spec: RunSpec,
+    rate_loop_bw: tuple[float, float, float] | None = None,
+) -> dict[str, Any]:
+    """What the profile changes in the session (``rate_loop_bw``: given by the operator)."""
+    out = _profile_options(profile, params, spec)
+    if rate_loop_bw is not None:
+        out["rate_loop_bandwidth_rad_s"] = rate_loop_bw
+    return out
+
+
+def _profile_options(profile: str, params: dict[str, float], spec: RunSpec) -> dict[str, Any]:
     if profile == "ardupilot":
         thrust_as_throttle = int(params.get("GUID_OPTIONS", 0)) & 8
         return {

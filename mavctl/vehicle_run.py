@@ -14,7 +14,9 @@ from mavctl.autopilot import Interrupted, ProcedureConfig
 from mavctl.bridge import BridgeError
 from mavctl.link import options as link_options
 from mavctl.runner import make_session, run_metrics
+from mavctl.link.session import BridgeSession
 from mavctl.vehicle_link import (
+    AttitudeSetpointSession,
     VehicleFlight,
     profile_spec,
     session_options,
@@ -73,7 +75,11 @@ async def run_vehicle(args: argparse.Namespace, stop: asyncio.Event) -> int:
             profile = await proc.connect()
             granted = await proc.negotiate_rate(spec.control_rate_hz, telemetry_ids(profile))
             spec = profile_spec(spec, profile, granted)
-            session = make_session(spec, **session_options(profile, proc.state.params, spec))
+            session = make_session(
+                spec,
+                session_type=AttitudeSetpointSession if args.vehicle_attitude else BridgeSession,
+                **session_options(profile, proc.state.params, spec, args.rate_loop_bw),
+            )
             folder = cli._run_folder(args, spec)
             run = cli._recording(args, "run", spec, folder, session)
             flight.attach(session, run.recorder)
@@ -104,6 +110,8 @@ async def run_vehicle(args: argparse.Namespace, stop: asyncio.Event) -> int:
     cli._report_link(session)
     wall_s = result.wall_s if result is not None else flight._wall()
     record = run_metrics(spec, session, wall_s)
+    if args.vehicle_attitude:
+        record["controller"] = "vehicle-attitude"
     record["procedure"] = procedure_record(flight)
     record["health"] = health_record(flight)
     code = cli.EXIT_INTERRUPTED if interrupted else cli.EXIT_OK
