@@ -175,6 +175,7 @@ class Procedure:
         self.t0_s = time.monotonic()
         self.profile = config.profile
         self.granted_rate_hz: float | None = None
+        self.heartbeat_frame: bytes | None = None  # the vehicle's latest, as received
         self.requested_rate_hz: float | None = None
         self.handover_rad: Vec3 = (0.0, 0.0, 0.0)
         self.commanding = False  # we armed it or put it in our mode: the end must be safe
@@ -193,6 +194,8 @@ class Procedure:
         for rx in self.decoder.feed(chunk):
             if (rx.sysid, rx.compid) != self.target:
                 continue
+            if isinstance(rx.msg, codec.Heartbeat):
+                self.heartbeat_frame = rx.frame
             self._message(rx.msg)
         self._changed.set()
 

@@ -241,6 +241,9 @@ class VehicleFlight:
                 pass  # a trajectory's own rates do not change with a constant offset
         self._session_flying = True
         self._send_all(session.start(time.monotonic()))
+        hb = self.procedure.heartbeat_frame
+        if hb is not None:  # the vehicle is known: no need to wait for its next HEARTBEAT
+            self._send_all(session.on_datagram(hb, time.monotonic()))
         deadline = time.monotonic() + timeout_s
         with quiet_gc():
             while not session.done:

@@ -912,6 +912,11 @@ class StreamFramer:
                     self.garbage_bytes += 1  # not a frame start: resynchronise
                     i += 1
                     continue
+            elif i + total < n and buf[i + total] != MAGIC_V2 and buf[i + total] != MAGIC_V1:
+                # a frame that cannot be checked is trusted only when a frame follows it
+                self.garbage_bytes += 1
+                i += 1
+                continue
             out += buf[i : i + total]
             i += total
         del buf[:i]
