@@ -176,6 +176,7 @@ class Procedure:
         self.profile = config.profile
         self.granted_rate_hz: float | None = None
         self.heartbeat_frame: bytes | None = None  # the vehicle's latest, as received
+        self.echo_statustext = False  # once armed: every STATUSTEXT is a step
         self.requested_rate_hz: float | None = None
         self.handover_rad: Vec3 = (0.0, 0.0, 0.0)
         self.commanding = False  # we armed it or put it in our mode: the end must be safe
@@ -214,6 +215,8 @@ class Procedure:
             st.params[m.param_id] = m.value
         elif isinstance(m, codec.Statustext):
             st.statustexts.append(m.text)
+            if self.echo_statustext:
+                self.step("vehicle-says", m.text)
 
     def send(self, msg: codec.Message) -> None:
         self._send(self.encoder.encode(msg))
@@ -393,14 +396,30 @@ class Procedure:
         self.step("mode", f"{name} {'set' if ok else 'acknowledged but not reported'}")
         return ok
 
-    async def _arm(self) -> None:
-        """ARM, retried while the pre-arm checks fail; the vehicle's reasons printed."""
+    async def _keep_mode(self, custom_mode: int, name: str) -> None:
+        """Set the mode again if the vehicle left it (while it boots, ArduCopter may fall
+        back to its start-up mode)."""
+        hb = self.state.heartbeat
+        if hb is not None and hb.custom_mode != custom_mode:
+            self.step(
+                "mode",
+                f"the vehicle is in {COPTER_MODES.get(hb.custom_mode, hb.custom_mode)}"
+                if self.profile == "ardupilot"
+                else f"the vehicle is in custom mode {hb.custom_mode}",
+            )
+            if not await self._set_mode(custom_mode, name):
+                raise ProcedureError(f"the vehicle refused {name}")
+
+    async def _arm(self, custom_mode: int, name: str) -> None:
+        """ARM in the given mode, retried while the pre-arm checks fail; the vehicle's
+        reasons printed."""
         deadline = time.monotonic() + self.config.prearm_timeout_s
         reasons: list[str] = []
         tries = 0
         self._new_statustexts()
         while True:
             tries += 1
+            await self._keep_mode(custom_mode, name)
             res = await self.command(codec.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), retries=1)
             if res == codec.MAV_RESULT_ACCEPTED:
                 ok = await self._wait(
@@ -410,6 +429,9 @@ class Procedure:
                 if ok:
                     self.commanding = True
                     self.step("arm", f"armed (attempt {tries})")
+                    self._new_statustexts()
+                    self.echo_statustext = True
+                    await self._keep_mode(custom_mode, name)
                     return
             for text in self._new_statustexts():
                 if text not in reasons and ("arm" in text.lower() or "check" in text.lower()):
@@ -475,6 +497,10 @@ class Procedure:
         speed_up = params.get("WPNAV_SPEED_UP", 250.0) / 100.0
         return min(1.0, max(0.0, 0.5 + 0.5 * climb_m_s / max(speed_up, 0.1)))
 
+    def _armed(self) -> bool:
+        hb = self.state.heartbeat
+        return hb is not None and hb.armed
+
     def _height_m(self) -> float | None:
         pos = self.state.position
         return None if pos is None else pos.relative_alt_mm * 1e-3
@@ -495,7 +521,7 @@ class Procedure:
             self.start_hold(self._thrust(0.0))
             self.step("take-off", f"already flying at {self._height_m():.1f} m: no take-off")
         else:
-            await self._arm()
+            await self._arm(COPTER_GUIDED_NOGPS, "GUIDED_NOGPS")
             semantics = (
                 "throttle"
                 if int(self.state.params.get("GUID_OPTIONS", 0)) & GUID_OPTIONS_THRUST_AS_THROTTLE
@@ -509,9 +535,12 @@ class Procedure:
                 f"(thrust {thrust:.3f} as {semantics})",
             )
             ok = await self._wait(
-                lambda: (self._height_m() or 0.0) >= cfg.takeoff_height_m,
+                lambda: (self._height_m() or 0.0) >= cfg.takeoff_height_m
+                or not self._armed(),
                 cfg.takeoff_timeout_s,
             )
+            if not self._armed():
+                raise ProcedureError("the vehicle disarmed during the take-off")
             if not ok:
                 h = self._height_m()
                 raise ProcedureError(
@@ -556,7 +585,7 @@ class Procedure:
         if not await self._set_mode(PX4_OFFBOARD, "OFFBOARD"):
             raise ProcedureError("the vehicle refused OFFBOARD")
         self.commanding = True
-        await self._arm()
+        await self._arm(PX4_OFFBOARD, "OFFBOARD")
         self.step("take-off", "PX4: thrust 0.5 as normalised throttle; no climb procedure")
 
     # --- the end ----------------------------------------------------------------------

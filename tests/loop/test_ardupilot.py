@@ -1,0 +1,147 @@
+"""``mavctl run`` against ArduCopter V4.7.0-dev SITL (../shared/ardupilot).
+
+One SITL boot for the module (real time: the controller's round trip against the
+autopilot's 400 Hz loop is what is flown), two links to it: UDP (its SERIAL1 is a UDP
+client to our udpin port) and TCP (its SERIAL0 server). The first flight boots through
+the pre-arm checks, arms, sets GUIDED_NOGPS, takes off and flies a roll and a yaw step
+with AQCSM through attitude-target; the second, over TCP, finds the vehicle flying and
+flies the same steps with the PID. Both must end in a holding mode and be judged ok.
+Every wait is bounded; the SITL process group is killed at the end.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from mavctl.cli import main as cli_main
+
+SITL_DIR = Path(
+    os.environ.get(
+        "MAVCTL_ARDUPILOT_DIR", Path(__file__).resolve().parents[2] / ".." / "shared" / "ardupilot"
+    )
+)
+START = SITL_DIR / "start-sitl"
+pytestmark = pytest.mark.skipif(
+    not (START.exists() and (SITL_DIR / "arducopter").exists()),
+    reason=f"ArduCopter SITL not found in {SITL_DIR} (start-sitl and arducopter)",
+)
+
+
+def _free_tcp_instance() -> int:
+    """An instance number whose SERIAL0 port (5760 + 10 * instance) is free."""
+    for instance in range(30, 90):
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            try:
+                s.bind(("0.0.0.0", 5760 + 10 * instance))
+            except OSError:
+                continue
+            return instance
+    pytest.skip("no free port for an ArduCopter SITL instance")
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Sitl:
+    def __init__(self, folder: Path) -> None:
+        self.instance = _free_tcp_instance()
+        self.tcp_port = 5760 + 10 * self.instance
+        self.udp_port = _free_udp_port()
+        self.log = folder / "sitl.log"
+        env = dict(
+            os.environ,
+            SITL_TCP="1",
+            SITL_INSTANCE=str(self.instance),
+            SITL_WORKDIR=str(folder / "sitl"),
+        )
+        with self.log.open("wb") as log:
+            self.proc = subprocess.Popen(
+                [str(START), "--serial1", f"udpclient:127.0.0.1:{self.udp_port}"],
+                env=env,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        self.proc.wait(timeout=10)
+
+
+@pytest.fixture(scope="module")
+def sitl(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Sitl]:
+    s = Sitl(tmp_path_factory.mktemp("arducopter"))
+    try:
+        yield s
+    finally:
+        s.stop()
+
+
+def _fly(link: str, controller: str, out: Path, *extra: str) -> dict[str, Any]:
+    code = cli_main(
+        [
+            "run",
+            "--connect",
+            link,
+            "--scenario",
+            "ardupilot-steps",
+            "--controller",
+            controller,
+            "--out",
+            str(out),
+            "--timeout",
+            "60",
+            "--prearm-timeout",
+            "120",
+            "--no-record",
+            *extra,
+        ]
+    )
+    assert code == 0, f"mavctl run exited {code} (its steps are on stderr)"
+    record: dict[str, Any] = json.loads((out / "metrics.json").read_text())
+    return record
+
+
+def _check(record: dict[str, Any], *, took_off: bool) -> None:
+    proc = record["procedure"]
+    assert proc["profile"] == "ardupilot"
+    # ArduCopter refuses intervals under 3 ms at its 400 Hz loop: 200 Hz is granted
+    assert proc["requested_rate_hz"] == 1000.0 and proc["granted_rate_hz"] == 200.0
+    assert record["control_rate_hz"] == 200.0
+    details = [(s["kind"], s["detail"]) for s in proc["steps"]]
+    assert ("mode", "GUIDED_NOGPS set") in details
+    if took_off:
+        assert any(k == "arm" for k, _ in details)
+        assert any(k == "take-off" and d.startswith("climbing") for k, d in details)
+    assert any(k == "hand-over" for k, _ in details)
+    assert proc["safe_end_mode"] in ("BRAKE", "LOITER", "ALT_HOLD")
+    # the steps were flown, relative to the heading at hand-over, and tracked
+    roll, yaw = record["axes"]["roll"], record["axes"]["yaw"]
+    assert roll["step_deg"] == pytest.approx(10.0) and yaw["step_deg"] == pytest.approx(30.0)
+    assert roll["rise_time_s"] is not None and yaw["rise_time_s"] is not None
+    judgement = record.get("judgement")
+    if judgement is not None:
+        assert judgement["verdict"] == "ok", judgement["reasons"]
+
+
+def test_udp_boot_arm_takeoff_and_steps_with_aqcsm(sitl: Sitl, tmp_path: Path) -> None:
+    record = _fly(f"udpin:127.0.0.1:{sitl.udp_port}", "aqcsm", tmp_path / "aqcsm")
+    _check(record, took_off=True)
+
+
+def test_tcp_steps_with_pid(sitl: Sitl, tmp_path: Path) -> None:
+    record = _fly(f"tcp:localhost:{sitl.tcp_port}", "pid", tmp_path / "pid")
+    _check(record, took_off=False)
