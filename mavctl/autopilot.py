@@ -26,6 +26,7 @@ Every step is printed on stderr and kept in ``steps`` (the run's metrics and rec
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import sys
 import time
@@ -33,7 +34,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from mavctl.bridge import BridgeError
+from mavctl.errors import LinkError, PeerError
 from mavctl.frames import Vec3, quat_from_euler_zyx, wrap_pi
 from mavctl.link import codec
 
@@ -77,12 +78,8 @@ ARDUPILOT_PARAMS = (
 HOLD_SETPOINT_HZ = 50.0
 
 
-class ProcedureError(BridgeError):
+class ProcedureError(PeerError):
     """The vehicle did not do what a step of the flight procedure needs."""
-
-
-class LinkError(BridgeError):
-    """No vehicle answers on the link."""
 
 
 class Interrupted(Exception):
@@ -238,10 +235,8 @@ class Procedure:
             if left <= 0:
                 return False
             self._changed.clear()
-            try:
+            with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._changed.wait(), min(left, 0.1))
-            except TimeoutError:
-                pass
         return True
 
     def _new_statustexts(self) -> list[str]:
@@ -254,9 +249,7 @@ class Procedure:
     ) -> int | None:
         """Send COMMAND_LONG until its COMMAND_ACK arrives; the result, None on time-out."""
         p = (tuple(float(x) for x in params) + (0.0,) * 7)[:7]
-        msg = codec.CommandLong(
-            command, (p[0], p[1], p[2], p[3], p[4], p[5], p[6]), *self.target
-        )
+        msg = codec.CommandLong(command, (p[0], p[1], p[2], p[3], p[4], p[5], p[6]), *self.target)
         per_try = self.config.step_timeout_s / max(1, retries)
         for _ in range(retries):
             self.state.acks.pop(command, None)
@@ -369,11 +362,7 @@ class Procedure:
         self.step(
             "hand-over",
             f"attitude roll {r:.2f} pitch {p:.2f} yaw {y:.2f} deg"
-            + (
-                "; references absolute"
-                if self.config.absolute
-                else "; references relative to it"
-            ),
+            + ("; references absolute" if self.config.absolute else "; references relative to it"),
         )
 
     async def _set_mode(self, custom_mode: int, name: str) -> bool:
@@ -389,8 +378,9 @@ class Procedure:
             )
             return False
         ok = await self._wait(
-            lambda: self.state.heartbeat is not None
-            and self.state.heartbeat.custom_mode == custom_mode,
+            lambda: (
+                self.state.heartbeat is not None and self.state.heartbeat.custom_mode == custom_mode
+            ),
             self.config.step_timeout_s,
         )
         self.step("mode", f"{name} {'set' if ok else 'acknowledged but not reported'}")
@@ -472,10 +462,8 @@ class Procedure:
         task, self._hold = self._hold, None
         if task is not None:
             task.cancel()
-            try:
+            with contextlib.suppress(asyncio.CancelledError):
                 await task
-            except asyncio.CancelledError:
-                pass
 
     async def _hold_loop(self) -> None:
         period = 1.0 / HOLD_SETPOINT_HZ
@@ -510,9 +498,7 @@ class Procedure:
         await self.command(codec.MAV_CMD_SET_MESSAGE_INTERVAL, (33, 100_000))  # position 10 Hz
         hb = self.state.heartbeat
         flying = (
-            hb is not None
-            and hb.armed
-            and (self._height_m() or 0.0) >= 0.8 * cfg.takeoff_height_m
+            hb is not None and hb.armed and (self._height_m() or 0.0) >= 0.8 * cfg.takeoff_height_m
         )
         if not await self._set_mode(COPTER_GUIDED_NOGPS, "GUIDED_NOGPS"):
             raise ProcedureError("the vehicle refused GUIDED_NOGPS (custom mode 20)")
@@ -535,17 +521,17 @@ class Procedure:
                 f"(thrust {thrust:.3f} as {semantics})",
             )
             ok = await self._wait(
-                lambda: (self._height_m() or 0.0) >= cfg.takeoff_height_m
-                or not self._armed(),
+                lambda: (self._height_m() or 0.0) >= cfg.takeoff_height_m or not self._armed(),
                 cfg.takeoff_timeout_s,
             )
             if not self._armed():
                 raise ProcedureError("the vehicle disarmed during the take-off")
             if not ok:
                 h = self._height_m()
+                height = "unknown" if h is None else f"{h:.2f} m"
                 raise ProcedureError(
                     f"take-off did not reach {cfg.takeoff_height_m:g} m within "
-                    f"{cfg.takeoff_timeout_s:g} s (height {'unknown' if h is None else f'{h:.2f} m'})"
+                    f"{cfg.takeoff_timeout_s:g} s (height {height})"
                 )
             self.set_hold_thrust(self._thrust(0.0))
         # settle: the climb has stopped and the attitude is level for a second
@@ -625,9 +611,7 @@ class Procedure:
             await self.stop_hold()
 
 
-def relative_reference(
-    base: Callable[[float], Vec3], offset_rad: Vec3
-) -> Callable[[float], Vec3]:
+def relative_reference(base: Callable[[float], Vec3], offset_rad: Vec3) -> Callable[[float], Vec3]:
     """``base`` shifted by the hand-over attitude (yaw wrapped to [-pi, pi])."""
     o0, o1, o2 = offset_rad
 

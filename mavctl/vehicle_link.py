@@ -22,19 +22,19 @@ from mavctl.airframe import Airframe, FrameLayout
 from mavctl.autopilot import (
     IGNORE_BODY_RATES,
     Interrupted,
-    LinkError,
     Procedure,
     ProcedureConfig,
     relative_reference,
 )
 from mavctl.bridge import TIMER_S, BridgeError, LinkRecorder
-from mavctl.link import codec
 from mavctl.control.base import Command
+from mavctl.errors import LinkError
 from mavctl.frames import Vec3, quat_from_euler_zyx
+from mavctl.link import codec
 from mavctl.link.session import ATTITUDE_ID, FLYING, HIGHRES_IMU_ID, BridgeSession
 from mavctl.link.transport import Endpoint, Link, open_link
 from mavctl.realtime import quiet_gc
-from mavctl.runner import RunSpec, make_session
+from mavctl.runner import RunSpec
 
 # ArduPilot's SITL multicopter model ("--model quad", libraries/SITL/SIM_Frame): mass
 # 3.0 kg, diagonal 0.35 m, PLUS frame (FRAME_CLASS 1, FRAME_TYPE 0), hover throttle 0.39;
@@ -71,8 +71,10 @@ def ardupilot_rate_bandwidth(params: dict[str, float], airframe: Airframe) -> tu
     each side) / inertia."""
     inertia = airframe.inertia_diag()
     f = airframe.motor_max_thrust_n
-    lever = airframe.arm_length_m if airframe.layout == FrameLayout.PLUS else (
-        airframe.arm_length_m / math.sqrt(2.0)
+    lever = (
+        airframe.arm_length_m
+        if airframe.layout == FrameLayout.PLUS
+        else (airframe.arm_length_m / math.sqrt(2.0))
     )
     roll_nm = 2.0 * 0.5 * f * lever * (1.0 if airframe.layout == FrameLayout.PLUS else 2.0)
     yaw_nm = 4.0 * 0.5 * f * airframe.yaw_torque_per_thrust_m

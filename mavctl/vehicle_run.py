@@ -11,10 +11,9 @@ from typing import Any
 
 from mavctl import cli
 from mavctl.autopilot import Interrupted, ProcedureConfig
-from mavctl.bridge import BridgeError
 from mavctl.link import options as link_options
-from mavctl.runner import make_session, run_metrics
 from mavctl.link.session import BridgeSession
+from mavctl.runner import judge_record, judge_run, make_session, run_metrics, trace_arrays
 from mavctl.vehicle_link import (
     AttitudeSetpointSession,
     VehicleFlight,
@@ -113,16 +112,22 @@ async def run_vehicle(args: argparse.Namespace, stop: asyncio.Event) -> int:
     if args.vehicle_attitude:
         record["controller"] = "vehicle-attitude"
     record["procedure"] = procedure_record(flight)
-    record["health"] = health_record(flight)
-    code = cli.EXIT_INTERRUPTED if interrupted else cli.EXIT_OK
+    record["health"] = health_record(flight) | (record.get("health") or {})
+    judge_record(record, judge_run(spec, trace_arrays(session.trace), record["health"]))
+    verdict = str(record["judgement"]["verdict"])
     folder = run.folder
+    code: int
     try:
         cli._finish(args, spec, record, folder)
     except OSError as exc:
         print(f"mavctl: cannot write metrics.json: {exc.strerror or exc}", file=sys.stderr)
-        code = code or cli.EXIT_FAILED
+        code = cli.EXIT_FAILED
+    else:
+        code = cli.verdict_exit(record, allow_failed=args.allow_failed)
+    if interrupted:
+        code = cli.EXIT_INTERRUPTED
     run.manifest["procedure"] = record["procedure"]
-    run.finish(session, status="interrupted" if interrupted else "ok", exit_code=code)
+    run.finish(session, status="interrupted" if interrupted else verdict, exit_code=code)
     if run.error:
         print(f"mavctl: the flight completed but {run.error}", file=sys.stderr)
         code = code or cli.EXIT_FAILED
@@ -131,4 +136,4 @@ async def run_vehicle(args: argparse.Namespace, stop: asyncio.Event) -> int:
     return code
 
 
-__all__ = ["BridgeError", "run_vehicle"]
+__all__ = ["run_vehicle"]

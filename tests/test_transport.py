@@ -121,12 +121,16 @@ def test_framer_resynchronises_after_garbage_and_a_corrupted_length() -> None:
     out = framer.feed(stream) + framer.feed(frames[5] * 8)  # enough for the bad length
     got = [type(r.msg) for r in codec.Decoder().feed(out)]
     # only the frame whose length was hit is lost
-    assert got == [
-        codec.Heartbeat,
-        codec.Statustext,
-        codec.ParamValue,
-        codec.GlobalPositionInt,
-    ] + [codec.CommandAck] * 8
+    assert (
+        got
+        == [
+            codec.Heartbeat,
+            codec.Statustext,
+            codec.ParamValue,
+            codec.GlobalPositionInt,
+        ]
+        + [codec.CommandAck] * 8
+    )
     assert framer.garbage_bytes >= 9 + len(bad)
 
 
@@ -282,7 +286,7 @@ def test_udpin_answers_the_vehicle_that_speaks_and_ignores_others() -> None:
             def connection_made(self, transport: asyncio.BaseTransport) -> None:
                 self.t = cast(asyncio.DatagramTransport, transport)
                 self.plant = _Plant(spec, self.t.sendto)
-                loop.create_task(self.heartbeats())
+                self.task = loop.create_task(self.heartbeats())
 
             async def heartbeats(self) -> None:
                 # a vehicle's UDP client output speaks first, with its heartbeat

@@ -27,7 +27,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import cast
 
-from mavctl.bridge import BridgeError
+from mavctl.errors import LinkError
 from mavctl.link import codec
 
 KINDS = ("udpout", "udpin", "tcp", "serial")
@@ -40,7 +40,7 @@ _BAUDS = {
 Receive = Callable[[bytes, float], None]
 
 
-class TransportError(BridgeError):
+class TransportError(LinkError):
     """A link that cannot be named or opened (bad address, refused, no such device)."""
 
 
@@ -207,9 +207,7 @@ class _Serial(Link):
         try:
             self.fd = os.open(endpoint.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
         except OSError as exc:
-            raise TransportError(
-                f"cannot open {endpoint.device}: {exc.strerror or exc}"
-            ) from None
+            raise TransportError(f"cannot open {endpoint.device}: {exc.strerror or exc}") from None
         try:
             attrs = termios.tcgetattr(self.fd)
             # raw mode: no echo, no line discipline, 8 data bits, no parity
@@ -298,7 +296,9 @@ async def open_link(endpoint: Endpoint, on_receive: Receive, *, timeout_s: float
             )
         except (OSError, TimeoutError) as exc:
             reason = getattr(exc, "strerror", None) or "timed out"
-            raise TransportError(f"cannot connect to tcp:{endpoint.host}:{endpoint.port}: {reason}") from None
+            raise TransportError(
+                f"cannot connect to tcp:{endpoint.host}:{endpoint.port}: {reason}"
+            ) from None
         return proto
     local = ("127.0.0.1", 0) if endpoint.kind == "udpout" else (endpoint.host, endpoint.port)
     if endpoint.kind == "udpout" and not endpoint.host.startswith("127."):
