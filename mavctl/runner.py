@@ -102,11 +102,22 @@ def torque_limit_for(spec: RunSpec) -> Vec3:
 
 
 def make_session(
-    spec: RunSpec, *, session_type: type[BridgeSession] = BridgeSession, **fields: Any
+    spec: RunSpec,
+    *,
+    session_type: type[BridgeSession] = BridgeSession,
+    torque_limit_nm: Vec3 | None = None,
+    **fields: Any,
 ) -> BridgeSession:
     """The bridge session of a run; ``fields``: further ``SessionConfig`` fields (e.g.
-    what a vehicle profile sets: ``use_highres_imu``, ``attitude_thrust``)."""
+    what a vehicle profile sets: ``use_highres_imu``, ``attitude_thrust``);
+    ``torque_limit_nm``: a tighter limit than the output path's (a vehicle's own)."""
     limit = torque_limit_for(spec)
+    if torque_limit_nm is not None:
+        limit = (
+            min(limit[0], torque_limit_nm[0]),
+            min(limit[1], torque_limit_nm[1]),
+            min(limit[2], torque_limit_nm[2]),
+        )
     context = ControllerContext(
         inertia_kgm2=spec.airframe.inertia_diag(),
         torque_limit_nm=limit,

@@ -295,6 +295,18 @@ def profile_spec(spec: RunSpec, profile: str, granted_hz: float) -> RunSpec:
     )
 
 
+def ardupilot_torque_limit_nm(params: dict[str, float], airframe: Airframe) -> Vec3 | None:
+    """The torque the vehicle lets a rate setpoint make: ArduCopter shapes body-rate
+    setpoints with its angular-acceleration limits ATC_ACCEL_{R,P,Y}_MAX (centidegrees per
+    s²), so more torque than inertia x that limit is never delivered."""
+    names = ("ATC_ACCEL_R_MAX", "ATC_ACCEL_P_MAX", "ATC_ACCEL_Y_MAX")
+    if not all(params.get(n, 0.0) > 0.0 for n in names):
+        return None
+    inertia = airframe.inertia_diag()
+    lim = tuple(inertia[i] * math.radians(params[n] / 100.0) for i, n in enumerate(names))
+    return (lim[0], lim[1], lim[2])
+
+
 def session_options(
     profile: str,
     params: dict[str, float],
@@ -310,13 +322,14 @@ def session_options(
 
 def _profile_options(profile: str, params: dict[str, float], spec: RunSpec) -> dict[str, Any]:
     if profile == "ardupilot":
+        limit = ardupilot_torque_limit_nm(params, spec.airframe)
         thrust_as_throttle = int(params.get("GUID_OPTIONS", 0)) & 8
         return {
             "use_highres_imu": False,  # ATTITUDE alone: its own rates and time stamp
             "attitude_thrust": params.get("MOT_THST_HOVER", 0.5) if thrust_as_throttle else 0.5,
             "disarm_at_end": False,
             "rate_loop_bandwidth_rad_s": ardupilot_rate_bandwidth(params, spec.airframe),
-        }
+        } | ({} if limit is None else {"torque_limit_nm": limit})
     if profile == "px4":
         return {"use_highres_imu": False, "attitude_thrust": 0.5, "disarm_at_end": False}
     return {}

@@ -74,11 +74,28 @@ async def run_vehicle(args: argparse.Namespace, stop: asyncio.Event) -> int:
             profile = await proc.connect()
             granted = await proc.negotiate_rate(spec.control_rate_hz, telemetry_ids(profile))
             spec = profile_spec(spec, profile, granted)
+            options = session_options(profile, proc.state.params, spec, args.rate_loop_bw)
+            if spec.controller == "pid":
+                # the PID's output is a normalised mix command scaled by the torque limit:
+                # a tighter limit would scale its gains down; the vehicle shapes its own
+                options.pop("torque_limit_nm", None)
             session = make_session(
                 spec,
                 session_type=AttitudeSetpointSession if args.vehicle_attitude else BridgeSession,
-                **session_options(profile, proc.state.params, spec, args.rate_loop_bw),
+                **options,
             )
+            if spec.output == "attitude-target":
+                bw = session.config.rate_loop_bandwidth_rad_s
+                proc.step(
+                    "model",
+                    f"airframe {spec.airframe.name} (inertia "
+                    + ", ".join(f"{v:.4f}" for v in spec.airframe.inertia_diag())
+                    + " kg m²), torque limit "
+                    + ", ".join(f"{v:.3f}" for v in session.torque_limit_nm)
+                    + " N·m, rate-loop bandwidth "
+                    + ", ".join(f"{v:.1f}" for v in bw)
+                    + " rad/s",
+                )
             folder = cli._run_folder(args, spec)
             run = cli._recording(args, "run", spec, folder, session)
             flight.attach(session, run.recorder)

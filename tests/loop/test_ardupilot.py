@@ -115,11 +115,11 @@ def _fly(link: str, controller: str, out: Path, *extra: str) -> dict[str, Any]:
     return record
 
 
-def _check(record: dict[str, Any], *, took_off: bool) -> None:
+def _check(record: dict[str, Any], *, took_off: bool, requested_hz: float) -> None:
     proc = record["procedure"]
     assert proc["profile"] == "ardupilot"
     # ArduCopter refuses intervals under 3 ms at its 400 Hz loop: 200 Hz is granted
-    assert proc["requested_rate_hz"] == 1000.0 and proc["granted_rate_hz"] == 200.0
+    assert proc["requested_rate_hz"] == requested_hz and proc["granted_rate_hz"] == 200.0
     assert record["control_rate_hz"] == 200.0
     details = [(s["kind"], s["detail"]) for s in proc["steps"]]
     assert ("mode", "GUIDED_NOGPS set") in details
@@ -132,16 +132,23 @@ def _check(record: dict[str, Any], *, took_off: bool) -> None:
     roll, yaw = record["axes"]["roll"], record["axes"]["yaw"]
     assert roll["step_deg"] == pytest.approx(10.0) and yaw["step_deg"] == pytest.approx(30.0)
     assert roll["rise_time_s"] is not None and yaw["rise_time_s"] is not None
-    judgement = record.get("judgement")
-    if judgement is not None:
+    judgement = record["judgement"]
+    if requested_hz == 200.0:
         assert judgement["verdict"] == "ok", judgement["reasons"]
+    else:  # a reduced rate is at least degraded, and here nothing else is wrong
+        assert judgement["verdict"] == "degraded"
+        assert judgement["reasons"] == [
+            f"telemetry rate reduced to 200 Hz of {requested_hz:g} Hz requested"
+        ]
 
 
 def test_udp_boot_arm_takeoff_and_steps_with_aqcsm(sitl: Sitl, tmp_path: Path) -> None:
-    record = _fly(f"udpin:127.0.0.1:{sitl.udp_port}", "aqcsm", tmp_path / "aqcsm")
-    _check(record, took_off=True)
+    link = f"udpin:127.0.0.1:{sitl.udp_port}"
+    record = _fly(link, "aqcsm", tmp_path / "aqcsm", "--rate-hz", "200")
+    _check(record, took_off=True, requested_hz=200.0)
 
 
-def test_tcp_steps_with_pid(sitl: Sitl, tmp_path: Path) -> None:
+def test_tcp_negotiated_rate_and_steps_with_pid(sitl: Sitl, tmp_path: Path) -> None:
+    # the default 1000 Hz is refused: the fastest rate the 400 Hz loop divides is taken
     record = _fly(f"tcp:localhost:{sitl.tcp_port}", "pid", tmp_path / "pid")
-    _check(record, took_off=False)
+    _check(record, took_off=False, requested_hz=1000.0)
