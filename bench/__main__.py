@@ -1,7 +1,9 @@
 """``python -m bench``: every benchmark, a table, and ``bench/results.json``.
 
 Sections: controllers, plant, codec, lockstep, realtime, scaling (and ``logs``, the log
-readers' benchmark in ``bench.bench_logs``, only with ``--with-logs``: it takes minutes).
+readers' benchmark in ``bench.bench_logs``, only with ``--with-logs``: it takes minutes;
+``ardupilot``, ArduCopter SITL against mavctl's controllers in ``bench.ardupilot``, only
+with ``--with-ardupilot``).
 Each figure is the median of several runs with its spread. ``--quick`` shortens the
 realtime runs to a few seconds and uses fewer repetitions. The targets of the loop and the
 controller are checked at the end of the table.
@@ -179,6 +181,11 @@ def main(argv: list[str] | None = None) -> int:
         help=f"run only these sections: {', '.join(SECTIONS)}",
     )
     p.add_argument("--with-logs", action="store_true", help="also run bench.bench_logs")
+    p.add_argument(
+        "--with-ardupilot",
+        action="store_true",
+        help="also run bench.ardupilot (ArduCopter SITL from ../shared/ardupilot; minutes)",
+    )
     p.add_argument("--out", type=Path, default=RESULTS, help=f"default {RESULTS}")
     p.add_argument(
         "--table", type=Path, default=None, help="only print the table of a results file"
@@ -217,6 +224,11 @@ def main(argv: list[str] | None = None) -> int:
             [sys.executable, "-m", "bench.bench_logs", "--out", str(logs_out)], check=False
         )
         results["logs"] = {"see": logs_out.name}
+    if args.with_ardupilot:
+        ardu_out = args.out.with_name("results_ardupilot.json")
+        ardu_cmd = [sys.executable, "-m", "bench.ardupilot", "--out", str(ardu_out)]
+        subprocess.run(ardu_cmd + (["--quick"] if args.quick else []), check=False)
+        results["ardupilot"] = {"see": ardu_out.name}
     results["targets"] = check_targets(results["results"])
     results["elapsed_s"] = time.time() - started
     args.out.write_text(json.dumps(results, indent=1) + "\n", encoding="utf-8")

@@ -455,6 +455,8 @@ class Procedure:
         att = self.state.attitude
         self._hold_yaw_rad = att.yaw_rad if att is not None else 0.0
         self._hold_thrust = thrust
+        # the first one now: whatever is sent next (a mode change) follows a level attitude
+        self.send(self._level_setpoint(thrust))
         if self._hold is None or self._hold.done():
             self._hold = asyncio.get_running_loop().create_task(self._hold_loop())
 

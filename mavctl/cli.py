@@ -231,6 +231,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="ArduPilot: climb to this height above home before handing over (default 3)",
     )
     pr.add_argument(
+        "--takeoff-timeout",
+        type=float,
+        default=30.0,
+        help="give up the take-off after this many seconds (default 30)",
+    )
+    pr.add_argument(
         "--prearm-timeout",
         type=float,
         default=90.0,

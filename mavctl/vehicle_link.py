@@ -31,6 +31,7 @@ from mavctl.control.base import Command
 from mavctl.errors import LinkError
 from mavctl.frames import Vec3, quat_from_euler_zyx
 from mavctl.link import codec
+from mavctl.link.faults import DelayedSender, FaultInjector
 from mavctl.link.session import ATTITUDE_ID, FLYING, HIGHRES_IMU_ID, BridgeSession
 from mavctl.link.transport import Endpoint, Link, open_link
 from mavctl.realtime import quiet_gc
@@ -147,14 +148,21 @@ class VehicleFlight:
             config, self.encoder, self.decoder, self._send, stop, log=log, note=self._note
         )
         self._notes: list[tuple[str, str]] = []
+        self._delayed: DelayedSender | None = None
         self._timer: asyncio.Task[None] | None = None
 
     # --- link -------------------------------------------------------------------------
 
-    async def open(self) -> None:
+    async def open(self, faults: FaultInjector | None = None) -> None:
+        """Open the link; ``faults`` (tests, demonstrations) is applied to what we send."""
         self.link = await open_link(self.endpoint, self._rx)
+        if faults is not None:
+            self._delayed = DelayedSender(faults, self.link.send, t0_s=time.monotonic())
 
     def close(self) -> None:
+        if self._delayed is not None:
+            self._delayed.close()
+            self._delayed = None
         if self.link is not None:
             self.link.close()
 
@@ -164,7 +172,9 @@ class VehicleFlight:
             self.recorder.on_tx([data], t)
         elif self.session is None:
             self._early.append((True, data, t))
-        if self.link is not None:
+        if self._delayed is not None:
+            self._delayed.submit(data)
+        elif self.link is not None:
             self.link.send(data)
 
     def _rx(self, chunk: bytes, t_rx: float) -> None:

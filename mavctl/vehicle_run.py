@@ -12,6 +12,7 @@ from typing import Any
 from mavctl import cli
 from mavctl.autopilot import Interrupted, ProcedureConfig
 from mavctl.link import options as link_options
+from mavctl.link.faults import TO_VEHICLE
 from mavctl.link.session import BridgeSession
 from mavctl.runner import judge_record, judge_run, make_session, run_metrics, trace_arrays
 from mavctl.vehicle_link import (
@@ -52,19 +53,19 @@ def health_record(flight: VehicleFlight) -> dict[str, Any]:
 async def run_vehicle(args: argparse.Namespace, stop: asyncio.Event) -> int:
     spec = cli._spec(args, "realtime")
     faults = link_options.link_faults(args, spec.scenario.link)
-    if faults.to_vehicle.active or faults.to_bridge.active:
-        raise cli.CliError("link faults are injected by `mavctl sitl` only, not on a real link")
+    injector = faults.injector(TO_VEHICLE) if faults.to_vehicle.active else None
     pconfig = ProcedureConfig(
         profile=args.profile,
         takeoff_height_m=args.takeoff_m,
         prearm_timeout_s=args.prearm_timeout,
+        takeoff_timeout_s=args.takeoff_timeout,
         absolute=args.absolute,
     )
     flight = VehicleFlight(args.connect, pconfig, stop)
     link_options.attach_signing(
         link_options.signing(args, "bridge"), flight.encoder, flight.decoder
     )
-    await flight.open()
+    await flight.open(injector)
     proc = flight.procedure
     run = None
     session = None

@@ -1,0 +1,234 @@
+"""ArduCopter SITL: the same steps flown by ArduCopter's own attitude controller and by
+each mavctl controller (``python -m bench.ardupilot``, or ``python -m bench --with-ardupilot``).
+
+One ArduCopter V4.7.0-dev SITL (../shared/ardupilot, real time, TCP) for the whole
+benchmark. The first flight takes off; every flight then sets GUIDED_NOGPS, waits until
+the vehicle holds level, hands over and flies one step relative to the hand-over attitude
+(``ardupilot-roll``: roll +10 deg; ``ardupilot-yaw``: yaw +30 deg), and ends in a
+holding mode. The yardstick (``vehicle-attitude``) sends the reference as a quaternion
+SET_ATTITUDE_TARGET; the mavctl controllers send body rates through ``attitude-target``,
+at the stream rate ArduCopter grants (200 Hz). Flights alternate controllers within each
+repetition, so a drift of the machine's speed touches all of them alike.
+
+Per flight: rise, settle (2 % band), overshoot, residual (mean |error| over the last
+0.5 s: the run's steady-state error), the judge's verdict, and what the round trip costs:
+the control period against ArduCopter's 400 Hz loop, and the sample age at the moment a
+command acts as the latency compensation measured it (``horizon_ms_mean``). Medians over
+the repetitions go to the table and ``bench/results_ardupilot.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from bench.common import machine
+
+SITL_DIR = Path(
+    os.environ.get(
+        "MAVCTL_ARDUPILOT_DIR", Path(__file__).resolve().parents[1] / ".." / "shared" / "ardupilot"
+    )
+)
+RESULTS = Path(__file__).with_name("results_ardupilot.json")
+YARDSTICK = "vehicle-attitude"
+CONTROLLERS = (
+    YARDSTICK,
+    "aqcsm",
+    "aqcsm-integral",
+    "aqcsm-tde",
+    "aqcsm-direct",
+    "smc",
+    "smc-bl",
+    "pid",
+)
+QUICK_CONTROLLERS = (YARDSTICK, "aqcsm", "pid")
+STEPS = {"roll": "ardupilot-roll", "yaw": "ardupilot-yaw"}
+KEYS = ("rise_time_s", "settling_time_s", "overshoot_pct", "steady_state_error_deg")
+GOAL_FACTOR = 1.5  # AQCSM within 1.5x the yardstick's settling and residual
+
+
+def _free_instance() -> int:
+    for instance in range(30, 90):
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            try:
+                s.bind(("0.0.0.0", 5760 + 10 * instance))
+            except OSError:
+                continue
+            return instance
+    raise RuntimeError("no free port for an ArduCopter SITL instance")
+
+
+def _fly(port: int, controller: str, scenario: str, out: Path) -> dict[str, Any]:
+    cmd = [
+        sys.executable,
+        "-c",
+        "import sys; from mavctl.cli import main; sys.exit(main())",
+        "run",
+        "--connect",
+        f"tcp:127.0.0.1:{port}",
+        "--scenario",
+        scenario,
+        "--rate-hz",
+        "200",
+        "--timeout",
+        "60",
+        "--prearm-timeout",
+        "120",
+        "--no-record",
+        "--allow-failed",
+        "--out",
+        str(out),
+        "--controller",
+        "aqcsm" if controller == YARDSTICK else controller,
+    ]
+    if controller == YARDSTICK:
+        cmd.append("--vehicle-attitude")
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=240, check=False)
+    row: dict[str, Any] = {"exit": proc.returncode}
+    path = out / "metrics.json"
+    if not path.exists():
+        row["error"] = (proc.stderr.strip().splitlines() or ["no output"])[-1]
+        return row
+    record = json.loads(path.read_text())
+    axis = "roll" if scenario.endswith("roll") else "yaw"
+    m = record["axes"][axis]
+    row.update({k: m.get(k) for k in KEYS})
+    row["verdict"] = record["judgement"]["verdict"]
+    row["granted_rate_hz"] = record["procedure"]["granted_rate_hz"]
+    lc = record["link"].get("latency_compensation") or {}
+    row["horizon_ms_mean"] = lc.get("horizon_ms_mean")
+    row["command_delay_ms"] = lc.get("command_delay_ms")
+    row["bridge_latency_ms_p50"] = record["loop"]["latency_ms_p50"]
+    row["bridge_latency_ms_p99"] = record["loop"]["latency_ms_p99"]
+    return row
+
+
+def _median(values: list[Any]) -> float | None:
+    vals = [float(v) for v in values if v is not None]
+    return statistics.median(vals) if vals else None
+
+
+def run(reps: int, controllers: tuple[str, ...]) -> dict[str, Any]:
+    start = SITL_DIR / "start-sitl"
+    if not start.exists():
+        return {"skipped": f"ArduCopter SITL not found in {SITL_DIR}"}
+    instance = _free_instance()
+    port = 5760 + 10 * instance
+    work = Path(tempfile.mkdtemp(prefix="bench-ardupilot-"))
+    env = dict(os.environ, SITL_TCP="1", SITL_INSTANCE=str(instance), SITL_WORKDIR=str(work))
+    with (work / "sitl.log").open("wb") as log:
+        sitl = subprocess.Popen(
+            [str(start)], env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
+        )
+    flights: list[dict[str, Any]] = []
+    t0 = time.perf_counter()
+    try:
+        for rep in range(reps):
+            for axis, scenario in STEPS.items():
+                for controller in controllers:
+                    out = work / f"{rep}-{axis}-{controller}"
+                    row = _fly(port, controller, scenario, out)
+                    row.update(rep=rep, axis=axis, controller=controller)
+                    flights.append(row)
+                    print(
+                        f"[ardupilot] {rep} {axis:<4} {controller:<16} "
+                        + ", ".join(f"{k}={row.get(k)}" for k in (*KEYS, "verdict")),
+                        file=sys.stderr,
+                        flush=True,
+                    )
+    finally:
+        if sitl.poll() is None:
+            os.killpg(sitl.pid, signal.SIGKILL)
+        sitl.wait(timeout=10)
+    summary: dict[str, dict[str, Any]] = {}
+    for axis in STEPS:
+        for controller in controllers:
+            rows = [f for f in flights if f["axis"] == axis and f["controller"] == controller]
+            cell: dict[str, Any] = {k: _median([r.get(k) for r in rows]) for k in KEYS}
+            cell["verdicts"] = [r.get("verdict", "error") for r in rows]
+            cell["horizon_ms_mean"] = _median([r.get("horizon_ms_mean") for r in rows])
+            summary.setdefault(axis, {})[controller] = cell
+    return {
+        "flights": flights,
+        "summary": summary,
+        "goal": goal(summary),
+        "reps": reps,
+        "elapsed_s": time.perf_counter() - t0,
+    }
+
+
+def goal(summary: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """AQCSM's settling and residual over the yardstick's, per axis; met when <= 1.5."""
+    out: dict[str, Any] = {}
+    for axis, cells in summary.items():
+        ref, ours = cells.get(YARDSTICK), cells.get("aqcsm")
+        if ref is None or ours is None:
+            continue
+        ratios: dict[str, float | None] = {}
+        for key in ("settling_time_s", "steady_state_error_deg"):
+            a, b = ours.get(key), ref.get(key)
+            ratios[key] = None if a is None or b is None or b <= 0 else a / b
+        met = all(r is not None and r <= GOAL_FACTOR for r in ratios.values())
+        out[axis] = {"ratios": ratios, "met": met}
+    return out
+
+
+def table(result: dict[str, Any]) -> str:
+    if "skipped" in result:
+        return f"ardupilot: skipped: {result['skipped']}"
+    lines = [
+        "step  controller        rise s  settle s  overshoot %  residual deg  verdicts     "
+        "sample age ms"
+    ]
+
+    def f(v: Any, d: int) -> str:
+        return "-" if v is None else f"{v:.{d}f}"
+
+    for axis, cells in result["summary"].items():
+        for controller, c in cells.items():
+            lines.append(
+                f"{axis:<5} {controller:<16} {f(c['rise_time_s'], 3):>7} "
+                f"{f(c['settling_time_s'], 3):>9} {f(c['overshoot_pct'], 1):>12} "
+                f"{f(c['steady_state_error_deg'], 3):>13}  {','.join(c['verdicts']):<12} "
+                f"{f(c['horizon_ms_mean'], 1):>6}"
+            )
+    for axis, g in result["goal"].items():
+        r = g["ratios"]
+        lines.append(
+            f"goal {axis}: aqcsm/ArduCopter settling {f(r['settling_time_s'], 2)}x, residual "
+            f"{f(r['steady_state_error_deg'], 2)}x (goal <= {GOAL_FACTOR}x): "
+            + ("met" if g["met"] else "NOT met")
+        )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m bench.ardupilot", description=__doc__)
+    p.add_argument("--reps", type=int, default=3, help="repetitions (default 3; quick 1)")
+    p.add_argument("--quick", action="store_true", help="1 repetition; ArduCopter, aqcsm, pid")
+    p.add_argument("--out", type=Path, default=RESULTS, help=f"default {RESULTS}")
+    args = p.parse_args(argv)
+    reps = 1 if args.quick else args.reps
+    controllers = QUICK_CONTROLLERS if args.quick else CONTROLLERS
+    started = time.time()
+    result = {"machine": machine(), "result": run(reps, controllers)}
+    result["machine"]["load_after"] = os.getloadavg()
+    result["elapsed_s"] = time.time() - started
+    args.out.write_text(json.dumps(result, indent=1) + "\n", encoding="utf-8")
+    print(table(result["result"]))
+    print(f"results: {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
