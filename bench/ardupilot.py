@@ -95,6 +95,8 @@ def _fly(port: int, controller: str, scenario: str, out: Path) -> dict[str, Any]
         cmd.append("--vehicle-attitude")
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=240, check=False)
     row: dict[str, Any] = {"exit": proc.returncode}
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "stderr.txt").write_text(proc.stderr, encoding="utf-8")
     path = out / "metrics.json"
     if not path.exists():
         row["error"] = (proc.stderr.strip().splitlines() or ["no output"])[-1]

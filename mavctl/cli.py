@@ -203,9 +203,11 @@ def build_parser() -> argparse.ArgumentParser:
         "run",
         help="run the bridge against any MAVLink vehicle",
         description=(
-            "Connect to a vehicle at HOST:PORT over UDP, wait for its HEARTBEAT, request "
-            "ATTITUDE and HIGHRES_IMU at the control rate, arm, fly the scenario's references "
-            "and disarm at the end."
+            "Connect to a vehicle (UDP out or in, TCP, serial), choose its profile from its "
+            "HEARTBEAT and run its flight procedure: negotiate the stream rate, set the "
+            "mode, arm (printing the pre-arm reasons), take off or hand over, fly the "
+            "scenario's references (relative to the attitude at hand-over) and end safely "
+            "(ArduPilot: a holding mode; the plant: disarm). See docs/ardupilot.md."
         ),
     )
     pr.add_argument(
