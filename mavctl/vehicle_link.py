@@ -246,11 +246,10 @@ class VehicleFlight:
         session = self.session
         assert session is not None and self.link is not None
         if not absolute:
+            # (a trajectory's own reference rates do not change with a constant offset)
             session.reference_at = relative_reference(
                 session.reference_at, self.procedure.handover_rad
             )
-            if session.reference_rate_at is not None:
-                pass  # a trajectory's own rates do not change with a constant offset
         self._session_flying = True
         self._send_all(session.start(time.monotonic()))
         hb = self.procedure.heartbeat_frame

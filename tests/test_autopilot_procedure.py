@@ -6,6 +6,7 @@ setpoint as the last command."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import socket
@@ -224,3 +225,15 @@ def test_an_error_during_take_off_still_ends_safely(
     assert record is None  # the flight never started: no metrics, the manifest says failed
     manifest = json.loads((tmp_path / "manifest.json").read_text())
     assert manifest["status"] == "failed"
+
+
+def test_references_are_relative_to_the_hand_over_attitude() -> None:
+    from mavctl.autopilot import relative_reference
+
+    def base(t: float) -> tuple[float, float, float]:
+        return (0.0, 0.0, 0.0) if t < 1.0 else (math.radians(10.0), 0.0, math.radians(30.0))
+
+    ref = relative_reference(base, (0.01, -0.02, math.radians(170.0)))
+    assert ref(0.0) == pytest.approx((0.01, -0.02, math.radians(170.0)))
+    # +30 deg from a heading of 170 deg is -160 deg (wrapped), the short way round
+    assert ref(2.0) == pytest.approx((0.01 + math.radians(10.0), -0.02, math.radians(-160.0)))
