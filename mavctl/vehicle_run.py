@@ -61,6 +61,7 @@ async def run_vehicle(args: argparse.Namespace, stop: asyncio.Event) -> int:
         takeoff_timeout_s=args.takeoff_timeout,
         absolute=args.absolute,
     )
+    folder = cli._run_folder(args, spec)  # refused before the vehicle is touched
     flight = VehicleFlight(args.connect, pconfig, stop)
     link_options.attach_signing(
         link_options.signing(args, "bridge"), flight.encoder, flight.decoder
@@ -97,7 +98,6 @@ async def run_vehicle(args: argparse.Namespace, stop: asyncio.Event) -> int:
                     + ", ".join(f"{v:.1f}" for v in bw)
                     + " rad/s",
                 )
-            folder = cli._run_folder(args, spec)
             run = cli._recording(args, "run", spec, folder, session)
             flight.attach(session, run.recorder)
             await proc.prepare_flight()
@@ -133,7 +133,6 @@ async def run_vehicle(args: argparse.Namespace, stop: asyncio.Event) -> int:
     record["health"] = health_record(flight) | (record.get("health") or {})
     judge_record(record, judge_run(spec, trace_arrays(session.trace), record["health"]))
     verdict = str(record["judgement"]["verdict"])
-    folder = run.folder
     code: int
     try:
         cli._finish(args, spec, record, folder)
