@@ -19,6 +19,9 @@ import pytest
 from mavctl.cli import main as cli_main
 from mavctl.link import codec
 
+# real UDP sockets and a vehicle thread on the wall clock: the slow lane
+pytestmark = pytest.mark.udp
+
 PARAMS = {
     "SCHED_LOOP_RATE": 400.0,
     "GUID_OPTIONS": 0.0,

@@ -213,6 +213,7 @@ def _run(coro: Callable[[], Awaitable[VehicleFlight]]) -> VehicleFlight:
     return asyncio.run(asyncio.wait_for(coro(), 60.0))
 
 
+@pytest.mark.udp
 def test_tcp_link_flies_the_same_trajectory_as_the_in_process_loop() -> None:
     spec = _spec()
 
@@ -232,6 +233,7 @@ def test_tcp_link_flies_the_same_trajectory_as_the_in_process_loop() -> None:
     _assert_same_flight_as_in_process(_run(main), spec)
 
 
+@pytest.mark.udp
 def test_serial_link_over_a_pty_pair() -> None:
     spec = _spec()
     master, slave = os.openpty()
@@ -270,6 +272,7 @@ def test_serial_link_over_a_pty_pair() -> None:
     _assert_same_flight_as_in_process(flight, spec)
 
 
+@pytest.mark.udp
 def test_udpin_answers_the_vehicle_that_speaks_and_ignores_others() -> None:
     spec = _spec()
 
