@@ -213,8 +213,8 @@ def test_the_readme_commands_run_from_the_base_install(base_env: Path, tmp_path:
     spec = w / "tiny.toml"
     spec.write_text(
         'name = "tiny"\nscenario = "paper-nominal"\ncontrollers = ["aqcsm"]\nsamples = 2\n'
-        'seed = 1\n[vary.disturbance_roll_nm]\ndistribution = "uniform"\nlow = 0.0\n'
-        "high = 0.5\n",
+        'seed = 1\n[vary.payload_kg]\ndistribution = "uniform"\nlow = 0.0\n'
+        "high = 0.3\n",
         encoding="utf-8",
     )
     _run(b, "mavctl", "campaign", str(spec), "--out", str(w / "camp"), "--workers", "1", cwd=w)
