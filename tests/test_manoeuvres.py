@@ -10,7 +10,7 @@ import pytest
 
 from tools.attitude_view import AttitudeView, attitude_view
 from tools.logtypes import read_log
-from tools.manoeuvres import find_manoeuvres
+from tools.manoeuvres import LowRateError, find_manoeuvres
 
 LOG_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "flightlogs"
 SOLO = LOG_DIR / "solo_opensolo-4.0.1_guided_yaw_turns.BIN"
@@ -79,5 +79,9 @@ def test_32_and_tlog_views() -> None:
     vt = _view(_need(TLOG))
     assert vt.kind == "tlog"
     assert vt.armed and vt.armed[0].start_s - vt.time_s[0] > 400.0  # armed from about 460 s
-    found = find_manoeuvres(vt, axes=("yaw",))
+    # ATTITUDE at about 2.8 Hz: too slow for response metrics, refused in one line
+    assert 2.0 < vt.attitude_rate_hz < 3.5
+    with pytest.raises(LowRateError, match="below the 5 Hz"):
+        find_manoeuvres(vt, axes=("yaw",))
+    found = find_manoeuvres(vt, axes=("yaw",), min_rate_hz=1.0)
     assert found and all(m.mode in {"STABILIZE", "LOITER", "ALT_HOLD", "AUTO"} for m in found)

@@ -21,11 +21,22 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from tools.logtypes import FlightLog, MessageTable
+from tools.logtypes import FlightLog, LogError, MessageTable
 
 FloatArray = npt.NDArray[np.float64]
 LOGGING_GAP_S = 1.0
 """A gap this long in attitude records ends an armed interval with no disarm event."""
+EV_LAND_COMPLETE = 18
+EV_NOT_LANDED = 28
+MAV_LANDED_STATE_ON_GROUND = 1
+GRAVITY_M_S2 = 9.80665
+
+
+class NoAttitudeError(LogError, KeyError):
+    """The log holds no usable attitude records (fewer than two with a valid time)."""
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else "no attitude data"
 
 
 @dataclass(frozen=True, slots=True)
@@ -67,6 +78,22 @@ class AttitudeView:
     altitude_m: FloatArray | None
     armed: tuple[Interval, ...]
     modes: tuple[Interval, ...]
+    landed_flags: tuple[Interval, ...] | None = None
+    """Intervals the firmware's land detector said the vehicle was in the air (DataFlash
+    EV NOT_LANDED .. LAND_COMPLETE, tlog EXTENDED_SYS_STATE); None if the log has none."""
+    accel_time_s: FloatArray | None = None
+    accel_m_s2: npt.NDArray[np.float64] | None = None  # (n, 3) body-frame specific force
+    params: dict[str, float] | None = None
+    attitude_source: str = "ATT"
+
+    @property
+    def attitude_rate_hz(self) -> float:
+        """Median attitude sample rate (Hz)."""
+        if self.time_s.size < 2:
+            return 0.0
+        d = np.diff(self.time_s)
+        d = d[d > 0]
+        return float(1.0 / np.median(d)) if d.size else 0.0
 
     def mode_at(self, time_s: float) -> str:
         for m in self.modes:
@@ -79,6 +106,69 @@ class AttitudeView:
         for a in self.armed:
             out |= (time_s >= a.start_s) & (time_s <= a.end_s)
         return out
+
+
+def _clean(log: FlightLog, name: str) -> MessageTable:
+    """Main-segment records of ``name`` with a finite time, in time order, one per time."""
+    table = log.main(name)
+    t = table.time_s
+    ok = np.isfinite(t)
+    if bool(ok.all()) and (t.size < 2 or bool(np.all(np.diff(t) > 0))):
+        return table
+    idx = np.flatnonzero(ok)
+    idx = idx[np.argsort(t[idx], kind="stable")]
+    keep = np.r_[True, np.diff(t[idx]) > 0] if idx.size else np.zeros(0, dtype=bool)
+    mask = np.zeros(t.size, dtype=bool)
+    mask[idx[keep]] = True
+    sel = table.select(mask)
+    order = np.argsort(sel.time_s, kind="stable")
+    if bool(np.all(order == np.arange(order.size))):
+        return sel
+    return MessageTable(
+        name=sel.name,
+        time_s=sel.time_s[order],
+        offsets=sel.offsets[order],
+        segment=sel.segment[order],
+        columns={k: v[order] for k, v in sel.columns.items()},
+        units=sel.units,
+        source_system=None if sel.source_system is None else sel.source_system[order],
+    )
+
+
+def _attitude_table(log: FlightLog, name: str) -> MessageTable:
+    if name not in log:
+        raise NoAttitudeError(f"{log.path}: no attitude data (no {name} records)")
+    table = _clean(log, name)
+    if len(table) < 2:
+        raise NoAttitudeError(
+            f"{log.path}: no attitude data ({len(table)} {name} records with a valid time)"
+        )
+    return table
+
+
+def _flags_from_ev(log: FlightLog, armed: tuple[Interval, ...]) -> tuple[Interval, ...] | None:
+    if "EV" not in log:
+        return None
+    ev = log.main("EV")
+    if "Id" not in ev:
+        return None
+    order = np.argsort(ev.time_s, kind="stable")
+    ev_t, ids = ev.time_s[order], np.asarray(ev["Id"]).astype(np.int64)[order]
+    if not bool(np.isin(ids, (EV_LAND_COMPLETE, EV_NOT_LANDED)).any()):
+        return None
+    out: list[Interval] = []
+    for a in armed:
+        inside = (ev_t >= a.start_s - 0.5) & (ev_t <= a.end_s)
+        start: float | None = None
+        for t, i in zip(ev_t[inside].tolist(), ids[inside].tolist(), strict=True):
+            if i == EV_NOT_LANDED and start is None:
+                start = max(t, a.start_s)
+            elif i == EV_LAND_COMPLETE and start is not None:
+                out.append(Interval(start, t, "in the air"))
+                start = None
+        if start is not None:
+            out.append(Interval(start, a.end_s, "in the air"))
+    return tuple(out)
 
 
 def _col(table: MessageTable, *names: str) -> FloatArray:
@@ -137,16 +227,17 @@ def _before_gap(t: FloatArray, start: float, stop: float) -> float:
 
 
 def attitude_view(log: FlightLog) -> AttitudeView:
-    """Build the :class:`AttitudeView` of a log (raises KeyError if it has no attitude)."""
+    """Build the :class:`AttitudeView` of a log (raises :class:`NoAttitudeError`, a
+    :class:`LogError` and a KeyError, if it has no usable attitude records)."""
     return _from_dataflash(log) if log.kind == "dataflash" else _from_tlog(log)
 
 
 def _from_dataflash(log: FlightLog) -> AttitudeView:
-    att = log.main("ATT")
+    att = _attitude_table(log, "ATT")
     t = att.time_s
     rad = np.pi / 180.0
     yaw, yaw_des = _yaw_pair(_col(att, "Yaw") * rad, _col(att, "DesYaw") * rad)
-    rate = log.main("RATE") if "RATE" in log else None
+    rate = _clean(log, "RATE") if "RATE" in log else None
     rate_cols: list[FloatArray | None] = [None] * 6
     rate_out = None
     if rate is not None:
@@ -154,7 +245,7 @@ def _from_dataflash(log: FlightLog) -> AttitudeView:
         rate_out = np.column_stack([_col(rate, c) for c in ("ROut", "POut", "YOut")])
     motor_t = motors = None
     if "RCOU" in log:
-        rcou = log.main("RCOU")
+        rcou = _clean(log, "RCOU")
         names = [c for c in ("C1", "C2", "C3", "C4") if c in rcou] or [
             c for c in ("Chan1", "Chan2", "Chan3", "Chan4") if c in rcou
         ]
@@ -163,7 +254,7 @@ def _from_dataflash(log: FlightLog) -> AttitudeView:
     thr_t = thr = alt_t = alt = None
     hover = None
     if "CTUN" in log:
-        ctun = log.main("CTUN")
+        ctun = _clean(log, "CTUN")
         thr_t = ctun.time_s
         if "ThO" in ctun:
             thr = _col(ctun, "ThO")
@@ -172,6 +263,12 @@ def _from_dataflash(log: FlightLog) -> AttitudeView:
             thr = _col(ctun, "ThrOut") / 1000.0
             hover = log.params.get("THR_MID", 500.0) / 1000.0
         alt_t, alt = ctun.time_s, _col(ctun, "Alt")
+    acc_t = acc = None
+    if "IMU" in log:
+        imu = _clean(log, "IMU")
+        if all(c in imu for c in ("AccX", "AccY", "AccZ")) and len(imu):
+            acc_t = imu.time_s
+            acc = np.column_stack([_col(imu, c) for c in ("AccX", "AccY", "AccZ")])
     armed, modes = _intervals(log, t)
     return AttitudeView(
         kind=log.kind,
@@ -200,17 +297,22 @@ def _from_dataflash(log: FlightLog) -> AttitudeView:
         altitude_m=alt,
         armed=armed,
         modes=modes,
+        landed_flags=_flags_from_ev(log, armed),
+        accel_time_s=acc_t,
+        accel_m_s2=acc,
+        params=dict(log.params),
+        attitude_source="ATT",
     )
 
 
 def _from_tlog(log: FlightLog) -> AttitudeView:
-    att = log.main("ATTITUDE")
+    att = _attitude_table(log, "ATTITUDE")
     t = att.time_s
     rad = np.pi / 180.0
     roll, pitch = _col(att, "roll"), _col(att, "pitch")
     yaw_act = _col(att, "yaw")
     if "NAV_CONTROLLER_OUTPUT" in log:
-        nav = log.main("NAV_CONTROLLER_OUTPUT")
+        nav = _clean(log, "NAV_CONTROLLER_OUTPUT")
         roll_des = _hold(nav.time_s, _col(nav, "nav_roll") * rad, t)
         pitch_des = _hold(nav.time_s, _col(nav, "nav_pitch") * rad, t)
         yaw_des_raw = _hold(nav.time_s, _col(nav, "nav_bearing") * rad, t)
@@ -219,27 +321,41 @@ def _from_tlog(log: FlightLog) -> AttitudeView:
     yaw, yaw_des = _yaw_pair(yaw_act, yaw_des_raw)
     rate_des: list[FloatArray | None] = [None, None, None]
     if "ATTITUDE_TARGET" in log:
-        tgt = log.main("ATTITUDE_TARGET")
+        tgt = _clean(log, "ATTITUDE_TARGET")
         rate_des = [
             _hold(tgt.time_s, _col(tgt, c), t)
             for c in ("body_roll_rate", "body_pitch_rate", "body_yaw_rate")
         ]
     motor_t = motors = None
     if "SERVO_OUTPUT_RAW" in log:
-        servo = log.main("SERVO_OUTPUT_RAW")
+        servo = _clean(log, "SERVO_OUTPUT_RAW")
         motor_t = servo.time_s
         motors = np.column_stack([_col(servo, f"servo{i}_raw") for i in range(1, 5)])
     thr_t = thr = alt_t = alt = None
     if "VFR_HUD" in log:
-        hud = log.main("VFR_HUD")
+        hud = _clean(log, "VFR_HUD")
         thr_t, thr = hud.time_s, _col(hud, "throttle") / 100.0
     if "GLOBAL_POSITION_INT" in log:
-        gpi = log.main("GLOBAL_POSITION_INT")
+        gpi = _clean(log, "GLOBAL_POSITION_INT")
         alt_t, alt = gpi.time_s, _col(gpi, "relative_alt") / 1000.0
     hover = log.params.get("MOT_THST_HOVER")
     if hover is None and "THR_MID" in log.params:
         hover = log.params["THR_MID"] / 1000.0
+    acc_t = acc = None
+    for name in ("SCALED_IMU2", "RAW_IMU", "SCALED_IMU"):
+        if name in log and len(log.main(name)):
+            imu = _clean(log, name)
+            acc_t = imu.time_s
+            acc = np.column_stack([_col(imu, c) for c in ("xacc", "yacc", "zacc")]) * (
+                GRAVITY_M_S2 / 1000.0
+            )
+            break
     armed, modes = _intervals(log, t)
+    flags = None
+    if "EXTENDED_SYS_STATE" in log and len(log.main("EXTENDED_SYS_STATE")):
+        ess = _clean(log, "EXTENDED_SYS_STATE")
+        air = np.asarray(ess["landed_state"]) > MAV_LANDED_STATE_ON_GROUND
+        flags = _runs_to_intervals(ess.time_s, air)
     return AttitudeView(
         kind=log.kind,
         t0_s=float(t[0]),
@@ -267,4 +383,17 @@ def _from_tlog(log: FlightLog) -> AttitudeView:
         altitude_m=alt,
         armed=armed,
         modes=modes,
+        landed_flags=flags,
+        accel_time_s=acc_t,
+        accel_m_s2=acc,
+        params=dict(log.params),
+        attitude_source="ATTITUDE",
     )
+
+
+def _runs_to_intervals(t: FloatArray, on: npt.NDArray[np.bool_]) -> tuple[Interval, ...]:
+    out: list[Interval] = []
+    edges = np.flatnonzero(np.diff(np.r_[0, on.astype(np.int8), 0]))
+    for a, b in zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True):
+        out.append(Interval(float(t[a]), float(t[min(b, t.size - 1)]), "in the air"))
+    return tuple(out)

@@ -21,6 +21,7 @@ kept, marked with their segment number and reported as damage.
 
 from __future__ import annotations
 
+from array import array
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -28,6 +29,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from tools import timebase
 from tools.logtypes import (
     DEFAULT_MAX_BYTES,
     ArmingEvent,
@@ -49,6 +51,10 @@ FMT_TYPE = 0x80
 FMT_LENGTH = 89
 BACKWARD_JUMP_S = 1.0
 """A drop in boot time larger than this starts a new segment."""
+MAX_DISTINCT_FORMATS = 65_536
+"""More distinct FMT definitions than this is not a log (repeated identical FMTs are one)."""
+GATHER_BYTES = 1 << 23
+"""Index memory per gathering step: payloads are copied out in chunks of about this size."""
 PADDING_ZERO_FRACTION = 0.95
 """Skipped bytes count as padding when at least this fraction of them are zero."""
 
@@ -146,8 +152,8 @@ _BOOTSTRAP_FMT = _Format(
 
 @dataclass(slots=True)
 class _Walk:
-    offsets: list[int]
-    format_ids: list[int]
+    offsets: array[int]
+    format_ids: array[int]
     formats: list[_Format]
     damage: list[Damage]
 
@@ -165,9 +171,10 @@ def _walk(data: bytes, max_records: int) -> _Walk:
     formats: list[_Format] = [_BOOTSTRAP_FMT]
     lengths[FMT_TYPE] = FMT_LENGTH
     current[FMT_TYPE] = 0
-    offsets: list[int] = []
-    format_ids: list[int] = []
+    offsets = array("q")
+    format_ids = array("i")
     damage: list[Damage] = []
+    seen: dict[bytes, _Format] = {}  # FMT body -> its parsed definition (repeats are common)
     add_offset = offsets.append
     add_format = format_ids.append
     find = data.find
@@ -186,7 +193,16 @@ def _walk(data: bytes, max_records: int) -> _Walk:
                 add_offset(ofs)
                 add_format(current[t])
                 if t == FMT_TYPE:
-                    fmt = _make_format(data[ofs + 3 : ofs + 89]) if length == FMT_LENGTH else None
+                    fmt = None
+                    if length == FMT_LENGTH:
+                        body = data[ofs + 3 : ofs + 89]
+                        fmt = seen.get(body)
+                        if fmt is None:
+                            if len(seen) >= MAX_DISTINCT_FORMATS:
+                                raise LogError(
+                                    f"more than {MAX_DISTINCT_FORMATS} distinct FMT records"
+                                )
+                            fmt = seen[body] = _make_format(body)
                     if fmt is None or fmt.length < 3:
                         offsets.pop()
                         format_ids.pop()
@@ -209,7 +225,7 @@ def _walk(data: bytes, max_records: int) -> _Walk:
                                 f"definition of type {fmt.type_id} is kept",
                             )
                         )
-                    else:
+                    elif current[fmt.type_id] < 0 or formats[current[fmt.type_id]] is not fmt:
                         if fmt.problem:
                             damage.append(
                                 Damage(ofs, 0, "bad_format", f"FMT of {fmt.name!r}: {fmt.problem}")
@@ -236,6 +252,17 @@ def _walk(data: bytes, max_records: int) -> _Walk:
         kind = "padding" if data.count(0, ofs, n) == n - ofs else "truncated"
         damage.append(Damage(ofs, n - ofs, kind, "trailing bytes shorter than a header"))
     return _Walk(offsets, format_ids, formats, damage)
+
+
+def _gather(buf: npt.NDArray[np.uint8], starts: npt.NDArray[np.int64], width: int) -> Any:
+    """The ``width`` bytes at each start, as one (n, width) block, gathered in chunks so the
+    index arrays stay small (an index is 8 bytes per payload byte)."""
+    block = np.empty((starts.size, width), dtype=np.uint8)
+    cols = np.arange(width, dtype=np.int64)
+    step = max(1, GATHER_BYTES // (8 * max(width, 1)))
+    for i in range(0, starts.size, step):
+        block[i : i + step] = buf[starts[i : i + step, None] + cols]
+    return block
 
 
 def _convert(fmt: _Format, raw: npt.NDArray[np.void]) -> dict[str, npt.NDArray[Any]]:
@@ -295,8 +322,8 @@ def parse_dataflash(
     if not walk.offsets or len(walk.formats) == 1:
         raise NotALogError(f"{path}: not a DataFlash log (no FMT and data records found)")
     buf = np.frombuffer(data, dtype=np.uint8)
-    offsets = np.asarray(walk.offsets, dtype=np.int64)
-    fids = np.asarray(walk.format_ids, dtype=np.int32)
+    offsets = np.frombuffer(walk.offsets, dtype=np.int64) if walk.offsets else np.zeros(0, np.int64)
+    fids = np.frombuffer(walk.format_ids, dtype=np.int32) if walk.format_ids else np.zeros(0, np.int32)
     damage = list(walk.damage)
 
     # group by format definition; identical re-definitions of a name share one table
@@ -329,12 +356,9 @@ def parse_dataflash(
         for k, same in enumerate(layouts.values()):
             fmt = same[0][0]
             idx = np.sort(np.concatenate([i for _, i in same]))
-            width = fmt.length - 3
-            gather = (offsets[idx] + 3)[:, None] + np.arange(width, dtype=np.int64)
-            block = np.ascontiguousarray(buf[gather])
+            block = _gather(buf, offsets[idx] + 3, fmt.length - 3)
             assert fmt.dtype is not None  # undecodable formats were set aside above
-            raw = block.view(fmt.dtype).reshape(-1)
-            cols = _convert(fmt, raw)
+            cols = _convert(fmt, block.view(fmt.dtype).reshape(-1)) if fmt.format else {}
             table_name = name if k == 0 else f"{name}#{k}"
             if k:
                 damage.append(
@@ -350,20 +374,25 @@ def parse_dataflash(
                 rec_time[idx] = t
             decoded.append((table_name, idx, cols))
 
-    # records without a time field take the time of the last timestamped record before them
+    # repair damaged timestamps from their neighbours in record order (tools.timebase)
     have = np.isfinite(rec_time)
+    stamped = np.flatnonzero(have)
+    if stamped.size:
+        fixed, runs = timebase.repair_times(rec_time[stamped])
+        if runs:
+            rec_time[stamped] = fixed
+            damage.extend(_repair_damage(runs, stamped, offsets, decoded, n_rec))
+
+    # records without a time field take the time of the last timestamped record before them
     last = np.maximum.accumulate(np.where(have, np.arange(n_rec), -1))
     first_time = rec_time[have][0] if bool(have.any()) else np.nan
     filled = np.where(last >= 0, rec_time[np.maximum(last, 0)], first_time)
 
     segment = np.zeros(n_rec, dtype=np.int16)
-    stamped = np.flatnonzero(have)
     if stamped.size > 1:
         t_stamped = rec_time[stamped]
-        jumps = np.flatnonzero(t_stamped[1:] < t_stamped[:-1] - BACKWARD_JUMP_S) + 1
-        seg_of_stamped = np.zeros(stamped.size, dtype=np.int16)
-        for j, pos in enumerate(jumps.tolist(), start=1):
-            seg_of_stamped[pos:] = j
+        seg_of_stamped, jumps = timebase.segments(t_stamped, back_s=BACKWARD_JUMP_S)
+        for j, pos in enumerate(jumps, start=1):
             rec = int(stamped[pos])
             damage.append(
                 Damage(
@@ -392,6 +421,50 @@ def parse_dataflash(
         raise EmptyLogError(f"{path}: no decodable DataFlash messages")
     damage.sort(key=lambda d: d.offset)
     return _summarise(messages, damage, path, len(data))
+
+
+MAX_REPAIR_ENTRIES = 20
+"""Runs of repaired times reported one by one; the rest are summed in one more entry."""
+
+
+def _repair_damage(
+    runs: list[timebase.Repair],
+    stamped: npt.NDArray[np.intp],
+    offsets: npt.NDArray[np.int64],
+    decoded: list[tuple[str, npt.NDArray[np.intp], dict[str, npt.NDArray[Any]]]],
+    n_rec: int,
+) -> list[Damage]:
+    """One ``time_repaired`` entry per run of repaired record times (the first
+    :data:`MAX_REPAIR_ENTRIES`), with the record types, count and largest correction."""
+    name_of = np.zeros(n_rec, dtype=np.int32)
+    names = [n for n, _, _ in decoded]
+    for k, (_, idx, _) in enumerate(decoded):
+        name_of[idx] = k
+    out: list[Damage] = []
+    for r in runs[:MAX_REPAIR_ENTRIES]:
+        recs = stamped[r.first : r.last + 1]
+        types = sorted({names[int(k)] for k in name_of[recs].tolist()})
+        out.append(
+            Damage(
+                int(offsets[recs[0]]),
+                0,
+                "time_repaired",
+                f"{r.count} record time(s) of {', '.join(types)} replaced from their "
+                f"neighbours in record order (off by up to {r.largest_error_s:.6g} s)",
+            )
+        )
+    rest = runs[MAX_REPAIR_ENTRIES:]
+    if rest:
+        out.append(
+            Damage(
+                int(offsets[stamped[rest[0].first]]),
+                0,
+                "time_repaired",
+                f"{sum(r.count for r in rest)} more record times in {len(rest)} more runs "
+                "replaced from their neighbours",
+            )
+        )
+    return out
 
 
 def _summarise(

@@ -45,6 +45,8 @@ DamageKind = Literal[
     "crc",  # a MAVLink frame whose checksum does not match
     "unknown_message",  # a MAVLink frame of an id not in the dialect
     "stale_block",  # records after time went backwards (left over from an earlier log)
+    "time_repaired",  # damaged timestamps replaced from neighbours / the message's own clock
+    "time_jump",  # the clock jumps forward implausibly far (records kept, new segment)
 ]
 
 

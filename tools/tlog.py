@@ -19,6 +19,7 @@ the dialect does not know. Bytes between frames are reported with offset and len
 from __future__ import annotations
 
 import struct
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +29,7 @@ import numpy as np
 import numpy.typing as npt
 from pymavlink.dialects.v20 import ardupilotmega as _dialect
 
+from tools import timebase
 from tools.logtypes import (
     DEFAULT_MAX_BYTES,
     ArmingEvent,
@@ -49,7 +51,14 @@ MAGICS = frozenset((MAGIC_V1, MAGIC_V2))
 TIMESTAMP_BYTES = 8
 SIGNATURE_BYTES = 13
 MAX_CLOCK_JUMP_S = 3 * 24 * 3600.0
-"""A timestamp this far from the last good one is taken as damage when resynchronising."""
+"""A forward jump of the reception clock larger than this starts a new segment."""
+BACKWARD_JUMP_S = 1.0
+"""A backward jump of the reception clock larger than this starts a new segment (a spliced
+log); isolated damaged timestamps are repaired first (tools.timebase)."""
+BOOT_TIME_AGREEMENT_S = 5.0
+"""A boot-time estimate of a damaged timestamp is used when it is this close to the
+interpolated one (else the two clocks disagree, and interpolation is kept)."""
+MAX_REPAIR_ENTRIES = 20
 PLAUSIBLE_UNIX_S = (946684800.0, 4102444800.0)  # 2000-01-01 .. 2100-01-01
 MAV_AUTOPILOT_INVALID = 8
 MAV_TYPE_GCS = 6
@@ -296,7 +305,7 @@ def parse_tlog(data: bytes, *, path: str = "<bytes>", max_frames: int = 50_000_0
         offsets, flen = offsets[good], flen[good]
     if offsets.size == 0:
         raise EmptyLogError(f"{path}: no MAVLink frame with a valid checksum")
-    messages = _decode(buf, offsets, flen, specs)
+    messages = _decode(buf, offsets, flen, specs, damage)
     damage.sort(key=lambda d: d.offset)
     return _summarise(messages, damage, path, n)
 
@@ -375,14 +384,38 @@ def _decode(
     offsets: npt.NDArray[np.int64],
     flen: npt.NDArray[np.int64],
     specs: Mapping[int, _MessageSpec],
+    damage: list[Damage],
 ) -> dict[str, MessageTable]:
     ids, v2 = _msg_ids(buf, offsets)
     at = offsets + TIMESTAMP_BYTES
     payload_start = at + np.where(v2, 10, 6)
     payload_len = buf[at + 1].astype(np.int64)
     src = buf[at + np.where(v2, 5, 3)]
-    stamp = buf[offsets[:, None] + np.arange(TIMESTAMP_BYTES)].view(">u8").reshape(-1)
+    stamp = np.zeros(offsets.size, dtype=">u8")
+    for k in range(TIMESTAMP_BYTES):  # no (n, 8) int64 index array: 8 small gathers
+        stamp = (stamp << np.uint64(8)) | buf[offsets + k].astype(np.uint64)
     time_s = stamp.astype(np.float64) * 1e-6
+    time_s, repaired = timebase.repair_times(time_s)
+    boot_fix: dict[int, npt.NDArray[np.intp]] = {}
+    if repaired:
+        bad = np.concatenate([np.arange(r.first, r.last + 1) for r in repaired])
+        for msg_id in np.unique(ids[bad]).tolist():
+            spec = specs.get(int(msg_id))
+            if spec is not None and "time_boot_ms" in spec.fieldnames:
+                boot_fix[int(msg_id)] = bad[ids[bad] == msg_id]
+    segment, jumps = timebase.segments(time_s, back_s=BACKWARD_JUMP_S, forward_s=MAX_CLOCK_JUMP_S)
+    for j, pos in enumerate(jumps, start=1):
+        step = time_s[pos] - time_s[pos - 1]
+        damage.append(
+            Damage(
+                int(offsets[pos]),
+                0,
+                "stale_block" if step < 0 else "time_jump",
+                f"the clock jumps by {step:+.3f} s (to "
+                f"{time.strftime('%Y-%m-%d %H:%M:%S', time.gmtime(max(time_s[pos], 0.0)))} "
+                f"UTC); later frames kept as segment {j}",
+            )
+        )
     zero_at = buf.size  # index of the padding zero appended below
     padded = np.concatenate([buf, np.zeros(1, dtype=np.uint8)])
     order = np.argsort(ids, kind="stable")
@@ -404,15 +437,75 @@ def _decode(
                 columns[name] = np.array(text, dtype=np.str_)[inverse.reshape(-1)]
             else:
                 columns[name] = np.ascontiguousarray(values)
+        fix = boot_fix.get(int(ids[idx[0]]))
+        if fix is not None:
+            _from_boot_time(time_s, idx, fix, columns["time_boot_ms"])
         messages[spec.name] = MessageTable(
             name=spec.name,
             time_s=time_s[idx],
             offsets=offsets[idx],
-            segment=np.zeros(idx.size, dtype=np.int16),
+            segment=segment[idx],
             columns=columns,
             source_system=src[idx],
         )
+    if repaired:
+        damage.extend(_time_damage(repaired, offsets, ids, specs))
     return messages
+
+
+def _time_damage(
+    runs: list[timebase.Repair],
+    offsets: npt.NDArray[np.int64],
+    ids: npt.NDArray[np.int64],
+    specs: Mapping[int, _MessageSpec],
+) -> list[Damage]:
+    out: list[Damage] = []
+    for r in runs[:MAX_REPAIR_ENTRIES]:
+        names = sorted(
+            {specs[i].name if i in specs else str(i) for i in ids[r.first : r.last + 1].tolist()}
+        )
+        out.append(
+            Damage(
+                int(offsets[r.first]),
+                0,
+                "time_repaired",
+                f"{r.count} frame timestamp(s) of {', '.join(names)} replaced (off by up to "
+                f"{r.largest_error_s:.6g} s): from the frame's time_boot_ms where it has one, "
+                "else interpolated between its neighbours",
+            )
+        )
+    rest = runs[MAX_REPAIR_ENTRIES:]
+    if rest:
+        out.append(
+            Damage(
+                int(offsets[rest[0].first]),
+                0,
+                "time_repaired",
+                f"{sum(r.count for r in rest)} more frame timestamps in {len(rest)} more runs "
+                "replaced",
+            )
+        )
+    return out
+
+
+def _from_boot_time(
+    time_s: npt.NDArray[np.float64],
+    idx: npt.NDArray[np.intp],
+    fix: npt.NDArray[np.intp],
+    boot_ms: npt.NDArray[Any],
+) -> None:
+    """Repaired times of frames carrying ``time_boot_ms``: the nearest good frame of the same
+    message, moved by the difference of the two frames' own (checksummed) boot times."""
+    bad = np.isin(idx, fix)
+    good = np.flatnonzero(~bad)
+    if good.size == 0:
+        return
+    boot = boot_ms.astype(np.float64) * 1e-3
+    for k in np.flatnonzero(bad).tolist():
+        j = good[np.argmin(np.abs(good - k))]
+        est = time_s[idx[j]] + (boot[k] - boot[j])
+        if abs(est - time_s[idx[k]]) <= BOOT_TIME_AGREEMENT_S:
+            time_s[idx[k]] = est
 
 
 def vehicle_heartbeats(messages: Mapping[str, MessageTable]) -> MessageTable | None:
