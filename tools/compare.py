@@ -42,7 +42,7 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
-from mavctl.airframe import SOLO, Airframe
+from mavctl.airframe import SOLO, Airframe, FrameLayout
 from mavctl.loop import run_inprocess
 from mavctl.runner import RunSpec
 from mavctl.sitl import run_sitl
@@ -55,7 +55,8 @@ from sitl_plant.scenario import (
 )
 from tools.attitude_view import AttitudeView, attitude_view
 from tools.logtypes import FlightLog, LogError
-from tools.manoeuvres import SETTLE_S, Axis, Manoeuvre, find_manoeuvres
+from tools.legacy_params import modern_params
+from tools.manoeuvres import AXES, SETTLE_S, Axis, Manoeuvre, find_manoeuvres
 
 FloatArray = npt.NDArray[np.float64]
 ReferenceKind = Literal["shaped", "command"]
@@ -88,6 +89,8 @@ class PlantConstants:
     motor_time_constant_s: float
     motor_max_thrust_n: float
     source: str = "defaults"
+    layout: str = "x"
+    airframe_name: str = "3DR Solo"
 
     def overrides(self) -> tuple[tuple[str, float], ...]:
         return tuple((k, float(getattr(self, k))) for k in AIRFRAME_OVERRIDE_KEYS)
@@ -96,6 +99,8 @@ class PlantConstants:
         try:
             return replace(
                 SOLO,
+                name=self.airframe_name,
+                layout=FrameLayout.PLUS if self.layout == "plus" else FrameLayout.X,
                 yaw_torque_per_thrust_m=self.yaw_torque_per_thrust_m,
                 motor_time_constant_s=self.motor_time_constant_s,
                 motor_max_thrust_n=self.motor_max_thrust_n,
@@ -113,14 +118,20 @@ def default_constants(log: FlightLog) -> PlantConstants:
     ``MOT_THST_HOVER`` is the hover thrust as a fraction of the maximum (ArduCopter
     linearises thrust with MOT_THST_EXPO), so one motor's maximum is ``m g / (4 hover)``.
     """
-    hover = log.params.get("MOT_THST_HOVER")
+    hover = modern_params(log.params)[0].get("MOT_THST_HOVER")
     fmax = SOLO.motor_max_thrust_n
     source = "airframe defaults"
     if hover is not None and 0.05 < hover < 0.95:
         fmax = SOLO.mass_kg * SOLO.gravity_m_s2 / (4.0 * hover)
         source = f"airframe defaults; motor_max_thrust_n from MOT_THST_HOVER {hover:.3f}"
+    name = "3DR Solo" if is_solo(log) else f"quad {layout_of(log)} (Solo mass and inertia)"
     return PlantConstants(
-        SOLO.yaw_torque_per_thrust_m, SOLO.motor_time_constant_s, fmax, source=source
+        SOLO.yaw_torque_per_thrust_m,
+        SOLO.motor_time_constant_s,
+        fmax,
+        source=source,
+        layout=layout_of(log),
+        airframe_name=name,
     )
 
 
@@ -146,7 +157,7 @@ def constants_from_json(path: Path, base: PlantConstants) -> PlantConstants:
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
             raise CompareError(f"{path}: {key} must be a number, not {v!r}")
         values[key] = float(v)
-    return PlantConstants(**values, source=f"from {path}")
+    return replace(base, **values, source=f"from {path}")
 
 
 # ---------------------------------------------------------------------------------------
@@ -246,9 +257,16 @@ AXES_INDEX: Mapping[str, int] = {"roll": 0, "pitch": 1, "yaw": 2}
 
 
 def load_window(
-    log: FlightLog, number: int, *, axes: tuple[Axis, ...] = ("yaw",), min_deg: float = 20.0
+    log: FlightLog,
+    number: int,
+    *,
+    axes: tuple[Axis, ...] = AXES,
+    min_deg: float = 20.0,
+    axis: Axis | None = None,
 ) -> Window:
-    """Manoeuvre ``number`` (1-based) of ``log`` on ``axes``, with its window."""
+    """Manoeuvre ``number`` (1-based, numbered over ``axes`` as ``mavctl log manoeuvres``
+    numbers them: all axes by default), with its window. ``axis``, if given, must be the
+    manoeuvre's axis."""
     try:
         view = attitude_view(log)
     except KeyError as exc:
@@ -264,11 +282,21 @@ def load_window(
             f"({'/'.join(axes)}, at least {min_deg:g} deg), numbered 1 to {len(found)}"
         )
     m = found[number - 1]
+    if axis is not None and m.axis != axis:
+        raise CompareError(
+            f"{log.path}: manoeuvre {number} is a {m.axis} manoeuvre, not {axis} (numbers are "
+            "those of `mavctl log manoeuvres`, all axes)"
+        )
+    if m.ended_by is not None:
+        raise CompareError(
+            f"{log.path}: manoeuvre {number} is cut by an anomaly ({m.ended_by}); the plant "
+            "cannot fly it again"
+        )
     t0 = max(m.start_s - LEAD_S, float(view.time_s[0]))
-    t1 = min(m.end_s + SETTLE_S, float(view.time_s[-1]))
+    t1 = min(max(m.window_end_s, m.end_s + SETTLE_S), float(view.time_s[-1]))
     yaw0 = float(np.interp(t0, view.time_s, view.yaw_rad))
     offset = 2.0 * math.pi * round(yaw0 / (2.0 * math.pi))
-    return Window(number, m, view, dict(log.params), t0, t1, offset, log.path)
+    return Window(number, m, view, modern_params(log.params)[0], t0, t1, offset, log.path)
 
 
 # ---------------------------------------------------------------------------------------
@@ -310,7 +338,7 @@ def scenario_for(
         duration_s=window.duration_s,
         initial_rad=window.initial_rad(),
         references=tuple(steps),
-        plant=PlantChanges(airframe_overrides=constants.overrides()),
+        plant=PlantChanges(layout=constants.layout, airframe_overrides=constants.overrides()),
         output=output,
         source="compare",
     )
@@ -339,6 +367,9 @@ def write_scenario_toml(scenario: Scenario, path: Path, log_path: str) -> None:
         f"pitch_deg = {_toml_float(math.degrees(p))}",
         f"yaw_deg = {_toml_float(math.degrees(y))}",
         "",
+        "[plant]",
+        f'layout = "{scenario.plant.layout or "x"}"',
+        "",
         "[plant.airframe]",
     ]
     lines += [f"{k} = {_toml_float(v)}" for k, v in scenario.plant.airframe_overrides]
@@ -363,6 +394,54 @@ def write_scenario_toml(scenario: Scenario, path: Path, log_path: str) -> None:
 # Simulation
 
 
+VALIDATION_MAX_RMS_DEG = 3.0
+"""The validation gate: ``pid`` with the log's own gains must reproduce the logged angle of
+the manoeuvre's axis to this RMS (deg) over the window, or compare prints no ratios (the
+Solo's turns: 0.8-1.0 deg with the default constants, 0.3-0.6 deg fitted)."""
+
+
+def chattering_per_s(run: SimRun, axis: Axis) -> float:
+    """Sign changes per second of the axis torque (ignoring values under 1 % of its peak):
+    chattering of a switching law, which IAE does not show."""
+    tq = run.torque_nm[:, AXES_INDEX[axis]]
+    if tq.size < 2 or run.time_s[-1] <= run.time_s[0]:
+        return 0.0
+    peak = float(np.abs(tq).max())
+    sig = np.sign(np.where(np.abs(tq) >= 0.01 * peak, tq, 0.0))
+    sig = sig[sig != 0]
+    flips = int(np.count_nonzero(sig[1:] != sig[:-1])) if sig.size > 1 else 0
+    return flips / float(run.time_s[-1] - run.time_s[0])
+
+
+def is_solo(log: FlightLog) -> bool:
+    """The log is a 3DR Solo's (board CubeSolo, or Solo/OpenSolo firmware text)."""
+    text = " ".join(s for s in (log.board, log.firmware) if s).lower()
+    return "solo" in text
+
+
+def airframe_notes(log: FlightLog) -> list[str]:
+    """What the plant assumes about this log's airframe; raises for frames it cannot fly."""
+    frame = log.frame or ""
+    params = log.params
+    cls = int(params.get("FRAME_CLASS", 1))
+    if cls != 1 or (frame and not frame.upper().startswith("QUAD")):
+        raise CompareError(
+            f"{log.path}: frame {frame or cls!r}: the plant flies quadcopters only"
+        )
+    if is_solo(log):
+        return []
+    return [
+        f"not a Solo log (frame {frame or 'unknown'}): the plant uses the Solo's mass, "
+        "inertia and arm length (assumptions); the motor maximum comes from the log's hover "
+        "throttle"
+    ]
+
+
+def layout_of(log: FlightLog) -> str:
+    typ = int(log.params.get("FRAME_TYPE", log.params.get("FRAME", 1)))
+    return "plus" if typ == 0 else "x"
+
+
 def resolve_reference(choice: str, controller: str) -> ReferenceKind:
     if choice == "auto":
         return "command" if controller == "pid" else "shaped"
@@ -372,10 +451,16 @@ def resolve_reference(choice: str, controller: str) -> ReferenceKind:
 
 
 def controller_options(controller: str, params: Mapping[str, float]) -> dict[str, Any]:
-    """The log's own ATC_* gains for ``pid`` (the registry takes ArduCopter names)."""
+    """The log's own gains for ``pid`` as the registry's ArduCopter names (3.4+; older
+    names are mapped first by :func:`tools.legacy_params.modern_params`). Only the names
+    the emulation uses are passed."""
     if controller != "pid":
         return {}
-    return {k: float(v) for k, v in params.items() if k.startswith("ATC_")}
+    from mavctl.control.pid import PidGains
+
+    mapped, _ = modern_params(params)
+    names = PidGains.param_names()
+    return {k: float(v) for k, v in mapped.items() if k in names}
 
 
 @dataclass(slots=True)
@@ -521,13 +606,22 @@ def sim_tracking(window: Window, run: SimRun) -> Tracking:
     return Tracking(t - window.manoeuvre.start_s, actual, err, rate_err)
 
 
+def metric_end_s(window: Window) -> float:
+    """End of the metric interval (log time): the logged response's window (until it
+    settled, or its cap), the manoeuvre finder's interval."""
+    m = window.manoeuvre
+    end = m.window_end_s if math.isfinite(m.window_end_s) else m.end_s + SETTLE_S
+    return min(end, window.t_end_s)
+
+
 def tracking_metrics(window: Window, tr: Tracking) -> dict[str, float | None]:
     """IAE, RMS and peak of the error from the manoeuvre start to SETTLE_S after its end
     (the manoeuvre finder's interval), t90 and overshoot; degrees."""
     m = window.manoeuvre
-    mask = (tr.time_s >= 0.0) & (tr.time_s <= m.end_s - m.start_s + SETTLE_S)
+    mask = (tr.time_s >= 0.0) & (tr.time_s <= metric_end_s(window) - m.start_s)
     t, e = tr.time_s[mask], np.abs(tr.error_rad[mask]) * DEG
-    base = float(window.desired(np.array([m.start_s]))[0, AXES_INDEX[window.axis]])
+    # t90 and overshoot on this response's own change: from its own angle at the start
+    base = float(tr.angle_rad[mask][0]) if bool(mask.any()) else 0.0
     progress = (tr.angle_rad[mask] - base) * DEG / m.magnitude_deg
     reached = np.flatnonzero(progress >= 0.9)
     after = t >= m.end_s - m.start_s
@@ -593,7 +687,7 @@ def run_compare(
     out_dir: Path,
     *,
     controllers: Sequence[str] = DEFAULT_CONTROLLERS,
-    axis: Axis = "yaw",
+    axis: Axis | None = None,
     reference: str = "auto",
     transport: str = "udp",
     rate_hz: float = DEFAULT_RATE_HZ,
@@ -603,6 +697,7 @@ def run_compare(
     fit_evaluations: int = 40,
     figures: bool = True,
     progress: Any = None,
+    force: bool = False,
 ) -> CompareResult:
     """Compare ``controllers`` with the logged PID on manoeuvre ``number``; write outputs."""
     from tools import fit as fitting
@@ -611,8 +706,10 @@ def run_compare(
         if progress is not None:
             progress(text)
 
-    window = load_window(log, number, axes=(axis,))
+    window = load_window(log, number, axis=axis)
     base = constants if constants is not None else default_constants(log)
+    warnings: list[str] = list(airframe_notes(log))
+    warnings += modern_params(log.params)[1]
     out_dir.mkdir(parents=True, exist_ok=True)
     used = base
     fit_record: dict[str, Any] | None = None
@@ -628,6 +725,29 @@ def run_compare(
         fit_record = result.to_dict()
         after, _ = validate(window, used, rate_hz=rate_hz, output=output)
         validation["after_fit"] = after
+        for name in result.at_bound():
+            warnings.append(
+                f"fitted {name} = {getattr(used, name):.4g} sits at its bound "
+                f"{fitting.BOUNDS[name]}: the log does not determine it"
+            )
+    final = validation.get("after_fit", validation["before_fit"])
+    ref_kind = resolve_reference(reference, "pid")
+    val_rms = float(final[ref_kind]["rms_error_difference_deg"])
+    gate_ok = math.isfinite(val_rms) and val_rms <= VALIDATION_MAX_RMS_DEG
+    validation["gate"] = {
+        "reference": ref_kind,
+        "rms_error_difference_deg": val_rms,
+        "threshold_deg": VALIDATION_MAX_RMS_DEG,
+        "passed": gate_ok,
+        "forced": force and not gate_ok,
+    }
+    if not gate_ok:
+        warnings.append(
+            f"the log's own PID on the plant does not reproduce the log: RMS {val_rms:.2f} deg "
+            f"> {VALIDATION_MAX_RMS_DEG:g} deg; "
+            + ("ratios printed anyway (--force)" if force else "no ratios (--force to see them)")
+        )
+    ratios = gate_ok or force
     logged = logged_tracking(window)
     record: dict[str, Any] = {
         "log": log.path,
@@ -654,6 +774,9 @@ def run_compare(
         "fit": fit_record,
         "logged": tracking_metrics(window, logged),
         "controllers": {},
+        "warnings": warnings,
+        "ratios_shown": ratios,
+        "airframe": used.airframe().name,
     }
     res = CompareResult(record)
     for name in controllers:
@@ -680,11 +803,12 @@ def run_compare(
             "steps": int(run.time_s.size),
             "wall_s": run.wall_s,
             "saturated_fraction": run.saturated_fraction,
-            "peak_torque_nm": float(np.abs(run.torque_nm[:, AXES_INDEX[axis]]).max()),
+            "peak_torque_nm": float(np.abs(run.torque_nm[:, AXES_INDEX[window.axis]]).max()),
+            "torque_sign_changes_per_s": chattering_per_s(run, window.axis),
             **metrics,
             "iae_vs_logged_pid": (
                 metrics["iae_deg_s"] / logged_iae
-                if logged_iae and metrics["iae_deg_s"] is not None
+                if ratios and logged_iae and metrics["iae_deg_s"] is not None
                 else None
             ),
             "rms_difference_to_log_deg": rms_difference_deg(logged, tr),
@@ -956,7 +1080,18 @@ def build_parser() -> Any:
         metavar="N",
         help="1-based, in the order `mavctl log manoeuvres` lists them",
     )
-    p.add_argument("--axis", choices=("roll", "pitch", "yaw"), default="yaw")
+    p.add_argument(
+        "--axis",
+        choices=("roll", "pitch", "yaw"),
+        default=None,
+        help="optional check: manoeuvre N must be on this axis",
+    )
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="print ratios to the logged PID even when the log's own PID does not reproduce "
+        f"the log (validation RMS above {VALIDATION_MAX_RMS_DEG:g} deg)",
+    )
     p.add_argument(
         "--controllers",
         type=controllers,
@@ -1055,6 +1190,7 @@ def main(argv: list[str] | None = None) -> int:
             fit_evaluations=args.fit_evaluations,
             figures=not args.no_figures,
             progress=say,
+            force=args.force,
         )
     except (LogError, CompareError, ScenarioError, ValueError) as exc:
         print(f"mavctl compare: {exc}", file=sys.stderr)
@@ -1070,6 +1206,10 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     rec = result.record
     print(_summary(rec))
+    for w in rec.get("warnings", []):
+        print(f"mavctl compare: warning: {w}", file=sys.stderr)
+    if not rec["validation"]["gate"]["passed"]:
+        return EXIT_FAILED
     return EXIT_OK
 
 
@@ -1097,14 +1237,31 @@ def _summary(rec: Mapping[str, Any]) -> str:
             f"({fit['evaluations']} simulations)"
         )
     lg = rec["logged"]
-    lines.append(f"{'controller':<12} {'ref':<8} {'IAE deg·s':>10} {'x logged':>9} {'RMS deg':>8}")
+    gate = rec["validation"]["gate"]
     lines.append(
-        f"{'logged PID':<12} {'-':<8} {lg['iae_deg_s']:10.2f} {1.0:9.2f} {lg['rms_error_deg']:8.2f}"
+        f"validation gate: RMS {gate['rms_error_difference_deg']:.2f} deg "
+        f"({'within' if gate['passed'] else 'ABOVE'} {gate['threshold_deg']:g} deg)"
+        + ("" if rec.get("ratios_shown", True) else "; ratios withheld (--force shows them)")
+    )
+
+    def num(v: Any, width: int, digits: int = 2) -> str:
+        return f"{'-':>{width}}" if v is None else f"{v:{width}.{digits}f}"
+
+    lines.append(
+        f"{'controller':<12} {'ref':<8} {'IAE deg·s':>10} {'x logged':>9} {'RMS deg':>8} "
+        f"{'t90 s':>6} {'over %':>7} {'sat %':>6} {'flips/s':>8}"
+    )
+    lines.append(
+        f"{'logged PID':<12} {'-':<8} {lg['iae_deg_s']:10.2f} "
+        f"{num(1.0 if rec.get('ratios_shown', True) else None, 9)} "
+        f"{num(lg['rms_error_deg'], 8)} {num(lg['time_to_90pct_s'], 6)} "
+        f"{num(lg['overshoot_pct'], 7, 1)} {'-':>6} {'-':>8}"
     )
     for name, c in rec["controllers"].items():
-        ratio = c["iae_vs_logged_pid"]
         lines.append(
             f"{name:<12} {c['reference']:<8} {c['iae_deg_s']:10.2f} "
-            f"{(ratio if ratio is not None else float('nan')):9.2f} {c['rms_error_deg']:8.2f}"
+            f"{num(c['iae_vs_logged_pid'], 9)} {num(c['rms_error_deg'], 8)} "
+            f"{num(c['time_to_90pct_s'], 6)} {num(c['overshoot_pct'], 7, 1)} "
+            f"{100.0 * c['saturated_fraction']:6.1f} {c['torque_sign_changes_per_s']:8.1f}"
         )
     return "\n".join(lines)

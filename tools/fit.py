@@ -34,6 +34,8 @@ from tools.compare import (
 FloatArray = npt.NDArray[np.float64]
 FITTED = ("yaw_torque_per_thrust_m", "motor_time_constant_s")
 """What is fitted by default: the yaw torque coefficient c and the motor time constant."""
+AT_BOUND_REL = 0.02
+"""A fitted value within 2 % of a bound is reported as at the bound."""
 BOUNDS: Mapping[str, tuple[float, float]] = {
     "yaw_torque_per_thrust_m": (0.002, 0.08),
     "motor_time_constant_s": (0.005, 0.25),
@@ -65,6 +67,17 @@ class FitResult:
             return 0.0
         return 100.0 * (1.0 - self.rms_after_deg / self.rms_before_deg)
 
+    def at_bound(self, rel: float = AT_BOUND_REL) -> list[str]:
+        """Fitted names whose value sits within ``rel`` (relative) of a bound: the data do
+        not determine them, and they are reported as such."""
+        out = []
+        for k in self.fitted:
+            lo, hi = BOUNDS[k]
+            v = float(getattr(self.constants, k))
+            if v <= lo * (1.0 + rel) or v >= hi * (1.0 - rel):
+                out.append(k)
+        return out
+
     def to_dict(self) -> dict[str, Any]:
         return {
             "method": "scipy.optimize.least_squares (trf, log-space, bounded)",
@@ -72,6 +85,7 @@ class FitResult:
             "initial": self.initial.to_dict(),
             "fitted": self.constants.to_dict(),
             "bounds": {k: list(BOUNDS[k]) for k in self.fitted},
+            "at_bound": self.at_bound(),
             "rms_before_deg": self.rms_before_deg,
             "rms_after_deg": self.rms_after_deg,
             "improvement_pct": self.improvement_pct,

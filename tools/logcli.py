@@ -17,9 +17,10 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from tools.attitude_view import attitude_view
+from tools.anomalies import find_anomalies
+from tools.attitude_view import NoAttitudeError, attitude_view
 from tools.logtypes import FlightLog, LogError, MessageTable, read_log
-from tools.manoeuvres import AXES, DEFAULT_MIN_DEG, Axis, find_manoeuvres
+from tools.manoeuvres import AXES, DEFAULT_MIN_DEG, Axis, airborne_evidence, find_manoeuvres
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
@@ -104,29 +105,57 @@ def _info(log: FlightLog, out: TextIO) -> None:
     for kind, count in sorted(kinds.items()):
         first = next(d for d in log.damage if d.kind == kind)
         out.write(f"  {kind:<16} {count:>5}  first at offset {first.offset}: {first.detail}\n")
+    try:
+        view = attitude_view(log)
+    except NoAttitudeError as exc:
+        out.write(f"attitude:  none ({exc})\n")
+        return
+    out.write(
+        f"attitude:  {view.attitude_source} at {view.attitude_rate_hz:.1f} Hz; airborne from "
+        f"{airborne_evidence(view)}\n"
+    )
+    anomalies = find_anomalies(view)
+    out.write(f"anomalies: {len(anomalies)}\n")
+    for a in anomalies:
+        out.write(
+            f"  {a.start_s - view.t0_s:10.2f} s to {a.end_s - view.t0_s:8.2f} s  {a.kind:<21} "
+            f"{a.detail}\n"
+        )
 
 
 def _manoeuvres(
     log: FlightLog, axes: tuple[Axis, ...], min_deg: float, as_json: bool, out: TextIO
 ) -> None:
-    found = find_manoeuvres(attitude_view(log), axes=axes, min_deg=min_deg)
+    view = attitude_view(log)
+    anomalies = find_anomalies(view)
+    found = find_manoeuvres(view, axes=axes, min_deg=min_deg, anomalies=anomalies)
     if as_json:
-        json.dump([m.to_dict() for m in found], out, indent=2)
+        json.dump([{"number": i, **m.to_dict()} for i, m in enumerate(found, 1)], out, indent=2)
         out.write("\n")
         return
     out.write(
-        f"{'axis':<5} {'start s':>8} {'end s':>8} {'deg':>7} {'peak deg/s':>10} {'mode':<10} "
-        f"{'t90 s':>6} {'overshoot %':>11} {'IAE deg·s':>9}\n"
+        f"{'#':>3} {'axis':<5} {'start s':>8} {'end s':>8} {'deg':>7} {'peak deg/s':>10} "
+        f"{'mode':<10} {'t90 s':>6} {'overshoot %':>11} {'settle s':>8} {'IAE deg·s':>9} note\n"
     )
-    for m in found:
+    for i, m in enumerate(found, 1):
         t90 = "-" if m.time_to_90pct_s is None else f"{m.time_to_90pct_s:.2f}"
         over = "-" if m.overshoot_pct is None else f"{m.overshoot_pct:.1f}"
+        settle = "-" if m.settling_time_s is None else f"{m.settling_time_s:.2f}"
+        note = f"cut by {m.ended_by}" if m.ended_by else ("" if m.settled else "not settled (cap)")
         out.write(
-            f"{m.axis:<5} {m.start_rel_s:8.2f} {m.end_rel_s:8.2f} {m.magnitude_deg:+7.1f} "
-            f"{m.peak_demanded_rate_deg_s:10.1f} {m.mode:<10} {t90:>6} {over:>11} "
-            f"{m.tracking_iae_deg_s:9.1f}\n"
+            f"{i:>3} {m.axis:<5} {m.start_rel_s:8.2f} {m.end_rel_s:8.2f} {m.magnitude_deg:+7.1f} "
+            f"{m.peak_demanded_rate_deg_s:10.1f} {m.mode:<10} {t90:>6} {over:>11} {settle:>8} "
+            f"{m.tracking_iae_deg_s:9.1f} {note}\n"
         )
-    out.write(f"{len(found)} manoeuvres (times relative to the first attitude sample)\n")
+    out.write(
+        f"{len(found)} manoeuvres (times relative to the first attitude sample; airborne from "
+        f"{airborne_evidence(view)}; # is the number `mavctl compare --manoeuvre` takes)\n"
+    )
+    for a in anomalies:
+        out.write(
+            f"anomaly {a.kind} from {a.start_s - view.t0_s:.2f} s to {a.end_s - view.t0_s:.2f} s:"
+            f" {a.detail}\n"
+        )
 
 
 def _flat_columns(table: MessageTable) -> dict[str, list[Any]]:
