@@ -16,7 +16,9 @@ ignored). Yaw is unwrapped; the demanded yaw is put on the same branch as the ac
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -24,6 +26,7 @@ import numpy.typing as npt
 from tools.logtypes import FlightLog, LogError, MessageTable
 
 FloatArray = npt.NDArray[np.float64]
+_T = TypeVar("_T")
 LOGGING_GAP_S = 1.0
 """A gap this long in attitude records ends an armed interval with no disarm event."""
 EV_LAND_COMPLETE = 18
@@ -173,9 +176,17 @@ def _flags_from_ev(log: FlightLog, armed: tuple[Interval, ...]) -> tuple[Interva
 
 def _col(table: MessageTable, *names: str) -> FloatArray:
     for name in names:
-        if name in table:
+        if name in table and table[name].dtype.kind in "iuf" and table[name].ndim == 1:
             return np.asarray(table[name], dtype=np.float64)
-    raise KeyError(f"{table.name} has none of {names}")
+    raise KeyError(f"{table.name} has no numeric column {' or '.join(names)}")
+
+
+def _optional(build: Callable[[], _T]) -> _T | None:
+    """An optional signal: None when its table lacks a column (a damaged FMT renamed it)."""
+    try:
+        return build()
+    except KeyError:
+        return None
 
 
 def _yaw_pair(actual: FloatArray, desired: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -232,53 +243,74 @@ def attitude_view(log: FlightLog) -> AttitudeView:
     return _from_dataflash(log) if log.kind == "dataflash" else _from_tlog(log)
 
 
+def _att_columns(att: MessageTable, path: str, names: tuple[str, ...]) -> list[FloatArray]:
+    try:
+        return [_col(att, n) for n in names]
+    except KeyError as exc:
+        raise NoAttitudeError(f"{path}: no attitude data ({exc.args[0]})") from None
+
+
 def _from_dataflash(log: FlightLog) -> AttitudeView:
     att = _attitude_table(log, "ATT")
     t = att.time_s
     rad = np.pi / 180.0
-    yaw, yaw_des = _yaw_pair(_col(att, "Yaw") * rad, _col(att, "DesYaw") * rad)
+    roll_c, pitch_c, yaw_c, droll_c, dpitch_c, dyaw_c = _att_columns(
+        att, log.path, ("Roll", "Pitch", "Yaw", "DesRoll", "DesPitch", "DesYaw")
+    )
+    yaw, yaw_des = _yaw_pair(yaw_c * rad, dyaw_c * rad)
     rate = _clean(log, "RATE") if "RATE" in log else None
     rate_cols: list[FloatArray | None] = [None] * 6
     rate_out = None
     if rate is not None:
-        rate_cols = [_col(rate, c) * rad for c in ("R", "P", "Y", "RDes", "PDes", "YDes")]
-        rate_out = np.column_stack([_col(rate, c) for c in ("ROut", "POut", "YOut")])
+        got = _optional(
+            lambda: [_col(rate, c) * rad for c in ("R", "P", "Y", "RDes", "PDes", "YDes")]
+        )
+        if got is None or not len(rate):
+            rate = None
+        else:
+            rate_cols = list(got)
+            rate_out = _optional(
+                lambda: np.column_stack([_col(rate, c) for c in ("ROut", "POut", "YOut")])
+            )
     motor_t = motors = None
     if "RCOU" in log:
         rcou = _clean(log, "RCOU")
         names = [c for c in ("C1", "C2", "C3", "C4") if c in rcou] or [
             c for c in ("Chan1", "Chan2", "Chan3", "Chan4") if c in rcou
         ]
-        motor_t = rcou.time_s
-        motors = np.column_stack([_col(rcou, c) for c in names])
+        motors = _optional(lambda: np.column_stack([_col(rcou, c) for c in names]))
+        if motors is not None and names and len(rcou):
+            motor_t = rcou.time_s
+        else:
+            motors = None
     thr_t = thr = alt_t = alt = None
     hover = None
-    if "CTUN" in log:
+    if "CTUN" in log and len(log.main("CTUN")):
         ctun = _clean(log, "CTUN")
-        thr_t = ctun.time_s
         if "ThO" in ctun:
-            thr = _col(ctun, "ThO")
+            thr = _optional(lambda: _col(ctun, "ThO"))
             hover = log.params.get("MOT_THST_HOVER")
         else:
-            thr = _col(ctun, "ThrOut") / 1000.0
+            thr = _optional(lambda: _col(ctun, "ThrOut") / 1000.0)
             hover = log.params.get("THR_MID", 500.0) / 1000.0
-        alt_t, alt = ctun.time_s, _col(ctun, "Alt")
+        thr_t = ctun.time_s if thr is not None else None
+        alt = _optional(lambda: _col(ctun, "Alt"))
+        alt_t = ctun.time_s if alt is not None else None
     acc_t = acc = None
-    if "IMU" in log:
+    if "IMU" in log and len(log.main("IMU")):
         imu = _clean(log, "IMU")
-        if all(c in imu for c in ("AccX", "AccY", "AccZ")) and len(imu):
-            acc_t = imu.time_s
-            acc = np.column_stack([_col(imu, c) for c in ("AccX", "AccY", "AccZ")])
+        acc = _optional(lambda: np.column_stack([_col(imu, c) for c in ("AccX", "AccY", "AccZ")]))
+        acc_t = imu.time_s if acc is not None else None
     armed, modes = _intervals(log, t)
     return AttitudeView(
         kind=log.kind,
         t0_s=float(t[0]),
         time_s=t,
-        roll_rad=_col(att, "Roll") * rad,
-        pitch_rad=_col(att, "Pitch") * rad,
+        roll_rad=roll_c * rad,
+        pitch_rad=pitch_c * rad,
         yaw_rad=yaw,
-        roll_des_rad=_col(att, "DesRoll") * rad,
-        pitch_des_rad=_col(att, "DesPitch") * rad,
+        roll_des_rad=droll_c * rad,
+        pitch_des_rad=dpitch_c * rad,
         yaw_des_rad=yaw_des,
         rate_time_s=None if rate is None else rate.time_s,
         roll_rate_rad_s=rate_cols[0],

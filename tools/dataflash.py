@@ -467,11 +467,19 @@ def _repair_damage(
     return out
 
 
+def _numeric(values: npt.NDArray[Any]) -> bool:
+    return values.dtype.kind in "iuf" and values.ndim == 1
+
+
 def _summarise(
     messages: dict[str, MessageTable], damage: list[Damage], path: str, size: int
 ) -> FlightLog:
     params: dict[str, float] = {}
-    if "PARM" in messages:
+    if (
+        "PARM" in messages
+        and {"Name", "Value"} <= set(messages["PARM"].columns)
+        and _numeric(messages["PARM"]["Value"])
+    ):
         parm = messages["PARM"]
         main = parm.segment == 0
         for name, value in zip(
@@ -479,7 +487,7 @@ def _summarise(
         ):
             params[name] = float(value)
     texts: list[str] = []
-    if "MSG" in messages:
+    if "MSG" in messages and "Message" in messages["MSG"]:
         msg = messages["MSG"]
         texts = [str(s) for s in msg["Message"][msg.segment == 0].tolist()]
     firmware = next((s for s in texts if s.startswith(("ArduCopter", "APM:Copter"))), None)
@@ -489,16 +497,17 @@ def _summarise(
     )
     board = board or next((s for s in texts[1:3] if "NuttX" not in s and "ChibiOS" not in s), None)
     modes: list[ModeChange] = []
-    if "MODE" in messages:
+    mode_key = next((k for k in ("ModeNum", "Mode") if k in messages.get("MODE", ())), None)
+    if "MODE" in messages and mode_key is not None and _numeric(messages["MODE"][mode_key]):
         mode = messages["MODE"]
-        key = "ModeNum" if "ModeNum" in mode else "Mode"
+        key = mode_key
         main = mode.segment == 0
         for t, num in zip(mode.time_s[main].tolist(), mode[key][main].tolist(), strict=True):
             if modes and modes[-1].number == int(num):
                 continue
             modes.append(ModeChange(float(t), copter_mode_name(int(num)), int(num)))
     arming: list[ArmingEvent] = []
-    if "EV" in messages:
+    if "EV" in messages and "Id" in messages["EV"] and _numeric(messages["EV"]["Id"]):
         ev = messages["EV"]
         main = ev.segment == 0
         for t, ev_id in zip(ev.time_s[main].tolist(), ev["Id"][main].tolist(), strict=True):

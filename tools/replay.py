@@ -53,6 +53,14 @@ PROGRESS_INTERVAL_S = 10.0  # of log time between progress lines
 _MODE_NUMBERS = {name: number for number, name in COPTER_MODES.items()}
 
 
+SPEED0_MAX_RATE_HZ = 10_000.0
+"""``--speed 0`` pace (datagrams/s): below the rate a pymavlink client parses (about
+56,000-100,000 messages/s on the benchmark machine, bench/bench_logs.py), so a
+``recv_match`` loop keeps up; ``--max-rate`` changes it."""
+PACE_BATCH = 16
+"""Datagrams sent between two pacing waits at ``--speed 0``."""
+
+
 class ReplayError(Exception):
     """The replay cannot run (bad address, empty slice, unusable log)."""
 
@@ -125,8 +133,11 @@ def dataflash_datagrams(log: FlightLog, view: AttitudeView) -> list[Datagram]:
     enc = codec.Encoder(1, 1)
     items: list[tuple[float, int, codec.Message]] = []
     items += [(t, 1, m) for t, m in attitude_messages(view)]
-    if "IMU" in log:
+    imu_cols = ("GyrX", "GyrY", "GyrZ", "AccX", "AccY", "AccZ")
+    if "IMU" in log and all(c in log["IMU"] for c in imu_cols):
         imu = log.main("IMU")
+        ok = np.isfinite(imu.time_s) & (imu.time_s >= 0.0) & (imu.time_s < 1e12)
+        imu = imu.select(ok)
         cols = [np.asarray(imu[c], dtype=np.float64) for c in ("GyrX", "GyrY", "GyrZ")]
         acc = [np.asarray(imu[c], dtype=np.float64) for c in ("AccX", "AccY", "AccZ")]
         for i, t in enumerate(imu.time_s.tolist()):
@@ -185,6 +196,7 @@ class ReplayStats:
     by_name: dict[str, int] = field(default_factory=dict)
     send_errors: int = 0
     log_span_s: float = 0.0
+    wall_s: float = 0.0
 
 
 class _Sender(asyncio.DatagramProtocol):
@@ -208,14 +220,20 @@ async def replay(
     speed: float = 1.0,
     progress: Callable[[str], None] | None = None,
     on_listening: Callable[[Address], None] | None = None,
+    max_rate_hz: float = SPEED0_MAX_RATE_HZ,
 ) -> ReplayStats:
-    """Send ``datagrams`` to ``connect``, or to the first peer that sends to ``listen``."""
+    """Send ``datagrams`` to ``connect``, or to the first peer that sends to ``listen``.
+
+    ``speed`` 0 sends without the log's timing but paced at ``max_rate_hz`` datagrams per
+    second (UDP has no back-pressure: a receiver that reads slower loses the excess)."""
     if (connect is None) == (listen is None):
         raise ReplayError("give exactly one of --connect and --listen")
     if not (speed >= 0.0 and math.isfinite(speed)):
         raise ReplayError(f"speed must be 0 (as fast as possible) or positive, not {speed}")
     if not datagrams:
         raise ReplayError("nothing to replay in the selected time range")
+    if not (max_rate_hz > 0.0 and math.isfinite(max_rate_hz)):
+        raise ReplayError(f"--max-rate must be a positive number, not {max_rate_hz}")
     loop = asyncio.get_running_loop()
     peer: asyncio.Future[Address] | None = loop.create_future() if listen is not None else None
     try:
@@ -246,12 +264,12 @@ async def replay(
         t_last = datagrams[-1].time_s
         wall0 = loop.time()
         next_progress = t_first
-        for d in datagrams:
+        for i, d in enumerate(datagrams):
             if speed > 0.0:
                 delay = wall0 + (d.time_s - t_first) / speed - loop.time()
                 await asyncio.sleep(max(0.0, delay))
-            else:
-                await asyncio.sleep(0)
+            elif i % PACE_BATCH == 0:
+                await asyncio.sleep(max(0.0, wall0 + i / max_rate_hz - loop.time()))
             if target is None:
                 transport.sendto(d.data)
             else:
@@ -266,6 +284,7 @@ async def replay(
                 )
                 next_progress = d.time_s + PROGRESS_INTERVAL_S
         stats.log_span_s = t_last - t_first
+        stats.wall_s = loop.time() - wall0
     finally:
         stats.send_errors = proto.errors
         transport.close()
@@ -446,7 +465,19 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="HOST:PORT",
         help="bind here; send to the first peer that sends a packet",
     )
-    p.add_argument("--speed", type=float, default=1.0, help="1 = real time, 0 = no waiting")
+    p.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        help="1 = real time, 0 = without the log's timing, paced at --max-rate",
+    )
+    p.add_argument(
+        "--max-rate",
+        type=float,
+        default=SPEED0_MAX_RATE_HZ,
+        metavar="HZ",
+        help=f"datagrams per second at --speed 0 (default {SPEED0_MAX_RATE_HZ:g})",
+    )
     p.add_argument("--start", type=float, default=0.0, help="seconds after the log's start")
     p.add_argument("--duration", type=float, default=None, help="seconds of log to play")
     p.add_argument(
@@ -484,7 +515,12 @@ def main(argv: list[str] | None = None, *, err: TextIO | None = None) -> int:
         if args.connect is not None or args.listen is not None:
             stats = asyncio.run(
                 replay(
-                    chosen, connect=args.connect, listen=args.listen, speed=args.speed, progress=say
+                    chosen,
+                    connect=args.connect,
+                    listen=args.listen,
+                    speed=args.speed,
+                    progress=say,
+                    max_rate_hz=args.max_rate,
                 )
             )
             kinds = ", ".join(f"{k} {v}" for k, v in sorted(stats.by_name.items())[:8])
@@ -492,6 +528,15 @@ def main(argv: list[str] | None = None, *, err: TextIO | None = None) -> int:
                 f"sent {stats.datagrams} datagrams ({stats.bytes} bytes) over "
                 f"{stats.log_span_s:.1f} s of log: {kinds}"
             )
+            if args.speed == 0.0:
+                rate = stats.datagrams / stats.wall_s if stats.wall_s > 0 else float("inf")
+                print(
+                    f"mavctl replay: warning: --speed 0 sent {stats.datagrams} datagrams in "
+                    f"{stats.wall_s:.2f} s ({rate:,.0f}/s, paced at most {args.max_rate:g}/s); "
+                    "UDP has no back-pressure, a receiver reading slower loses the excess "
+                    f"({stats.send_errors} send errors seen)",
+                    file=err,
+                )
         if args.bridge is not None:
             view = _view(log)
             vt0 = float(view.time_s[0])

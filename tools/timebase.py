@@ -42,12 +42,12 @@ class Repair:
 
 
 def _median_at(t: FloatArray, at: npt.NDArray[np.intp], half: int) -> FloatArray:
-    """Running median of ``t`` (NaN ignored, edges padded) at the indices ``at`` only."""
+    """Running median of ``t`` (NaN ignored; past the ends, fewer neighbours) at ``at``."""
     n = t.size
     if n <= 2 * half + 1:
         finite = t[np.isfinite(t)]
         return np.full(at.size, float(np.median(finite)) if finite.size else np.nan)
-    padded = np.concatenate([np.full(half, t[0]), t, np.full(half, t[-1])])
+    padded = np.concatenate([np.full(half, np.nan), t, np.full(half, np.nan)])
     windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1)[at]
     out = np.full(at.size, np.nan)
     some = np.isfinite(windows).any(axis=1)
