@@ -67,6 +67,14 @@ def _ours(path: Path) -> int:
     return log.message_count
 
 
+def _cpu_model() -> str:
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    return platform.processor()
+
+
 def _time(fn: Callable[[Path], int], path: Path, runs: int) -> dict[str, Any]:
     seconds: list[float] = []
     count = 0
@@ -85,12 +93,67 @@ def _time(fn: Callable[[Path], int], path: Path, runs: int) -> dict[str, Any]:
     }
 
 
+def _status_kb(field: str) -> int:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(field + ":"):
+            return int(line.split()[1])
+    return -1
+
+
+def rss_child(kind: str, path: Path) -> dict[str, int]:
+    """In this (fresh) process: resident memory after imports, then the peak while reading
+    ``path`` with ``kind`` ('mavctl' or 'pymavlink'); kB from /proc/self/status."""
+    import gc
+
+    gc.collect()
+    base = _status_kb("VmRSS")
+    count = _ours(path) if kind == "mavctl" else _pymavlink(path)
+    return {"baseline_kb": base, "peak_kb": _status_kb("VmHWM"), "messages": count}
+
+
+def peak_rss(kind: str, path: Path) -> dict[str, Any]:
+    """Peak resident memory of one read in a fresh interpreter, above its baseline."""
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-m", "bench.bench_logs", "--rss-child", kind, str(path)],
+        check=True,
+        capture_output=True,
+        text=True,
+        cwd=Path(__file__).resolve().parents[1],
+    ).stdout
+    rec: dict[str, Any] = json.loads(out.strip().splitlines()[-1])
+    rec["read_mb"] = (rec["peak_kb"] - rec["baseline_kb"]) / 1024.0
+    rec["file_mb"] = path.stat().st_size / (1 << 20)
+    rec["ratio_to_file"] = rec["read_mb"] / rec["file_mb"]
+    return rec
+
+
+def big_logs(folder: Path) -> list[Path]:
+    """Larger logs for the memory figures: the 3.2 log 5 times over (15 MB, later copies
+    are stale segments) and the tlog 11 times (30 MB)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    out = []
+    for name, times in (("arducopter-3.2.1_quad_multimode.BIN", 5), (LOGS[2], 11)):
+        dst = folder / f"x{times}_{name}"
+        if not dst.exists():
+            dst.write_bytes((LOG_DIR / name).read_bytes() * times)
+        out.append(dst)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.bench_logs", description=__doc__)
+    parser.add_argument("--rss-child", nargs=2, metavar=("KIND", "PATH"), help=argparse.SUPPRESS)
+    parser.add_argument("--no-rss", action="store_true", help="skip the memory figures")
     parser.add_argument("--runs", type=int, default=5, help="runs of our reader (default 5)")
     parser.add_argument("--pymavlink-runs", type=int, default=3, help="default 3")
     parser.add_argument("--out", type=Path, default=Path(__file__).with_name("results_logs.json"))
     args = parser.parse_args(argv)
+    if args.rss_child:
+        print(json.dumps(rss_child(args.rss_child[0], Path(args.rss_child[1]))))
+        return 0
     if not LOG_DIR.is_dir():
         print(f"flight logs not found at {LOG_DIR}")
         return 2
@@ -124,8 +187,32 @@ def main(argv: list[str] | None = None) -> int:
             f"{r['pymavlink']['messages_per_s']:>15,.0f} | {ours['messages_per_s']:>12,.0f} | "
             f"{spread:>26} | {r['speedup']:>6.1f}x |"
         )
-    meta = {"python": platform.python_version(), "machine": platform.machine()}
-    args.out.write_text(json.dumps({"meta": meta, "results": results}, indent=2) + "\n")
+    memory: list[dict[str, Any]] = []
+    if not args.no_rss:
+        import tempfile
+
+        paths = [LOG_DIR / n for n in LOGS]
+        paths += big_logs(Path(tempfile.gettempdir()) / "mavctl-bench-logs")
+        print()
+        print("| log | MB | mavctl peak above baseline MB (x file) | pymavlink MB (x file) |")
+        print("|---|---|---|---|")
+        for path in paths:
+            ours_m, ref_m = peak_rss("mavctl", path), peak_rss("pymavlink", path)
+            memory.append({"log": path.name, "mavctl": ours_m, "pymavlink": ref_m})
+            print(
+                f"| {path.name} | {ours_m['file_mb']:.1f} | {ours_m['read_mb']:.1f} "
+                f"({ours_m['ratio_to_file']:.2f}x) | {ref_m['read_mb']:.1f} "
+                f"({ref_m['ratio_to_file']:.2f}x) |"
+            )
+    meta = {
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+        "cpu": _cpu_model(),
+        "load_1_5_15": list(os.getloadavg()),
+    }
+    args.out.write_text(
+        json.dumps({"meta": meta, "results": results, "memory": memory}, indent=2) + "\n"
+    )
     print(f"wrote {args.out}")
     return 0
 

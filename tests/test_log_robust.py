@@ -311,3 +311,30 @@ def test_damaged_shared_logs_never_raise(
         log = None
     if log is not None:
         _every_command(p, tmp, fly=path == SOLO)
+
+
+def test_damaged_fmt_column_names_still_decode() -> None:
+    data = bytearray(synthlog.dataflash_bytes(synthlog.step_flight()))
+    clean = parse_dataflash(bytes(data))
+    fmt = clean.messages["FMT"]
+    o = int(fmt.offsets[list(fmt["Name"]).index("IMU")])
+    cols = bytes(data[o + 25 : o + 89])
+    data[o + 25 + cols.index(b",")] = ord("X")  # two column names run together
+    log = parse_dataflash(bytes(data))
+    assert len(log.messages["IMU"]) == len(clean.messages["IMU"])  # nothing lost
+    assert any(d.kind == "bad_format" and "IMU" in d.detail for d in log.damage)
+
+
+def test_replay_speed0_is_paced_and_warns(tmp_path: Path) -> None:
+    import socket
+
+    p = _write(tmp_path, "s.BIN", synthlog.dataflash_bytes(synthlog.step_flight()))
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
+        rx.bind(("127.0.0.1", 0))
+        port = rx.getsockname()[1]
+        err = io.StringIO()
+        args = [str(p), "--connect", f"127.0.0.1:{port}", "--speed", "0", "--duration", "5"]
+        assert replay.main([*args, "--max-rate", "50000", "--quiet"], err=err) == 0
+    text = err.getvalue()
+    assert "warning: --speed 0 sent" in text and "paced at most 50000/s" in text
+    assert replay.main([*args, "--max-rate", "0"], err=io.StringIO()) == 2

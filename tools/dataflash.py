@@ -99,6 +99,7 @@ class _Format:
     columns: tuple[str, ...]
     dtype: np.dtype[Any] | None  # None: the definition cannot be decoded
     problem: str
+    warning: str = ""  # decodable, but with repaired column names
 
 
 def _c_string(raw: bytes) -> str:
@@ -127,16 +128,35 @@ def _make_format(body: bytes) -> _Format:
         problem = f"unprintable name {name!r}"
     elif bad_chars:
         problem = f"unsupported format characters {''.join(bad_chars)!r}"
-    elif len(columns) != len(fmt):
-        problem = f"{len(fmt)} format characters but {len(columns)} columns"
-    elif len(set(columns)) != len(columns):
-        problem = "duplicate column names"
     else:
         dtype = np.dtype([(f"f{i}", _FORMAT_DTYPES[c][0]) for i, c in enumerate(fmt)])
         if dtype.itemsize + 3 != length:
             problem = f"format {fmt!r} needs {dtype.itemsize + 3} bytes, FMT says {length}"
             dtype = None
+        else:
+            # damaged column names still decode (as pymavlink does): names are made up for
+            # missing columns, extra ones dropped, duplicates numbered; usable, but reported
+            columns, warning = _repair_columns(columns, len(fmt))
+            if warning:
+                return _Format(type_id, name, length, fmt, columns, dtype, "", warning)
     return _Format(type_id, name, length, fmt, columns, dtype, problem)
+
+
+def _repair_columns(columns: tuple[str, ...], n: int) -> tuple[tuple[str, ...], str]:
+    notes = []
+    cols = list(columns[:n])
+    if len(columns) != n:
+        notes.append(f"{n} format characters but {len(columns)} columns")
+        cols += [f"col{i}" for i in range(len(cols), n)]
+    seen: dict[str, int] = {}
+    for i, c in enumerate(cols):
+        if not c or c in seen:
+            seen[c] = seen.get(c, 0) + 1
+            cols[i] = f"{c or 'col'}#{seen[c]}" if c else f"col{i}"
+            notes.append(f"duplicate or empty column name {c!r}")
+        else:
+            seen[c] = 0
+    return tuple(cols), "; ".join(dict.fromkeys(notes))
 
 
 _BOOTSTRAP_FMT = _Format(
@@ -226,6 +246,16 @@ def _walk(data: bytes, max_records: int) -> _Walk:
                             )
                         )
                     elif current[fmt.type_id] < 0 or formats[current[fmt.type_id]] is not fmt:
+                        if fmt.warning:
+                            damage.append(
+                                Damage(
+                                    ofs,
+                                    0,
+                                    "bad_format",
+                                    f"FMT of {fmt.name!r}: {fmt.warning}; decoded with "
+                                    f"columns {','.join(fmt.columns)}",
+                                )
+                            )
                         if fmt.problem:
                             damage.append(
                                 Damage(ofs, 0, "bad_format", f"FMT of {fmt.name!r}: {fmt.problem}")
