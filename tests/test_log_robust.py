@@ -132,7 +132,9 @@ def test_old_parameter_names_are_mapped() -> None:
     assert compare.default_constants(log).airframe_name.startswith("quad x")
 
 
-def test_validation_gate_withholds_ratios(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_validation_gate_withholds_ratios(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     """The synthesised response is no PID's: the log's own gains cannot reproduce it."""
     p = _write(tmp_path, "old.BIN", synthlog.dataflash_bytes(synthlog.old_param_flight()))
     out = tmp_path / "cmp"
@@ -280,9 +282,7 @@ def _flip(data: bytes, flips: list[tuple[float, int]]) -> bytes:
 
 
 @pytest.mark.slow
-@settings(
-    max_examples=12, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck)
-)
+@settings(max_examples=12, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
 @given(which=st.integers(0, 2), flips=FLIPS)
 def test_damaged_synthesised_logs_never_raise(
     tmp_path_factory: pytest.TempPathFactory, which: int, flips: list[tuple[float, int]]
@@ -293,9 +293,7 @@ def test_damaged_synthesised_logs_never_raise(
 
 
 @pytest.mark.slow
-@settings(
-    max_examples=5, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck)
-)
+@settings(max_examples=5, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
 @given(which=st.integers(0, 2), flips=FLIPS)
 def test_damaged_shared_logs_never_raise(
     tmp_path_factory: pytest.TempPathFactory, which: int, flips: list[tuple[float, int]]

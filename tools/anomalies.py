@@ -234,8 +234,12 @@ def find_anomalies(view: AttitudeView) -> list[Anomaly]:
         with np.errstate(invalid="ignore"):
             for a, b in _intervals(at, (g < FREE_FALL_G) & armed_acc, FREE_FALL_MIN_S):
                 found.append(
-                    Anomaly("free_fall", a, b, f"specific force under {FREE_FALL_G:g} g for "
-                            f"{b - a:.1f} s")
+                    Anomaly(
+                        "free_fall",
+                        a,
+                        b,
+                        f"specific force under {FREE_FALL_G:g} g for {b - a:.1f} s",
+                    )
                 )
             for a, b in _intervals(at, (g > CRASH_G) & armed_acc, 0.0):
                 near = (t >= a - CRASH_TILT_WINDOW_S) & (t <= b + CRASH_TILT_WINDOW_S)
@@ -255,8 +259,12 @@ def find_anomalies(view: AttitudeView) -> list[Anomaly]:
                 falling = (vz < -FALL_RATE_M_S) & view.is_armed(ht)
             for a, b in _intervals(ht, falling, FALL_MIN_S):
                 found.append(
-                    Anomaly("free_fall", a, b, f"height falling faster than {FALL_RATE_M_S:g} "
-                            f"m/s for {b - a:.1f} s")
+                    Anomaly(
+                        "free_fall",
+                        a,
+                        b,
+                        f"height falling faster than {FALL_RATE_M_S:g} m/s for {b - a:.1f} s",
+                    )
                 )
     return _merge(found)
 

@@ -262,15 +262,16 @@ def _from_dataflash(log: FlightLog) -> AttitudeView:
     rate_cols: list[FloatArray | None] = [None] * 6
     rate_out = None
     if rate is not None:
+        rt = rate
         got = _optional(
-            lambda: [_col(rate, c) * rad for c in ("R", "P", "Y", "RDes", "PDes", "YDes")]
+            lambda: [_col(rt, c) * rad for c in ("R", "P", "Y", "RDes", "PDes", "YDes")]
         )
-        if got is None or not len(rate):
+        if got is None or not len(rt):
             rate = None
         else:
             rate_cols = list(got)
             rate_out = _optional(
-                lambda: np.column_stack([_col(rate, c) for c in ("ROut", "POut", "YOut")])
+                lambda: np.column_stack([_col(rt, c) for c in ("ROut", "POut", "YOut")])
             )
     motor_t = motors = None
     if "RCOU" in log:

@@ -54,8 +54,8 @@ from sitl_plant.scenario import (
     load_scenario,
 )
 from tools.attitude_view import AttitudeView, attitude_view
-from tools.logtypes import FlightLog, LogError
 from tools.legacy_params import modern_params
+from tools.logtypes import FlightLog, LogError
 from tools.manoeuvres import AXES, SETTLE_S, Axis, Manoeuvre, find_manoeuvres
 
 FloatArray = npt.NDArray[np.float64]
@@ -151,7 +151,7 @@ def constants_from_json(path: Path, base: PlantConstants) -> PlantConstants:
             block = data.get("plant")
     if not isinstance(block, dict):
         raise CompareError(f"{path}: no 'fit.fitted' or 'plant' constants in it")
-    values: dict[str, float] = {}
+    values: dict[str, Any] = {}
     for key in AIRFRAME_OVERRIDE_KEYS:
         v = block.get(key, getattr(base, key))
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
@@ -425,9 +425,7 @@ def airframe_notes(log: FlightLog) -> list[str]:
     params = log.params
     cls = int(params.get("FRAME_CLASS", 1))
     if cls != 1 or (frame and not frame.upper().startswith("QUAD")):
-        raise CompareError(
-            f"{log.path}: frame {frame or cls!r}: the plant flies quadcopters only"
-        )
+        raise CompareError(f"{log.path}: frame {frame or cls!r}: the plant flies quadcopters only")
     if is_solo(log):
         return []
     return [

@@ -53,7 +53,7 @@ BACKWARD_JUMP_S = 1.0
 """A drop in boot time larger than this starts a new segment."""
 MAX_DISTINCT_FORMATS = 65_536
 """More distinct FMT definitions than this is not a log (repeated identical FMTs are one)."""
-GATHER_BYTES = 1 << 23
+GATHER_BYTES = 1 << 20
 """Index memory per gathering step: payloads are copied out in chunks of about this size."""
 PADDING_ZERO_FRACTION = 0.95
 """Skipped bytes count as padding when at least this fraction of them are zero."""
@@ -353,7 +353,9 @@ def parse_dataflash(
         raise NotALogError(f"{path}: not a DataFlash log (no FMT and data records found)")
     buf = np.frombuffer(data, dtype=np.uint8)
     offsets = np.frombuffer(walk.offsets, dtype=np.int64) if walk.offsets else np.zeros(0, np.int64)
-    fids = np.frombuffer(walk.format_ids, dtype=np.int32) if walk.format_ids else np.zeros(0, np.int32)
+    fids = (
+        np.frombuffer(walk.format_ids, dtype=np.int32) if walk.format_ids else np.zeros(0, np.int32)
+    )
     damage = list(walk.damage)
 
     # group by format definition; identical re-definitions of a name share one table

@@ -134,7 +134,7 @@ def fit_plant(
     count = 0
 
     def constants_at(x: FloatArray) -> PlantConstants:
-        values = {n: float(math.exp(v)) for n, v in zip(names, x, strict=True)}
+        values: dict[str, Any] = {n: float(math.exp(v)) for n, v in zip(names, x, strict=True)}
         return replace(initial, **values, source="fitted")
 
     def fun(x: FloatArray) -> FloatArray:

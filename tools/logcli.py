@@ -116,10 +116,10 @@ def _info(log: FlightLog, out: TextIO) -> None:
     )
     anomalies = find_anomalies(view)
     out.write(f"anomalies: {len(anomalies)}\n")
-    for a in anomalies:
+    for anomaly in anomalies:
         out.write(
-            f"  {a.start_s - view.t0_s:10.2f} s to {a.end_s - view.t0_s:8.2f} s  {a.kind:<21} "
-            f"{a.detail}\n"
+            f"  {anomaly.start_s - view.t0_s:10.2f} s to {anomaly.end_s - view.t0_s:8.2f} s  "
+            f"{anomaly.kind:<21} {anomaly.detail}\n"
         )
 
 

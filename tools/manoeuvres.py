@@ -62,6 +62,7 @@ DEFAULT_MIN_DEG = 20.0
 class LowRateError(LogError):
     """The attitude is sampled too slowly for response metrics."""
 
+
 FloatArray = npt.NDArray[np.float64]
 
 
@@ -203,8 +204,8 @@ def find_manoeuvres(
             if hit.size:
                 if hit[0] < 2:
                     continue  # starts inside an anomaly
-                an = first_anomaly_in(anomalies, float(t[start]), float(t[i1]))
-                ended_by = an.kind if an is not None else "anomaly"
+                cut = first_anomaly_in(anomalies, float(t[start]), float(t[i1]))
+                ended_by = cut.kind if cut is not None else "anomaly"
                 i1 = start + int(hit[0]) - 1
             if not bool(flying[start : i1 + 1].all()):
                 continue

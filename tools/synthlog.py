@@ -108,7 +108,7 @@ def dataflash_bytes(f: Flight) -> bytes:
     for t, mode in f.modes:
         timed.append((t, 0, _rec("MODE", int(t * 1e6), mode, mode)))
     for i, t in enumerate(f.time_s.tolist()):
-        us = int(round(t * 1e6))
+        us = round(t * 1e6)
         timed.append(
             (
                 t,
@@ -149,7 +149,7 @@ def tlog_bytes(f: Flight, *, attitude_hz: float, unix_t0_s: float = 1.7e9) -> by
     link.robust_parsing = True
     out: list[bytes] = []
     t = f.time_s
-    step = max(1, int(round((t.size - 1) / max((t[-1] - t[0]) * attitude_hz, 1.0))))
+    step = max(1, round((t.size - 1) / max((t[-1] - t[0]) * attitude_hz, 1.0)))
 
     def armed_at(x: float) -> bool:
         state = False
@@ -178,7 +178,7 @@ def tlog_bytes(f: Flight, *, attitude_hz: float, unix_t0_s: float = 1.7e9) -> by
             mav.MAVLink_nav_controller_output_message(
                 float(f.des_roll_deg[i]),
                 float(f.des_pitch_deg[i]),
-                int(round(f.des_yaw_deg[i] % 360.0)) - (360 if f.des_yaw_deg[i] % 360 > 180 else 0),
+                round(f.des_yaw_deg[i] % 360.0) - (360 if f.des_yaw_deg[i] % 360 > 180 else 0),
                 0,
                 0,
                 0.0,
@@ -293,8 +293,12 @@ def step_flight(
     t90, over = step_response_figures(omega_rad_s, zeta)
     return Flight(
         **{k: v for k, v in sig.items() if k != "params"},
-        events=((t_arm, EV_ARMED), (t_air, EV_NOT_LANDED), (t_land + 2.0, EV_LAND_COMPLETE),
-                (t_land + 3.0, EV_DISARMED)),
+        events=(
+            (t_arm, EV_ARMED),
+            (t_air, EV_NOT_LANDED),
+            (t_land + 2.0, EV_LAND_COMPLETE),
+            (t_land + 3.0, EV_DISARMED),
+        ),
         modes=((t[0], 3),),
         params=sig["params"],
         expected={"t90_s": t90, "overshoot_pct": over, "steps": steps, "rate_hz": rate_hz},
