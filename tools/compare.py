@@ -33,6 +33,7 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import sys
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -43,8 +44,11 @@ import numpy as np
 import numpy.typing as npt
 
 from mavctl.airframe import SOLO, Airframe, FrameLayout
+from mavctl.errors import UsageError
+from mavctl.exitcodes import ExitCode, for_verdict
+from mavctl.judge import worst
 from mavctl.loop import run_inprocess
-from mavctl.runner import RunSpec
+from mavctl.runner import RunSpec, judge_run, trace_arrays
 from mavctl.sitl import run_sitl
 from sitl_plant.scenario import (
     AIRFRAME_OVERRIDE_KEYS,
@@ -73,7 +77,7 @@ SHAPER_MIN_ACCEL_RAD_S2 = math.radians(10.0)
 DEG = 180.0 / math.pi
 
 
-class CompareError(Exception):
+class CompareError(UsageError):
     """The comparison cannot be made (no such manoeuvre, unusable log, bad constants)."""
 
 
@@ -474,6 +478,7 @@ class SimRun:
     torque_nm: FloatArray  # (n, 3)
     saturated_fraction: float
     wall_s: float
+    judgement: dict[str, Any] | None = None  # mavctl.judge, as in a metrics record
 
 
 def _spec(
@@ -497,8 +502,9 @@ def _spec(
 
 
 def _sim_run(
-    controller: str, kind: ReferenceKind, transport: str, trace: Any, wall: float
+    controller: str, kind: ReferenceKind, transport: str, trace: Any, wall: float, spec: RunSpec
 ) -> SimRun:
+    judgement = judge_run(spec, trace_arrays(trace)).as_dict()
     t = np.asarray(trace.time_s, dtype=np.float64)
     ang = np.asarray(trace.angle_rad, dtype=np.float64).reshape(-1, 3)
     ref = np.asarray(trace.ref_rad, dtype=np.float64).reshape(-1, 3)
@@ -518,6 +524,7 @@ def _sim_run(
         torque_nm=np.asarray(trace.torque_nm, dtype=np.float64).reshape(-1, 3),
         saturated_fraction=float(sat.any(axis=1).mean()) if sat.size else 0.0,
         wall_s=wall,
+        judgement=judgement,
     )
 
 
@@ -542,7 +549,7 @@ def simulate(
         loaded = load_scenario(str(scenario_path))  # what the plant flies, read back
         spec = _spec(window, loaded, controller, constants, rate_hz, output)
         result = asyncio.run(run_sitl(spec, scenario_arg=scenario_path, timeout_s=timeout_s))
-        return _sim_run(controller, reference, transport, result.session.trace, result.wall_s)
+        return _sim_run(controller, reference, transport, result.session.trace, result.wall_s, spec)
     if transport != "inprocess":
         raise CompareError(f"transport must be one of {TRANSPORTS}, not {transport!r}")
     if scenario_path is not None:
@@ -550,7 +557,7 @@ def simulate(
         scenario = load_scenario(str(scenario_path))
     spec = _spec(window, scenario, controller, constants, rate_hz, output)
     res = run_inprocess(spec)
-    return _sim_run(controller, reference, transport, res.session.trace, res.wall_s)
+    return _sim_run(controller, reference, transport, res.session.trace, res.wall_s, spec)
 
 
 # ---------------------------------------------------------------------------------------
@@ -810,6 +817,7 @@ def run_compare(
                 else None
             ),
             "rms_difference_to_log_deg": rms_difference_deg(logged, tr),
+            "judgement": run.judgement,
         }
     record["generated_s"] = time.time()
     path = out_dir / "compare.json"
@@ -1141,11 +1149,15 @@ def build_parser() -> Any:
     p.add_argument("--motor-max-thrust", type=float, default=None, metavar="N")
     p.add_argument("--no-figures", action="store_true")
     p.add_argument("--quiet", action="store_true")
+    p.add_argument(
+        "--allow-failed",
+        action="store_true",
+        help="exit 0 even when the flight judge says a controller's flight failed",
+    )
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    import sys
 
     from mavctl.bridge import BridgeError
     from sitl_plant.scenario import ScenarioError
@@ -1206,9 +1218,24 @@ def main(argv: list[str] | None = None) -> int:
     print(_summary(rec))
     for w in rec.get("warnings", []):
         print(f"mavctl compare: warning: {w}", file=sys.stderr)
-    if not rec["validation"]["gate"]["passed"]:
-        return EXIT_FAILED
-    return EXIT_OK
+    code = _judged_exit(rec, allow_failed=args.allow_failed)
+    if code == ExitCode.OK and not rec["validation"]["gate"]["passed"]:
+        return int(ExitCode.ERROR)  # the comparison is not valid: the log's PID misses it
+    return code
+
+
+def _judged_exit(rec: Mapping[str, Any], *, allow_failed: bool) -> int:
+    """Exit 3 when the flight judge says a controller's flight failed (mavctl.exitcodes);
+    every flight that was not ok is named on stderr."""
+    verdicts = []
+    for name, c in rec["controllers"].items():
+        j = c.get("judgement") or {}
+        verdict = str(j.get("verdict", "failed"))
+        verdicts.append(verdict)
+        if verdict != "ok":
+            reasons = "; ".join(j.get("reasons") or ["not judged"])
+            print(f"mavctl compare: {name}: flight {verdict}: {reasons}", file=sys.stderr)
+    return int(for_verdict(worst(verdicts), allow_failed=allow_failed))
 
 
 def _summary(rec: Mapping[str, Any]) -> str:
@@ -1247,7 +1274,7 @@ def _summary(rec: Mapping[str, Any]) -> str:
 
     lines.append(
         f"{'controller':<12} {'ref':<8} {'IAE deg·s':>10} {'x logged':>9} {'RMS deg':>8} "
-        f"{'t90 s':>6} {'over %':>7} {'sat %':>6} {'flips/s':>8}"
+        f"{'t90 s':>6} {'over %':>7} {'sat %':>6} {'flips/s':>8} verdict"
     )
     lines.append(
         f"{'logged PID':<12} {'-':<8} {lg['iae_deg_s']:10.2f} "
@@ -1260,6 +1287,7 @@ def _summary(rec: Mapping[str, Any]) -> str:
             f"{name:<12} {c['reference']:<8} {c['iae_deg_s']:10.2f} "
             f"{num(c['iae_vs_logged_pid'], 9)} {num(c['rms_error_deg'], 8)} "
             f"{num(c['time_to_90pct_s'], 6)} {num(c['overshoot_pct'], 7, 1)} "
-            f"{100.0 * c['saturated_fraction']:6.1f} {c['torque_sign_changes_per_s']:8.1f}"
+            f"{100.0 * c['saturated_fraction']:6.1f} {c['torque_sign_changes_per_s']:8.1f} "
+            f"{(c.get('judgement') or {}).get('verdict', '-')}"
         )
     return "\n".join(lines)
