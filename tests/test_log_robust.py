@@ -140,6 +140,7 @@ def test_validation_gate_withholds_ratios(
     out = tmp_path / "cmp"
     args = [str(p), "--manoeuvre", "1", "--out", str(out), "--transport", "inprocess"]
     args += ["--rate-hz", "100", "--controllers", "pid", "--no-figures", "--quiet"]
+    args += ["--allow-failed"]  # the judge may fail the flight (exit 3); the gate is tested
     assert compare.main(args) == 1
     text = capsys.readouterr()
     assert "ABOVE 3 deg" in text.out and "no ratios" in text.err

@@ -611,6 +611,30 @@ def sim_tracking(window: Window, run: SimRun) -> Tracking:
     return Tracking(t - window.manoeuvre.start_s, actual, err, rate_err)
 
 
+def own_response(window: Window, run: SimRun) -> dict[str, float | None]:
+    """t90 and overshoot of a simulated run on its own time base (every control step, not
+    the log's samples), from its own angle at the manoeuvre start: the controller's
+    response, not the reference's (on the log's 10 Hz grid every controller tracking the
+    same shaped ramp reached 90 % on the same sample)."""
+    m = window.manoeuvre
+    axis = AXES_INDEX[window.axis]
+    rel = run.time_s + window.t_start_s - m.start_s
+    mask = (rel >= 0.0) & (rel <= metric_end_s(window) - m.start_s)
+    if not bool(mask.any()) or m.magnitude_deg == 0.0:
+        return {"time_to_90pct_s": None, "overshoot_pct": None}
+    angle = run.angle_rad[mask, axis]
+    base = float(np.interp(0.0, rel, run.angle_rad[:, axis]))
+    progress = (angle - base) * DEG / m.magnitude_deg
+    reached = np.flatnonzero(progress >= 0.9)
+    after = rel[mask] >= m.end_s - m.start_s
+    return {
+        "time_to_90pct_s": float(rel[mask][reached[0]]) if reached.size else None,
+        "overshoot_pct": (
+            max(0.0, float(progress[after].max() - 1.0) * 100.0) if bool(after.any()) else None
+        ),
+    }
+
+
 def metric_end_s(window: Window) -> float:
     """End of the metric interval (log time): the logged response's window (until it
     settled, or its cap), the manoeuvre finder's interval."""
@@ -801,6 +825,7 @@ def run_compare(
         res.runs[name] = run
         tr = sim_tracking(window, run)
         metrics = tracking_metrics(window, tr)
+        metrics.update(own_response(window, run))
         logged_iae = record["logged"]["iae_deg_s"]
         record["controllers"][name] = {
             "reference": kind,
