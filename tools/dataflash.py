@@ -305,7 +305,9 @@ def _convert(fmt: _Format, raw: npt.NDArray[np.void]) -> dict[str, npt.NDArray[A
             out[col] = values.astype(np.float64) / divisor
         elif char in _STRING_CHARS:
             uniq, inverse = np.unique(values, return_inverse=True)
-            decoded = np.array([_c_string(bytes(u)) for u in uniq.tolist()], dtype=np.str_)
+            # object array of shared str: 8 bytes a row, not 4 per character of the widest
+            decoded = np.empty(uniq.size, dtype=object)
+            decoded[:] = [_c_string(bytes(u)) for u in uniq.tolist()]
             out[col] = decoded[inverse.reshape(-1)] if uniq.size else decoded
         else:
             out[col] = np.ascontiguousarray(values)

@@ -434,7 +434,9 @@ def _decode(
             if name in spec.char_fields:
                 uniq, inverse = np.unique(values, return_inverse=True)
                 text = [bytes(u).decode(errors="backslashreplace") for u in uniq.tolist()]
-                columns[name] = np.array(text, dtype=np.str_)[inverse.reshape(-1)]
+                shared = np.empty(len(text), dtype=object)  # 8 bytes a row, str shared
+                shared[:] = text
+                columns[name] = shared[inverse.reshape(-1)]
             else:
                 columns[name] = np.ascontiguousarray(values)
         fix = boot_fix.get(int(ids[idx[0]]))
