@@ -9,9 +9,10 @@ Subcommands:
   recover      rebuild a damaged run.mcap (after a crash) into a valid file
   campaign     robustness campaign: many sampled scenarios per controller, local or Dask
   paper        the paper's whole simulation study: runs, figures, report with verdicts
+  plot         draw one run folder into plot.png and plot.html (no Foxglove needed)
   accel        optional compiled hot path (mypyc): build, status, clear
-  controllers  list the controllers
-  scenarios    list the bundled scenarios
+  controllers  list the controllers (--options NAME: the options one takes)
+  scenarios    list the bundled scenarios (--show NAME: its TOML, to start your own from)
 """
 
 from __future__ import annotations
@@ -120,7 +121,19 @@ def _add_run_options(p: argparse.ArgumentParser, *, sitl: bool) -> None:
         metavar="KEY=VALUE",
         help="controller option, e.g. epsilon=0.7 or beta=[1,1,1] (repeatable)",
     )
-    p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<time>-...)")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="run folder (default runs/<time>-<scenario>-<controller>-<output>); a folder "
+        "holding an earlier run is refused unless --overwrite",
+    )
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="--out may hold an earlier run: its files (metrics, recording, plots) are "
+        "removed first, and named on stderr",
+    )
     p.add_argument("--json", action="store_true", help="print metrics.json to stdout")
     p.add_argument(
         "--allow-failed",
@@ -228,8 +241,24 @@ def build_parser() -> argparse.ArgumentParser:
             "summary.json and figures into --out.",
         )
     )
-    sub.add_parser("controllers", help="list the controllers")
-    sub.add_parser("scenarios", help="list the bundled scenarios")
+    sub.add_parser(
+        "plot", help="draw a run folder into plot.png and plot.html", add_help=False
+    ).add_argument("args", nargs=argparse.REMAINDER)
+    pc = sub.add_parser(
+        "controllers",
+        help="list the controllers",
+        description="List the controllers; with --options NAME, the options NAME takes "
+        "(--option KEY=VALUE), each with its accepted range and default.",
+    )
+    pc.add_argument("--options", metavar="NAME", choices=list(REGISTRY), default=None)
+    psc = sub.add_parser(
+        "scenarios",
+        help="list the bundled scenarios",
+        description="List the bundled scenarios; with --show NAME, print NAME's TOML file "
+        "(a starting point for your own: save it, edit it, pass --scenario FILE; the keys "
+        "are described in docs/scenarios.md).",
+    )
+    psc.add_argument("--show", metavar="NAME", default=None)
     return p
 
 
@@ -254,7 +283,9 @@ def _spec(args: argparse.Namespace, timing: str) -> RunSpec:
 def _session(spec: RunSpec) -> BridgeSession:
     try:
         return make_session(spec)
-    except ValueError as exc:  # a bad controller option
+    except MavctlError:
+        raise  # an OptionError names the controller and the option itself
+    except ValueError as exc:  # another check of the arguments
         raise UsageError(f"{spec.controller}: {exc}") from None
 
 
@@ -272,18 +303,20 @@ def verdict_exit(
 
 
 def _run_folder(args: argparse.Namespace, spec: RunSpec) -> Path:
+    from mavctl.outdir import RUN_FILES, fresh_default, prepare_out
+
     if args.out is not None:
         folder: Path = args.out
     else:
         stamp = time.strftime("%Y%m%d-%H%M%S")
-        folder = Path("runs") / f"{stamp}-{spec.scenario.name}-{spec.controller}-{spec.output}"
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        probe = folder / ".write-test"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as exc:
-        raise CliError(f"cannot write the run folder {folder}: {exc.strerror or exc}") from None
+        name = f"{stamp}-{spec.scenario.name}-{spec.controller}-{spec.output}"
+        folder = fresh_default(Path("runs") / name)
+    removed = prepare_out(folder, RUN_FILES, overwrite=args.overwrite, what="mavctl run")
+    if removed:
+        names = ", ".join(p.name for p in removed)
+        print(
+            f"mavctl: --overwrite: removed the earlier run's {names} in {folder}", file=sys.stderr
+        )
     return folder
 
 
@@ -355,6 +388,7 @@ async def _fly(
         run.finish(session, status="failed", exit_code=EXIT_FAILED, error=str(exc) or repr(exc))
         raise
     record = run_metrics(spec, session, wall_s)
+    record["interrupted"] = interrupted
     verdict = str(record["judgement"]["verdict"])
     try:
         _finish(args, spec, record, folder)
@@ -486,15 +520,50 @@ def run_command(prog: str, command: Callable[[], int]) -> int:
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return int(EXIT_INTERRUPTED)
+    except BrokenPipeError:
+        # the reader of stdout went away (`mavctl log info X | head`): what was asked for was
+        # read; end quietly, and keep the interpreter's last flush from complaining
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return int(EXIT_OK)
     except Exception:
         traceback.print_exc()
         print(f"{prog}: internal error (a bug; the traceback is above)", file=sys.stderr)
         return int(EXIT_INTERNAL)
 
 
+def _controllers(name: str | None) -> int:
+    if name is None:
+        for key, (_, text) in REGISTRY.items():
+            print(f"{key:<16} {text}")
+        print("options of one: mavctl controllers --options NAME")
+        return EXIT_OK
+    from mavctl.control.registry import option_specs
+
+    specs = option_specs(name)
+    width = max(len(s.name) for s in specs)
+    print(f"{name} options (--option KEY=VALUE):")
+    for s in specs:
+        print(f"  {s.name:<{width}}  default {s.default:<22} {s.accepted}")
+    return EXIT_OK
+
+
+def _scenarios(show: str | None) -> int:
+    if show is None:
+        for key in bundled_scenarios():
+            print(f"{key:<28} {load_scenario(key).description}")
+        print("the TOML of one: mavctl scenarios --show NAME")
+        return EXIT_OK
+    from sitl_plant.scenario import bundled_scenario_text
+
+    print(bundled_scenario_text(show), end="")
+    return EXIT_OK
+
+
 def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    return run_command("mavctl", lambda: _main(argv))
+    """The ``mavctl`` entry point: every subcommand, one error policy, one exit status."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    return run_command("mavctl", lambda: _main(args))
 
 
 def _main(argv: list[str]) -> int:
@@ -515,6 +584,10 @@ def _main(argv: list[str]) -> int:
         from tools.compare import main as compare_main
 
         return compare_main(argv[1:])
+    if argv and argv[0] == "plot":
+        from mavctl.plot import main as plot_main
+
+        return plot_main(argv[1:])
     if argv and argv[0] == "accel":
         from mavctl.accel import main as accel_main
 
@@ -531,13 +604,9 @@ def _main(argv: list[str]) -> int:
     if args.command == "recover":
         return _recover(args)
     if args.command == "controllers":
-        for name, (_, text) in REGISTRY.items():
-            print(f"{name:<16} {text}")
-        return EXIT_OK
+        return _controllers(args.options)
     if args.command == "scenarios":
-        for name in bundled_scenarios():
-            print(f"{name:<28} {load_scenario(name).description}")
-        return EXIT_OK
+        return _scenarios(args.show)
     parser.print_help()
     return EXIT_USAGE
 

@@ -455,14 +455,14 @@ def resolve_reference(choice: str, controller: str) -> ReferenceKind:
 def controller_options(controller: str, params: Mapping[str, float]) -> dict[str, Any]:
     """The log's own gains for ``pid`` as the registry's ArduCopter names (3.4+; older
     names are mapped first by :func:`tools.legacy_params.modern_params`). Only the names
-    the emulation uses are passed."""
+    the PID uses are passed (the log holds other ATC_* names too, ATC_ANGLE_BOOST say)."""
     if controller != "pid":
         return {}
     from mavctl.control.pid import PidGains
 
     mapped, _ = modern_params(params)
-    names = PidGains.param_names()
-    return {k: float(v) for k, v in mapped.items() if k in names}
+    used = PidGains.param_names()
+    return {k: float(v) for k, v in mapped.items() if k in used}
 
 
 @dataclass(slots=True)
