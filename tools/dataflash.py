@@ -418,9 +418,14 @@ def parse_dataflash(
             damage.extend(_repair_damage(runs, stamped, offsets, decoded, n_rec))
 
     # records without a time field take the time of the last timestamped record before them
-    last = np.maximum.accumulate(np.where(have, np.arange(n_rec), -1))
-    first_time = rec_time[have][0] if bool(have.any()) else np.nan
-    filled = np.where(last >= 0, rec_time[np.maximum(last, 0)], first_time)
+    # (int32 positions and in-place steps: these arrays are per record, the largest
+    # temporaries of a read)
+    last = np.where(have, np.arange(n_rec, dtype=np.int32), np.int32(-1))
+    np.maximum.accumulate(last, out=last)
+    first_time = rec_time[stamped[0]] if stamped.size else np.nan
+    filled = rec_time[np.maximum(last, 0)]
+    filled[last < 0] = first_time
+    del last
 
     segment = np.zeros(n_rec, dtype=np.int16)
     if stamped.size > 1:
@@ -437,10 +442,13 @@ def parse_dataflash(
                     f"{t_stamped[pos]:.3f} s; later records kept as segment {j}",
                 )
             )
-        seg_idx = np.maximum.accumulate(np.where(have, np.arange(n_rec), 0))
-        lookup = np.zeros(n_rec, dtype=np.int16)
-        lookup[stamped] = seg_of_stamped
-        segment = lookup[seg_idx]
+        if jumps:
+            seg_idx = np.where(have, np.arange(n_rec, dtype=np.int32), np.int32(0))
+            np.maximum.accumulate(seg_idx, out=seg_idx)
+            lookup = np.zeros(n_rec, dtype=np.int16)
+            lookup[stamped] = seg_of_stamped
+            segment = lookup[seg_idx]
+            del seg_idx, lookup
 
     messages: dict[str, MessageTable] = {}
     for table_name, idx, cols in decoded:
