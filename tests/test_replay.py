@@ -209,3 +209,27 @@ def test_open_loop_recorder_ignores_strangers_and_non_finite_samples() -> None:
         rec.feed(d)
     s = rec.summary()
     assert (s["samples"], s["rejected_foreign"], s["rejected_values"]) == (1, 1, 1)
+
+
+@pytest.mark.udp
+def test_a_tlog_replays_open_loop_or_says_why_not(tmp_path: Path) -> None:
+    """A tlog's times are Unix seconds: ATTITUDE.time_boot_ms is sent relative to its first
+    sample (it used to overflow the uint32 and end in a traceback), and a tlog without
+    attitude demands is refused in one line."""
+    from mavctl.cli import main as cli_main
+    from tools.logtypes import read_log
+    from tools.replay import _view, attitude_messages, time_boot_offset_s
+
+    scenario = tmp_path / "short.toml"
+    scenario.write_text('name = "short"\nduration_s = 0.5\n')
+    assert cli_main(["sitl", "--scenario", str(scenario), "--out", str(tmp_path / "r")]) == 0
+    tlog = tmp_path / "r" / "traffic.tlog"
+    view = _view(read_log(tlog))
+    assert time_boot_offset_s(view) == float(view.time_s[0]) > 1e9
+    msgs = attitude_messages(view)
+    assert msgs[0][1].time_boot_ms == 0 and 400 <= msgs[-1][1].time_boot_ms <= 600
+    code = cli_main(
+        ["replay", str(tlog), "--bridge", "aqcsm", "--out", str(tmp_path / "o"),
+         "--connect", "127.0.0.1:9", "--speed", "0", "--quiet"]
+    )  # fmt: skip
+    assert code == 2

@@ -103,6 +103,17 @@ def _mode_at(view: AttitudeView, t: float) -> int:
     return _MODE_NUMBERS.get(view.mode_at(t), 0)
 
 
+TIME_BOOT_MAX_S = (2**32 - 1) / 1000.0  # the largest time ATTITUDE.time_boot_ms can carry
+
+
+def time_boot_offset_s(view: AttitudeView) -> float:
+    """What is taken off the view's times to make ATTITUDE.time_boot_ms: a uint32 of
+    milliseconds holds a DataFlash log's times since boot (0 here), not a tlog's Unix times,
+    which are sent relative to the first sample."""
+    t = view.time_s
+    return float(t[0]) if t.size and float(t[0]) > TIME_BOOT_MAX_S else 0.0
+
+
 def attitude_messages(view: AttitudeView) -> list[tuple[float, codec.Attitude]]:
     """ATTITUDE at every attitude sample of the view (rates interpolated onto its times)."""
     t = view.time_s
@@ -114,6 +125,7 @@ def attitude_messages(view: AttitudeView) -> list[tuple[float, codec.Attitude]]:
         ]
     else:
         rates = [np.zeros_like(t)] * 3
+    offset_s = time_boot_offset_s(view)
     out = []
     for i in range(t.size):
         values = (float(view.roll_rad[i]), float(view.pitch_rad[i]), float(view.yaw_rad[i]))
@@ -124,7 +136,13 @@ def attitude_messages(view: AttitudeView) -> list[tuple[float, codec.Attitude]]:
             (
                 float(t[i]),
                 codec.Attitude(
-                    max(0, round(t[i] * 1000.0)), values[0], values[1], wrap_pi(values[2]), p, q, r
+                    min(max(0, round((t[i] - offset_s) * 1000.0)), 2**32 - 1),
+                    values[0],
+                    values[1],
+                    wrap_pi(values[2]),
+                    p,
+                    q,
+                    r,
                 ),
             )
         )
@@ -313,6 +331,7 @@ class OpenLoopRecorder:
     _controller: Any = None
     _t0_ms: int | None = None
     _last_ms: int | None = None
+    _offset_s: float | None = None
     # ATTITUDE is taken only from this system (the replayed vehicle); others are counted
     source_system: int = 1
     rejected_foreign: int = 0
@@ -349,10 +368,12 @@ class OpenLoopRecorder:
         ms = att.time_boot_ms
         if self._last_ms is not None and ms <= self._last_ms:
             return
+        if self._offset_s is None:
+            self._offset_s = time_boot_offset_s(self.view)
         self._last_ms = ms
         if self._t0_ms is None:
             self._t0_ms = ms
-        t_log = ms / 1000.0
+        t_log = ms / 1000.0 + (self._offset_s or 0.0)
         v = self.view
         des = [float(np.interp(t_log, v.time_s, d)) for d in (v.roll_des_rad, v.pitch_des_rad)]
         yaw_des = float(np.interp(t_log, v.time_s, v.yaw_des_rad))
@@ -572,6 +593,12 @@ def main(argv: list[str] | None = None, *, err: TextIO | None = None) -> int:
             for d in open_loop_datagrams(view, lo, hi):
                 rec.feed(d)
             if not rec.rows:
+                if not np.isfinite(view.roll_des_rad).any():
+                    raise ReplayError(
+                        f"{args.file}: the log holds no attitude demand (desired roll, pitch, "
+                        "yaw) to give the controller; --bridge needs one (DataFlash ATT, or a "
+                        "tlog with NAV_CONTROLLER_OUTPUT)"
+                    )
                 raise ReplayError("no attitude sample in the selected time range")
             files = rec.write(args.out)
             say(f"{args.bridge} in open loop: {len(rec.rows)} samples -> {files[0]}")
