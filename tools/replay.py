@@ -56,6 +56,14 @@ PROGRESS_INTERVAL_S = 10.0  # of log time between progress lines
 _MODE_NUMBERS = {name: number for number, name in COPTER_MODES.items()}
 
 
+SPEED0_MAX_RATE_HZ = 10_000.0
+"""``--speed 0`` pace (datagrams/s): below the rate a pymavlink client parses (about
+56,000-100,000 messages/s on the benchmark machine, bench/bench_logs.py), so a
+``recv_match`` loop keeps up; ``--max-rate`` changes it."""
+PACE_BATCH = 16
+"""Datagrams sent between two pacing waits at ``--speed 0``."""
+
+
 class ReplayError(UsageError):
     """The replay cannot run (bad address, empty slice, unusable log)."""
 
@@ -95,6 +103,17 @@ def _mode_at(view: AttitudeView, t: float) -> int:
     return _MODE_NUMBERS.get(view.mode_at(t), 0)
 
 
+TIME_BOOT_MAX_S = (2**32 - 1) / 1000.0  # the largest time ATTITUDE.time_boot_ms can carry
+
+
+def time_boot_offset_s(view: AttitudeView) -> float:
+    """What is taken off the view's times to make ATTITUDE.time_boot_ms: a uint32 of
+    milliseconds holds a DataFlash log's times since boot (0 here), not a tlog's Unix times,
+    which are sent relative to the first sample."""
+    t = view.time_s
+    return float(t[0]) if t.size and float(t[0]) > TIME_BOOT_MAX_S else 0.0
+
+
 def attitude_messages(view: AttitudeView) -> list[tuple[float, codec.Attitude]]:
     """ATTITUDE at every attitude sample of the view (rates interpolated onto its times)."""
     t = view.time_s
@@ -106,6 +125,7 @@ def attitude_messages(view: AttitudeView) -> list[tuple[float, codec.Attitude]]:
         ]
     else:
         rates = [np.zeros_like(t)] * 3
+    offset_s = time_boot_offset_s(view)
     out = []
     for i in range(t.size):
         values = (float(view.roll_rad[i]), float(view.pitch_rad[i]), float(view.yaw_rad[i]))
@@ -116,7 +136,13 @@ def attitude_messages(view: AttitudeView) -> list[tuple[float, codec.Attitude]]:
             (
                 float(t[i]),
                 codec.Attitude(
-                    max(0, round(t[i] * 1000.0)), values[0], values[1], wrap_pi(values[2]), p, q, r
+                    min(max(0, round((t[i] - offset_s) * 1000.0)), 2**32 - 1),
+                    values[0],
+                    values[1],
+                    wrap_pi(values[2]),
+                    p,
+                    q,
+                    r,
                 ),
             )
         )
@@ -128,8 +154,11 @@ def dataflash_datagrams(log: FlightLog, view: AttitudeView) -> list[Datagram]:
     enc = codec.Encoder(1, 1)
     items: list[tuple[float, int, codec.Message]] = []
     items += [(t, 1, m) for t, m in attitude_messages(view)]
-    if "IMU" in log:
+    imu_cols = ("GyrX", "GyrY", "GyrZ", "AccX", "AccY", "AccZ")
+    if "IMU" in log and all(c in log["IMU"] for c in imu_cols):
         imu = log.main("IMU")
+        ok = np.isfinite(imu.time_s) & (imu.time_s >= 0.0) & (imu.time_s < 1e12)
+        imu = imu.select(ok)
         cols = [np.asarray(imu[c], dtype=np.float64) for c in ("GyrX", "GyrY", "GyrZ")]
         acc = [np.asarray(imu[c], dtype=np.float64) for c in ("AccX", "AccY", "AccZ")]
         for i, t in enumerate(imu.time_s.tolist()):
@@ -188,6 +217,7 @@ class ReplayStats:
     by_name: dict[str, int] = field(default_factory=dict)
     send_errors: int = 0
     log_span_s: float = 0.0
+    wall_s: float = 0.0
 
 
 class _Sender(asyncio.DatagramProtocol):
@@ -211,14 +241,20 @@ async def replay(
     speed: float = 1.0,
     progress: Callable[[str], None] | None = None,
     on_listening: Callable[[Address], None] | None = None,
+    max_rate_hz: float = SPEED0_MAX_RATE_HZ,
 ) -> ReplayStats:
-    """Send ``datagrams`` to ``connect``, or to the first peer that sends to ``listen``."""
+    """Send ``datagrams`` to ``connect``, or to the first peer that sends to ``listen``.
+
+    ``speed`` 0 sends without the log's timing but paced at ``max_rate_hz`` datagrams per
+    second (UDP has no back-pressure: a receiver that reads slower loses the excess)."""
     if (connect is None) == (listen is None):
         raise ReplayError("give exactly one of --connect and --listen")
     if not (speed >= 0.0 and math.isfinite(speed)):
         raise ReplayError(f"speed must be 0 (as fast as possible) or positive, not {speed}")
     if not datagrams:
         raise ReplayError("nothing to replay in the selected time range")
+    if not (max_rate_hz > 0.0 and math.isfinite(max_rate_hz)):
+        raise ReplayError(f"--max-rate must be a positive number, not {max_rate_hz}")
     loop = asyncio.get_running_loop()
     peer: asyncio.Future[Address] | None = loop.create_future() if listen is not None else None
     try:
@@ -249,12 +285,12 @@ async def replay(
         t_last = datagrams[-1].time_s
         wall0 = loop.time()
         next_progress = t_first
-        for d in datagrams:
+        for i, d in enumerate(datagrams):
             if speed > 0.0:
                 delay = wall0 + (d.time_s - t_first) / speed - loop.time()
                 await asyncio.sleep(max(0.0, delay))
-            else:
-                await asyncio.sleep(0)
+            elif i % PACE_BATCH == 0:
+                await asyncio.sleep(max(0.0, wall0 + i / max_rate_hz - loop.time()))
             if target is None:
                 transport.sendto(d.data)
             else:
@@ -269,6 +305,7 @@ async def replay(
                 )
                 next_progress = d.time_s + PROGRESS_INTERVAL_S
         stats.log_span_s = t_last - t_first
+        stats.wall_s = loop.time() - wall0
     finally:
         stats.send_errors = proto.errors
         transport.close()
@@ -294,6 +331,7 @@ class OpenLoopRecorder:
     _controller: Any = None
     _t0_ms: int | None = None
     _last_ms: int | None = None
+    _offset_s: float | None = None
     # ATTITUDE is taken only from this system (the replayed vehicle); others are counted
     source_system: int = 1
     rejected_foreign: int = 0
@@ -330,10 +368,12 @@ class OpenLoopRecorder:
         ms = att.time_boot_ms
         if self._last_ms is not None and ms <= self._last_ms:
             return
+        if self._offset_s is None:
+            self._offset_s = time_boot_offset_s(self.view)
         self._last_ms = ms
         if self._t0_ms is None:
             self._t0_ms = ms
-        t_log = ms / 1000.0
+        t_log = ms / 1000.0 + (self._offset_s or 0.0)
         v = self.view
         des = [float(np.interp(t_log, v.time_s, d)) for d in (v.roll_des_rad, v.pitch_des_rad)]
         yaw_des = float(np.interp(t_log, v.time_s, v.yaw_des_rad))
@@ -466,7 +506,19 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="HOST:PORT",
         help="bind here; send to the first peer that sends a packet",
     )
-    p.add_argument("--speed", type=float, default=1.0, help="1 = real time, 0 = no waiting")
+    p.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        help="1 = real time, 0 = without the log's timing, paced at --max-rate",
+    )
+    p.add_argument(
+        "--max-rate",
+        type=float,
+        default=SPEED0_MAX_RATE_HZ,
+        metavar="HZ",
+        help=f"datagrams per second at --speed 0 (default {SPEED0_MAX_RATE_HZ:g})",
+    )
     p.add_argument("--start", type=float, default=0.0, help="seconds after the log's start")
     p.add_argument("--duration", type=float, default=None, help="seconds of log to play")
     p.add_argument(
@@ -510,7 +562,12 @@ def main(argv: list[str] | None = None, *, err: TextIO | None = None) -> int:
         if args.connect is not None or args.listen is not None:
             stats = asyncio.run(
                 replay(
-                    chosen, connect=args.connect, listen=args.listen, speed=args.speed, progress=say
+                    chosen,
+                    connect=args.connect,
+                    listen=args.listen,
+                    speed=args.speed,
+                    progress=say,
+                    max_rate_hz=args.max_rate,
                 )
             )
             kinds = ", ".join(f"{k} {v}" for k, v in sorted(stats.by_name.items())[:8])
@@ -518,6 +575,15 @@ def main(argv: list[str] | None = None, *, err: TextIO | None = None) -> int:
                 f"sent {stats.datagrams} datagrams ({stats.bytes} bytes) over "
                 f"{stats.log_span_s:.1f} s of log: {kinds}"
             )
+            if args.speed == 0.0:
+                rate = stats.datagrams / stats.wall_s if stats.wall_s > 0 else float("inf")
+                print(
+                    f"mavctl replay: warning: --speed 0 sent {stats.datagrams} datagrams in "
+                    f"{stats.wall_s:.2f} s ({rate:,.0f}/s, paced at most {args.max_rate:g}/s); "
+                    "UDP has no back-pressure, a receiver reading slower loses the excess "
+                    f"({stats.send_errors} send errors seen)",
+                    file=err,
+                )
         if args.bridge is not None:
             view = _view(log)
             vt0 = float(view.time_s[0])
@@ -527,6 +593,12 @@ def main(argv: list[str] | None = None, *, err: TextIO | None = None) -> int:
             for d in open_loop_datagrams(view, lo, hi):
                 rec.feed(d)
             if not rec.rows:
+                if not np.isfinite(view.roll_des_rad).any():
+                    raise ReplayError(
+                        f"{args.file}: the log holds no attitude demand (desired roll, pitch, "
+                        "yaw) to give the controller; --bridge needs one (DataFlash ATT, or a "
+                        "tlog with NAV_CONTROLLER_OUTPUT)"
+                    )
                 raise ReplayError("no attitude sample in the selected time range")
             files = rec.write(args.out)
             say(f"{args.bridge} in open loop: {len(rec.rows)} samples -> {files[0]}")
