@@ -1,0 +1,156 @@
+"""The ``mavctl run`` command: fly a scenario against a vehicle with its profile's flight
+procedure (``mavctl.vehicle_link``), record it and judge it."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import math
+import sys
+from typing import Any
+
+from mavctl import cli
+from mavctl.autopilot import Interrupted, ProcedureConfig
+from mavctl.link import options as link_options
+from mavctl.link.faults import TO_VEHICLE
+from mavctl.link.session import BridgeSession
+from mavctl.runner import judge_record, judge_run, make_session, run_metrics, trace_arrays
+from mavctl.vehicle_link import (
+    AttitudeSetpointSession,
+    VehicleFlight,
+    profile_spec,
+    session_options,
+    telemetry_ids,
+)
+
+
+def procedure_record(flight: VehicleFlight) -> dict[str, Any]:
+    proc = flight.procedure
+    return {
+        "profile": proc.profile,
+        "link": str(flight.endpoint),
+        "requested_rate_hz": proc.requested_rate_hz,
+        "granted_rate_hz": proc.granted_rate_hz,
+        "handover_deg": [math.degrees(a) for a in proc.handover_rad],
+        "absolute": proc.config.absolute,
+        "safe_end_mode": proc.safe_end_mode,
+        "steps": [s.as_dict(proc.t0_s) for s in proc.steps],
+    }
+
+
+def health_record(flight: VehicleFlight) -> dict[str, Any]:
+    """The shared link-health keys this command knows (the rest: the session's)."""
+    proc = flight.procedure
+    return {
+        "requested_rate_hz": proc.requested_rate_hz or 0.0,
+        "granted_rate_hz": proc.granted_rate_hz or 0.0,
+        "events": [
+            {"t_s": s.t_s - proc.t0_s, "kind": s.kind, "detail": s.detail} for s in proc.steps
+        ],
+    }
+
+
+async def run_vehicle(args: argparse.Namespace, stop: asyncio.Event) -> int:
+    spec = cli._spec(args, "realtime")
+    faults = link_options.link_faults(args, spec.scenario.link)
+    injector = faults.injector(TO_VEHICLE) if faults.to_vehicle.active else None
+    pconfig = ProcedureConfig(
+        profile=args.profile,
+        takeoff_height_m=args.takeoff_m,
+        prearm_timeout_s=args.prearm_timeout,
+        takeoff_timeout_s=args.takeoff_timeout,
+        absolute=args.absolute,
+    )
+    folder = cli._run_folder(args, spec)  # refused before the vehicle is touched
+    flight = VehicleFlight(args.connect, pconfig, stop)
+    link_options.attach_signing(
+        link_options.signing(args, "bridge"), flight.encoder, flight.decoder
+    )
+    await flight.open(injector)
+    proc = flight.procedure
+    run = None
+    session = None
+    reason = "the flight ended"
+    try:
+        try:
+            profile = await proc.connect()
+            granted = await proc.negotiate_rate(spec.control_rate_hz, telemetry_ids(profile))
+            spec = profile_spec(spec, profile, granted)
+            options = session_options(profile, proc.state.params, spec, args.rate_loop_bw)
+            if spec.controller == "pid":
+                # the PID's output is a normalised mix command scaled by the torque limit:
+                # a tighter limit would scale its gains down; the vehicle shapes its own
+                options.pop("torque_limit_nm", None)
+            session = make_session(
+                spec,
+                session_type=AttitudeSetpointSession if args.vehicle_attitude else BridgeSession,
+                **options,
+            )
+            if spec.output == "attitude-target":
+                bw = session.config.rate_loop_bandwidth_rad_s
+                proc.step(
+                    "model",
+                    f"airframe {spec.airframe.name} (inertia "
+                    + ", ".join(f"{v:.4f}" for v in spec.airframe.inertia_diag())
+                    + " kg m²), torque limit "
+                    + ", ".join(f"{v:.3f}" for v in session.torque_limit_nm)
+                    + " N·m, rate-loop bandwidth "
+                    + ", ".join(f"{v:.1f}" for v in bw)
+                    + " rad/s",
+                )
+            run = cli._recording(args, "run", spec, folder, session)
+            flight.attach(session, run.recorder)
+            await proc.prepare_flight()
+            result = await flight.fly_session(cli._timeout(args, spec), absolute=args.absolute)
+            interrupted = result.interrupted
+            if interrupted:
+                reason = "interrupted"
+        except Interrupted:
+            interrupted, reason = True, "interrupted"
+            result = None
+        except BaseException as exc:
+            reason = f"error: {exc}" if str(exc) else f"error: {exc!r}"
+            raise
+        finally:
+            await flight.end(reason)
+            flight.close()
+    except BaseException as exc:
+        if run is not None:
+            run.manifest["procedure"] = procedure_record(flight)
+            run.finish(
+                session, status="failed", exit_code=cli.EXIT_FAILED, error=str(exc) or repr(exc)
+            )
+        raise
+    if session is None or run is None:  # interrupted before the session was built
+        print("mavctl: interrupted before the flight", file=sys.stderr)
+        return cli.EXIT_INTERRUPTED
+    cli._report_link(session)
+    wall_s = result.wall_s if result is not None else flight._wall()
+    record = run_metrics(spec, session, wall_s)
+    if args.vehicle_attitude:
+        record["controller"] = "vehicle-attitude"
+    record["procedure"] = procedure_record(flight)
+    record["health"] = health_record(flight) | (record.get("health") or {})
+    judge_record(record, judge_run(spec, trace_arrays(session.trace), record["health"]))
+    verdict = str(record["judgement"]["verdict"])
+    code: int
+    try:
+        cli._finish(args, spec, record, folder)
+    except OSError as exc:
+        print(f"mavctl: cannot write metrics.json: {exc.strerror or exc}", file=sys.stderr)
+        code = cli.EXIT_FAILED
+    else:
+        code = cli.verdict_exit(record, allow_failed=args.allow_failed)
+    if interrupted:
+        code = cli.EXIT_INTERRUPTED
+    run.manifest["procedure"] = record["procedure"]
+    run.finish(session, status="interrupted" if interrupted else verdict, exit_code=code)
+    if run.error:
+        print(f"mavctl: the flight completed but {run.error}", file=sys.stderr)
+        code = code or cli.EXIT_FAILED
+    elif run.recorder is not None:
+        print(f"recording: {folder}", file=sys.stderr)
+    return code
+
+
+__all__ = ["run_vehicle"]
