@@ -30,6 +30,8 @@ BASE = {
 # The asyncio helpers of the adapters (timerfd wake-ups, a quiet GC): I/O, so not base, but
 # used by both ends' adapters.
 IO = {"mavctl.realtime"}
+# The command-line layer: the entry point and the command modules built on its helpers.
+COMMANDS = {"mavctl.cli", "mavctl.vehicle_run"}
 # The loader of the compiled hot path, which every entry point calls first.
 LOADER = {"mavctl.accel", "mavctl.workers"}
 # The wire: the codec (the one pymavlink import), signing and link faults, which both the
@@ -54,7 +56,7 @@ def _layer(module: str) -> str:
         return "plant"
     if module.startswith("tools"):
         return "tools"
-    if module == "mavctl.cli":
+    if module in COMMANDS:
         return "cli"
     return "service"  # the bridge's services: runner, loops, recording, study, campaigns
 
