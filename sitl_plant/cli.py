@@ -15,6 +15,7 @@ from mavctl.link.faults import TO_BRIDGE, FaultConfigError
 from mavctl.link.signing import SigningError
 from sitl_plant.scenario import ScenarioError, bundled_scenarios, load_scenario
 from sitl_plant.server import Address, serve
+from sitl_plant.services import MODE_BY_NAME
 from sitl_plant.vehicle import (
     DEFAULT_RATES_HZ,
     HIL_STATE_QUATERNION_ID,
@@ -25,6 +26,7 @@ from sitl_plant.vehicle import (
 )
 
 DEFAULT_LISTEN = "127.0.0.1:14560"
+MAVSDK_SYSTEM_IDS = (245,)  # MAVSDK's ground-station system id, accepted beside --accept-from
 
 
 def parse_address(text: str) -> Address:
@@ -90,7 +92,17 @@ def build_parser() -> argparse.ArgumentParser:
         default="255:any",
         metavar="SYS:COMP",
         help="take commands only from this system and component id ('any' for either; "
-        "default 255:any; `mavctl sitl` passes the bridge's exact ids)",
+        "default 255:any; `mavctl sitl` passes the bridge's exact ids); MAVSDK's system "
+        "id 245 is accepted too. Read-only requests (parameters, mission lists) are "
+        "answered whoever asks",
+    )
+    p.add_argument(
+        "--mode",
+        choices=sorted(MODE_BY_NAME),
+        default="offboard",
+        help="the mode the vehicle boots in: offboard flies the setpoints it receives, "
+        "stabilized holds it level (ground stations switch with DO_SET_MODE, PX4 numbering; "
+        "default offboard)",
     )
     link_options.add_link_arguments(p)
     p.add_argument(
@@ -134,6 +146,9 @@ async def _main(args: argparse.Namespace) -> int:
             rates_hz=rates,
             peer_system_id=peer_sys,
             peer_component_id=peer_comp,
+            also_accept_system_ids=MAVSDK_SYSTEM_IDS,
+            ground_services=True,
+            boot_mode=MODE_BY_NAME[args.mode],
         ),
     )
     faults = link_options.link_faults(args, scenario.link)

@@ -53,6 +53,7 @@ from sitl_plant.integrator import integrate
 from sitl_plant.params import PlantParams
 from sitl_plant.scenario import Scenario
 from sitl_plant.sensors import SensorModel, SensorParams
+from sitl_plant.services import GroundServices
 
 LOCKSTEP = "lockstep"
 REALTIME = "realtime"
@@ -78,6 +79,9 @@ MAX_RATE_HZ = 10_000.0
 # flown. (Controls slightly beyond +-1 are clipped and reported as saturation.)
 CONTROL_LIMIT = 10.0
 BODY_RATE_LIMIT_RAD_S = 1000.0  # as mavctl.link.session.RATE_LIMIT_RAD_S
+# The vehicle's own rate loop (SET_ATTITUDE_TARGET, levelling) runs at least this often
+# (1 kHz), whatever the telemetry period.
+INNER_LOOP_US = 1000
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,6 +102,12 @@ class VehicleConfig:
     peer_component_id: int | None = None
     # lockstep: the latest telemetry unanswered for this long (adapter's clock) is sent again
     lockstep_resend_s: float = 0.05
+    # Commands are also taken from these systems (any component), e.g. MAVSDK's 245.
+    also_accept_system_ids: tuple[int, ...] = ()
+    # Ground-station services (parameters, missions, modes...: sitl_plant.services) and the
+    # mode the vehicle boots in (PX4 main mode: 6 OFFBOARD, 7 STABILIZED).
+    ground_services: bool = False
+    boot_mode: int = 6
 
     def __post_init__(self) -> None:
         if self.timing not in (LOCKSTEP, REALTIME):
@@ -194,6 +204,10 @@ class Vehicle:
         self._last_saturation_report_us = -(10**12)
         self.last_saturated = False
         self.outbox: list[bytes] = []
+        self._sender = (0, 0)  # realtime: setpoint stamps are ordered per sender
+        self._stamps: dict[tuple[int, int], int] = {}
+        cfg = self.config
+        self.services = GroundServices(self, cfg.boot_mode) if cfg.ground_services else None
 
     # ----------------------------------------------------------------------------------
     # Properties the adapters use
@@ -238,11 +252,21 @@ class Vehicle:
     def _handle(self, rx: codec.Received, wall_s: float) -> None:
         msg = rx.msg
         cfg = self.config
-        if (cfg.peer_system_id is not None and rx.sysid != cfg.peer_system_id) or (
-            cfg.peer_component_id is not None and rx.compid != cfg.peer_component_id
+        services = self.services
+        if services is not None and services.on_public(rx):
+            return
+        if (
+            cfg.peer_system_id is not None
+            and rx.sysid != cfg.peer_system_id
+            and rx.sysid not in cfg.also_accept_system_ids
+        ) or (
+            cfg.peer_component_id is not None
+            and rx.compid != cfg.peer_component_id
+            and rx.sysid not in cfg.also_accept_system_ids
         ):
             self.link.foreign_sender += 1
             return
+        self._sender = (rx.sysid, rx.compid)
         target = getattr(msg, "target_system", None)
         if target is not None and (
             target not in (0, cfg.system_id)
@@ -264,10 +288,19 @@ class Vehicle:
             self._hil_actuators(msg)
         elif isinstance(msg, codec.SetAttitudeTarget):
             self._attitude_target_msg(msg)
+        elif services is not None:
+            services.on_message(rx)
 
     def _fresh(self, stamp_us: int) -> bool:
         """A setpoint older than the latest one taken never replaces it (reordering); one
-        stamped later than the vehicle's own time answers no sample and is refused too."""
+        stamped later than the vehicle's own time answers no sample and is refused too.
+        Realtime: stamps are only ordered per sender, in whatever clock it stamps (MAVSDK
+        stamps its host's uptime), and never compared with the vehicle's time."""
+        if self.config.timing == REALTIME:
+            if stamp_us < self._stamps.get(self._sender, -1):
+                self.link.stale_commands += 1
+                return False
+            return True
         if stamp_us < self._last_setpoint_us:
             self.link.stale_commands += 1
             return False
@@ -278,6 +311,7 @@ class Vehicle:
 
     def _accept(self, stamp_us: int, *, ms_resolution: bool = False) -> None:
         self._last_setpoint_us = stamp_us
+        self._stamps[self._sender] = stamp_us
         self.stats.commands += 1
         self._last_command_us = self.time_us
         if self.failsafe:
@@ -384,7 +418,22 @@ class Vehicle:
             result = codec.MAV_RESULT_ACCEPTED
         elif m.command == codec.MAV_CMD_SET_MESSAGE_INTERVAL:
             result = self._set_interval(m.params[0], m.params[1])
-        self.outbox.append(self.encoder.encode(codec.CommandAck(m.command, result)))
+        elif self.services is not None:
+            result = self.services.command(m)
+        to = self._sender if self.services is not None else (0, 0)  # ground stations: ACK by id
+        self.outbox.append(self.encoder.encode(codec.CommandAck(m.command, result, *to)))
+
+    def command(self, m: codec.CommandLong) -> None:
+        """Handle a command (COMMAND_LONG, or a COMMAND_INT converted to it) and ACK it."""
+        self._command_long(m)
+
+    def set_stream_interval(self, msgid: int, interval_us: float) -> int:
+        """SET_MESSAGE_INTERVAL's effect (0: default rate, < 0: off); a MAV_RESULT."""
+        return self._set_interval(float(msgid), interval_us)
+
+    def say(self, severity: int, text: str) -> None:
+        """Send a STATUSTEXT with the next datagram."""
+        self._say(severity, text)
 
     def _set_interval(self, msgid_f: float, interval_us_f: float) -> int:
         if not codec.finite(msgid_f, interval_us_f):
@@ -481,6 +530,25 @@ class Vehicle:
             self._say(codec.MAV_SEVERITY_CRITICAL, "failsafe: setpoint lost, levelling")
 
     def _integrate(self, duration_us: int) -> None:
+        if duration_us > INNER_LOOP_US and self._own_loop_flies():
+            # the vehicle's own rate loop runs at its own rate, not at the telemetry rate
+            n = -(-duration_us // INNER_LOOP_US)
+            for k in range(n):
+                self._integrate_once(duration_us * (k + 1) // n - duration_us * k // n)
+            return
+        self._integrate_once(duration_us)
+
+    def _own_loop_flies(self) -> bool:
+        return (
+            self.failsafe
+            or (self.services is not None and self.services.holding)
+            or (
+                self._use_motors
+                and (self._rate_target is not None or self._attitude_target is not None)
+            )
+        )
+
+    def _integrate_once(self, duration_us: int) -> None:
         t0 = (self.time_us - self.arm_time_us) * 1e-6
         u = self._plant_input(t0)
         self.state = integrate(self.state, u, self.params, t0, duration_us * 1e-6)
@@ -488,7 +556,7 @@ class Vehicle:
 
     def _plant_input(self, t_s: float) -> PlantInput:
         disturbance = self.scenario.disturbance_at(t_s)
-        if self.failsafe:
+        if self.failsafe or (self.services is not None and self.services.holding):
             # Level: roll and pitch to zero, hold yaw, through the motors.
             _, _, yaw = euler_zyx_from_quat(self.state.quat)
             rates = self._rates_for_attitude(quat_from_euler_zyx(0.0, 0.0, yaw))
@@ -556,6 +624,8 @@ class Vehicle:
                 stream.next_due_us = now + stream.interval_us
             if msgid == HEARTBEAT_ID:
                 out.append(self.encoder.encode(self._heartbeat()))
+                if self.services is not None:
+                    out.extend(self.services.with_heartbeat())
                 continue
             if msgid == SYSTEM_TIME_ID:
                 out.append(self.encoder.encode(codec.SystemTime(0, now // 1000)))
@@ -606,8 +676,9 @@ class Vehicle:
         status = codec.MAV_STATE_ACTIVE if self.armed else codec.MAV_STATE_STANDBY
         if self.failsafe:
             status = codec.MAV_STATE_CRITICAL
+        mode = self.services.custom_mode if self.services is not None else 0
         return codec.Heartbeat(
-            codec.MAV_TYPE_QUADROTOR, codec.MAV_AUTOPILOT_GENERIC, base, 0, status
+            codec.MAV_TYPE_QUADROTOR, codec.MAV_AUTOPILOT_GENERIC, base, mode, status
         )
 
     def _say(self, severity: int, text: str) -> None:

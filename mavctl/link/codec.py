@@ -598,7 +598,8 @@ class Decoder:
     """Splits datagrams into MAVLink 2 frames, checks CRCs and decodes known messages.
 
     Never raises on input: every malformed or foreign byte is counted in ``stats``.
-    MAVLink 1 frames are counted and skipped (the project speaks MAVLink 2 only).
+    MAVLink 1 frames are counted (``mavlink1``) and decoded when their CRC holds (the
+    project sends MAVLink 2 only).
     Datagrams longer than ``max_datagram`` bytes are counted and dropped unread. With a
     ``verifier`` each CRC-valid frame must also pass it (signing) to be decoded.
     """
@@ -676,7 +677,10 @@ class Decoder:
                     i += 1
                     continue
                 stats.mavlink1 += 1
+                v1 = self._mavlink1(datagram, i, end1)
                 i = end1
+                if v1 is not None:
+                    out.append(v1)
                 continue
             if magic != MAGIC_V2:
                 # resynchronise on the next magic byte
@@ -745,7 +749,128 @@ class Decoder:
             out.append(Received(msg, sysid, compid, seq, msgid, signed, bytes(frame)))
         return out
 
+    def _mavlink1(self, datagram: bytes, i: int, end: int) -> Received | None:
+        """A whole MAVLink 1 frame at ``i``: decoded when its CRC holds (a ground station
+        may start in MAVLink 1, e.g. its first HEARTBEAT), else only counted (``mavlink1``).
+        Signing does not exist in MAVLink 1, so a verifier refuses it."""
+        if end - i < 8:
+            return None
+        msgid = datagram[i + 5]
+        extra = _CRC_EXTRA.get(msgid)
+        if extra is None:
+            return None
+        crc_rx = datagram[end - 2] | (datagram[end - 1] << 8)
+        if crc_rx != _crc16(_BYTE[extra], _crc16(datagram[i + 1 : end - 2])):
+            return None
+        frame = bytes(datagram[i:end])
+        if self.verifier is not None and not self.verifier.check(
+            frame, False, msgid, frame[3], frame[4]
+        ):
+            self.stats.signature_rejected += 1
+            return None
+        spec = _BY_ID.get(msgid)
+        payload = frame[6:-2]
+        msg: Message
+        if spec is None:
+            msg = RawMessage(msgid, payload)
+        else:
+            try:
+                msg = _from_payload(spec, payload)
+            except (struct.error, ValueError, UnicodeError):
+                self.stats.bad_payload += 1
+                return None
+        stats = self.stats
+        stats.frames_ok += 1
+        name = spec.name if spec is not None else message_name(msgid)
+        stats.by_name[name] = stats.by_name.get(name, 0) + 1
+        return Received(msg, frame[3], frame[4], frame[2], msgid, False, frame)
+
 
 def finite(*values: float) -> bool:
     """True when every value is a finite float (rejects NaN and inf)."""
     return all(map(math.isfinite, values))
+
+
+# ---------------------------------------------------------------------------------------
+# Any message of the common dialect as a field mapping (the plant's ground-station
+# services: parameters, missions, versions; none of it on the per-step path)
+
+
+@dataclass(frozen=True, slots=True)
+class _Layout:
+    msgid: int
+    packer: struct.Struct
+    fields: tuple[tuple[str, int, bool], ...]  # wire order: name, array length, is text
+
+
+def _layout_of(name: str) -> _Layout:
+    cls = getattr(_dialect, f"MAVLink_{name.lower()}_message", None)
+    if cls is None:
+        raise CodecError(f"no message {name!r} in the common dialect")
+    types = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
+    spec = tuple(
+        (f, int(n), types[f] == "char")
+        for f, n in zip(cls.ordered_fieldnames, cls.array_lengths, strict=True)
+    )
+    return _Layout(int(cls.id), struct.Struct(cls.unpacker.format), spec)
+
+
+_LAYOUTS: dict[str, _Layout] = {}
+_LAYOUTS_BY_ID: dict[int, _Layout] = {}
+
+
+def _layout(name: str) -> _Layout:
+    lay = _LAYOUTS.get(name)
+    if lay is None:
+        lay = _LAYOUTS[name] = _layout_of(name)
+        _LAYOUTS_BY_ID[lay.msgid] = lay
+    return lay
+
+
+def message_id_of(name: str) -> int:
+    """The id of a common-dialect message by its MAVLink name (e.g. "PARAM_VALUE")."""
+    return _layout(name).msgid
+
+
+def raw_message(name: str, **values: Any) -> RawMessage:
+    """A message of the common dialect from its field values (missing fields are zero;
+    text fields take str, array fields sequences)."""
+    lay = _layout(name)
+    wire: list[Any] = []
+    for f, n, text in lay.fields:
+        v = values.get(f)
+        if text:
+            wire.append((v or "").encode("utf-8")[:n] if isinstance(v, str) else (v or b""))
+        elif n:
+            seq = list(v) if v is not None else []
+            wire.extend((seq + [0] * n)[:n])
+        else:
+            wire.append(0 if v is None else v)
+    try:
+        return RawMessage(lay.msgid, lay.packer.pack(*wire))
+    except struct.error as exc:
+        raise CodecError(f"cannot encode {name}: {exc}") from None
+
+
+def raw_fields(name: str, msg: RawMessage) -> dict[str, Any]:
+    """The fields of a received ``RawMessage`` of message ``name`` (text decoded, arrays
+    as tuples); raises ``CodecError`` when the frame is another message."""
+    lay = _layout(name)
+    if msg.msgid != lay.msgid:
+        raise CodecError(f"message {msg.msgid} is not {name}")
+    size = lay.packer.size
+    payload = msg.payload[:size] + bytes(max(0, size - len(msg.payload)))
+    values = lay.packer.unpack(payload)
+    out: dict[str, Any] = {}
+    i = 0
+    for f, n, text in lay.fields:
+        if text:
+            out[f] = _text(values[i])
+            i += 1
+        elif n:
+            out[f] = tuple(values[i : i + n])
+            i += n
+        else:
+            out[f] = values[i]
+            i += 1
+    return out
