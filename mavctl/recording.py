@@ -19,8 +19,12 @@ MCAP layout: schemas and channels are written once, outside chunks, before any m
 each followed by its message indexes. A file cut anywhere keeps every whole chunk before
 the cut; ``mavctl.recover`` reads such a file record by record.
 
-Log times are vehicle time in nanoseconds (the sample time the vehicle stamped; before
-the first timed message, 0). Publish times are the bridge's wall clock (Unix ns).
+Log times are the wall clock at the sample (Unix ns): when the bridge received a frame or
+sent one; a controller step at its sample's vehicle time carried onto the wall clock by the
+latest ATTITUDE's arrival. Publish time equals log time (never later). Vehicle time is a
+field of every sample (``time_boot_ms``, ``time_usec``, ``t_s``, events' ``vehicle_time_us``).
+``/tf`` (foxglove.FrameTransform, ENU world to FLU body, from each ATTITUDE) drives
+Foxglove's 3D panel.
 
 Disk errors never stop the loop: the first ``OSError`` marks the recording failed
 (``Recorder.error``; the writer reports it up its pipe), the MCAP file is cut back to the
@@ -69,7 +73,7 @@ from mcap.records import (
 
 from mavctl import __version__
 from mavctl.control.base import AXES
-from mavctl.frames import euler_zyx_from_quat
+from mavctl.frames import euler_zyx_from_quat, quat_from_euler_zyx, quat_multiply
 from mavctl.link import codec
 from mavctl.link.session import BridgeSession
 
@@ -208,6 +212,7 @@ CHANNELS: dict[str, tuple[str, dict[str, Any]]] = {
                 "samples_skipped": _int("duplicate or old samples (cumulative)"),
                 "rejected_values": _int("non-finite telemetry (cumulative)"),
                 "decoder": _obj({}, "the session's DecodeStats (CRC failures: bad_crc)"),
+                "vehicle_time_us": _int("the vehicle's time of the latest sample (µs)"),
             }
         ),
     ),
@@ -218,9 +223,25 @@ CHANNELS: dict[str, tuple[str, dict[str, Any]]] = {
                 "kind": {"type": "string"},
                 "text": {"type": "string"},
                 "severity": _int("MAV_SEVERITY, where it applies"),
+                "vehicle_time_us": _int("the vehicle's time of the latest sample (µs)"),
             },
             "arming, failsafe, stale telemetry, session states, acknowledgements, STATUSTEXT",
         ),
+    ),
+    "/tf": (
+        "foxglove.FrameTransform",
+        {
+            "type": "object",
+            "description": "the vehicle's attitude (ATTITUDE as received) for the 3D panel: "
+            "parent 'world' (ENU), child 'base_link' (FLU)",
+            "properties": {
+                "timestamp": _obj({"sec": {"type": "integer"}, "nsec": {"type": "integer"}}),
+                "parent_frame_id": {"type": "string"},
+                "child_frame_id": {"type": "string"},
+                "translation": _obj({k: {"type": "number"} for k in ("x", "y", "z")}),
+                "rotation": _obj({k: {"type": "number"} for k in ("x", "y", "z", "w")}),
+            },
+        },
     ),
     "/log": (
         "foxglove.Log",
@@ -552,11 +573,27 @@ def _json(text: str) -> bytes:
     return text.encode()
 
 
-def _event(kind: str, text: str, severity: int | None = None) -> bytes:
+def _event(kind: str, text: str, severity: int | None = None, vehicle_us: int = 0) -> bytes:
     d: dict[str, Any] = {"kind": kind, "text": text}
     if severity is not None:
         d["severity"] = severity
+    d["vehicle_time_us"] = vehicle_us
     return json.dumps(d).encode()
+
+
+_TF = (
+    '{"timestamp":{"sec":%d,"nsec":%d},"parent_frame_id":"world","child_frame_id":"base_link",'
+    '"translation":{"x":0,"y":0,"z":1},"rotation":{"x":%.9g,"y":%.9g,"z":%.9g,"w":%.9g}}'
+)
+_H = math.sqrt(0.5)
+
+
+def _transform(log_ns: int, roll_rad: float, pitch_rad: float, yaw_rad: float) -> bytes:
+    """foxglove.FrameTransform of an attitude: NED/FRD (MAVLink) turned into ENU/FLU
+    (Foxglove): q_enu_flu = q(NED->ENU) * q_ned_frd * q(FRD->FLU)."""
+    q = quat_multiply((0.0, _H, _H, 0.0), quat_from_euler_zyx(roll_rad, pitch_rad, yaw_rad))
+    w, x, y, z = quat_multiply(q, (0.0, 1.0, 0.0, 0.0))
+    return _json(_TF % (log_ns // 1_000_000_000, log_ns % 1_000_000_000, x, y, z, w))
 
 
 _LOG_LEVEL = {0: 5, 1: 5, 2: 5, 3: 4, 4: 3, 5: 2, 6: 2, 7: 1}  # MAV_SEVERITY -> foxglove.Log
@@ -1088,6 +1125,8 @@ class _Encoder:
         self._ch_link = t["/link/stats"]
         self._ch_event = t["/events"]
         self._ch_log = t["/log"]
+        self._ch_tf = t["/tf"]
+        self._wall_minus_vehicle_ns: int | None = None  # at the latest ATTITUDE's arrival
         self._rx_decoder = codec.Decoder()
         self._tx_decoder = codec.Decoder()
         self._tlog = bytearray()
@@ -1263,26 +1302,29 @@ class _Encoder:
             else:
                 v = st.unpack(data[start : start + plen] + bytes(st.size - plen))
             i = end
+            # log time = publish time = the wall clock at arrival (or sending)
             if direction == 0:
                 if kind == _K_ATT:
                     self._vehicle_us = v[0] * 1000
-                    pending.append((v[0] * 1_000_000, pub_ns, self._ch_att, _json(_ATT % v)))
+                    self._wall_minus_vehicle_ns = pub_ns - v[0] * 1_000_000
+                    pending.append((pub_ns, pub_ns, self._ch_att, _json(_ATT % v)))
+                    pending.append((pub_ns, pub_ns, self._ch_tf, _transform(pub_ns, *v[1:4])))
                 elif kind == _K_IMU:
                     self._vehicle_us = v[0]
-                    pending.append((v[0] * 1000, pub_ns, self._ch_imu, _json(_IMU % v[:7])))
+                    pending.append((pub_ns, pub_ns, self._ch_imu, _json(_IMU % v[:7])))
                 elif kind == _K_TRUTH:
                     self._vehicle_us = v[0]
                     q = (v[1], v[2], v[3], v[4])
                     text = _TRUTH % (v[0], *q, *euler_zyx_from_quat(q), v[5], v[6], v[7])
-                    pending.append((v[0] * 1000, pub_ns, self._ch_truth, _json(text)))
+                    pending.append((pub_ns, pub_ns, self._ch_truth, _json(text)))
             elif kind == _K_SACT:
-                pending.append((v[0] * 1000, pub_ns, self._ch_cmd, _json(_SACT % v[:9])))
+                pending.append((pub_ns, pub_ns, self._ch_cmd, _json(_SACT % v[:9])))
             elif kind == _K_HILACT:
                 text = _HILACT % (v[0], *v[2:18])
-                pending.append((v[0] * 1000, pub_ns, self._ch_cmd, _json(text)))
+                pending.append((pub_ns, pub_ns, self._ch_cmd, _json(text)))
             elif kind == _K_SATT:
                 text = _SATT % (v[0] * 1000, v[5], v[6], v[7], v[8])
-                pending.append((v[0] * 1_000_000, pub_ns, self._ch_cmd, _json(text)))
+                pending.append((pub_ns, pub_ns, self._ch_cmd, _json(text)))
 
     def _slow(self, rest: bytes, direction: int, ts: bytes, pub_ns: int) -> None:
         """Bytes the fast path cannot frame: the codec's decoder finds what is valid."""
@@ -1323,10 +1365,10 @@ class _Encoder:
                     "failsafe" if failsafe else "failsafe-cleared", "vehicle state critical"
                 )
         elif isinstance(m, codec.Statustext):
-            vt = self._vehicle_us * 1000
             kind = "failsafe" if m.text.startswith("failsafe") else "statustext"
-            pending.append((vt, pub_ns, self._ch_event, _event(kind, m.text, m.severity)))
-            pending.append((vt, pub_ns, self._ch_log, _log(vt, m.severity, m.text)))
+            event = _event(kind, m.text, m.severity, self._vehicle_us)
+            pending.append((pub_ns, pub_ns, self._ch_event, event))
+            pending.append((pub_ns, pub_ns, self._ch_log, _log(pub_ns, m.severity, m.text)))
         elif isinstance(m, codec.CommandAck):
             self._add_event("ack", f"command {m.command} result {m.result}")
 
@@ -1339,9 +1381,9 @@ class _Encoder:
             self._add_event("command", f"{name} {list(m.params[:2])}")
 
     def _add_event(self, kind: str, text: str, severity: int | None = None) -> None:
-        vt = self._vehicle_us * 1000
-        pub = time.time_ns()
-        self._pending.append((vt, pub, self._ch_event, _event(kind, text, severity)))
+        now = time.time_ns()
+        event = _event(kind, text, severity, self._vehicle_us)
+        self._pending.append((now, now, self._ch_event, event))
 
     def _steps(self, rows: tuple[list[Any], ...], t0: int) -> None:
         (times, angle, ref, torque, sigma, sigma_dot, alpha, saturated, latency) = rows
@@ -1349,7 +1391,9 @@ class _Encoder:
         self._latency.extend(latency)
         if not times:
             return
-        pub = time.time_ns()
+        offset = self._wall_minus_vehicle_ns
+        if offset is None:  # no ATTITUDE yet: the steps are placed at the wall clock now
+            offset = time.time_ns() - (t0 + round(times[-1] * 1e6)) * 1000
         ch_ctrl = self._ch_ctrl
         append = self._pending.append
         b = _BOOL
@@ -1357,7 +1401,7 @@ class _Encoder:
         for t, a, r, tq, sg, sd, al, sat in zip(
             times, angle, ref, torque, sigma, sigma_dot, alpha, saturated, strict=True
         ):
-            log_ns = (t0 + round(t * 1e6)) * 1000
+            log_ns = (t0 + round(t * 1e6)) * 1000 + offset
             text = _CTRL % (
                 t,
                 r[0],
@@ -1382,7 +1426,7 @@ class _Encoder:
                 tq[2],
                 b[sat[2]],
             )
-            append((log_ns, pub, ch_ctrl, _json(text)))
+            append((log_ns, log_ns, ch_ctrl, _json(text)))
 
     def _session_events(self, snap: tuple[Any, ...]) -> None:
         state, stale, stale_events, error = snap[0], snap[1], snap[2], snap[3]
@@ -1423,9 +1467,9 @@ class _Encoder:
         }
         self._stats_rx, self._stats_tx, self._stats_steps = self.rx_frames, self.tx_frames, steps
         self._stats_vehicle_us = vehicle_us
-        self._pending.append(
-            (vehicle_us * 1000, time.time_ns(), self._ch_link, json.dumps(record).encode())
-        )
+        now = time.time_ns()
+        record["vehicle_time_us"] = vehicle_us
+        self._pending.append((now, now, self._ch_link, json.dumps(record).encode()))
 
     def _emit(self) -> None:
         pending = self._pending

@@ -113,21 +113,26 @@ def test_every_channel_matches_the_loop(recorded: tuple[Path, BridgeSession]) ->
     t0_ns = (session.first_sample_us or 0) * 1000
     att_at = {m["time_boot_ms"]: (t, m) for t, m in msgs["/telemetry/attitude"]}
     imu_at = {m["time_usec"]: (t, m) for t, m in msgs["/telemetry/imu"]}
+    assert len(msgs["/tf"]) == len(msgs["/telemetry/attitude"])
+    with open(folder / MCAP_NAME, "rb") as f:  # log time: the wall clock; publish <= log
+        times = [(m.log_time, m.publish_time) for _, _, m in make_reader(f).iter_messages()]
+    assert all(1_600_000_000 * 10**9 < log <= time.time_ns() and pub <= log for log, pub in times)
     for k in (0, -1):
         stamp_us = (session.first_sample_us or 0) + round(tr.time_s[k] * 1e6)
         log_ns, att = att_at[stamp_us // 1000]
-        assert log_ns == att["time_boot_ms"] * 1_000_000
+        att_log_ns = log_ns
         assert att["roll_rad"] == pytest.approx(tr.angle_rad[k][0], rel=1e-7, abs=1e-12)
         assert att["yaw_rad"] == pytest.approx(tr.angle_rad[k][2], rel=1e-7, abs=1e-12)
         log_ns, imu = imu_at[stamp_us]
-        assert log_ns == imu["time_usec"] * 1000
+        assert imu["time_usec"] == stamp_us and abs(log_ns - att_log_ns) < 10**9
         assert imu["gyro_frd_rad_s"]["x"] == pytest.approx(tr.rate_rad_s[k][0], rel=1e-7, abs=1e-12)
         _, cmd = msgs["/command"][k]
         assert cmd["message"] == "SET_ACTUATOR_CONTROL_TARGET"
         fs = session.config.torque_full_scale_nm
         assert cmd["controls"][0] * fs[0] == pytest.approx(tr.torque_nm[k][0], rel=1e-6, abs=1e-9)
         log_ns, ctrl = msgs["/controller"][k]
-        assert log_ns == t0_ns + round(tr.time_s[k] * 1e6) * 1000
+        # the step at its sample's vehicle time, carried onto the wall clock
+        assert abs(log_ns - att_log_ns) < 10**9 and t0_ns >= 0
         assert ctrl["t_s"] == pytest.approx(tr.time_s[k])
         for i, axis in enumerate(("roll", "pitch", "yaw")):
             assert ctrl[axis]["ref_rad"] == pytest.approx(tr.ref_rad[k][i], rel=1e-8)
