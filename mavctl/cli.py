@@ -283,7 +283,7 @@ def _recording(
     if args.foxglove is not None:
         if args.no_record:
             raise CliError("--foxglove serves what is recorded: drop --no-record")
-        from mavctl.live import FoxgloveLive, LiveUnavailable
+        from mavctl.live import SUBPROTOCOL, FoxgloveLive, LiveUnavailable
 
         try:
             live = FoxgloveLive(port=args.foxglove)
@@ -291,7 +291,10 @@ def _recording(
             raise CliError(str(exc)) from None
         except RuntimeError as exc:  # the port is taken
             raise CliError(f"cannot serve the live view on port {args.foxglove}: {exc}") from None
-        print(f"live view: {live.url}", file=sys.stderr)
+        print(
+            f"live view: {live.url} (Foxglove WebSocket subprotocol {SUBPROTOCOL} only)",
+            file=sys.stderr,
+        )
     manifest = build_manifest(
         command=command, argv=sys.argv, spec=spec, session_config=session.config
     )
