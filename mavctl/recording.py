@@ -71,6 +71,7 @@ from mavctl import __version__
 from mavctl.control.base import AXES
 from mavctl.frames import euler_zyx_from_quat
 from mavctl.link import codec
+from mavctl.link.codec import frame_crc_ok
 from mavctl.link.session import BridgeSession
 
 MCAP_NAME = "run.mcap"
@@ -543,6 +544,9 @@ for _cls, _kind in (
     if _st is not None:
         _HOT[codec.message_id(_cls)] = (_st, _kind)
 _BOOL = ("false", "true")
+# Vehicle times beyond this (µs, ~31 years) are not plausible: the frame is kept in the
+# tlog but not plotted (counted in ``implausible``), so an MCAP log time never overflows.
+MAX_VEHICLE_US = 10**15
 
 
 def _json(text: str) -> bytes:
@@ -1094,6 +1098,8 @@ class _Encoder:
         self._tlog_bytes = 0
         self._pending: list[tuple[int, int, int, bytes]] = []  # log ns, publish ns, ch, data
         self._vehicle_us = 0
+        self.implausible = 0  # hot frames with a vehicle time beyond MAX_VEHICLE_US
+        self.unrecordable = 0  # datagrams that raised while being recorded (should be 0)
         self._steps_total = 0
         self._latency: list[float] = []
         self._state: str | None = None
@@ -1166,7 +1172,12 @@ class _Encoder:
                 f.close()
 
     def summary(self) -> dict[str, Any]:
-        return {
+        extra = {
+            k: v
+            for k, v in (("implausible", self.implausible), ("unrecordable", self.unrecordable))
+            if v
+        }
+        return extra | {
             "messages": self.mcap.message_count,
             "chunks": len(self.mcap.chunk_indexes),
             "channel_messages": {
@@ -1211,7 +1222,11 @@ class _Encoder:
             batch.sort(key=_arrival)
         for t, direction, data in batch:
             unix_us = int((t + offset_s) * 1e6)
-            self._datagram(data, direction, unix_us)
+            try:
+                self._datagram(data, direction, unix_us)
+            except (struct.error, OverflowError, ValueError):
+                # a value no check above foresaw: the datagram is lost, not the recording
+                self.unrecordable += 1
         if rows:
             self._steps(rows, snap[4] if snap is not None else 0)
         if snap is not None:
@@ -1257,12 +1272,19 @@ class _Encoder:
                 i = end
                 continue
             st, kind = entry
+            if not frame_crc_ok(data, i, msgid):
+                self._slow_frame(data[i:end], direction, pub_ns)  # counted, not plotted
+                i = end
+                continue
             start = i + codec.HEADER_V2_LEN
             if plen >= st.size:
                 v = st.unpack_from(data, start)
             else:
                 v = st.unpack(data[start : start + plen] + bytes(st.size - plen))
             i = end
+            if v[0] > MAX_VEHICLE_US:
+                self.implausible += 1
+                continue
             if direction == 0:
                 if kind == _K_ATT:
                     self._vehicle_us = v[0] * 1000
@@ -1309,7 +1331,8 @@ class _Encoder:
         m = r.msg
         pending = self._pending
         if isinstance(m, codec.SystemTime):
-            self._vehicle_us = max(self._vehicle_us, m.time_boot_ms * 1000)
+            if m.time_boot_ms * 1000 <= MAX_VEHICLE_US:
+                self._vehicle_us = max(self._vehicle_us, m.time_boot_ms * 1000)
         elif isinstance(m, codec.Heartbeat):
             armed = m.armed
             if armed != self._vehicle_armed:

@@ -139,7 +139,7 @@ async def run_sitl(
     session = session if session is not None else make_session(spec)
     args = [
         "--accept-from",
-        f"{session.config.system_id}:{session.config.component_id}",
+        f"255,245,{session.config.system_id}:{session.config.component_id}",
         *(plant_args or []),
     ]
     proc, addr = await start_plant(spec, scenario_arg, truth_hz=truth_hz, extra_args=args)

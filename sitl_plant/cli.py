@@ -16,6 +16,7 @@ from mavctl.link.signing import SigningError
 from sitl_plant.scenario import ScenarioError, bundled_scenarios, load_scenario
 from sitl_plant.server import Address, serve
 from sitl_plant.vehicle import (
+    DEFAULT_ACCEPT_FROM,
     DEFAULT_RATES_HZ,
     HIL_STATE_QUATERNION_ID,
     MAX_RATE_HZ,
@@ -87,10 +88,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--accept-from",
-        default="255:any",
-        metavar="SYS:COMP",
-        help="take commands only from this system and component id ('any' for either; "
-        "default 255:any; `mavctl sitl` passes the bridge's exact ids)",
+        default=None,
+        metavar="IDS",
+        help="ground stations that may command: comma-separated SYS or SYS:COMP ids "
+        "(default 255,245: the usual GCS id and MAVSDK's). Of these, one commander is bound "
+        "(the first ARM, or with signing the first authenticated frame) until it disarms; "
+        "every other sender gets COMMAND_ACK DENIED",
     )
     link_options.add_link_arguments(p)
     p.add_argument(
@@ -124,7 +127,7 @@ async def _main(args: argparse.Namespace) -> int:
     rates = dict(DEFAULT_RATES_HZ)
     if args.truth_hz > 0.0:
         rates[HIL_STATE_QUATERNION_ID] = min(args.truth_hz, MAX_RATE_HZ)
-    peer_sys, peer_comp = _peer(args.accept_from)
+    accept = parse_accept_from(args.accept_from) if args.accept_from else DEFAULT_ACCEPT_FROM
     vehicle = Vehicle(
         scenario,
         params,
@@ -132,8 +135,7 @@ async def _main(args: argparse.Namespace) -> int:
             timing=args.timing,
             failsafe_timeout_s=args.failsafe_s,
             rates_hz=rates,
-            peer_system_id=peer_sys,
-            peer_component_id=peer_comp,
+            accept_from=accept,
         ),
     )
     faults = link_options.link_faults(args, scenario.link)
@@ -175,19 +177,22 @@ async def _main(args: argparse.Namespace) -> int:
     return 0
 
 
-def _peer(text: str) -> tuple[int | None, int | None]:
-    sys_s, sep, comp_s = text.partition(":")
-    try:
-        if not sep:
-            raise ValueError
-        return (
-            None if sys_s == "any" else int(sys_s),
-            None if comp_s == "any" else int(comp_s),
-        )
-    except ValueError:
-        raise ValueError(
-            f"--accept-from expects SYS:COMP (numbers or 'any'), not {text!r}"
-        ) from None
+def parse_accept_from(text: str) -> frozenset[tuple[int, int | None]]:
+    """``255,245:190`` -> {(255, None), (245, 190)} (``SYS:any`` is ``SYS``)."""
+    out: set[tuple[int, int | None]] = set()
+    for item in text.split(","):
+        sys_s, sep, comp_s = item.strip().partition(":")
+        try:
+            sysid = int(sys_s)
+            compid = None if not sep or comp_s == "any" else int(comp_s)
+            if not 1 <= sysid <= 255 or (compid is not None and not 0 <= compid <= 255):
+                raise ValueError
+        except ValueError:
+            raise ValueError(
+                f"--accept-from expects SYS or SYS:COMP ids (1..255, 0..255), not {item!r}"
+            ) from None
+        out.add((sysid, compid))
+    return frozenset(out)
 
 
 def _link_summary(vehicle: Vehicle, injector: object) -> str:
@@ -196,7 +201,10 @@ def _link_summary(vehicle: Vehicle, injector: object) -> str:
         f"failsafe events {vehicle.stats.failsafe_events} "
         f"({link.failsafe_seconds:.2f} s levelling)",
         f"telemetry resends {link.telemetry_resends}",
-        f"rejected: {vehicle.stats.commands_rejected} values, {link.foreign_sender} foreign, "
+        f"commander bound {link.commander_bindings}x, refused {link.foreign_sender} foreign + "
+        f"{link.refused_commander} not the commander ({link.denied_commands} DENIED), "
+        f"{link.denied_intervals} intervals denied",
+        f"rejected: {vehicle.stats.commands_rejected} values, "
         f"{link.wrong_target} wrong target, {link.stale_commands} stale, "
         f"{link.future_commands} future",
     ]

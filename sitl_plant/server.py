@@ -1,7 +1,11 @@
 """The thin asyncio UDP endpoint around ``Vehicle``.
 
-It only moves datagrams and arms timers: every peer that sends a packet is remembered and
-receives everything the vehicle sends (plus any ``push_to`` address, e.g. a GCS on 14550).
+It only moves datagrams and arms timers: a peer that sends a packet is remembered (at most
+``MAX_PEERS``, each forgotten after ``PEER_IDLE_S`` without a datagram) and receives what
+the vehicle sends, plus any ``push_to`` address (e.g. a GCS on 14550). With signing on,
+only peers that sent an authenticated frame receive telemetry. All peers together get at
+most ``OUTPUT_BUDGET_B_S`` bytes per second; beyond it only the bound commander is served
+(counted). Replies the vehicle means for one sender (refusals) go to that sender only.
 In lockstep it steps the vehicle whenever the command answering the latest telemetry has
 arrived; in realtime it advances the vehicle on a timer that follows the wall clock.
 All frames the vehicle emits for one step go out in one datagram.
@@ -25,6 +29,9 @@ Address = tuple[str, int]
 IDLE_HEARTBEAT_S = 1.0
 MAX_LAG_PERIODS = 50  # realtime: further behind than this, skip ahead instead of catching up
 MAX_DATAGRAM = 1400  # keep under a typical MTU
+PEER_IDLE_S = 5.0  # a peer silent this long is forgotten (GCS heartbeats come at 1 Hz)
+MAX_PEERS = 8  # more at once are not served (counted in ``peers_refused``)
+OUTPUT_BUDGET_B_S = 4_000_000  # all peers together, bytes per second of UDP payload
 
 
 @dataclass(slots=True)
@@ -34,6 +41,16 @@ class ServerStats:
     send_errors: int = 0
     realtime_skipped_periods: int = 0  # armed: lagged > MAX_LAG_PERIODS, skipped ahead
     realtime_late_periods: int = 0  # armed: telemetry sent a period or more after its time
+    peers_refused: int = 0  # datagrams from a new peer while the table was full
+    peers_expired: int = 0  # peers forgotten after PEER_IDLE_S
+    unauthenticated_skipped: int = 0  # signing on: datagrams not sent to an unproven peer
+    budget_skipped: int = 0  # datagrams not sent to a non-commander over the budget
+
+
+@dataclass(slots=True)
+class Peer:
+    last_rx_s: float
+    authenticated: bool = False
 
 
 def pack_datagrams(frames: list[bytes]) -> list[bytes]:
@@ -66,7 +83,11 @@ class PlantProtocol(asyncio.DatagramProtocol):
         self._out: Callable[[bytes], None] = self._send_now  # one datagram out
         self._period_us = vehicle.period_us
         self.on_period_change: Callable[[], None] | None = None  # the realtime loop's wake-up
-        self.peers: list[Address] = list(push_to)
+        self.push_to: list[Address] = list(push_to)
+        self.peers: dict[Address, Peer] = {}
+        self._next_expiry_s = 0.0
+        self._window_s = 0.0  # start of the current one-second output window
+        self._window_bytes = 0
         self.stats = ServerStats()
         self.transport: asyncio.DatagramTransport | None = None
         self.peer_seen = asyncio.Event()
@@ -81,14 +102,46 @@ class PlantProtocol(asyncio.DatagramProtocol):
         if self._delayed is not None:
             self._delayed.close()
 
+    def _expire(self, now_s: float) -> None:
+        if now_s < self._next_expiry_s:
+            return
+        self._next_expiry_s = now_s + 0.1 * PEER_IDLE_S
+        commander = self.vehicle.commander
+        bound = commander[0] if commander is not None else None
+        idle = [
+            a
+            for a, p in self.peers.items()
+            if now_s - p.last_rx_s > PEER_IDLE_S and a != bound  # the commander stays
+        ]
+        for a in idle:
+            del self.peers[a]
+            self.stats.peers_expired += 1
+
     def datagram_received(self, data: bytes, addr: Address) -> None:
         self.stats.datagrams_in += 1
+        now = time.monotonic()
         out: list[bytes] = []
-        if addr not in self.peers:
-            self.peers.append(addr)
-            out.extend(self.vehicle.greet())
-            self.peer_seen.set()
-        out.extend(self.vehicle.on_datagram(data, time.monotonic()))
+        peer = self.peers.get(addr)
+        if peer is None:
+            self._expire(now)
+            commander = self.vehicle.commander
+            if len(self.peers) < MAX_PEERS or (commander is not None and commander[0] == addr):
+                peer = self.peers[addr] = Peer(now)
+                out.extend(self.vehicle.greet())
+                self.peer_seen.set()
+            else:
+                self.stats.peers_refused += 1
+        else:
+            peer.last_rx_s = now
+        vehicle = self.vehicle
+        out.extend(vehicle.on_datagram(data, now, addr))
+        if peer is not None and vehicle.last_authenticated:
+            peer.authenticated = True
+        if vehicle.direct and self.transport is not None:
+            for d in vehicle.direct:  # a refusal: for its sender only
+                self.transport.sendto(d, addr)
+                self.stats.datagrams_out += 1
+            vehicle.direct = []
         changed = self.on_period_change  # set while the realtime loop runs
         if changed is not None and self.vehicle.period_us != self._period_us:
             self._period_us = self.vehicle.period_us  # a new control rate: re-arm now
@@ -109,11 +162,33 @@ class PlantProtocol(asyncio.DatagramProtocol):
             out(datagram)
 
     def _send_now(self, datagram: bytes) -> None:
-        if self.transport is None or self.transport.is_closing():
+        transport = self.transport
+        if transport is None or transport.is_closing():
             return
-        for peer in self.peers:
-            self.transport.sendto(datagram, peer)
-            self.stats.datagrams_out += 1
+        stats = self.stats
+        now = time.monotonic()
+        self._expire(now)
+        if now - self._window_s >= 1.0:
+            self._window_s = now
+            self._window_bytes = 0
+        over = self._window_bytes > OUTPUT_BUDGET_B_S
+        commander = self.vehicle.commander
+        bound = commander[0] if commander is not None else None
+        signing = self.vehicle.signing
+        size = len(datagram)
+        for addr in self.push_to:
+            transport.sendto(datagram, addr)
+            stats.datagrams_out += 1
+        for addr, peer in self.peers.items():
+            if signing and not peer.authenticated:
+                stats.unauthenticated_skipped += 1
+                continue
+            if over and addr != bound:
+                stats.budget_skipped += 1
+                continue
+            transport.sendto(datagram, addr)
+            stats.datagrams_out += 1
+            self._window_bytes += size
 
 
 async def serve(

@@ -78,6 +78,22 @@ MAX_RATE_HZ = 10_000.0
 # flown. (Controls slightly beyond +-1 are clipped and reported as saturation.)
 CONTROL_LIMIT = 10.0
 BODY_RATE_LIMIT_RAD_S = 1000.0  # as mavctl.link.session.RATE_LIMIT_RAD_S
+# Ground-station system ids that may command by default: 255 (the usual GCS id, also the
+# bridge's), 245 (MAVSDK's default). Entries are (system id, component id or None = any).
+DEFAULT_ACCEPT_FROM: frozenset[tuple[int, int | None]] = frozenset({(255, None), (245, None)})
+COMMAND_MESSAGES = (
+    codec.CommandLong,
+    codec.SetActuatorControlTarget,
+    codec.HilActuatorControls,
+    codec.SetAttitudeTarget,
+)
+# Message-interval floors: the control streams may run up to MAX_RATE_HZ, the others
+# (HEARTBEAT, SYSTEM_TIME, ATTITUDE_QUATERNION, HIL_STATE_QUATERNION) up to 1 kHz.
+CONTROL_STREAM_FLOOR_US = round(1e6 / MAX_RATE_HZ)
+OTHER_STREAM_FLOOR_US = 1000
+# The streams a SET_MESSAGE_INTERVAL may configure together: at most this many bytes per
+# second for one copy (frame sizes as signed frames). The default 1 kHz set is ~0.13 MB/s.
+STREAM_BUDGET_B_S = 1_500_000
 
 
 @dataclass(frozen=True, slots=True)
@@ -93,9 +109,10 @@ class VehicleConfig:
     angle_loop_gain_1_s: Vec3 = (6.0, 6.0, 4.0)  # attitude quaternion / failsafe levelling
     saturation_report_interval_s: float = 1.0
     rates_hz: dict[int, float] = field(default_factory=lambda: dict(DEFAULT_RATES_HZ))
-    # Commands are taken only from this system (None: any) and component (None: any).
-    peer_system_id: int | None = 255
-    peer_component_id: int | None = None
+    # Commands are taken only from these (system id, component id or None = any), and,
+    # once bound (first ARM; with signing, first authenticated frame), only from the one
+    # commander; see ``Vehicle.commander``.
+    accept_from: frozenset[tuple[int, int | None]] = DEFAULT_ACCEPT_FROM
     # lockstep: the latest telemetry unanswered for this long (adapter's clock) is sent again
     lockstep_resend_s: float = 0.05
 
@@ -121,7 +138,11 @@ class VehicleStats:
 class VehicleLinkStats:
     """What the vehicle refused or repeated on the link (all counts)."""
 
-    foreign_sender: int = 0  # frames from another system/component than the peer's
+    foreign_sender: int = 0  # command frames from ids outside ``accept_from``
+    refused_commander: int = 0  # command frames from an accepted id, not the bound commander
+    denied_commands: int = 0  # COMMAND_ACK DENIED sent for the two above
+    denied_intervals: int = 0  # SET_MESSAGE_INTERVAL beyond a floor or the stream budget
+    commander_bindings: int = 0  # times a commander was bound
     wrong_target: int = 0  # commands addressed to another system/component
     rejected_values: int = 0  # non-finite or implausible setpoint fields
     stale_commands: int = 0  # setpoints older than the latest one taken
@@ -194,6 +215,13 @@ class Vehicle:
         self._last_saturation_report_us = -(10**12)
         self.last_saturated = False
         self.outbox: list[bytes] = []
+        # Replies for the sender of the datagram being handled only (refusals): the
+        # adapter sends them to that address, not to every peer.
+        self.direct: list[bytes] = []
+        # The one peer commands are taken from: (adapter's source, system id, component id).
+        self.commander: tuple[object, int, int] | None = None
+        self.last_authenticated = False  # the latest datagram held a verified signed frame
+        self._source: object = None
 
     # ----------------------------------------------------------------------------------
     # Properties the adapters use
@@ -223,9 +251,15 @@ class Vehicle:
     # ----------------------------------------------------------------------------------
     # Inputs
 
-    def on_datagram(self, data: bytes, wall_s: float) -> list[bytes]:
-        """Handle one received datagram; return the datagrams to send right away."""
+    def on_datagram(self, data: bytes, wall_s: float, source: object = None) -> list[bytes]:
+        """Handle one received datagram; return the datagrams to send right away (to every
+        peer). ``source`` names the sender (the UDP adapter passes its address): commands
+        are taken from one bound source only. Replies meant for that sender alone are left
+        in ``direct``."""
         self._last_rx_s = wall_s
+        self._source = source
+        self.last_authenticated = False
+        self.direct = []
         for rx in self.decoder.feed(data):
             self._handle(rx, wall_s)
         out, self.outbox = self.outbox, []
@@ -235,13 +269,62 @@ class Vehicle:
         """A HEARTBEAT for a peer that just appeared (the adapter calls it once per peer)."""
         return [self.encoder.encode(self._heartbeat())]
 
+    @property
+    def signing(self) -> bool:
+        return self.decoder.verifier is not None
+
+    def accepts_id(self, sysid: int, compid: int) -> bool:
+        """True when (sysid, compid) is one of the ground stations that may command."""
+        acc = self.config.accept_from
+        return (sysid, None) in acc or (sysid, compid) in acc
+
+    def release_commander(self) -> None:
+        """Forget the bound commander (after a flight); the next ARM binds again."""
+        self.commander = None
+
+    def _may_command(self, rx: codec.Received) -> bool:
+        """Who may command: an accepted id, and once a commander is bound only that one
+        (same source, same ids). Binding: the first authenticated frame with signing on,
+        else the first ARM. Refused COMMAND_LONGs get COMMAND_ACK DENIED (to the sender)."""
+        msg = rx.msg
+        who = (self._source, rx.sysid, rx.compid)
+        if not self.accepts_id(rx.sysid, rx.compid):
+            self.link.foreign_sender += 1
+            return self._refuse(rx)
+        if self.commander is None:
+            arming = (
+                isinstance(msg, codec.CommandLong)
+                and msg.command == codec.MAV_CMD_COMPONENT_ARM_DISARM
+                and msg.params[0] >= 0.5
+            )
+            if arming and not self.signing:
+                self.commander = who
+                self.link.commander_bindings += 1
+            return True
+        if who != self.commander:
+            self.link.refused_commander += 1
+            return self._refuse(rx)
+        return True
+
+    def _refuse(self, rx: codec.Received) -> bool:
+        msg = rx.msg
+        if isinstance(msg, codec.CommandLong):
+            self.link.denied_commands += 1
+            ack = codec.CommandAck(msg.command, codec.MAV_RESULT_DENIED, rx.sysid, rx.compid)
+            self.direct.append(self.encoder.encode(ack))
+        return False
+
     def _handle(self, rx: codec.Received, wall_s: float) -> None:
         msg = rx.msg
         cfg = self.config
-        if (cfg.peer_system_id is not None and rx.sysid != cfg.peer_system_id) or (
-            cfg.peer_component_id is not None and rx.compid != cfg.peer_component_id
-        ):
-            self.link.foreign_sender += 1
+        if rx.signed and self.signing:
+            self.last_authenticated = True
+            if self.commander is None and self.accepts_id(rx.sysid, rx.compid):
+                self.commander = (self._source, rx.sysid, rx.compid)
+                self.link.commander_bindings += 1
+        if not isinstance(msg, COMMAND_MESSAGES):
+            return  # heartbeats and the rest: nothing to act on
+        if not self._may_command(rx):
             return
         target = getattr(msg, "target_system", None)
         if target is not None and (
@@ -381,13 +464,39 @@ class Vehicle:
             elif not arm and self.armed:
                 self.armed = False
                 self._say(codec.MAV_SEVERITY_INFO, "disarmed")
+                self._end_flight()
             result = codec.MAV_RESULT_ACCEPTED
         elif m.command == codec.MAV_CMD_SET_MESSAGE_INTERVAL:
             result = self._set_interval(m.params[0], m.params[1])
         self.outbox.append(self.encoder.encode(codec.CommandAck(m.command, result)))
 
+    def _end_flight(self) -> None:
+        """After a disarm: the commander is released and the streams go back to the
+        configured rates (a rate raised for one flight does not outlive it)."""
+        self.release_commander()
+        self.streams = {
+            msgid: _Stream(round(1e6 / hz), self.time_us)
+            for msgid, hz in self.config.rates_hz.items()
+        }
+
+    def stream_bytes_per_s(self, streams: dict[int, _Stream] | None = None) -> float:
+        """What one copy of the configured streams costs, bytes/s (signed frame sizes)."""
+        total = 0.0
+        for msgid, st in (streams if streams is not None else self.streams).items():
+            if st.interval_us > 0:
+                total += _FRAME_BYTES.get(msgid, 80) * 1e6 / st.interval_us
+        return total
+
     def _set_interval(self, msgid_f: float, interval_us_f: float) -> int:
-        if not codec.finite(msgid_f, interval_us_f):
+        result = self._set_interval_checked(msgid_f, interval_us_f)
+        if result == codec.MAV_RESULT_DENIED:
+            self.link.denied_intervals += 1
+        return result
+
+    def _set_interval_checked(self, msgid_f: float, interval_us_f: float) -> int:
+        if not codec.finite(msgid_f, interval_us_f) or not (
+            0.0 <= msgid_f < 2**24 and -1e9 <= interval_us_f <= 1e9
+        ):
             return codec.MAV_RESULT_DENIED
         msgid = int(msgid_f)
         if msgid not in DEFAULT_RATES_HZ:
@@ -400,11 +509,16 @@ class Vehicle:
             interval_us = 0  # disabled
         else:
             interval_us = round(interval_us_f)
-            if interval_us < int(1e6 / MAX_RATE_HZ):
+            control = msgid in (ATTITUDE_ID, HIGHRES_IMU_ID)
+            if interval_us < (CONTROL_STREAM_FLOOR_US if control else OTHER_STREAM_FLOOR_US):
                 return codec.MAV_RESULT_DENIED
         if interval_us == 0 and msgid == ATTITUDE_ID:
             return codec.MAV_RESULT_DENIED  # ATTITUDE is the loop's clock
-        self.streams[msgid] = _Stream(interval_us, self.time_us)
+        proposed = dict(self.streams)
+        proposed[msgid] = _Stream(interval_us, self.time_us)
+        if self.stream_bytes_per_s(proposed) > STREAM_BUDGET_B_S:
+            return codec.MAV_RESULT_DENIED
+        self.streams[msgid] = proposed[msgid]
         return codec.MAV_RESULT_ACCEPTED
 
     def _arm(self) -> None:
@@ -645,6 +759,17 @@ def plant_params_for(scenario: Scenario, physics_rate_hz: float = 1000.0) -> Pla
         physics_rate_hz=physics_rate_hz,
         **kwargs,  # type: ignore[arg-type]
     )
+
+
+# Signed frame sizes of the streams (header 10 + payload + CRC 2 + signature 13), bytes.
+_FRAME_BYTES: dict[int, int] = {
+    HEARTBEAT_ID: 34,
+    SYSTEM_TIME_ID: 37,
+    ATTITUDE_ID: 53,
+    ATTITUDE_QUATERNION_ID: 73,
+    HIGHRES_IMU_ID: 88,
+    HIL_STATE_QUATERNION_ID: 89,
+}
 
 
 def _hover_split(total_n: float) -> tuple[float, float, float, float]:

@@ -392,6 +392,24 @@ def known_message_id(msgid: int) -> bool:
     return msgid in _CRC_EXTRA
 
 
+def crc_extra(msgid: int) -> int | None:
+    """The CRC extra byte of a message id of the common dialect (None: unknown)."""
+    return _CRC_EXTRA.get(msgid)
+
+
+def frame_crc_ok(data: bytes | bytearray | memoryview, start: int, msgid: int) -> bool:
+    """True when the MAVLink 2 frame at ``data[start:]`` (whole, length byte trusted) has
+    the right CRC for ``msgid``."""
+    extra = _CRC_EXTRA.get(msgid)
+    if extra is None:
+        return False
+    end = start + HEADER_V2_LEN + data[start + 1] + 2
+    if end > len(data):
+        return False
+    crc = _crc16(_BYTE[extra], _crc16(bytes(data[start + 1 : end - 2])))
+    return crc == (data[end - 2] | (data[end - 1] << 8))
+
+
 def payload_struct(msgid: int) -> struct.Struct | None:
     """The wire struct of a message this codec models (for readers that skip the dataclass,
     e.g. the recorder); the payload must be zero-extended to its size first."""
@@ -413,6 +431,15 @@ class FrameVerifier(Protocol):
     """What a ``Decoder`` needs to verify (``mavctl.link.signing.Verifier``)."""
 
     def check(self, frame: bytes, signed: bool, msgid: int, sysid: int, compid: int) -> bool: ...
+
+
+_FLOAT32_MAX = 3.4028234663852886e38
+
+
+def _float32_or_inf(value: Any) -> Any:
+    if isinstance(value, float) and math.isfinite(value) and abs(value) > _FLOAT32_MAX:
+        return math.copysign(math.inf, value)
+    return value
 
 
 class Encoder:
@@ -500,9 +527,14 @@ class Encoder:
     def _pack(self, spec: _Spec, wire: tuple[Any, ...]) -> bytes:
         try:
             payload = spec.packer.pack(*wire)
-        except struct.error as exc:
-            name = next(c.__name__ for c, s in _SPECS.items() if s is spec)
-            raise CodecError(f"cannot encode {name}: {exc}") from None
+        except (struct.error, OverflowError):
+            # A float beyond float32 (a diverging plant) goes out as +-inf, the wire's
+            # own "out of range"; anything else that does not fit is a bug of the caller.
+            try:
+                payload = spec.packer.pack(*map(_float32_or_inf, wire))
+            except (struct.error, OverflowError) as exc:
+                name = next(c.__name__ for c, s in _SPECS.items() if s is spec)
+                raise CodecError(f"cannot encode {name}: {exc}") from None
         return self._frame(spec.msgid, spec.crc_extra, payload)
 
     def _frame(self, msgid: int, crc_extra: int, payload: bytes) -> bytes:

@@ -1,0 +1,186 @@
+"""Hostile peers on the plant's link: who may command, what a stranger's frame does.
+
+Each test is one attack of the adversarial list in docs/link.md ("Attacks and outcomes"):
+the attacker is another source (another UDP address) in the same process, so the tests
+are deterministic. They fail on a plant that decides from a frame's ids alone.
+"""
+
+from __future__ import annotations
+
+import math
+
+from mavctl.link import codec
+from mavctl.link.signing import SigningConfig, key_from_passphrase
+from sitl_plant.scenario import load_scenario
+from sitl_plant.vehicle import (
+    ATTITUDE_ID,
+    HIGHRES_IMU_ID,
+    Vehicle,
+    VehicleConfig,
+    plant_params_for,
+)
+
+BRIDGE_ADDR = ("127.0.0.1", 40000)
+ATTACKER_ADDR = ("127.0.0.1", 40001)
+BRIDGE = codec.Encoder(255, 191)
+SPOOF = codec.Encoder(255, 191)  # the very same ids, from another address
+MAVSDK = codec.Encoder(245, 190)
+STRANGER = codec.Encoder(42, 1)
+ARM = codec.CommandLong(codec.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,) + (0.0,) * 6)
+DISARM = codec.CommandLong(codec.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,) + (0.0,) * 6)
+
+
+def vehicle(timing: str = "realtime", **kw: object) -> Vehicle:
+    sc = load_scenario("paper-nominal")
+    return Vehicle(sc, plant_params_for(sc), VehicleConfig(timing=timing, **kw))  # type: ignore[arg-type]
+
+
+def acks(frames: list[bytes]) -> list[codec.CommandAck]:
+    dec = codec.Decoder()
+    return [rx.msg for f in frames for rx in dec.feed(f) if isinstance(rx.msg, codec.CommandAck)]
+
+
+def flying(timing: str = "realtime") -> Vehicle:
+    v = vehicle(timing)
+    v.on_datagram(BRIDGE.encode(ARM), 0.0, BRIDGE_ADDR)
+    assert v.armed and v.commander == (BRIDGE_ADDR, 255, 191)
+    v.advance_to(0.01) if timing == "realtime" else v.step_lockstep()
+    return v
+
+
+def fly_bridge(v: Vehicle, seconds: float, control: float = 0.0) -> None:
+    """The genuine bridge commands a small torque each millisecond of vehicle time."""
+    for _ in range(round(seconds * 1000)):
+        v.on_datagram(
+            BRIDGE.encode(
+                codec.SetActuatorControlTarget(v.time_us, (control, 0.0, 0.0, 0.5) + (0.0,) * 4)
+            ),
+            v.time_s,
+            BRIDGE_ADDR,
+        )
+        v.advance_to(v.time_s + 0.001)
+
+
+def tilt_deg(v: Vehicle) -> float:
+    _w, x, y, _z = v.state.quat
+    # angle between body z and NED down
+    return math.degrees(math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y)))))
+
+
+def test_spoofed_full_scale_torque_from_another_address_does_nothing() -> None:
+    v = flying()
+    for _ in range(2000):
+        t = v.time_us
+        spoof = SPOOF.encode(codec.SetActuatorControlTarget(t, (1.0, 1.0, 1.0, 1.0) + (0.0,) * 4))
+        v.on_datagram(spoof, v.time_s, ATTACKER_ADDR)
+        fly_bridge(v, 0.001)
+    assert v.link.refused_commander == 2000
+    assert tilt_deg(v) < 1.0 and v.armed
+
+
+def test_spoofed_motor_and_attitude_target_commands_do_nothing() -> None:
+    v = flying()
+    for _ in range(1000):
+        t = v.time_us
+        motors = SPOOF.encode(codec.HilActuatorControls(t, (1.0, 0.0, 1.0, 0.0) + (0.0,) * 12))
+        q = (0.0, 1.0, 0.0, 0.0)  # upside down
+        att = SPOOF.encode(codec.SetAttitudeTarget(t // 1000, q, (0.0, 0.0, 0.0), 1.0))
+        v.on_datagram(motors + att, v.time_s, ATTACKER_ADDR)
+        fly_bridge(v, 0.001)
+    assert v.link.refused_commander == 2000
+    assert tilt_deg(v) < 1.0
+
+
+def test_spoofed_disarm_is_denied_and_answered_to_the_sender_only() -> None:
+    v = flying()
+    out = v.on_datagram(SPOOF.encode(DISARM), v.time_s, ATTACKER_ADDR)
+    assert v.armed
+    assert not acks(out)  # nothing for every peer
+    (ack,) = acks(v.direct)
+    assert ack.result == codec.MAV_RESULT_DENIED and ack.target_system == 255
+    assert v.link.denied_commands == 1
+    # the genuine commander still disarms, which releases the vehicle
+    out = v.on_datagram(BRIDGE.encode(DISARM), v.time_s, BRIDGE_ADDR)
+    assert not v.armed and v.commander is None
+    assert [a.result for a in acks(out)] == [codec.MAV_RESULT_ACCEPTED]
+
+
+def test_spoofed_message_interval_cannot_switch_the_control_stream_off() -> None:
+    v = flying()
+    period = v.streams[HIGHRES_IMU_ID].interval_us
+    off = codec.CommandLong(codec.MAV_CMD_SET_MESSAGE_INTERVAL, (HIGHRES_IMU_ID, -1.0) + (0.0,) * 5)
+    v.on_datagram(SPOOF.encode(off), v.time_s, ATTACKER_ADDR)
+    assert v.streams[HIGHRES_IMU_ID].interval_us == period
+    assert [a.result for a in acks(v.direct)] == [codec.MAV_RESULT_DENIED]
+
+
+def test_ids_outside_the_accepted_set_are_denied_even_before_binding() -> None:
+    v = vehicle()
+    v.on_datagram(STRANGER.encode(ARM), 0.0, ATTACKER_ADDR)
+    assert not v.armed and v.commander is None and v.link.foreign_sender == 1
+    assert [a.result for a in acks(v.direct)] == [codec.MAV_RESULT_DENIED]
+    v.on_datagram(MAVSDK.encode(ARM), 0.0, BRIDGE_ADDR)  # 245 is accepted by default
+    assert v.armed and v.commander == (BRIDGE_ADDR, 245, 190)
+
+
+def test_the_commander_is_bound_to_its_address_and_ids() -> None:
+    v = flying()
+    # the same address but other ids (another component of that host) is not the commander
+    v.on_datagram(MAVSDK.encode(DISARM), v.time_s, BRIDGE_ADDR)
+    assert v.armed and v.link.refused_commander == 1
+
+
+def test_a_rate_raised_for_one_flight_is_reset_after_it() -> None:
+    v = flying()
+    fast = codec.CommandLong(
+        codec.MAV_CMD_SET_MESSAGE_INTERVAL, (codec.message_id(codec.Heartbeat), 1000.0) + (0.0,) * 5
+    )
+    v.on_datagram(BRIDGE.encode(fast), v.time_s, BRIDGE_ADDR)
+    hb = codec.message_id(codec.Heartbeat)
+    assert v.streams[hb].interval_us == 1000
+    v.on_datagram(BRIDGE.encode(DISARM), v.time_s, BRIDGE_ADDR)
+    assert v.streams[hb].interval_us == 1_000_000
+
+
+def test_message_intervals_have_floors_and_a_stream_budget() -> None:
+    v = vehicle()
+    enc = BRIDGE
+
+    def ask(msgid: int, interval_us: float) -> int:
+        cmd = codec.CommandLong(
+            codec.MAV_CMD_SET_MESSAGE_INTERVAL, (msgid, interval_us) + (0.0,) * 5
+        )
+        out = v.on_datagram(enc.encode(cmd), 0.0, BRIDGE_ADDR)
+        return acks(out)[0].result
+
+    hb = codec.message_id(codec.Heartbeat)
+    assert ask(hb, 100.0) == codec.MAV_RESULT_DENIED  # below the 1 ms floor of other streams
+    assert ask(ATTITUDE_ID, 100.0) == codec.MAV_RESULT_ACCEPTED  # 10 kHz control stream
+    assert ask(HIGHRES_IMU_ID, 100.0) == codec.MAV_RESULT_ACCEPTED
+    # seven streams at their floors would exceed the per-copy budget: the last are refused
+    results = [ask(m, 1000.0) for m in v.streams if m not in (ATTITUDE_ID, HIGHRES_IMU_ID)]
+    assert codec.MAV_RESULT_DENIED in results
+    assert v.stream_bytes_per_s() <= 1_500_000
+    assert v.link.denied_intervals >= 2
+    assert ask(hb, 3e38) == codec.MAV_RESULT_DENIED and ask(2.0**40, 1e4) == codec.MAV_RESULT_DENIED
+
+
+def test_with_signing_the_first_authenticated_frame_binds_and_unsigned_is_ignored() -> None:
+    key = key_from_passphrase("test key")
+    cfg = SigningConfig(key)
+    v = vehicle()
+    v.decoder.verifier = cfg.verifier(lambda: 1.8e9)
+    signed = codec.Encoder(255, 191)
+    signed.signer = cfg.signer(lambda: 1.8e9)
+    v.on_datagram(STRANGER.encode(ARM), 0.0, ATTACKER_ADDR)  # unsigned: never decoded
+    hb = signed.encode(codec.Heartbeat())
+    v.on_datagram(hb, 0.0, BRIDGE_ADDR)
+    assert v.commander == (BRIDGE_ADDR, 255, 191) and v.last_authenticated
+    assert not v.armed
+    # another key holder on another address cannot take over
+    other = codec.Encoder(255, 191)
+    other.signer = SigningConfig(key, link_id=1).signer(lambda: 1.8e9)
+    v.on_datagram(other.encode(ARM), 0.0, ATTACKER_ADDR)
+    assert not v.armed and v.link.refused_commander == 1
+    v.on_datagram(signed.encode(ARM), 0.0, BRIDGE_ADDR)
+    assert v.armed
