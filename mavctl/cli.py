@@ -146,6 +146,12 @@ def _add_run_options(p: argparse.ArgumentParser, *, sitl: bool) -> None:
             help="lockstep (deterministic, as fast as the loop allows) or realtime",
         )
         p.add_argument("--physics-hz", type=float, default=1000.0, help="plant RK4 rate")
+        p.add_argument(
+            "--no-signing",
+            action="store_true",
+            help="do not sign the link (by default the bridge and the plant sign with a "
+            "fresh random key of this run, handed to the plant through a pipe)",
+        )
     link_options.add_link_arguments(p)
 
 
@@ -277,7 +283,12 @@ def _finish(args: argparse.Namespace, spec: RunSpec, record: dict[str, Any], fol
 
 
 def _recording(
-    args: argparse.Namespace, command: str, spec: RunSpec, folder: Path, session: BridgeSession
+    args: argparse.Namespace,
+    command: str,
+    spec: RunSpec,
+    folder: Path,
+    session: BridgeSession,
+    extra: dict[str, Any] | None = None,
 ) -> RunRecording:
     live = None
     if args.foxglove is not None:
@@ -293,7 +304,11 @@ def _recording(
             raise CliError(f"cannot serve the live view on port {args.foxglove}: {exc}") from None
         print(f"live view: {live.url}", file=sys.stderr)
     manifest = build_manifest(
-        command=command, argv=sys.argv, spec=spec, session_config=session.config
+        command=command,
+        argv=link_options.redact_argv(sys.argv),
+        spec=spec,
+        session_config=session.config,
+        extra=extra,
     )
     run = RunRecording(folder, manifest, record=not args.no_record, live=live)
     try:
@@ -311,10 +326,11 @@ async def _fly(
     spec: RunSpec,
     session: BridgeSession,
     fly: Callable[[Recorder | None], Awaitable[tuple[float, bool]]],
+    extra: dict[str, Any] | None = None,
 ) -> int:
     """Fly with the run folder recorded; metrics, manifest, exit code."""
     folder = _run_folder(args, spec)
-    run = _recording(args, command, spec, folder, session)
+    run = _recording(args, command, spec, folder, session, extra)
     try:
         wall_s, interrupted = await fly(run.recorder)
     except BaseException as exc:
@@ -381,7 +397,13 @@ async def _with_signals(
 async def _sitl(args: argparse.Namespace, stop: asyncio.Event) -> int:
     spec = _spec(args, args.timing)
     session = make_session(spec)
-    injector = _link(args, spec, session)
+    try:
+        signing = link_options.sitl_signing(args)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    link_options.attach_signing(signing.config, session.encoder, session.decoder)
+    faults = link_options.link_faults(args, spec.scenario.link)
+    injector = faults.injector(TO_VEHICLE) if faults.to_vehicle.active else None
 
     async def fly(recorder: Recorder | None) -> tuple[float, bool]:
         result = await run_sitl(
@@ -390,14 +412,15 @@ async def _sitl(args: argparse.Namespace, stop: asyncio.Event) -> int:
             timeout_s=_timeout(args, spec),
             recorder=recorder,
             truth_hz=TRUTH_RATE_HZ if recorder is not None else 0.0,
-            plant_args=link_options.forward_arguments(args),
+            plant_args=[*link_options.forward_fault_arguments(args), *signing.plant_args],
             faults=injector,
             stop=stop,
+            signing_key=signing.config.key if signing.config is not None else None,
         )
         _report_link(session)
         return result.wall_s, result.interrupted
 
-    return await _fly(args, "sitl", spec, session, fly)
+    return await _fly(args, "sitl", spec, session, fly, {"signing": signing.manifest()})
 
 
 async def _run(args: argparse.Namespace, stop: asyncio.Event) -> int:

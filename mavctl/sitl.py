@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import os
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -42,11 +43,14 @@ async def start_plant(
     *,
     truth_hz: float = 0.0,
     extra_args: list[str] | None = None,
+    signing_key: bytes | None = None,
 ) -> tuple[asyncio.subprocess.Process, tuple[str, int]]:
     """Start ``sitl-plant`` for ``spec`` on a free port of 127.0.0.1; return it and its address.
 
     ``scenario_arg`` is what the child loads (a bundled name or a TOML path); by default the
     scenario's own source. ``truth_hz`` > 0 makes it stream its true state too.
+    ``signing_key`` is handed over through an inherited pipe (``--signing-key-fd``): it is
+    never on the child's command line nor on disk.
     """
     arg = scenario_arg if scenario_arg is not None else spec.scenario.source
     cmd = [
@@ -66,12 +70,26 @@ async def start_plant(
     if truth_hz > 0.0:
         cmd += ["--truth-hz", str(truth_hz)]
     cmd += extra_args or []
-    proc = await asyncio.create_subprocess_exec(
-        *cmd,
-        stdin=asyncio.subprocess.PIPE,
-        stdout=asyncio.subprocess.PIPE,
-        stderr=asyncio.subprocess.PIPE,
-    )
+    pass_fds: tuple[int, ...] = ()
+    if signing_key is not None:
+        read_fd, write_fd = os.pipe()
+        try:
+            os.write(write_fd, signing_key)  # 32 bytes: fits any pipe buffer
+        finally:
+            os.close(write_fd)
+        cmd += ["--signing-key-fd", str(read_fd)]
+        pass_fds = (read_fd,)
+    try:
+        proc = await asyncio.create_subprocess_exec(
+            *cmd,
+            stdin=asyncio.subprocess.PIPE,
+            stdout=asyncio.subprocess.PIPE,
+            stderr=asyncio.subprocess.PIPE,
+            pass_fds=pass_fds,
+        )
+    finally:
+        for fd in pass_fds:
+            os.close(fd)
     assert proc.stdout is not None
     try:
         line = await asyncio.wait_for(proc.stdout.readline(), PLANT_START_TIMEOUT_S)
@@ -126,6 +144,7 @@ async def run_sitl(
     faults: FaultInjector | None = None,
     stop: asyncio.Event | None = None,
     on_plant: Callable[[asyncio.subprocess.Process], None] | None = None,
+    signing_key: bytes | None = None,
 ) -> SitlResult:
     """Fly ``spec`` against a fresh bundled plant over UDP on 127.0.0.1.
 
@@ -135,6 +154,8 @@ async def run_sitl(
     own commands. ``stop`` (see ``run_bridge``): set by the caller's signal handler; set
     while the plant is starting, the plant is stopped again and the run ends interrupted.
     ``on_plant`` is called with the plant's process once it listens (benchmarks use its pid).
+    ``signing_key``: the plant signs with it (handed over by pipe); the session's own
+    encoder and decoder must already sign with the same key.
     """
     session = session if session is not None else make_session(spec)
     args = [
@@ -142,7 +163,9 @@ async def run_sitl(
         f"255,245,{session.config.system_id}:{session.config.component_id}",
         *(plant_args or []),
     ]
-    proc, addr = await start_plant(spec, scenario_arg, truth_hz=truth_hz, extra_args=args)
+    proc, addr = await start_plant(
+        spec, scenario_arg, truth_hz=truth_hz, extra_args=args, signing_key=signing_key
+    )
     try:
         if on_plant is not None:
             on_plant(proc)

@@ -12,7 +12,7 @@ import sys
 
 from mavctl.link import options as link_options
 from mavctl.link.faults import TO_BRIDGE, FaultConfigError
-from mavctl.link.signing import SigningError
+from mavctl.link.signing import KEY_LEN, SigningConfig, SigningError
 from sitl_plant.scenario import ScenarioError, bundled_scenarios, load_scenario
 from sitl_plant.server import Address, serve
 from sitl_plant.vehicle import (
@@ -97,6 +97,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     link_options.add_link_arguments(p)
     p.add_argument(
+        "--signing-key-fd",
+        type=int,
+        default=None,
+        metavar="FD",
+        help="read the 32-byte signing key from this inherited file descriptor and close "
+        "it (how `mavctl sitl` hands over its key: never on a command line or on disk)",
+    )
+    p.add_argument(
         "--exit-on-stdin-eof",
         action="store_true",
         help="stop when standard input closes (used when started by `mavctl sitl`)",
@@ -140,7 +148,7 @@ async def _main(args: argparse.Namespace) -> int:
     )
     faults = link_options.link_faults(args, scenario.link)
     injector = faults.injector(TO_BRIDGE) if faults.to_bridge.active else None
-    signing = link_options.signing(args, "plant")
+    signing = _signing(args)
     link_options.attach_signing(signing, vehicle.encoder, vehicle.decoder)
     host = args.listen[0]
     if host not in ("127.0.0.1", "localhost", "::1"):
@@ -175,6 +183,23 @@ async def _main(args: argparse.Namespace) -> int:
     )
     print(f"sitl-plant: link {_link_summary(vehicle, injector)}", file=sys.stderr)
     return 0
+
+
+def _signing(args: argparse.Namespace) -> SigningConfig | None:
+    fd = args.signing_key_fd
+    if fd is None:
+        return link_options.signing(args, "plant")
+    if args.signing_key is not None or args.signing_passphrase is not None:
+        raise SigningError("give one of --signing-key-fd, --signing-key, --signing-passphrase")
+    try:
+        with os.fdopen(fd, "rb", closefd=True) as f:
+            key = f.read(KEY_LEN + 1)
+    except OSError as exc:
+        raise SigningError(f"cannot read the signing key from fd {fd}: {exc}") from None
+    if len(key) != KEY_LEN:
+        raise SigningError(f"fd {fd} gave {len(key)} bytes, not a {KEY_LEN}-byte key")
+    state = args.signing_state
+    return SigningConfig(key, args.link_id, state, args.allow_unsigned_heartbeat)
 
 
 def parse_accept_from(text: str) -> frozenset[tuple[int, int | None]]:

@@ -184,3 +184,43 @@ def test_with_signing_the_first_authenticated_frame_binds_and_unsigned_is_ignore
     assert not v.armed and v.link.refused_commander == 1
     v.on_datagram(signed.encode(ARM), 0.0, BRIDGE_ADDR)
     assert v.armed
+
+
+# ---------------------------------------------------------------------------------------
+# Signing: a key holder with a wrong clock
+
+
+def test_a_far_future_signed_timestamp_is_refused_and_does_not_lock_the_stream() -> None:
+    """One frame with the right key and a timestamp an hour ahead used to make every
+    later genuine frame of the stream a 'replay' (the vehicle stayed in failsafe)."""
+    from mavctl.link.signing import MAX_FUTURE_TICKS, Signer, Verifier, ticks_of
+
+    key = key_from_passphrase("k")
+    now = 1.8e9
+    genuine = codec.Encoder(255, 191)
+    genuine.signer = Signer(key, 0, lambda: now)
+    wrong_clock = codec.Encoder(255, 191)
+    wrong_clock.signer = Signer(key, 0, lambda: now + 3600.0)
+    dec = codec.Decoder()
+    verifier = Verifier(key, lambda: now)
+    dec.verifier = verifier
+    assert len(dec.feed(genuine.encode(codec.Heartbeat()))) == 1
+    assert dec.feed(wrong_clock.encode(codec.Heartbeat())) == []
+    assert verifier.stats.future_timestamp == 1
+    for _ in range(100):
+        assert len(dec.feed(genuine.encode(codec.Heartbeat()))) == 1
+    assert verifier.stats.replayed == 0
+    # within the tolerance (a signer restarted from its state file starts ahead) it passes
+    ahead = codec.Encoder(255, 191)
+    ahead.signer = Signer(key, 1, lambda: now + 0.9 * MAX_FUTURE_TICKS / 100_000)
+    assert len(dec.feed(ahead.encode(codec.Heartbeat()))) == 1
+    assert ticks_of(now) > 0
+
+
+def test_manifest_argv_hides_the_passphrase() -> None:
+    from mavctl.link.options import redact_argv
+
+    argv = ["mavctl", "sitl", "--signing-passphrase", "hunter2", "--signing-passphrase=x2"]
+    shown = redact_argv(argv)
+    assert "hunter2" not in shown and "--signing-passphrase=x2" not in shown
+    assert shown[:3] == argv[:3]

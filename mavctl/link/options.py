@@ -8,12 +8,15 @@ direction and signs with the same key, the bridge the command direction.
 from __future__ import annotations
 
 import argparse
+import hashlib
+import os
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 from mavctl.link import codec
 from mavctl.link.faults import LinkFaults, with_overrides
-from mavctl.link.signing import SigningConfig, signing_config
+from mavctl.link.signing import KEY_LEN, SigningConfig, signing_config
 
 # flag -> DirectionFaults field
 FAULT_FLAGS: dict[str, str] = {
@@ -127,8 +130,96 @@ def attach_signing(
     decoder.verifier = config.verifier(time.time)
 
 
+@dataclass(frozen=True, slots=True)
+class SitlSigning:
+    """The signing of a ``mavctl sitl`` run: the bridge's config, and what the plant child
+    gets (the key goes through an inherited pipe, ``plant_args`` hold no secret)."""
+
+    config: SigningConfig | None
+    source: str  # "random per run", "key file", "passphrase" or "off"
+    plant_args: tuple[str, ...] = ()
+
+    def manifest(self) -> dict[str, object]:
+        """What the run folder records: whether signing was on, never the key."""
+        if self.config is None:
+            return {"on": False}
+        return {
+            "on": True,
+            "key": self.source,
+            "key_fingerprint": key_fingerprint(self.config.key),
+            "link_id": self.config.link_id,
+        }
+
+
+def key_fingerprint(key: bytes) -> str:
+    """A short public name of a key (16 hex digits of a domain-separated SHA-256)."""
+    return hashlib.sha256(b"mavctl signing key fingerprint\0" + key).hexdigest()[:16]
+
+
+def sitl_signing(args: argparse.Namespace) -> SitlSigning:
+    """``mavctl sitl`` signs by default with a fresh random key for the run (the key never
+    leaves the two processes); ``--signing-key``/``--signing-passphrase`` choose the key,
+    ``--no-signing`` turns it off."""
+    if getattr(args, "no_signing", False):
+        if args.signing_key is not None or args.signing_passphrase is not None:
+            raise ValueError("--no-signing and a signing key contradict each other")
+        return SitlSigning(None, "off")
+    given = signing(args, "bridge")
+    plant: list[str] = ["--link-id", str(args.link_id)]
+    if args.allow_unsigned_heartbeat:
+        plant.append("--allow-unsigned-heartbeat")
+    if given is None:
+        config = SigningConfig(os.urandom(KEY_LEN), args.link_id)
+        return SitlSigning(config, "random per run", tuple(plant))
+    if args.signing_key is not None:
+        state = args.signing_key.with_name(f"{args.signing_key.name}.plant.timestamp")
+        plant += ["--signing-state", str(state)]
+        return SitlSigning(given, "key file", tuple(plant))
+    return SitlSigning(given, "passphrase", tuple(plant))
+
+
+SECRET_FLAGS = ("--signing-passphrase",)
+
+
+def redact_argv(argv: list[str]) -> list[str]:
+    """``argv`` with the value of every secret flag replaced (for manifests and logs)."""
+    out: list[str] = []
+    hide = False
+    for a in argv:
+        if hide:
+            out.append("<redacted>")
+            hide = False
+            continue
+        flag, eq, _ = a.partition("=")
+        if flag in SECRET_FLAGS:
+            if eq:
+                out.append(f"{flag}=<redacted>")
+            else:
+                out.append(a)
+                hide = True
+            continue
+        out.append(a)
+    return out
+
+
+def forward_fault_arguments(args: argparse.Namespace) -> list[str]:
+    """The same link-fault flags, for the plant child process (signing goes separately:
+    ``sitl_signing``)."""
+    out: list[str] = []
+    for flag, name in FAULT_FLAGS.items():
+        value = getattr(args, f"link_{name}", None)
+        if value is not None:
+            out += [flag, repr(float(value))]
+    for w in args.outage:
+        out += ["--outage", w]
+    if args.link_seed is not None:
+        out += ["--link-seed", str(args.link_seed)]
+    return out
+
+
 def forward_arguments(args: argparse.Namespace) -> list[str]:
-    """The same link and signing flags, for the plant child process."""
+    """The same link and signing flags, for a plant started by hand (the key file path or
+    the passphrase on its command line: ``mavctl sitl`` does not use this)."""
     out: list[str] = []
     for flag, name in FAULT_FLAGS.items():
         value = getattr(args, f"link_{name}", None)

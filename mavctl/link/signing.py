@@ -37,6 +37,12 @@ SIGNATURE_LEN = 13
 NEW_STREAM_MAX_AGE_TICKS = 60 * TICKS_PER_S
 # Timestamps reserved ahead in the state file (written again when they run out).
 RESERVE_TICKS = 30 * TICKS_PER_S
+# A signed timestamp further ahead of our own clock than this is refused (counted as
+# ``future_timestamp``): accepting it would make every genuine frame of that stream a
+# "replay" until the clock caught up, so a key holder with a wrong clock could lock the
+# link. It exceeds RESERVE_TICKS, since a signer restarted from its state file starts up to
+# that far ahead of the wall clock.
+MAX_FUTURE_TICKS = 60 * TICKS_PER_S
 MAX_STREAMS = 1024
 HEARTBEAT_ID = 0
 RADIO_STATUS_ID = 109
@@ -167,6 +173,7 @@ class SigningStats:
     replayed: int = 0  # timestamp not newer than the stream's last
     stale_stream: int = 0  # a new stream starting more than a minute in the past
     streams_full: int = 0
+    future_timestamp: int = 0  # more than MAX_FUTURE_TICKS ahead of our clock
 
     def as_dict(self) -> dict[str, int]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -202,10 +209,14 @@ class Verifier:
             return False  # nothing below runs for a frame we cannot authenticate
         link_id = frame[-13]
         ts = int.from_bytes(frame[-12:-6], "little")
+        now = ticks_of(self.clock())
+        if ts > now + MAX_FUTURE_TICKS:
+            st.future_timestamp += 1
+            return False  # the stream's replay timestamp is not moved
         stream = (sysid, compid, link_id)
         last = self.streams.get(stream)
         if last is None:
-            if ts + NEW_STREAM_MAX_AGE_TICKS < ticks_of(self.clock()):
+            if ts + NEW_STREAM_MAX_AGE_TICKS < now:
                 st.stale_stream += 1
                 return False
             if len(self.streams) >= MAX_STREAMS:

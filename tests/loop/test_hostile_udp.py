@@ -1,0 +1,118 @@
+"""Hostile peers over real UDP on 127.0.0.1: signing gates telemetry, the key never
+appears on the plant's command line, strangers' datagrams do not exhaust the plant."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import socket
+from pathlib import Path
+
+import pytest
+
+from mavctl.link import codec
+from mavctl.link.signing import SigningConfig
+from mavctl.runner import RunSpec
+from mavctl.sitl import start_plant, stop_plant
+from sitl_plant.scenario import load_scenario
+from sitl_plant.server import MAX_PEERS, serve
+from sitl_plant.vehicle import Vehicle, VehicleConfig, plant_params_for
+
+pytestmark = pytest.mark.udp
+KEY = bytes(range(32))
+
+
+def udp_socket() -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.setblocking(False)
+    return s
+
+
+def test_with_signing_only_authenticated_peers_hear_the_vehicle() -> None:
+    async def scenario() -> tuple[int, int, bool]:
+        sc = load_scenario("paper-nominal")
+        vehicle = Vehicle(sc, plant_params_for(sc), VehicleConfig(timing="lockstep"))
+        cfg = SigningConfig(KEY)
+        vehicle.encoder.signer = cfg.signer(lambda: 1.8e9)
+        vehicle.decoder.verifier = cfg.verifier(lambda: 1.8e9)
+        stranger, genuine = udp_socket(), udp_socket()
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        ready: asyncio.Future[tuple[str, int]] = loop.create_future()
+        task = asyncio.create_task(serve(vehicle, ("127.0.0.1", 0), stop=stop, ready=ready))
+        addr = await ready
+        await loop.sock_sendto(stranger, codec.Encoder(255, 190).encode(codec.Heartbeat()), addr)
+        enc = codec.Encoder(255, 191)
+        enc.signer = cfg.signer(lambda: 1.8e9)
+        await loop.sock_sendto(genuine, enc.encode(codec.Heartbeat()), addr)
+        async with asyncio.timeout(10):
+            data = await loop.sock_recv(genuine, 2048)  # the greeting, signed
+        stop.set()
+        stats = await task
+        try:
+            stranger.recv(2048)
+            heard = True
+        except BlockingIOError:
+            heard = False
+        stranger.close()
+        genuine.close()
+        return len(data), stats.unauthenticated_skipped, heard
+
+    size, skipped, heard = asyncio.run(scenario())
+    assert size > 0 and skipped >= 1 and not heard
+
+
+def test_peers_are_capped_and_the_extra_ones_get_nothing() -> None:
+    async def scenario() -> tuple[int, int]:
+        sc = load_scenario("paper-nominal")
+        vehicle = Vehicle(sc, plant_params_for(sc), VehicleConfig(timing="lockstep"))
+        socks = [udp_socket() for _ in range(MAX_PEERS + 4)]
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        ready: asyncio.Future[tuple[str, int]] = loop.create_future()
+        task = asyncio.create_task(serve(vehicle, ("127.0.0.1", 0), stop=stop, ready=ready))
+        addr = await ready
+        hb = codec.Encoder(42, 1).encode(codec.Heartbeat())
+        for s in socks:
+            await loop.sock_sendto(s, hb, addr)
+        async with asyncio.timeout(10):
+            await loop.sock_recv(socks[MAX_PEERS - 1], 2048)  # the last one admitted
+        stop.set()
+        stats = await task
+        served = 1  # the one awaited above
+        for i, s in enumerate(socks):
+            if i == MAX_PEERS - 1:
+                s.close()
+                continue
+            try:
+                while s.recv(2048):
+                    served += 1
+                    break
+            except BlockingIOError:
+                pass
+            s.close()
+        return served, stats.peers_refused
+
+    served, refused = asyncio.run(scenario())
+    assert refused == 4 and served == MAX_PEERS
+
+
+def test_the_signing_key_is_on_no_command_line_and_in_no_file(tmp_path: Path) -> None:
+    async def scenario() -> tuple[bytes, str]:
+        spec = RunSpec(scenario=load_scenario("paper-nominal"))
+        proc, _addr = await start_plant(spec, signing_key=KEY, extra_args=[])
+        try:
+            cmdline = Path(f"/proc/{proc.pid}/cmdline").read_bytes()
+            fds = os.listdir(f"/proc/{proc.pid}/fd")
+            assert len(fds) <= 8  # the key's pipe was read and closed
+        finally:
+            err = await stop_plant(proc)
+        return cmdline, err
+
+    if not Path("/proc/self/cmdline").exists():
+        pytest.skip("needs /proc (Linux)")
+    cmdline, err = asyncio.run(scenario())
+    assert KEY not in cmdline and KEY.hex().encode() not in cmdline
+    assert b"--signing-key-fd" in cmdline
+    assert "signing" in err  # the plant reports its verifier: signing was on
