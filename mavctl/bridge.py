@@ -27,6 +27,10 @@ class BridgeError(Exception):
     """The run could not complete (no vehicle, refused, timed out)."""
 
 
+class PeerExitedError(BridgeError):
+    """The vehicle's process (a child the caller watches) ended during the flight."""
+
+
 @dataclass(slots=True)
 class BridgeResult:
     wall_s: float  # from the first control step to the last
@@ -123,8 +127,12 @@ async def run_bridge(
     recorder: LinkRecorder | None = None,
     faults: FaultInjector | None = None,
     stop: asyncio.Event | None = None,
+    peer_exit: asyncio.Future[str] | None = None,
 ) -> BridgeResult:
     """Fly ``session`` against the vehicle at ``vehicle`` until it is done.
+
+    ``peer_exit``: completes (with a one-line reason) when the vehicle's process ended;
+    the flight then stops at once with ``PeerExitedError``, not after ``timeout_s``.
 
     ``recorder`` sees every datagram in and out and is called on the service's timer;
     ``faults`` (tests, demonstrations) is applied to every datagram this side sends.
@@ -164,12 +172,20 @@ async def run_bridge(
 
         tasks = (asyncio.create_task(timer()), asyncio.create_task(watch()))
         try:
-            await asyncio.wait_for(asyncio.shield(done), timeout_s)
-        except TimeoutError:
-            raise BridgeError(
-                f"no end within {timeout_s:g} s (state {session.state}, "
-                f"{session.stats.samples} samples): is a vehicle at {vehicle[0]}:{vehicle[1]}?"
-            ) from None
+            waiters: set[asyncio.Future[Any]] = {done}
+            if peer_exit is not None:
+                waiters.add(peer_exit)
+            finished, _ = await asyncio.wait(
+                waiters, timeout=timeout_s, return_when=asyncio.FIRST_COMPLETED
+            )
+            if not finished:
+                raise BridgeError(
+                    f"no end within {timeout_s:g} s (state {session.state}, "
+                    f"{session.stats.samples} samples): is a vehicle at "
+                    f"{vehicle[0]}:{vehicle[1]}?"
+                )
+            if peer_exit is not None and peer_exit in finished and not done.done():
+                raise PeerExitedError(peer_exit.result())
         finally:
             for task in tasks:
                 task.cancel()

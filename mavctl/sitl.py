@@ -112,6 +112,20 @@ async def start_plant(
     return proc, (host, int(port))
 
 
+async def _plant_exit(proc: asyncio.subprocess.Process, stderr: list[str]) -> str:
+    """Wait for the plant to exit on its own; its status and its last error line."""
+    code = await proc.wait()
+    err = b""
+    if proc.stderr is not None:
+        with contextlib.suppress(TimeoutError):
+            err = await asyncio.wait_for(proc.stderr.read(), 2.0)
+    text = err.decode(errors="replace")
+    stderr.append(text)
+    lines = [ln for ln in text.strip().splitlines() if ln.strip()]
+    how = f"was killed by signal {-code}" if code < 0 else f"exited with status {code}"
+    return f"the plant {how} during the flight" + (f": {lines[-1]}" if lines else "")
+
+
 async def stop_plant(proc: asyncio.subprocess.Process) -> str:
     """Close the child's stdin (it exits on EOF), escalate if needed; return its stderr."""
     if proc.stdin is not None:
@@ -166,6 +180,8 @@ async def run_sitl(
     proc, addr = await start_plant(
         spec, scenario_arg, truth_hz=truth_hz, extra_args=args, signing_key=signing_key
     )
+    early: list[str] = []  # the plant's stderr when it ended on its own
+    exited = asyncio.ensure_future(_plant_exit(proc, early))
     try:
         if on_plant is not None:
             on_plant(proc)
@@ -176,7 +192,12 @@ async def run_sitl(
             recorder=recorder,
             faults=faults,
             stop=stop,
+            peer_exit=exited,
         )
     finally:
-        stderr = await stop_plant(proc)
+        if not exited.done():
+            exited.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await exited
+        stderr = early[0] if early else await stop_plant(proc)
     return SitlResult(session, result.wall_s, result.interrupted, stderr)

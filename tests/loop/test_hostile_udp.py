@@ -116,3 +116,39 @@ def test_the_signing_key_is_on_no_command_line_and_in_no_file(tmp_path: Path) ->
     assert KEY not in cmdline and KEY.hex().encode() not in cmdline
     assert b"--signing-key-fd" in cmdline
     assert "signing" in err  # the plant reports its verifier: signing was on
+
+
+def test_a_killed_plant_ends_the_flight_at_once_with_its_own_words() -> None:
+    """The bridge used to wait for its time-out (360 s for a 15 s scenario) and never
+    showed the plant's error. Now the child's exit ends the flight: the time-out here is
+    an hour, and the run still ends (bounded by the test's own timeout)."""
+    from mavctl.bridge import PeerExitedError
+    from mavctl.sitl import run_sitl
+
+    spec = RunSpec(scenario=load_scenario("paper-nominal"))
+
+    async def fly() -> None:
+        await run_sitl(spec, timeout_s=3600.0, on_plant=lambda p: p.kill())
+
+    with pytest.raises(PeerExitedError, match="killed by signal 9"):
+        asyncio.run(asyncio.wait_for(fly(), 120.0))
+
+
+def test_the_plant_exit_reason_carries_its_last_error_line() -> None:
+    import sys
+
+    from mavctl.sitl import _plant_exit
+
+    async def scenario() -> tuple[str, list[str]]:
+        proc = await asyncio.create_subprocess_exec(
+            sys.executable,
+            "-c",
+            "import sys; sys.stderr.write('trace\\nOverflowError: boom\\n'); sys.exit(3)",
+            stderr=asyncio.subprocess.PIPE,
+        )
+        seen: list[str] = []
+        return await _plant_exit(proc, seen), seen
+
+    reason, seen = asyncio.run(scenario())
+    assert reason == "the plant exited with status 3 during the flight: OverflowError: boom"
+    assert "trace" in seen[0]
