@@ -15,6 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol, cast
 
+from mavctl.errors import LinkError, PeerError
 from mavctl.link.faults import DelayedSender, FaultInjector
 from mavctl.link.session import BridgeSession
 from mavctl.realtime import quiet_gc
@@ -23,11 +24,11 @@ Address = tuple[str, int]
 TIMER_S = 0.05
 
 
-class BridgeError(Exception):
+class BridgeError(LinkError):
     """The run could not complete (no vehicle, refused, timed out)."""
 
 
-class PeerExitedError(BridgeError):
+class PeerExitedError(BridgeError, PeerError):
     """The vehicle's process (a child the caller watches) ended during the flight."""
 
 
