@@ -80,6 +80,7 @@ from mavctl.campaign_spec import (
     Sample,
     build_sample,
     bundled_campaigns,
+    check_samples,
     columns,
     link_seed,
     load_campaign,
@@ -259,6 +260,7 @@ def run_campaign(
     n = samples if samples is not None else spec.samples
     if n < 1:
         raise CampaignError("the number of samples must be positive")
+    check_samples(n, "--samples")
     prepare_folder(folder, spec)
     journal_path = folder / JOURNAL
     rows, valid = read_journal(journal_path, spec)

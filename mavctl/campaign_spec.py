@@ -41,6 +41,12 @@ DISTRIBUTIONS = ("uniform", "normal", "choice", "grid")
 Row = dict[str, Any]
 
 
+# Caps checked before anything is allocated (a spec is a plan, not data):
+MAX_SAMPLES = 1_000_000  # samples of one campaign (also a --samples override)
+MAX_GRID_COUNT = 10_000  # points of one grid parameter (``count`` or ``values``)
+MAX_VALUES = 10_000  # values of one choice parameter
+
+
 class CampaignError(ConfigError, ValueError):
     """A campaign spec or output folder is unusable; the message says what and where."""
 
@@ -281,10 +287,28 @@ def _number(table: dict[str, Any], key: str, where: str) -> float:
 
 
 def _numbers(table: dict[str, Any], key: str, where: str) -> tuple[float, ...]:
+    raw = table.get(key)
+    if isinstance(raw, list) and len(raw) > MAX_VALUES:
+        raise CampaignError(
+            f"{where}: {key!r} lists {len(raw)} values, more than the cap of {MAX_VALUES}"
+        )
+    return _numbers_unchecked(table, key, where)
+
+
+def _numbers_unchecked(table: dict[str, Any], key: str, where: str) -> tuple[float, ...]:
     value = table[key]
     if not isinstance(value, list) or not value:
         raise CampaignError(f"{where}: {key!r} must be a non-empty list of numbers")
     return tuple(_number({key: v}, key, where) for v in value)
+
+
+def check_samples(samples: int, where: str = "campaign") -> None:
+    """A sample count above ``MAX_SAMPLES`` is refused before anything is allocated."""
+    if samples > MAX_SAMPLES:
+        raise CampaignError(
+            f"{where}: {samples} samples is more than the cap of {MAX_SAMPLES:,}; "
+            "split the campaign"
+        )
 
 
 def _check_keys(table: dict[str, Any], allowed: set[str], where: str) -> None:
@@ -344,6 +368,10 @@ def _parameter(name: str, table: Any, where: str) -> Parameter:
             count = table.get("count")
             if low is None or high is None or not isinstance(count, int) or count < 1:
                 raise CampaignError(f"{w}: a grid needs values, or low, high and count ≥ 1")
+            if count > MAX_GRID_COUNT:
+                raise CampaignError(
+                    f"{w}: a grid of {count} points is more than the cap of {MAX_GRID_COUNT}"
+                )
             values = tuple(float(v) for v in np.linspace(low, high, count))
         p = Parameter(name, dist, values=values)
     _check_support(p, kind, w)
@@ -449,6 +477,7 @@ def parse_campaign(data: dict[str, Any], source: str = "", where: str = "campaig
     )
     if not isinstance(samples, int) or isinstance(samples, bool) or samples < 1:
         raise CampaignError(f"{where}: 'samples' must be a positive integer")
+    check_samples(samples, where)
     output = data.get("output", scenario.output or "torque")
     if output not in ("torque", "motors"):
         raise CampaignError(f"{where}: output must be 'torque' or 'motors'")

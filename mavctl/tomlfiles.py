@@ -7,6 +7,9 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+# A spec or scenario file is a few kilobytes; a larger one is refused before it is parsed.
+MAX_TOML_BYTES = 1 << 20
+
 
 def bundled_names(package: str, folder: str) -> list[str]:
     """The names (file stems) of the TOML files shipped in ``package/folder``."""
@@ -29,6 +32,12 @@ def read_named_toml(
         if not path.is_file():
             known = ", ".join(bundled_names(package, folder))
             raise error(f"{what} {name_or_path!r} is neither a bundled {what} ({known}) nor a file")
+        size = path.stat().st_size
+        if size > MAX_TOML_BYTES:
+            raise error(
+                f"{what} {name_or_path}: {size} bytes is more than the cap of "
+                f"{MAX_TOML_BYTES} bytes for a {what} file"
+            )
         return tomllib.loads(path.read_text(encoding="utf-8")), str(path)
     except tomllib.TOMLDecodeError as exc:
         raise error(f"{what} {name_or_path}: invalid TOML: {exc}") from None

@@ -8,6 +8,10 @@ are deterministic. They fail on a plant that decides from a frame's ids alone.
 from __future__ import annotations
 
 import math
+from pathlib import Path
+from typing import Any
+
+import pytest
 
 from mavctl.link import codec
 from mavctl.link.signing import SigningConfig, key_from_passphrase
@@ -224,3 +228,56 @@ def test_manifest_argv_hides_the_passphrase() -> None:
     shown = redact_argv(argv)
     assert "hunter2" not in shown and "--signing-passphrase=x2" not in shown
     assert shown[:3] == argv[:3]
+
+
+# ---------------------------------------------------------------------------------------
+# Campaign specs: a huge count is a clear error before anything is allocated
+
+
+def _campaign(tmp_path: object, **extra: object) -> dict[str, object]:
+    table: dict[str, object] = {
+        "name": "huge",
+        "scenario": "paper-nominal",
+        "controllers": ["pid"],
+        "seed": 1,
+        "vary": {"payload_kg": {"distribution": "uniform", "low": 0.0, "high": 0.5}},
+        "samples": 10,
+    }
+    table.update(extra)
+    return table
+
+
+def test_huge_campaign_counts_are_refused_in_one_line(tmp_path: Path, capsys: Any) -> None:
+    from mavctl import campaign as cmp
+    from mavctl.cli import main as cli_main
+
+    with pytest.raises(cmp.CampaignError, match="cap of 1,000,000"):
+        cmp.parse_campaign(_campaign(tmp_path, samples=10**15))
+    grid = {"distribution": "grid", "low": 0.0, "high": 0.5, "count": 10**12}
+    with pytest.raises(cmp.CampaignError, match="cap of 10000"):
+        cmp.parse_campaign(_campaign(tmp_path, vary={"payload_kg": grid}))
+    # grids whose product is huge (the default sample count is the number of cells)
+    table = _campaign(
+        tmp_path,
+        vary={
+            "payload_kg": {"distribution": "grid", "low": 0.0, "high": 0.5, "count": 10_000},
+            "gyro_noise_deg_s": {"distribution": "grid", "low": 0.0, "high": 0.1, "count": 10_000},
+        },
+    )
+    table.pop("samples")
+    with pytest.raises(cmp.CampaignError, match="samples is more than the cap"):
+        cmp.parse_campaign(table)
+    spec = tmp_path / "huge.toml"
+    spec.write_text(
+        'name = "huge"\nscenario = "paper-nominal"\ncontrollers = ["pid"]\nseed = 1\n'
+        "samples = 1000000000000\n[vary.payload_kg]\n"
+        'distribution = "uniform"\nlow = 0.0\nhigh = 0.5\n',
+        encoding="utf-8",
+    )
+    code = cli_main(["campaign", str(spec), "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "cap" in err[0]
+    big = tmp_path / "big.toml"
+    big.write_bytes(b"# " + b"x" * (2 << 20) + b"\n")
+    with pytest.raises(cmp.CampaignError, match="cap of"):
+        cmp.load_campaign(str(big))
