@@ -19,6 +19,7 @@ from mavctl.errors import LinkError, PeerError
 from mavctl.link.faults import DelayedSender, FaultInjector
 from mavctl.link.session import BridgeSession
 from mavctl.realtime import quiet_gc
+from mavctl.trace import Spill
 
 Address = tuple[str, int]
 TIMER_S = 0.05
@@ -144,6 +145,9 @@ async def run_bridge(
     loop = asyncio.get_running_loop()
     if stop is not None and stop.is_set():
         return BridgeResult(0.0, True)
+    # full chunks of the trace go to an anonymous temporary file: a long flight's memory
+    # stays bounded (mavctl.trace); nothing is left on disk
+    session.trace.spill_to(Spill())
     interrupted = stop if stop is not None else asyncio.Event()
     # without a caller's stop event, the bridge owns the two signals for the flight; the
     # process's handlers are restored after (a signal between flights keeps its meaning)

@@ -37,7 +37,14 @@ from mavctl.exitcodes import ExitCode, for_verdict
 from mavctl.link import options as link_options
 from mavctl.link.faults import TO_VEHICLE, FaultInjector
 from mavctl.link.session import OUTPUTS, BridgeSession
-from mavctl.recording import TRUTH_RATE_HZ, Recorder, RecordingError, RunRecording, build_manifest
+from mavctl.recording import (
+    TRUTH_RATE_HZ,
+    Recorder,
+    RecordingError,
+    RunRecording,
+    build_manifest,
+    write_json_atomic,
+)
 from mavctl.runner import (
     LATENCY_COMPENSATION,
     RunSpec,
@@ -301,9 +308,14 @@ def _timeout(args: argparse.Namespace, spec: RunSpec) -> float:
 
 def _finish(args: argparse.Namespace, spec: RunSpec, record: dict[str, Any], folder: Path) -> None:
     path = folder / "metrics.json"
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    try:
+        write_json_atomic(path, record)
+    finally:
+        _print_record(args, record, path)
+
+
+def _print_record(args: argparse.Namespace, record: dict[str, Any], path: Path) -> None:
+    """The table (or JSON) on stdout, also when metrics.json could not be written."""
     try:
         if args.json:
             print(json.dumps(record, indent=2), flush=True)
@@ -372,10 +384,13 @@ async def _fly(
         raise
     record = run_metrics(spec, session, wall_s)
     verdict = str(record["judgement"]["verdict"])
+    run.release_space()  # room for metrics.json and the manifest on a full disk
     try:
         _finish(args, spec, record, folder)
     except OSError as exc:
-        print(f"mavctl: cannot write metrics.json: {exc.strerror or exc}", file=sys.stderr)
+        lost = f"metrics.json not written: {exc.strerror or exc} (the table above has them)"
+        print(f"mavctl: {lost}", file=sys.stderr)
+        run.lost.append(lost)
         code: int = EXIT_FAILED
     else:
         code = verdict_exit(record, allow_failed=args.allow_failed)

@@ -1643,9 +1643,27 @@ def finish_manifest(
 
 
 def write_json_atomic(path: Path, record: dict[str, Any]) -> None:
+    """Write ``path`` through a temporary file and a rename; on failure (a full disk) the
+    temporary file is removed, the previous ``path`` stays whole, and OSError is raised."""
+    write_text_atomic(path, json.dumps(record, indent=2) + "\n")
+
+
+def write_text_atomic(path: Path, text: str) -> None:
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, path)
+    except OSError:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+
+
+# Space set aside in the run folder while a flight runs (a file of zeros, allocated at the
+# start) and freed just before metrics.json and the final manifest are written: a disk
+# that fills up mid-run still has room for them.
+RESERVE_NAME = ".space-reserve"
+RESERVE_BYTES = 1 << 20
 
 
 def _utc_now() -> str:
@@ -1700,9 +1718,32 @@ class RunRecording:
         self.compression = compression
         self.recorder: Recorder | None = None
         self.error: str | None = None
+        self.lost: list[str] = []  # what could not be written, said in the manifest
+        self.exit_code: int | None = None  # as finally recorded in the manifest
+
+    def reserve_space(self) -> None:
+        """Set ``RESERVE_BYTES`` aside for the files written at the end (best effort)."""
+        path = self.folder / RESERVE_NAME
+        try:
+            fd = os.open(path, os.O_CREAT | os.O_WRONLY | os.O_TRUNC, 0o600)
+        except OSError:
+            return
+        try:
+            os.posix_fallocate(fd, 0, RESERVE_BYTES)
+        except (OSError, AttributeError):
+            with contextlib.suppress(OSError):
+                os.unlink(path)
+        finally:
+            os.close(fd)
+
+    def release_space(self) -> None:
+        """Free the reserved space (before the final files are written)."""
+        with contextlib.suppress(OSError):
+            os.unlink(self.folder / RESERVE_NAME)
 
     def start(self) -> Recorder | None:
         check_writable(self.folder)
+        self.reserve_space()
         self.manifest["recording"] = {"enabled": self.record}
         try:
             write_json_atomic(self.folder / MANIFEST_NAME, self.manifest)
@@ -1727,10 +1768,17 @@ class RunRecording:
             self.error = self.recorder.error
         elif self.live is not None:
             self.live.close()
+        self.release_space()
+        if self.error and exit_code == 0:
+            exit_code = 1  # the flight flew but its recording is incomplete: a failure
+        self.exit_code = exit_code
         self.manifest = finish_manifest(
             self.manifest, status=status, exit_code=exit_code, recording=summary, error=error
         )
+        if self.lost:
+            self.manifest["lost"] = list(self.lost)
         try:
             write_json_atomic(self.folder / MANIFEST_NAME, self.manifest)
         except OSError as exc:
-            self.error = self.error or f"cannot write the manifest: {exc.strerror or exc}"
+            lost = f"manifest.json not completed (it still says 'running'): {exc.strerror or exc}"
+            self.error = f"{self.error}; {lost}" if self.error else lost

@@ -162,15 +162,15 @@ def _rows(rows: list[Any], dtype: type) -> np.ndarray:
 
 def trace_arrays(trace: Trace) -> dict[str, np.ndarray]:
     return {
-        "time_s": np.fromiter(trace.time_s, dtype=float, count=len(trace.time_s)),
-        "angle_rad": _rows(trace.angle_rad, float),
-        "rate_rad_s": _rows(trace.rate_rad_s, float),
-        "ref_rad": _rows(trace.ref_rad, float),
-        "torque_nm": _rows(trace.torque_nm, float),
-        "sigma": _rows(trace.sigma, float),
-        "sigma_dot": _rows(trace.sigma_dot, float),
-        "alpha": _rows(trace.alpha, float),
-        "saturated": _rows(trace.saturated, bool),
+        "time_s": trace.time_s.to_numpy(),
+        "angle_rad": trace.angle_rad.to_numpy(),
+        "rate_rad_s": trace.rate_rad_s.to_numpy(),
+        "ref_rad": trace.ref_rad.to_numpy(),
+        "torque_nm": trace.torque_nm.to_numpy(),
+        "sigma": trace.sigma.to_numpy(),
+        "sigma_dot": trace.sigma_dot.to_numpy(),
+        "alpha": trace.alpha.to_numpy(),
+        "saturated": trace.saturated.to_numpy(),
     }
 
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 from mavctl.airframe import (
@@ -33,6 +33,7 @@ from mavctl.errors import PeerError
 from mavctl.frames import Vec3
 from mavctl.link import codec
 from mavctl.link.predict import LatencyPredictor, PredictorConfig
+from mavctl.trace import Column, Spill, column
 
 OUTPUTS = ("torque", "motors", "attitude-target")
 TraceRow = tuple[Vec3, Vec3, Vec3, tuple[bool, bool, bool]]
@@ -84,21 +85,61 @@ class SessionConfig:
             raise ValueError("duration must be positive")
 
 
-@dataclass(slots=True)
 class Trace:
-    """What the bridge saw and did, columnar (one entry per control step)."""
+    """What the bridge saw and did, columnar (one entry per control step): compact
+    ``mavctl.trace.Column`` arrays, not lists of tuples; ``spill_to`` moves full chunks to
+    a file so a long run's memory stays bounded."""
 
-    time_s: list[float] = field(default_factory=list)  # scenario time of the sample
-    angle_rad: list[Vec3] = field(default_factory=list)
-    rate_rad_s: list[Vec3] = field(default_factory=list)
-    ref_rad: list[Vec3] = field(default_factory=list)
-    torque_nm: list[Vec3] = field(default_factory=list)
-    sigma: list[Vec3] = field(default_factory=list)
-    sigma_dot: list[Vec3] = field(default_factory=list)
-    alpha: list[Vec3] = field(default_factory=list)
-    saturated: list[tuple[bool, bool, bool]] = field(default_factory=list)
-    latency_s: list[float] = field(default_factory=list)
-    wall_s: list[float] = field(default_factory=list)
+    __slots__ = (
+        "alpha",
+        "angle_rad",
+        "latency_s",
+        "rate_rad_s",
+        "ref_rad",
+        "saturated",
+        "sigma",
+        "sigma_dot",
+        "time_s",
+        "torque_nm",
+        "wall_s",
+    )
+
+    def __init__(
+        self,
+        time_s: Sequence[float] | Column | None = None,  # scenario time of the sample
+        angle_rad: Sequence[Vec3] | Column | None = None,
+        rate_rad_s: Sequence[Vec3] | Column | None = None,
+        ref_rad: Sequence[Vec3] | Column | None = None,
+        torque_nm: Sequence[Vec3] | Column | None = None,
+        sigma: Sequence[Vec3] | Column | None = None,
+        sigma_dot: Sequence[Vec3] | Column | None = None,
+        alpha: Sequence[Vec3] | Column | None = None,
+        saturated: Sequence[tuple[bool, bool, bool]] | Column | None = None,
+        latency_s: Sequence[float] | Column | None = None,
+        wall_s: Sequence[float] | Column | None = None,
+    ) -> None:
+        self.time_s = column(time_s, 1)
+        self.angle_rad = column(angle_rad, 3)
+        self.rate_rad_s = column(rate_rad_s, 3)
+        self.ref_rad = column(ref_rad, 3)
+        self.torque_nm = column(torque_nm, 3)
+        self.sigma = column(sigma, 3)
+        self.sigma_dot = column(sigma_dot, 3)
+        self.alpha = column(alpha, 3)
+        self.saturated = column(saturated, 3, "b")
+        self.latency_s = column(latency_s, 1)
+        self.wall_s = column(wall_s, 1)
+
+    def columns(self) -> list[Column]:
+        return [getattr(self, name) for name in self.__slots__]
+
+    def spill_to(self, spill: Spill) -> None:
+        """From now on full chunks go to ``spill`` (the adapter's file)."""
+        for c in self.columns():
+            c.spill = spill
+
+    def memory_bytes(self) -> int:
+        return sum(c.memory_bytes() for c in self.columns())
 
 
 @dataclass(slots=True)

@@ -152,3 +152,49 @@ def test_the_plant_exit_reason_carries_its_last_error_line() -> None:
     reason, seen = asyncio.run(scenario())
     assert reason == "the plant exited with status 3 during the flight: OverflowError: boom"
     assert "trace" in seen[0]
+
+
+@pytest.fixture
+def small_disk(tmp_path: Path):  # type: ignore[no-untyped-def]
+    """A 1.5 MB tmpfs (needs the right to mount: skipped elsewhere)."""
+    import shutil
+    import subprocess
+
+    mnt = tmp_path / "small"
+    mnt.mkdir()
+    if shutil.which("mount") is None or os.geteuid() != 0:
+        pytest.skip("mounting a small tmpfs needs root")
+    done = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=1536k", "tmpfs", str(mnt)],
+        capture_output=True,
+        timeout=30,
+    )
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.decode().strip()}")
+    try:
+        yield mnt
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], capture_output=True, timeout=30)
+
+
+def test_a_disk_that_fills_mid_run_keeps_metrics_manifest_and_no_temporary_files(
+    small_disk: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import json
+
+    from mavctl.cli import main as cli_main
+
+    out = small_disk / "run"
+    code = cli_main(["sitl", "--scenario", "paper-nominal", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 1, err  # the flight flew, the recording did not fit: a failure, said
+    assert "No space left" in err or "no space" in err.lower()
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["steps"] > 4000
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["status"] != "running" and manifest["exit_code"] == 1
+    assert manifest["recording"]["complete"] is False and manifest["recording"]["error"]
+    names = sorted(p.name for p in out.iterdir())
+    assert not [n for n in names if n.endswith(".tmp") or n.startswith(".space")], names
+    assert all((out / n).stat().st_size > 0 for n in names), names
+    assert (out / "traffic.tlog").stat().st_size > 100_000  # what was written is kept
