@@ -9,7 +9,13 @@ the time the injector says, on a simulated clock (a discrete-event loop). Both t
   (``Vehicle.on_timer``) and the bridge's repeated answer, so the run never deadlocks;
 - realtime: the vehicle advances one control period per period of simulated time and
   holds the last command (with its setpoint-loss failsafe), the bridge answers each sample
-  the moment it arrives (zero computation time).
+  the moment it arrives (zero computation time), unless ``Processes`` says otherwise.
+
+``Processes`` makes the two processes part of the simulation: the bridge's computation
+time per sample (it handles one datagram at a time; what arrives meanwhile waits in its
+queue, and the session is told how long), and stalls (a process paused for a while: it
+handles nothing, its timers do not run, what arrives waits until it resumes; a stalled
+vehicle then advances over the gap at once, as ``sitl_plant.server`` skips ahead).
 
 The simulated clock is vehicle time (seconds since the vehicle booted), which is also the
 clock of the fault injectors (their outage windows) and the session's link timers.
@@ -22,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import heapq
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -33,7 +40,32 @@ from sitl_plant.vehicle import Vehicle, VehicleConfig, plant_params_for
 
 SESSION_TIMER_S = 0.05  # as mavctl.bridge
 VEHICLE_TIMER_S = 0.01  # lockstep resend checks
-_TO_VEHICLE, _TO_BRIDGE, _TICK, _SESSION_TIMER, _VEHICLE_TIMER = range(5)
+_TO_VEHICLE, _TO_BRIDGE, _TICK, _SESSION_TIMER, _VEHICLE_TIMER, _BRIDGE_RUN = range(6)
+
+
+@dataclass(frozen=True, slots=True)
+class Processes:
+    """The cost and the pauses of the two processes, in simulated seconds."""
+
+    bridge_compute_s: float = 0.0  # the bridge's time per sample it answers
+    bridge_other_s: float = 0.0  # ... per other datagram (a dropped sample, an ACK)
+    bridge_stall: tuple[float, float] | None = None  # (start, length): bridge paused
+    plant_stall: tuple[float, float] | None = None  # (start, length): plant paused
+
+    def __post_init__(self) -> None:
+        if self.bridge_compute_s < 0.0 or self.bridge_other_s < 0.0:
+            raise ValueError("computation times must not be negative")
+        for stall in (self.bridge_stall, self.plant_stall):
+            if stall is not None and (stall[0] < 0.0 or stall[1] <= 0.0):
+                raise ValueError("a stall is (start >= 0, length > 0) seconds")
+
+
+def _resumes_at(stall: tuple[float, float] | None, t: float) -> float | None:
+    """The end of ``stall`` if ``t`` falls inside it, else None."""
+    if stall is None:
+        return None
+    end = stall[0] + stall[1]
+    return end if stall[0] <= t < end else None
 
 
 class SimulationStalled(RuntimeError):
@@ -96,8 +128,10 @@ def run_simulated(
     session: BridgeSession | None = None,
     vehicle: Vehicle | None = None,
     max_sim_s: float | None = None,
+    processes: Processes | None = None,
 ) -> NetLoopResult:
-    """Fly ``spec`` (lockstep or realtime) through ``faults`` on a simulated clock."""
+    """Fly ``spec`` (lockstep or realtime) through ``faults`` on a simulated clock;
+    ``processes``: the bridge's computation time and process stalls (default: none)."""
     session = session if session is not None else make_session(spec)
     vehicle = vehicle if vehicle is not None else vehicle_for(spec)
     lockstep = spec.timing == "lockstep"
@@ -107,6 +141,12 @@ def run_simulated(
     push_b = inj[TO_BRIDGE].push
     heap: list[tuple[float, int, int, bytes]] = []
     seq = 0
+    procs = processes
+    bridge_stall = procs.bridge_stall if procs is not None else None
+    plant_stall = procs.plant_stall if procs is not None else None
+    bridge_queue: deque[tuple[float, bytes]] = deque()  # (arrival, datagram)
+    bridge_busy = False  # a _BRIDGE_RUN is scheduled
+    bridge_free_s = 0.0  # the bridge finishes its current datagram then
 
     def at(t: float, kind: int, data: bytes = b"") -> None:
         nonlocal seq
@@ -140,6 +180,37 @@ def run_simulated(
                 f"no end after {budget:g} s of simulated time (state {session.state}, "
                 f"{session.stats.samples} samples)"
             )
+        if plant_stall is not None and kind in (_TO_VEHICLE, _TICK, _VEHICLE_TIMER):
+            resume = _resumes_at(plant_stall, t)
+            if resume is not None:  # the plant is paused: all of it waits until it resumes
+                at(resume, kind, data)
+                continue
+        if procs is not None and kind in (_TO_BRIDGE, _SESSION_TIMER, _BRIDGE_RUN):
+            resume = _resumes_at(bridge_stall, t)
+            if kind == _TO_BRIDGE:  # into the bridge's receive queue
+                bridge_queue.append((t, data))
+                if not bridge_busy:
+                    bridge_busy = True
+                    at(max(t if resume is None else resume, bridge_free_s), _BRIDGE_RUN)
+                continue
+            if resume is not None:
+                at(resume, kind, data)
+                continue
+            if kind == _BRIDGE_RUN:
+                arrival, datagram = bridge_queue.popleft()
+                before = session.stats.commands_sent
+                out = session.on_datagram(datagram, t, t - arrival, bool(bridge_queue))
+                answered = session.stats.commands_sent != before
+                cost = procs.bridge_compute_s if answered else procs.bridge_other_s
+                if answered:
+                    session.record_latency(t - arrival + cost)
+                to_vehicle(out, t + cost)
+                bridge_free_s = t + cost
+                if bridge_queue:
+                    at(t + cost, _BRIDGE_RUN)
+                else:
+                    bridge_busy = False
+                continue
         if kind == _TO_VEHICLE:
             out = vehicle.on_datagram(data, t)
             if lockstep and vehicle.lockstep_ready:
@@ -170,6 +241,9 @@ def run_simulated(
             vehicle.on_datagram(data, t_rx)
     wall = time.perf_counter() - wall0
     metrics = run_metrics(spec, session, wall)
+    if "health" in metrics:  # the vehicle's own count, in its time, beats its STATUSTEXT's
+        health = metrics["health"]
+        health["failsafe_s"] = max(health["failsafe_s"], vehicle.link.failsafe_seconds)
     report = link_report(session, vehicle, inj)
     metrics["link"]["endpoints"] = report
     return NetLoopResult(spec, session, vehicle, wall, t, metrics, report.get("faults", {}))

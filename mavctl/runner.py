@@ -115,6 +115,7 @@ def make_session(spec: RunSpec) -> BridgeSession:
         duration_s=spec.scenario.duration_s,
         torque_full_scale_nm=spec.torque_full_scale_nm,
         hover_thrust_n=hover_thrust_n(spec),
+        realtime=spec.timing == "realtime",
         latency_compensation=(
             PredictorConfig()
             if compensates_latency(
@@ -210,7 +211,7 @@ def run_metrics(spec: RunSpec, session: BridgeSession, wall_s: float) -> dict[st
         "latency_ms_p99": _clean(float(np.percentile(lat, 99))) if lat.size else None,
         "latency_ms_max": _clean(float(lat.max())) if lat.size else None,
     }
-    return {
+    record: dict[str, Any] = {
         "scenario": spec.scenario.name,
         "controller": spec.controller,
         "output": spec.output,
@@ -232,6 +233,23 @@ def run_metrics(spec: RunSpec, session: BridgeSession, wall_s: float) -> dict[st
             **_prediction(session),
         },
     }
+    health = health_record(spec, session)
+    if health is not None:
+        record["health"] = health
+    return record
+
+
+def health_record(spec: RunSpec, session: BridgeSession) -> dict[str, Any] | None:
+    """``record["health"]`` (the flight judge reads it, docs/link.md "The health record"):
+    always for realtime runs, for lockstep only when something happened (a clean lockstep
+    record stays as it was)."""
+    health = session.health
+    out = health.as_dict()
+    if spec.timing != "realtime" and not (
+        health.stale_s or health.failsafe_s or health.behind_s or health.dropped_stale_samples
+    ):
+        return None
+    return out
 
 
 def _prediction(session: BridgeSession) -> dict[str, Any]:

@@ -98,12 +98,21 @@ class VehicleConfig:
     peer_component_id: int | None = None
     # lockstep: the latest telemetry unanswered for this long (adapter's clock) is sent again
     lockstep_resend_s: float = 0.05
+    # realtime: a setpoint stamped longer ago than this (vehicle time) is refused, counted
+    max_setpoint_age_s: float = 0.5
+    # realtime: time is integrated in steps of at most this, the failsafe checked before
+    # each, so a gap after a stall becomes failsafe periods instead of one long step
+    max_integration_step_s: float = 0.01
 
     def __post_init__(self) -> None:
         if self.timing not in (LOCKSTEP, REALTIME):
             raise ValueError(f"timing must be {LOCKSTEP!r} or {REALTIME!r}, not {self.timing!r}")
         if self.failsafe_timeout_s <= 0.0:
             raise ValueError("failsafe timeout must be positive")
+        if self.max_setpoint_age_s <= 0.0:
+            raise ValueError("max setpoint age must be positive")
+        if not (0.0 < self.max_integration_step_s <= 1.0):
+            raise ValueError("max integration step must be in (0, 1] s")
 
 
 @dataclass(slots=True)
@@ -126,6 +135,8 @@ class VehicleLinkStats:
     rejected_values: int = 0  # non-finite or implausible setpoint fields
     stale_commands: int = 0  # setpoints older than the latest one taken
     future_commands: int = 0  # setpoints stamped after the vehicle's current time
+    expired_commands: int = 0  # realtime: setpoints older than max_setpoint_age_s
+    gap_substeps: int = 0  # realtime: extra integration steps a long advance was cut into
     duplicate_commands: int = 0  # the same COMMAND_LONG frame again (answered once)
     telemetry_resends: int = 0  # lockstep: the latest sample sent again, unanswered
     failsafe_seconds: float = 0.0  # vehicle time spent levelling itself
@@ -273,6 +284,10 @@ class Vehicle:
             return False
         if stamp_us > self.time_us:
             self.link.future_commands += 1
+            return False
+        cfg = self.config
+        if cfg.timing == REALTIME and self.time_us - stamp_us > cfg.max_setpoint_age_s * 1e6:
+            self.link.expired_commands += 1  # answers a sample of long ago: not flown
             return False
         return True
 
@@ -459,6 +474,11 @@ class Vehicle:
         target_us = round(time_s * 1e6)
         if target_us > self.time_us:
             if self.armed:
+                step_us = max(1, round(self.config.max_integration_step_s * 1e6))
+                while target_us - self.time_us > step_us:  # a gap (a stall): bounded steps
+                    self.link.gap_substeps += 1
+                    self._check_failsafe(self.time_us + step_us)
+                    self._integrate(step_us)
                 self._check_failsafe(target_us)
                 self._integrate(target_us - self.time_us)
             else:

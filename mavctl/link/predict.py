@@ -20,7 +20,11 @@ the delay that every datagram shares (propagation, the peer's processing) is not
 Command delay. The bridge cannot see how long its command takes to arrive. The predictor
 assumes the link is symmetric: the command arrives after the mean age of recent samples
 (an exponential mean over about ``mean_samples`` fresh samples), unless ``command_delay_s``
-is given.
+is given. The age it averages is the *link's*: the adapter passes the time the datagram
+arrived at the bridge's socket, so time a sample waited in the bridge's own receive queue
+(a starved bridge) is not taken for link delay; and the estimate is bounded by
+``max_command_delay_s`` whatever the ages (a link slower than that is not one to fly on
+predictions over; the session stops predicting when it falls behind, docs/link.md).
 
 Prediction. The target time is ``T = now − floor + command delay`` on the vehicle's clock
 (monotonic in ``now``). From the sample's time to T the nominal rigid body
@@ -43,6 +47,7 @@ class PredictorConfig:
     drift: float = 1e-4  # s/s the offset floor may rise (clock drift, route changes)
     mean_samples: int = 500  # the mean sample age weighs about this many recent samples
     command_delay_s: float | None = None  # None: the mean sample age (symmetric link)
+    max_command_delay_s: float = 0.05  # the estimated command delay never exceeds this
     max_horizon_s: float = 0.25  # never predict further than this (the stale timeout)
     max_step_s: float = 0.001  # integration step
     min_horizon_s: float = 1e-6  # below this the sample is used as it is
@@ -54,6 +59,8 @@ class PredictorConfig:
             raise ValueError("latency compensation mean_samples must be in [1, 1000000]")
         if self.command_delay_s is not None and not (0.0 <= self.command_delay_s <= 1.0):
             raise ValueError("latency compensation command delay must be in [0, 1] s")
+        if not (0.0 <= self.max_command_delay_s <= 1.0):
+            raise ValueError("latency compensation max command delay must be in [0, 1] s")
         if not (0.0 < self.max_horizon_s <= 1.0):
             raise ValueError("latency compensation horizon must be in (0, 1] s")
         if not (0.0 < self.max_step_s <= 0.01):
@@ -87,7 +94,8 @@ class LatencyPredictor:
         self._commands: deque[tuple[float, Vec3]] = deque(maxlen=256)
 
     def observe(self, now_s: float, stamp_s: float) -> float:
-        """Take a fresh sample's arrival; return its age (s) against the floor."""
+        """Take a fresh sample's arrival (``now_s``: when it reached the bridge's socket,
+        not when the bridge got to it); return its age (s) against the floor."""
         cfg = self.config
         offset = now_s - stamp_s
         floor = self._floor
@@ -108,8 +116,12 @@ class LatencyPredictor:
         return age
 
     def command_delay_s(self) -> float:
-        d = self.config.command_delay_s
-        return self._mean_age if d is None else d
+        cfg = self.config
+        d = cfg.command_delay_s
+        if d is not None:
+            return d
+        mean = self._mean_age
+        return mean if mean < cfg.max_command_delay_s else cfg.max_command_delay_s
 
     def target_s(self, now_s: float) -> float:
         """Vehicle time at which a command sent now is expected to act; it never goes back

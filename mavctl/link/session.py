@@ -11,6 +11,13 @@ control rate (MAV_CMD_SET_MESSAGE_INTERVAL, resent until acknowledged) -> arm
 timestamps, compute the torque and send one command stamped with that sample's time ->
 after the scenario's duration, disarm and finish.
 
+Realtime (``SessionConfig.realtime``): the vehicle's clock runs on without the bridge, so
+the session also watches itself. A sample older than the stale time-out when the bridge
+gets to it is dropped, never answered. When samples wait in the bridge's own queue or the
+loop runs under the rate it asked for, the session is *behind*: it stops predicting, and
+if that lasts it asks the vehicle for a lower rate (SET_MESSAGE_INTERVAL, read from its
+ACK). Each step is an event of ``health`` (docs/link.md, "When the bridge falls behind").
+
 The control step uses ATTITUDE's angles and HIGHRES_IMU's gyro (body rates) and
 HIGHRES_IMU's ``time_usec`` as the sample time; with ``use_highres_imu=False`` it runs on
 ATTITUDE alone (its rates, and ``time_boot_ms``).
@@ -73,6 +80,14 @@ class SessionConfig:
     hover_thrust_n: float | None = None  # default: nominal mass x g
     # Predict the state at the time the command acts (mavctl.link.predict); None: off
     latency_compensation: PredictorConfig | None = None
+    # Realtime only: falling behind (docs/link.md, "When the bridge falls behind")
+    realtime: bool = False
+    behind_wait_s: float = 0.02  # mean wait of samples in the bridge's queue above: behind
+    behind_rate_fraction: float = 0.8  # samples per vehicle second under this x rate: behind
+    rate_window_s: float = 0.5  # vehicle time over which that rate is counted
+    recover_s: float = 1.0  # no sign of being behind for this long: caught up
+    reduce_rate_after_s: float = 0.5  # behind this long (bridge time): ask for half the rate
+    min_rate_hz: float = 100.0  # never ask for less than this
 
     def __post_init__(self) -> None:
         if self.output not in OUTPUTS:
@@ -81,6 +96,14 @@ class SessionConfig:
             raise ValueError("control rate must be in (0, 10000] Hz")
         if self.duration_s <= 0.0:
             raise ValueError("duration must be positive")
+        if not (0.0 < self.behind_wait_s <= self.stale_timeout_s):
+            raise ValueError("behind_wait_s must be in (0, stale_timeout_s]")
+        if not (0.0 < self.behind_rate_fraction <= 1.0):
+            raise ValueError("behind_rate_fraction must be in (0, 1]")
+        if self.rate_window_s <= 0.0 or self.recover_s <= 0.0 or self.reduce_rate_after_s <= 0:
+            raise ValueError("rate window, recovery and rate-reduction times must be positive")
+        if self.min_rate_hz <= 0.0:
+            raise ValueError("min_rate_hz must be positive")
 
 
 @dataclass(slots=True)
@@ -98,6 +121,42 @@ class Trace:
     saturated: list[tuple[bool, bool, bool]] = field(default_factory=list)
     latency_s: list[float] = field(default_factory=list)
     wall_s: list[float] = field(default_factory=list)
+
+
+MAX_HEALTH_EVENTS = 200  # later events are counted, not kept
+
+
+@dataclass(slots=True)
+class LinkHealth:
+    """How well the link and the bridge kept up (metrics.json ``health``; the flight judge
+    reads it). Times are the bridge's clock (``now_s``)."""
+
+    stale_s: float = 0.0  # no fresh sample for longer than the stale time-out, from then
+    failsafe_s: float = 0.0  # the vehicle said it was in failsafe (its STATUSTEXT)
+    behind_s: float = 0.0  # the bridge was behind (queued samples, rate under the asked)
+    dropped_stale_samples: int = 0  # older than the stale time-out: dropped, not answered
+    superseded_samples: int = 0  # a newer sample already waited behind: skipped
+    prediction_suspended_s: float = 0.0  # latency compensation off because behind
+    requested_rate_hz: float = 0.0  # the rate the run asked for
+    granted_rate_hz: float = 0.0  # the rate the vehicle last acknowledged
+    max_queue_wait_s: float = 0.0  # longest a sample waited in the bridge's own queue
+    events_dropped: int = 0  # events beyond MAX_HEALTH_EVENTS
+    events: list[dict[str, float | str]] = field(default_factory=list)
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "stale_s": self.stale_s,
+            "failsafe_s": self.failsafe_s,
+            "behind_s": self.behind_s,
+            "dropped_stale_samples": self.dropped_stale_samples,
+            "superseded_samples": self.superseded_samples,
+            "prediction_suspended_s": self.prediction_suspended_s,
+            "requested_rate_hz": self.requested_rate_hz,
+            "granted_rate_hz": self.granted_rate_hz,
+            "max_queue_wait_s": self.max_queue_wait_s,
+            "events_dropped": self.events_dropped,
+            "events": [dict(e) for e in self.events],
+        }
 
 
 @dataclass(slots=True)
@@ -167,10 +226,32 @@ class BridgeSession:
         # round in which a request had to be resent is ambiguous and is repeated.
         self._config_round_clean = True
         self._recent_ack_seqs: deque[int] = deque(maxlen=8)  # sequence numbers of recent ACKs
+        self._queued_s = 0.0  # the queue wait of the datagram being handled
+        self._newer_queued = False  # another datagram waits behind it
         self._stale_timeout_us = config.stale_timeout_s * 1e6
         self._resume: Callable[[], None] = resume_hook(controller)
         lc = config.latency_compensation
         self.predictor = None if lc is None else LatencyPredictor(airframe.inertia_diag(), lc)
+        self._health = LinkHealth(
+            requested_rate_hz=config.control_rate_hz, granted_rate_hz=config.control_rate_hz
+        )
+        self._now_s = 0.0  # the latest bridge time seen
+        self._stale_since_s: float | None = None
+        self._failsafe_since_s: float | None = None
+        # realtime: the clock offset floor (smallest arrival - stamp), as the predictor's
+        self._floor_s: float | None = None
+        self._floor_now_s = 0.0
+        self._wait_mean_s = 0.0  # exponential mean of the queue wait of recent samples
+        self._behind_since_s: float | None = None
+        self._behind_sign_s: float | None = None  # last time a sign of being behind showed
+        self._suspended_since_s: float | None = None
+        self._dropping = False  # inside a run of dropped samples (one event per run)
+        self._window_start_us: int | None = None
+        self._window_samples = 0
+        self._rate_request: float | None = None  # asked for, not yet acknowledged (Hz)
+        self._rate_acks = 0
+        self._rate_refused = False
+        self._last_rate_change_s: float | None = None
         hover = config.hover_thrust_n
         self._hover_thrust_n = (
             hover if hover is not None else airframe.mass_kg * airframe.gravity_m_s2
@@ -187,6 +268,46 @@ class BridgeSession:
         """Vehicle time of the first control step (scenario time 0), once flying."""
         return self._t0_us
 
+    @property
+    def health(self) -> LinkHealth:
+        """The health record so far (open intervals counted up to the latest time seen)."""
+        h = self._health
+        now = self._now_s
+        out = LinkHealth(
+            stale_s=h.stale_s,
+            failsafe_s=h.failsafe_s,
+            behind_s=h.behind_s,
+            dropped_stale_samples=h.dropped_stale_samples,
+            superseded_samples=h.superseded_samples,
+            prediction_suspended_s=h.prediction_suspended_s,
+            requested_rate_hz=h.requested_rate_hz,
+            granted_rate_hz=h.granted_rate_hz,
+            max_queue_wait_s=h.max_queue_wait_s,
+            events_dropped=h.events_dropped,
+            events=list(h.events),
+        )
+        if self._stale_since_s is not None:
+            out.stale_s += max(0.0, now - self._stale_since_s)
+        if self._failsafe_since_s is not None:
+            out.failsafe_s += max(0.0, now - self._failsafe_since_s)
+        if self._behind_since_s is not None:
+            out.behind_s += max(0.0, now - self._behind_since_s)
+        if self._suspended_since_s is not None:
+            out.prediction_suspended_s += max(0.0, now - self._suspended_since_s)
+        return out
+
+    @property
+    def health_events(self) -> list[dict[str, float | str]]:
+        """The health events so far (the list itself: read, do not change)."""
+        return self._health.events
+
+    def _health_event(self, kind: str, detail: str) -> None:
+        h = self._health
+        if len(h.events) >= MAX_HEALTH_EVENTS:
+            h.events_dropped += 1
+            return
+        h.events.append({"t_s": self._now_s, "kind": kind, "detail": detail})
+
     def start(self, now_s: float) -> list[bytes]:
         """The first datagrams: our HEARTBEAT, so that the vehicle learns our address."""
         self._last_heartbeat_sent_s = now_s
@@ -195,6 +316,8 @@ class BridgeSession:
     def on_timer(self, now_s: float) -> list[bytes]:
         """Periodic work (call every ~50 ms): heartbeats, retries, stale-telemetry check."""
         out: list[bytes] = []
+        if now_s > self._now_s:
+            self._now_s = now_s
         if self._last_heartbeat_sent_s is None or now_s - self._last_heartbeat_sent_s >= 1.0:
             self._last_heartbeat_sent_s = now_s
             out.append(self.encoder.encode(self._heartbeat()))
@@ -212,14 +335,27 @@ class BridgeSession:
         ):
             self.stale = True
             self.stats.stale_events += 1
+            self._stale_since_s = self._last_fresh_s + self.config.stale_timeout_s
+            self._health_event("stale", f"no fresh sample for {self.config.stale_timeout_s:g} s")
             self._event(
                 f"telemetry stale for {now_s - self._last_fresh_s:.3f} s "
                 f"(timeout {self.config.stale_timeout_s:g} s): commanding stopped"
             )
+        if self.state == FLYING and self.config.realtime:
+            self._check_recovered(now_s)
         return out
 
-    def on_datagram(self, data: bytes, now_s: float) -> list[bytes]:
+    def on_datagram(
+        self, data: bytes, now_s: float, queued_s: float = 0.0, newer_queued: bool = False
+    ) -> list[bytes]:
+        """Handle one datagram. ``queued_s``: how long it waited in the bridge's own receive
+        queue before ``now_s``; ``newer_queued``: another datagram waits behind it (the
+        adapter's measures; 0 and False when it cannot tell)."""
         out: list[bytes] = []
+        if now_s > self._now_s:
+            self._now_s = now_s
+        self._queued_s = queued_s if queued_s > 0.0 else 0.0
+        self._newer_queued = newer_queued
         sysid = self.config.target_system
         compid = self.config.target_component
         for rx in self.decoder.feed(data):
@@ -268,6 +404,7 @@ class BridgeSession:
             return self._ack(msg, now_s)
         if isinstance(msg, codec.Statustext):
             self.stats.statustexts.append(msg.text)
+            self._vehicle_text(msg.text)
             return []
         if self.state != FLYING:
             return []
@@ -311,6 +448,8 @@ class BridgeSession:
         name = f"{ack.command}:{ack.result}"
         self.stats.acks[name] = self.stats.acks.get(name, 0) + 1
         if ack.command == codec.MAV_CMD_SET_MESSAGE_INTERVAL:
+            if self.state == FLYING and self._rate_request is not None:
+                return self._rate_ack(ack)
             if self.state != CONFIGURING:
                 return []
             if ack.result != codec.MAV_RESULT_ACCEPTED:
@@ -360,6 +499,13 @@ class BridgeSession:
                 self.stats.commands_resent += 1
                 return [self._last_command]
             return []
+        if self.config.realtime:
+            if self._too_old(stamp_us, now_s):
+                return []  # dropped: answering it would fly the vehicle on the past
+            if self._newer_queued:
+                # a newer sample waits behind this one: answer that one instead
+                self._health.superseded_samples += 1
+                return []
         if last is not None and stamp_us - last > 1.5 * self._interval_us:
             self.stats.missed_periods += round((stamp_us - last) / self._interval_us) - 1
             if self.stale or stamp_us - last > self._stale_timeout_us:
@@ -377,9 +523,13 @@ class BridgeSession:
             t_ctrl = t
             used = meas
         else:
-            pred.observe(now_s, stamp_us * 1e-6)
+            # the link's delivery time: what the sample waited in our own queue is ours
+            pred.observe(now_s - self._queued_s, stamp_us * 1e-6)
             target = pred.target_s(now_s)
-            used = self._predicted(pred, stamp_us, meas, target)
+            if self._behind_since_s is None:
+                used = self._predicted(pred, stamp_us, meas, target)
+            else:
+                used = meas  # behind: fly on the sample as it is (prediction suspended)
             t_ctrl = used.time_s
         ref = self.reference_at(t_ctrl)
         rate_at = self.reference_rate_at
@@ -400,6 +550,8 @@ class BridgeSession:
         self.stats.commands_sent += 1
         # the trace compares the measured sample with the reference at its own time
         self._record(t, meas, ref if t_ctrl == t else self.reference_at(t), cmd, now_s)
+        if self.config.realtime:
+            out.extend(self._watch_rate(stamp_us, now_s))
         if t >= self.config.duration_s:
             out.append(self._send_command(codec.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,), now_s))
             self._pending.clear()
@@ -453,7 +605,165 @@ class BridgeSession:
         if not self.stale:  # the timer did not see it (no timer ran during the gap)
             self.stats.stale_events += 1
         self.stale = False
+        if self._stale_since_s is not None:
+            self._health.stale_s += max(0.0, self._now_s - self._stale_since_s)
+            self._stale_since_s = None
+        self._window_start_us = None  # the gap is no measure of the loop's rate
         self._event(f"telemetry back after a {gap_s:.3f} s gap: control resumed")
+        self._health_event("telemetry-back", f"after a {gap_s:.3f} s gap in vehicle time")
+
+    # ----------------------------------------------------------------------------------
+    # Realtime: stale samples, falling behind, lower rates (docs/link.md)
+
+    def _too_old(self, stamp_us: int, now_s: float) -> bool:
+        """Track the clock-offset floor and the queue wait; True (counted) when the sample
+        is older than the stale time-out: its link age plus its wait in our queue."""
+        queued = self._queued_s
+        arrival = now_s - queued
+        offset = arrival - stamp_us * 1e-6
+        floor = self._floor_s
+        if floor is None:
+            floor = offset
+        else:
+            floor += 1e-4 * (arrival - self._floor_now_s)  # clocks may drift apart
+            if offset < floor:
+                floor = offset
+        self._floor_s = floor
+        self._floor_now_s = arrival
+        h = self._health
+        if queued > h.max_queue_wait_s:
+            h.max_queue_wait_s = queued
+        self._wait_mean_s += (queued - self._wait_mean_s) / 32.0
+        if self._wait_mean_s > self.config.behind_wait_s:
+            self._behind_sign(
+                now_s, f"samples wait {self._wait_mean_s * 1e3:.1f} ms in the bridge's queue"
+            )
+        age = offset - floor + queued
+        if age <= self.config.stale_timeout_s:
+            self._dropping = False
+            return False
+        h.dropped_stale_samples += 1
+        if not self._dropping:
+            self._dropping = True
+            self._health_event(
+                "dropped-stale",
+                f"samples {age:.3f} s old (stale time-out "
+                f"{self.config.stale_timeout_s:g} s): dropped, not answered",
+            )
+        self._behind_sign(now_s, "samples older than the stale time-out")
+        return True
+
+    def _behind_sign(self, now_s: float, why: str) -> None:
+        self._behind_sign_s = now_s
+        if self._behind_since_s is not None:
+            return
+        self._behind_since_s = now_s
+        self._health_event("behind", why)
+        self._event(f"bridge behind: {why}")
+        if self.predictor is not None and self._suspended_since_s is None:
+            self._suspended_since_s = now_s
+            self._health_event("prediction-suspended", "latency compensation off while behind")
+
+    def _check_recovered(self, now_s: float) -> None:
+        since = self._behind_since_s
+        sign = self._behind_sign_s
+        if since is None or sign is None or now_s - sign < self.config.recover_s:
+            return
+        h = self._health
+        h.behind_s += now_s - since
+        self._behind_since_s = None
+        self._health_event("caught-up", f"no sign of falling behind for {now_s - sign:.3f} s")
+        self._event("bridge caught up")
+        if self._suspended_since_s is not None:
+            h.prediction_suspended_s += now_s - self._suspended_since_s
+            self._suspended_since_s = None
+            self._health_event("prediction-resumed", "latency compensation on again")
+
+    def _watch_rate(self, stamp_us: int, now_s: float) -> list[bytes]:
+        """Count controlled samples per window of vehicle time; behind when under the
+        rate granted; behind for long enough: ask for half the rate."""
+        cfg = self.config
+        start = self._window_start_us
+        if start is None:
+            self._window_start_us = stamp_us
+            self._window_samples = 0
+        else:
+            self._window_samples += 1
+            span_us = stamp_us - start
+            if span_us >= cfg.rate_window_s * 1e6:
+                rate = self._window_samples / (span_us * 1e-6)
+                granted = self._health.granted_rate_hz
+                if rate < cfg.behind_rate_fraction * granted:
+                    self._behind_sign(
+                        now_s, f"loop at {rate:.0f} Hz of {granted:g} Hz (vehicle time)"
+                    )
+                self._window_start_us = stamp_us
+                self._window_samples = 0
+        self._check_recovered(now_s)
+        since = self._behind_since_s
+        if since is None or self._rate_request is not None or self._rate_refused:
+            return []
+        ref = since if self._last_rate_change_s is None else max(since, self._last_rate_change_s)
+        sign = self._behind_sign_s
+        if sign is None or sign - ref < cfg.reduce_rate_after_s:
+            return []  # not behind for long enough, or only at the start (a stall's backlog)
+        granted = self._health.granted_rate_hz
+        lower = max(cfg.min_rate_hz, 0.5 * granted)
+        if lower >= granted:
+            return []
+        return self._request_rate(lower, now_s)
+
+    def _request_rate(self, rate_hz: float, now_s: float) -> list[bytes]:
+        self._rate_request = rate_hz
+        self._rate_acks = 0
+        self._last_rate_change_s = now_s
+        interval_us = round(1e6 / rate_hz)
+        self._health_event("rate-requested", f"{rate_hz:g} Hz (interval {interval_us} us)")
+        self._event(f"bridge behind: asking the vehicle for {rate_hz:g} Hz")
+        return [
+            self._send_command(codec.MAV_CMD_SET_MESSAGE_INTERVAL, (float(mid), interval_us), now_s)
+            for mid in self._intervals_needed
+        ]
+
+    def _rate_ack(self, ack: codec.CommandAck) -> list[bytes]:
+        rate = self._rate_request
+        assert rate is not None
+        keys = [k for k in self._pending if k < 0]
+        if keys:
+            del self._pending[keys[0]]
+        if ack.result != codec.MAV_RESULT_ACCEPTED:
+            for k in keys[1:]:
+                del self._pending[k]
+            self._rate_request = None
+            self._rate_refused = True
+            self._health_event("rate-refused", f"{rate:g} Hz: result {ack.result}")
+            self._event(f"the vehicle refused {rate:g} Hz (result {ack.result})")
+            return []
+        self._rate_acks += 1
+        if self._rate_acks < len(self._intervals_needed):
+            return []
+        self._rate_request = None
+        self._interval_us = round(1e6 / rate)
+        self._health.granted_rate_hz = rate
+        self._window_start_us = None
+        self._last_rate_change_s = self._now_s
+        self._health_event("rate-granted", f"{rate:g} Hz")
+        self._event(f"the vehicle streams at {rate:g} Hz now")
+        return []
+
+    def _vehicle_text(self, text: str) -> None:
+        """The vehicle's own word on its failsafe (``sitl_plant`` and ArduPilot-like)."""
+        low = text.lower()
+        if "failsafe" not in low:
+            return
+        if "clear" in low or "back" in low:
+            if self._failsafe_since_s is not None:
+                self._health.failsafe_s += max(0.0, self._now_s - self._failsafe_since_s)
+                self._failsafe_since_s = None
+                self._health_event("failsafe-cleared", text)
+        elif self._failsafe_since_s is None:
+            self._failsafe_since_s = self._now_s
+            self._health_event("failsafe", text)
 
     def _encode_command(self, stamp_us: int, cmd: Command, rates: Vec3) -> bytes:
         tq = cmd.torque_frd_nm
