@@ -3,6 +3,12 @@
 It sends what the session returns to the vehicle's address, feeds it what arrives, runs
 its timer, and measures telemetry-to-command latency (the time from a datagram's arrival
 to the command it caused leaving the socket).
+
+It also tells the session how long each datagram waited in the socket's receive queue
+(the kernel's receive time, ``SIOCGSTAMPNS``, against the clock when the datagram is
+handled) and whether another one waits behind it (``FIONREAD``): a starved bridge's own
+backlog, which is not link delay (docs/link.md, "When the bridge falls behind"). Where the
+platform has neither, both are 0 / False and the session falls back on sample ages.
 """
 
 from __future__ import annotations
@@ -10,20 +16,69 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import signal
+import struct
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol, cast
 
+from mavctl.errors import LinkError
 from mavctl.link.faults import DelayedSender, FaultInjector
 from mavctl.link.session import BridgeSession
 from mavctl.realtime import quiet_gc
 
 Address = tuple[str, int]
 TIMER_S = 0.05
+# Linux ioctls: the receive time of the last datagram read (struct timespec, realtime
+# clock), and the size of the next datagram waiting (0: none)
+SIOCGSTAMPNS = 0x8907
+FIONREAD = 0x541B
+MAX_QUEUE_WAIT_S = 60.0  # a larger figure is a clock step, not a wait: taken as 0
 
 
-class BridgeError(Exception):
+class QueueProbe:
+    """How long the datagram just read waited in the socket, and whether more wait."""
+
+    def __init__(self, sock: Any) -> None:
+        self._fd = -1
+        if sock is None or not sys.platform.startswith("linux"):
+            return
+        try:
+            import fcntl
+
+            self._ioctl = fcntl.ioctl
+            fd = sock.fileno()
+        except (OSError, ImportError, ValueError):
+            return
+        try:
+            # the first call turns receive timestamps on (and fails: nothing stamped yet);
+            # SO_TIMESTAMPNS must stay off, with it the kernel keeps the stamp for recvmsg
+            fcntl.ioctl(fd, SIOCGSTAMPNS, bytes(16))
+        except OSError:
+            pass
+        self._fd = fd
+
+    @property
+    def active(self) -> bool:
+        return self._fd >= 0
+
+    def probe(self) -> tuple[float, bool]:
+        """(seconds the last datagram waited, whether another waits behind it)."""
+        if self._fd < 0:
+            return 0.0, False
+        try:
+            sec, nsec = struct.unpack("qq", self._ioctl(self._fd, SIOCGSTAMPNS, bytes(16)))
+            waited = time.time() - (sec + nsec * 1e-9)
+            (pending,) = struct.unpack("i", self._ioctl(self._fd, FIONREAD, bytes(4)))
+        except OSError:
+            return 0.0, False
+        if not (0.0 <= waited <= MAX_QUEUE_WAIT_S):
+            waited = 0.0
+        return waited, pending > 0
+
+
+class BridgeError(LinkError):
     """The run could not complete (no vehicle, refused, timed out)."""
 
 
@@ -64,9 +119,12 @@ class BridgeProtocol(asyncio.DatagramProtocol):
         self.first_step_s: float | None = None
         self.last_step_s: float | None = None
         self.foreign_datagrams = 0
+        self.queue = QueueProbe(None)
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = cast(asyncio.DatagramTransport, transport)
+        sock = transport.get_extra_info("socket")
+        self.queue = QueueProbe(sock)  # an asyncio TransportSocket: fileno, setsockopt
         if self.faults is not None:
             self._delayed = DelayedSender(self.faults, self._send_late, t0_s=self._t0)
             self._out = self._delayed.submit  # each copy leaves at its drawn deadline
@@ -81,11 +139,12 @@ class BridgeProtocol(asyncio.DatagramProtocol):
             self.foreign_datagrams += 1
             return
         t_rx = time.perf_counter()
+        queued_s, newer = self.queue.probe()
         if self.recorder is not None:
             self.recorder.on_rx(data, t_rx)
         session = self.session
         before = session.stats.commands_sent
-        out = session.on_datagram(data, time.monotonic())
+        out = session.on_datagram(data, time.monotonic(), queued_s, newer)
         self.send(out)
         if session.stats.commands_sent != before:
             t_tx = time.perf_counter()

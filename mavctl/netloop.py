@@ -51,6 +51,7 @@ class Processes:
     bridge_other_s: float = 0.0  # ... per other datagram (a dropped sample, an ACK)
     bridge_stall: tuple[float, float] | None = None  # (start, length): bridge paused
     plant_stall: tuple[float, float] | None = None  # (start, length): plant paused
+    bridge_sees_queue: bool = True  # the adapter measures queue waits (Linux) or not
 
     def __post_init__(self) -> None:
         if self.bridge_compute_s < 0.0 or self.bridge_other_s < 0.0:
@@ -199,7 +200,10 @@ def run_simulated(
             if kind == _BRIDGE_RUN:
                 arrival, datagram = bridge_queue.popleft()
                 before = session.stats.commands_sent
-                out = session.on_datagram(datagram, t, t - arrival, bool(bridge_queue))
+                if procs.bridge_sees_queue:
+                    out = session.on_datagram(datagram, t, t - arrival, bool(bridge_queue))
+                else:
+                    out = session.on_datagram(datagram, t)
                 answered = session.stats.commands_sent != before
                 cost = procs.bridge_compute_s if answered else procs.bridge_other_s
                 if answered:
@@ -240,10 +244,9 @@ def run_simulated(
         if kind == _TO_VEHICLE and t_rx <= t + 1.0:
             vehicle.on_datagram(data, t_rx)
     wall = time.perf_counter() - wall0
+    # the vehicle's own failsafe time (its clock) is better than its STATUSTEXT's timing
+    session.vehicle_failsafe_s = vehicle.link.failsafe_seconds
     metrics = run_metrics(spec, session, wall)
-    if "health" in metrics:  # the vehicle's own count, in its time, beats its STATUSTEXT's
-        health = metrics["health"]
-        health["failsafe_s"] = max(health["failsafe_s"], vehicle.link.failsafe_seconds)
     report = link_report(session, vehicle, inj)
     metrics["link"]["endpoints"] = report
     return NetLoopResult(spec, session, vehicle, wall, t, metrics, report.get("faults", {}))

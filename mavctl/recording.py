@@ -69,6 +69,7 @@ from mcap.records import (
 
 from mavctl import __version__
 from mavctl.control.base import AXES
+from mavctl.errors import MavctlError
 from mavctl.frames import euler_zyx_from_quat
 from mavctl.link import codec
 from mavctl.link.session import BridgeSession
@@ -93,7 +94,7 @@ _INDEX_HEAD = struct.Struct("<BQHI")
 _MESSAGE_HEAD_LEN = 2 + 4 + 8 + 8
 
 
-class RecordingError(Exception):
+class RecordingError(MavctlError):
     """The run folder or its files cannot be written (raised before the loop starts)."""
 
 
@@ -613,6 +614,9 @@ Batch = tuple[
 _NO_ROWS: tuple[list[Any], ...] = ()
 
 
+MAX_NEW_HEALTH_EVENTS = 32  # health events handed over per tick at most
+
+
 def _snapshot(session: BridgeSession) -> tuple[Any, ...]:
     st = session.stats
     decoder = {k: v for k, v in session.decoder.stats.as_dict().items() if k != "by_name"}
@@ -626,6 +630,9 @@ def _snapshot(session: BridgeSession) -> tuple[Any, ...]:
         st.stale_samples_skipped,
         st.rejected_values,
         decoder,
+        # the link-health events (the list grows; the encoder writes the new ones)
+        [(e["kind"], e["detail"]) for e in session.health_events[-MAX_NEW_HEALTH_EVENTS:]],
+        len(session.health_events),
     )
 
 
@@ -1099,6 +1106,7 @@ class _Encoder:
         self._state: str | None = None
         self._stale = False
         self._stale_events = 0
+        self._health_events = 0  # link-health events written so far
         self._vehicle_armed: bool | None = None
         self._vehicle_failsafe = False
         self._last_seq: dict[int, int] = {}
@@ -1395,6 +1403,11 @@ class _Encoder:
         if self._stale and not stale:
             self._add_event("telemetry-back", "fresh samples again")
         self._stale = stale
+        if len(snap) > 10 and snap[10] != self._health_events:
+            new, total = snap[9], snap[10]
+            for kind, detail in new[max(0, len(new) - (total - self._health_events)) :]:
+                self._add_event(f"health:{kind}", detail)  # docs/link.md, the health record
+            self._health_events = total
         if error and self._state != "error":
             self._add_event("error", error)
             self._state = "error"

@@ -165,7 +165,8 @@ def test_realtime_failsafe_levels_the_vehicle_and_says_so() -> None:
     assert abs(roll) < math.radians(1.0) and abs(pitch) < math.radians(1.0)
     assert yaw == pytest.approx(0.3, abs=math.radians(2.0))  # yaw held
     # a fresh command clears it
-    out = decode(v.on_datagram(GCS.encode(codec.SetActuatorControlTarget(0, (0.0,) * 8)), 0.0))
+    fresh = codec.SetActuatorControlTarget(v.time_us, (0.0,) * 8)  # answers the latest sample
+    out = decode(v.on_datagram(GCS.encode(fresh), 0.0))
     assert not v.failsafe and any(
         isinstance(m, codec.Statustext) and "cleared" in m.text for m in out
     )
@@ -176,7 +177,7 @@ def test_no_failsafe_in_realtime_while_commands_keep_coming() -> None:
     arm(v)
     for k in range(1, 201):
         v.advance_to(k * 0.01)
-        v.on_datagram(GCS.encode(codec.SetActuatorControlTarget(0, (0.0,) * 8)), 0.0)
+        v.on_datagram(GCS.encode(codec.SetActuatorControlTarget(v.time_us, (0.0,) * 8)), 0.0)
     assert not v.failsafe
 
 

@@ -36,6 +36,7 @@ from mavctl.airframe import (
     motor_outputs_from_thrusts,
 )
 from mavctl.control.base import Command, Controller, Measurement, Reference
+from mavctl.errors import PeerError
 from mavctl.frames import Vec3
 from mavctl.link import codec
 from mavctl.link.predict import LatencyPredictor, PredictorConfig
@@ -59,7 +60,7 @@ FLYING = "flying"
 DONE = "done"
 
 
-class SessionError(Exception):
+class SessionError(PeerError):
     """The vehicle refused something the bridge needs (e.g. the control rate)."""
 
 
@@ -82,9 +83,10 @@ class SessionConfig:
     latency_compensation: PredictorConfig | None = None
     # Realtime only: falling behind (docs/link.md, "When the bridge falls behind")
     realtime: bool = False
-    behind_wait_s: float = 0.02  # mean wait of samples in the bridge's queue above: behind
-    behind_rate_fraction: float = 0.8  # samples per vehicle second under this x rate: behind
-    rate_window_s: float = 0.5  # vehicle time over which that rate is counted
+    behind_wait_s: float = 0.02  # samples older than this on average when handled: behind
+    max_answer_age_s: float = 0.05  # an older sample is dropped (late), not answered
+    behind_rate_fraction: float = 0.8  # answered under this share of samples received: behind
+    rate_window_s: float = 0.5  # vehicle time over which that share is counted
     recover_s: float = 1.0  # no sign of being behind for this long: caught up
     reduce_rate_after_s: float = 0.5  # behind this long (bridge time): ask for half the rate
     min_rate_hz: float = 100.0  # never ask for less than this
@@ -98,6 +100,8 @@ class SessionConfig:
             raise ValueError("duration must be positive")
         if not (0.0 < self.behind_wait_s <= self.stale_timeout_s):
             raise ValueError("behind_wait_s must be in (0, stale_timeout_s]")
+        if not (0.0 < self.max_answer_age_s <= self.stale_timeout_s):
+            raise ValueError("max_answer_age_s must be in (0, stale_timeout_s]")
         if not (0.0 < self.behind_rate_fraction <= 1.0):
             raise ValueError("behind_rate_fraction must be in (0, 1]")
         if self.rate_window_s <= 0.0 or self.recover_s <= 0.0 or self.reduce_rate_after_s <= 0:
@@ -136,6 +140,7 @@ class LinkHealth:
     behind_s: float = 0.0  # the bridge was behind (queued samples, rate under the asked)
     dropped_stale_samples: int = 0  # older than the stale time-out: dropped, not answered
     superseded_samples: int = 0  # a newer sample already waited behind: skipped
+    dropped_late_samples: int = 0  # older than max_answer_age_s (not yet stale): dropped
     prediction_suspended_s: float = 0.0  # latency compensation off because behind
     requested_rate_hz: float = 0.0  # the rate the run asked for
     granted_rate_hz: float = 0.0  # the rate the vehicle last acknowledged
@@ -150,6 +155,7 @@ class LinkHealth:
             "behind_s": self.behind_s,
             "dropped_stale_samples": self.dropped_stale_samples,
             "superseded_samples": self.superseded_samples,
+            "dropped_late_samples": self.dropped_late_samples,
             "prediction_suspended_s": self.prediction_suspended_s,
             "requested_rate_hz": self.requested_rate_hz,
             "granted_rate_hz": self.granted_rate_hz,
@@ -236,6 +242,8 @@ class BridgeSession:
             requested_rate_hz=config.control_rate_hz, granted_rate_hz=config.control_rate_hz
         )
         self._now_s = 0.0  # the latest bridge time seen
+        # the vehicle's own count of its failsafe time, when the adapter has it
+        self.vehicle_failsafe_s: float | None = None
         self._stale_since_s: float | None = None
         self._failsafe_since_s: float | None = None
         # realtime: the clock offset floor (smallest arrival - stamp), as the predictor's
@@ -247,7 +255,8 @@ class BridgeSession:
         self._suspended_since_s: float | None = None
         self._dropping = False  # inside a run of dropped samples (one event per run)
         self._window_start_us: int | None = None
-        self._window_samples = 0
+        self._window_samples = 0  # answered in the window
+        self._window_skipped = 0  # skipped by the bridge itself (superseded, late, stale)
         self._rate_request: float | None = None  # asked for, not yet acknowledged (Hz)
         self._rate_acks = 0
         self._rate_refused = False
@@ -279,6 +288,7 @@ class BridgeSession:
             behind_s=h.behind_s,
             dropped_stale_samples=h.dropped_stale_samples,
             superseded_samples=h.superseded_samples,
+            dropped_late_samples=h.dropped_late_samples,
             prediction_suspended_s=h.prediction_suspended_s,
             requested_rate_hz=h.requested_rate_hz,
             granted_rate_hz=h.granted_rate_hz,
@@ -290,6 +300,8 @@ class BridgeSession:
             out.stale_s += max(0.0, now - self._stale_since_s)
         if self._failsafe_since_s is not None:
             out.failsafe_s += max(0.0, now - self._failsafe_since_s)
+        if self.vehicle_failsafe_s is not None and self.vehicle_failsafe_s > out.failsafe_s:
+            out.failsafe_s = self.vehicle_failsafe_s
         if self._behind_since_s is not None:
             out.behind_s += max(0.0, now - self._behind_since_s)
         if self._suspended_since_s is not None:
@@ -505,6 +517,7 @@ class BridgeSession:
             if self._newer_queued:
                 # a newer sample waits behind this one: answer that one instead
                 self._health.superseded_samples += 1
+                self._window_skipped += 1
                 return []
         if last is not None and stamp_us - last > 1.5 * self._interval_us:
             self.stats.missed_periods += round((stamp_us - last) / self._interval_us) - 1
@@ -633,15 +646,26 @@ class BridgeSession:
         h = self._health
         if queued > h.max_queue_wait_s:
             h.max_queue_wait_s = queued
-        self._wait_mean_s += (queued - self._wait_mean_s) / 32.0
+        age = offset - floor + queued
+        # the mean age, the link's part and ours: without the adapter's queue measure
+        # (queued = 0) a backlog still shows here, as age over the link's best delivery
+        self._wait_mean_s += (age - self._wait_mean_s) / 32.0
         if self._wait_mean_s > self.config.behind_wait_s:
             self._behind_sign(
-                now_s, f"samples wait {self._wait_mean_s * 1e3:.1f} ms in the bridge's queue"
+                now_s,
+                f"samples {self._wait_mean_s * 1e3:.1f} ms old on average when handled "
+                f"({queued * 1e3:.1f} ms of it in the bridge's queue)",
             )
-        age = offset - floor + queued
-        if age <= self.config.stale_timeout_s:
+        cfg = self.config
+        if age <= cfg.max_answer_age_s:
             self._dropping = False
             return False
+        self._window_skipped += 1
+        if age <= cfg.stale_timeout_s:
+            # late, not yet stale: a command on it would act on a state long gone
+            h.dropped_late_samples += 1
+            self._behind_sign(now_s, f"samples {age * 1e3:.1f} ms old when handled")
+            return True
         h.dropped_stale_samples += 1
         if not self._dropping:
             self._dropping = True
@@ -687,18 +711,24 @@ class BridgeSession:
         if start is None:
             self._window_start_us = stamp_us
             self._window_samples = 0
+            self._window_skipped = 0
         else:
             self._window_samples += 1
             span_us = stamp_us - start
             if span_us >= cfg.rate_window_s * 1e6:
-                rate = self._window_samples / (span_us * 1e-6)
-                granted = self._health.granted_rate_hz
-                if rate < cfg.behind_rate_fraction * granted:
+                # the loop's rate against what reached the bridge: samples the link lost or
+                # reordered are the link's, the ones the bridge skipped are its own
+                answered = self._window_samples
+                got = answered + self._window_skipped
+                if answered < cfg.behind_rate_fraction * got:
+                    rate = answered / (span_us * 1e-6)
                     self._behind_sign(
-                        now_s, f"loop at {rate:.0f} Hz of {granted:g} Hz (vehicle time)"
+                        now_s,
+                        f"loop at {rate:.0f} Hz: {answered} of {got} samples received answered",
                     )
                 self._window_start_us = stamp_us
                 self._window_samples = 0
+                self._window_skipped = 0
         self._check_recovered(now_s)
         since = self._behind_since_s
         if since is None or self._rate_request is not None or self._rate_refused:
