@@ -116,6 +116,7 @@ def make_session(spec: RunSpec) -> BridgeSession:
         duration_s=spec.scenario.duration_s,
         torque_full_scale_nm=spec.torque_full_scale_nm,
         hover_thrust_n=hover_thrust_n(spec),
+        realtime=spec.timing == "realtime",
         latency_compensation=(
             PredictorConfig()
             if compensates_latency(
@@ -233,8 +234,24 @@ def run_metrics(spec: RunSpec, session: BridgeSession, wall_s: float) -> dict[st
             **_prediction(session),
         },
     }
+    health = health_record(spec, session)
+    if health is not None:
+        record["health"] = health
     judge_record(record, judge_run(spec, arr, record.get("health")))
     return record
+
+
+def health_record(spec: RunSpec, session: BridgeSession) -> dict[str, Any] | None:
+    """``record["health"]`` (the flight judge reads it, docs/link.md "The health record"):
+    always for realtime runs, for lockstep only when something happened (a clean lockstep
+    record stays as it was)."""
+    health = session.health
+    out = health.as_dict()
+    if spec.timing != "realtime" and not (
+        health.stale_s or health.failsafe_s or health.behind_s or health.dropped_stale_samples
+    ):
+        return None
+    return out
 
 
 # Step metrics that describe a response; on a diverged or inverted axis there is none, so
