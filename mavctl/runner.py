@@ -334,6 +334,7 @@ def _robustness(session: BridgeSession) -> dict[str, Any]:
         "foreign_sender": st.foreign_sender,
         "duplicate_acks": st.duplicate_acks,
         "config_rounds": st.config_rounds,
+        "future_samples": st.future_samples,
     }
     verifier = session.decoder.verifier
     signing = getattr(verifier, "stats", None)

@@ -306,7 +306,7 @@ class Vehicle:
             arming = (
                 isinstance(msg, codec.CommandLong)
                 and msg.command == codec.MAV_CMD_COMPONENT_ARM_DISARM
-                and msg.params[0] >= 0.5
+                and msg.params[0] == 1.0
             )
             if arming and not self.signing:
                 self.commander = who
@@ -473,14 +473,20 @@ class Vehicle:
     def _command_long(self, m: codec.CommandLong) -> None:
         result = codec.MAV_RESULT_UNSUPPORTED
         if m.command == codec.MAV_CMD_COMPONENT_ARM_DISARM:
-            arm = m.params[0] >= 0.5
-            if arm and not self.armed:
+            # param1 is 1 (arm) or 0 (disarm); anything else (NaN, 0.7) is refused
+            arm = m.params[0] == 1.0
+            if not arm and m.params[0] != 0.0:
+                result = codec.MAV_RESULT_DENIED
+            elif arm and not self.armed:
                 self._arm()
+                result = codec.MAV_RESULT_ACCEPTED
             elif not arm and self.armed:
                 self.armed = False
                 self._say(codec.MAV_SEVERITY_INFO, "disarmed")
                 self._end_flight()
-            result = codec.MAV_RESULT_ACCEPTED
+                result = codec.MAV_RESULT_ACCEPTED
+            else:
+                result = codec.MAV_RESULT_ACCEPTED
         elif m.command == codec.MAV_CMD_SET_MESSAGE_INTERVAL:
             result = self._set_interval(m.params[0], m.params[1])
         self.outbox.append(self.encoder.encode(codec.CommandAck(m.command, result)))

@@ -48,10 +48,97 @@ BAD_FLOATS = (math.nan, math.inf, -math.inf, 1e30, -1e30, 1e4, 7.0)
 TOTALS: dict[str, dict[str, int]] = {}
 
 
+# Extreme values of every field type, for the wire formats' type codes.
+_EXTREMES: dict[str, tuple[object, ...]] = {
+    "B": (0, 255),
+    "b": (-128, 127),
+    "H": (0, 65535),
+    "h": (-32768, 32767),
+    "I": (0, 2**32 - 1),
+    "i": (-(2**31), 2**31 - 1),
+    "Q": (0, 2**64 - 1, 2**63),
+    "q": (-(2**63), 2**63 - 1),
+    "f": (
+        3.4028234663852886e38,
+        -3.4028234663852886e38,
+        math.inf,
+        -math.inf,
+        math.nan,
+        0.0,
+        -0.0,
+        1e-45,
+    ),
+    "d": (1.7976931348623157e308, -1.7976931348623157e308, math.inf, math.nan),
+}
+
+
+def _field_codes(fmt: str) -> list[tuple[str, int]]:
+    """('f', 1) per float field; ('s', n) for a char[n] field."""
+    out: list[tuple[str, int]] = []
+    count = ""
+    for ch in fmt.lstrip("<>=!@"):
+        if ch.isdigit():
+            count += ch
+            continue
+        n = int(count) if count else 1
+        count = ""
+        out += [(ch, n)] if ch == "s" else [(ch, 1)] * n
+    return out
+
+
+MODELLED = (
+    codec.Heartbeat,
+    codec.SystemTime,
+    codec.Attitude,
+    codec.AttitudeQuaternion,
+    codec.HighresImu,
+    codec.SetActuatorControlTarget,
+    codec.HilActuatorControls,
+    codec.SetAttitudeTarget,
+    codec.CommandLong,
+    codec.CommandAck,
+    codec.Statustext,
+    codec.HilStateQuaternion,
+)
+
+
+def extreme_frames(enc: codec.Encoder) -> list[bytes]:
+    """CRC-valid frames of every modelled message whose fields take the extreme values of
+    their types (each field cycles through its extremes, out of phase with the others)."""
+    out: list[bytes] = []
+    for cls in MODELLED:
+        msgid = codec.message_id(cls)
+        packer = codec.payload_struct(msgid)
+        assert packer is not None
+        codes = _field_codes(packer.format)
+        for k in range(8):
+            values: list[object] = []
+            for j, (code, n) in enumerate(codes):
+                if code == "s":
+                    values.append(bytes([0xFF if k % 2 else 0x80]) * n)
+                else:
+                    ext = _EXTREMES[code]
+                    values.append(ext[(j + k) % len(ext)])
+            out.append(enc.encode(codec.RawMessage(msgid, packer.pack(*values))))
+    return out
+
+
+_EXTREME_CACHE: dict[int, list[bytes]] = {}
+
+
+def _extreme(rng: random.Random, peer: codec.Encoder) -> bytes:
+    frames = _EXTREME_CACHE.get(id(peer))
+    if frames is None:
+        frames = _EXTREME_CACHE[id(peer)] = extreme_frames(peer)
+    return rng.choice(frames)
+
+
 def _hostile_frames(rng: random.Random, peer: codec.Encoder) -> list[bytes]:
     """Well-formed frames (good CRC) that must still be refused or be harmless."""
     bad = rng.choice(BAD_FLOATS)
     return [
+        _extreme(rng, peer),
+        _extreme(rng, STRANGER),
         STRANGER.encode(codec.Attitude(rng.randrange(2**32), 0.1, 0.1, 0.1, 0.0, 0.0, 0.0)),
         STRANGER.encode(codec.SetActuatorControlTarget(0, (0.9,) * 8)),
         STRANGER.encode(codec.CommandLong(codec.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,) * 7)),
@@ -144,7 +231,9 @@ def telemetry(t_us: int, roll: float = 0.01) -> bytes:
 @given(raw=RAW)
 def test_bridge_session_survives_hostile_datagrams(raw: tuple[list[bytes], int]) -> None:
     s = flying_session()
-    batch = hostile_batch(raw, lambda rng: [telemetry(rng.randrange(0, 1000) * 1000)], VEHICLE)
+    # replays of old traffic: within the half second before the valid samples (a sample
+    # further ahead of the latest one than that is refused as forged, _leaps_ahead)
+    batch = hostile_batch(raw, lambda rng: [telemetry(rng.randrange(600, 1000) * 1000)], VEHICLE)
     t_us = 10**6  # valid samples come after anything replayed (those are < 1 s)
     answered = 0
     decoder = codec.Decoder()
@@ -260,7 +349,9 @@ def test_open_loop_replay_receiver_survives_hostile_datagrams(
     raw: tuple[list[bytes], int],
 ) -> None:
     rec = OpenLoopRecorder("pid", VIEW)
-    batch = hostile_batch(raw, lambda rng: [telemetry(rng.randrange(0, 1000) * 1000)], VEHICLE)
+    # replays of old traffic: within the half second before the valid samples (a sample
+    # further ahead of the latest one than that is refused as forged, _leaps_ahead)
+    batch = hostile_batch(raw, lambda rng: [telemetry(rng.randrange(600, 1000) * 1000)], VEHICLE)
     ms = 10**6
     sent = ignored = 0
     for k, d in enumerate(batch):

@@ -281,3 +281,40 @@ def test_huge_campaign_counts_are_refused_in_one_line(tmp_path: Path, capsys: An
     big.write_bytes(b"# " + b"x" * (2 << 20) + b"\n")
     with pytest.raises(cmp.CampaignError, match="cap of"):
         cmp.load_campaign(str(big))
+
+
+# ---------------------------------------------------------------------------------------
+# Forged telemetry at the bridge
+
+
+def test_one_far_future_sample_neither_ends_the_flight_nor_blocks_genuine_ones() -> None:
+    """A forged ATTITUDE + HIGHRES_IMU stamped far ahead used to end the scenario and
+    disarm (6 s of 15); now it is refused and the genuine samples go on being answered."""
+    from mavctl.link.session import FLYING, BridgeSession
+    from mavctl.runner import RunSpec, make_session
+
+    vehicle_enc = codec.Encoder(1, 1)
+    for timing in ("lockstep", "realtime"):
+        s = make_session(RunSpec(scenario=load_scenario("paper-nominal"), timing=timing))
+        s.start(0.0)
+        s.on_datagram(vehicle_enc.encode(codec.Heartbeat(codec.MAV_TYPE_QUADROTOR)), 0.0)
+        for _ in range(4):
+            ack = codec.CommandAck(codec.MAV_CMD_SET_MESSAGE_INTERVAL, codec.MAV_RESULT_ACCEPTED)
+            s.on_datagram(vehicle_enc.encode(ack), 0.0)
+        arm = codec.CommandAck(codec.MAV_CMD_COMPONENT_ARM_DISARM, codec.MAV_RESULT_ACCEPTED)
+        s.on_datagram(vehicle_enc.encode(arm), 0.0)
+        assert s.state == FLYING, timing
+
+        def sample(t_us: int, now_s: float, s: BridgeSession = s) -> list[bytes]:
+            att = vehicle_enc.encode_attitude(t_us // 1000, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            imu = vehicle_enc.encode_highres_imu(t_us, (0.0, 0.0, -9.8), (0.0, 0.0, 0.0))
+            return s.on_datagram(att + imu, now_s)
+
+        answered = 0
+        for k in range(200):
+            t_us = 1_000_000 + k * 1000
+            if k == 100:  # forged: six seconds (and, next, 2^40 µs) ahead
+                assert sample(t_us + 6_000_000, 1.0 + k * 1e-3) == []
+                assert sample(2**40, 1.0 + k * 1e-3) == []
+            answered += bool(sample(t_us, 1.0 + k * 1e-3))
+        assert answered == 200 and s.state == FLYING and s.stats.future_samples == 2, timing

@@ -46,6 +46,9 @@ OUTPUTS = ("torque", "motors", "attitude-target")
 TraceRow = tuple[Vec3, Vec3, Vec3, tuple[bool, bool, bool]]
 ATTITUDE_ID = codec.message_id(codec.Attitude)
 HIGHRES_IMU_ID = codec.message_id(codec.HighresImu)
+# A sample may lead the latest one by the time that passed plus this much (realtime), or by
+# this much / 100 periods (lockstep); further is refused (see BridgeSession._leaps_ahead).
+MAX_SAMPLE_LEAD_S = 0.5
 COMMAND_ACK_ID = codec.message_id(codec.CommandAck)
 # Plausibility limits of received telemetry (float32 rounding allowed for): anything
 # beyond is a corrupted or hostile value, rejected and counted, never given to the
@@ -214,6 +217,7 @@ class SessionStats:
     stale_samples_skipped: int = 0  # duplicates or older than the last used sample
     missed_periods: int = 0  # gaps in vehicle time larger than 1.5 control periods
     rejected_values: int = 0  # non-finite or implausible fields (see *_LIMIT_*)
+    future_samples: int = 0  # samples further ahead than can be true (``_leaps_ahead``)
     foreign_sender: int = 0  # frames from another system or component than the vehicle's
     unpaired_samples: int = 0  # HIGHRES_IMU without the ATTITUDE of the same time
     commands_resent: int = 0  # the latest sample came again (lockstep resend): same answer
@@ -552,6 +556,8 @@ class BridgeSession:
                 self.stats.commands_resent += 1
                 return [self._last_command]
             return []
+        if last is not None and self._leaps_ahead(stamp_us, last, now_s):
+            return []
         if self.config.realtime:
             if self._too_old(stamp_us, now_s):
                 return []  # dropped: answering it would fly the vehicle on the past
@@ -630,7 +636,7 @@ class BridgeSession:
         this sample's time, so that lockstep never stalls on it; the controller never
         sees the sample. The run still ends at its duration."""
         last = self._last_sample_us
-        if last is not None and stamp_us <= last:
+        if last is not None and (stamp_us <= last or self._leaps_ahead(stamp_us, last, now_s)):
             return []
         self._last_sample_us = stamp_us
         if self._t0_us is None:
@@ -668,6 +674,20 @@ class BridgeSession:
 
     # ----------------------------------------------------------------------------------
     # Realtime: stale samples, falling behind, lower rates (docs/link.md)
+
+    def _leaps_ahead(self, stamp_us: int, last_us: int, now_s: float) -> bool:
+        """A sample further ahead of the latest one than can be true is forged or corrupt:
+        realtime, more than the time that passed here since that one plus
+        ``MAX_SAMPLE_LEAD_S``; lockstep (one period per answer), more than
+        ``MAX_SAMPLE_LEAD_S`` or 100 periods. Refused and counted (``future_samples``):
+        taken, it would end the scenario early and make every genuine sample look old."""
+        lead_us = max(MAX_SAMPLE_LEAD_S * 1e6, 100 * self._interval_us)
+        if self.config.realtime and self._last_fresh_s is not None:
+            lead_us = MAX_SAMPLE_LEAD_S * 1e6 + 1.01e6 * max(0.0, now_s - self._last_fresh_s)
+        if stamp_us - last_us <= lead_us:
+            return False
+        self.stats.future_samples += 1
+        return True
 
     def _too_old(self, stamp_us: int, now_s: float) -> bool:
         """Track the clock-offset floor and the queue wait; True (counted) when the sample
