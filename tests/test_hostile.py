@@ -318,3 +318,107 @@ def test_one_far_future_sample_neither_ends_the_flight_nor_blocks_genuine_ones()
                 assert sample(2**40, 1.0 + k * 1e-3) == []
             answered += bool(sample(t_us, 1.0 + k * 1e-3))
         assert answered == 200 and s.state == FLYING and s.stats.future_samples == 2, timing
+
+
+# ---------------------------------------------------------------------------------------
+# The plant's peers and its output, on fake time and a fake transport
+
+
+class FakeTransport:
+    def __init__(self) -> None:
+        self.sent: list[tuple[bytes, tuple[str, int]]] = []
+
+    def sendto(self, data: bytes, addr: tuple[str, int]) -> None:
+        self.sent.append((data, addr))
+
+    def is_closing(self) -> bool:
+        return False
+
+
+def _protocol(monkeypatch: pytest.MonkeyPatch, clock: list[float]) -> Any:
+    from sitl_plant import server
+
+    monkeypatch.setattr(server.time, "monotonic", lambda: clock[0])
+    proto = server.PlantProtocol(vehicle("lockstep"))
+    proto.transport = FakeTransport()  # type: ignore[assignment]
+    return proto
+
+
+def test_silent_peers_are_forgotten_and_the_table_frees_up(monkeypatch: pytest.MonkeyPatch) -> None:
+    from sitl_plant.server import MAX_PEERS, PEER_IDLE_S
+
+    clock = [100.0]
+    proto = _protocol(monkeypatch, clock)
+    hb = STRANGER.encode(codec.Heartbeat())
+    for port in range(1000):  # a thousand fake peers
+        proto.datagram_received(hb, ("127.0.0.1", 20000 + port))
+    assert len(proto.peers) == MAX_PEERS and proto.stats.peers_refused == 1000 - MAX_PEERS
+    clock[0] += PEER_IDLE_S + 1.0
+    proto.datagram_received(hb, ("127.0.0.1", 30000))
+    assert list(proto.peers) == [("127.0.0.1", 30000)]
+    assert proto.stats.peers_expired == MAX_PEERS
+
+
+def test_the_bound_commander_never_expires(monkeypatch: pytest.MonkeyPatch) -> None:
+    from sitl_plant.server import PEER_IDLE_S
+
+    clock = [100.0]
+    proto = _protocol(monkeypatch, clock)
+    proto.datagram_received(BRIDGE.encode(ARM), BRIDGE_ADDR)
+    assert proto.vehicle.commander is not None
+    clock[0] += 10 * PEER_IDLE_S
+    proto.datagram_received(STRANGER.encode(codec.Heartbeat()), ATTACKER_ADDR)
+    assert BRIDGE_ADDR in proto.peers
+
+
+def test_output_beyond_the_budget_goes_to_the_commander_only(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from sitl_plant.server import OUTPUT_BUDGET_B_S
+
+    clock = [100.0]
+    proto = _protocol(monkeypatch, clock)
+    proto.datagram_received(BRIDGE.encode(ARM), BRIDGE_ADDR)
+    for port in range(5):
+        proto.datagram_received(STRANGER.encode(codec.Heartbeat()), ("127.0.0.1", 21000 + port))
+    transport = proto.transport
+    transport.sent.clear()
+    datagram = bytes(1400)
+    sends = 2 * OUTPUT_BUDGET_B_S // (6 * len(datagram))  # twice the budget, within 1 s
+    for _ in range(sends):
+        proto._send_now(datagram)
+    total = sum(len(d) for d, _ in transport.sent)
+    to_bridge = sum(len(d) for d, a in transport.sent if a == BRIDGE_ADDR)
+    assert total - to_bridge <= OUTPUT_BUDGET_B_S  # the others stop at the budget
+    assert to_bridge == sends * len(datagram)  # the commander loses nothing
+    assert proto.stats.budget_skipped > 0
+    clock[0] += 1.0  # a new window
+    transport.sent.clear()
+    proto._send_now(datagram)
+    assert len(transport.sent) == 6
+
+
+def test_one_bad_highres_imu_from_a_stranger_does_not_kill_the_recorder(tmp_path: Path) -> None:
+    """The 28-byte HIGHRES_IMU: time_usec 2^63, a bad CRC, a stranger's ids. It used to
+    raise struct.error in the writer and lose the rest of the recording."""
+    import struct
+
+    from mavctl.recording import Recorder
+    from mavctl.runner import RunSpec, make_session
+
+    payload = struct.pack("<Q", 2**63) + bytes(8)
+    frame = bytearray(STRANGER.encode(codec.RawMessage(105, payload + bytes(47))))
+    frame[-1] ^= 0xFF  # the CRC no longer matches
+    datagram = bytes(frame)
+    session = make_session(RunSpec(scenario=load_scenario("paper-nominal")))
+    rec = Recorder(tmp_path / "run", in_process=True)
+    vehicle_enc = codec.Encoder(1, 1)
+    rec.on_rx(datagram, 0.0)
+    good = codec.RawMessage(105, payload + bytes(47))  # valid CRC, absurd time
+    rec.on_rx(vehicle_enc.encode(good), 0.0)
+    rec.on_rx(vehicle_enc.encode_attitude(5, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0), 0.01)
+    rec.on_timer(session)
+    rec.close(session)
+    summary = rec.summary()
+    assert summary["complete"] and summary["error"] is None, summary
+    assert summary["implausible"] == 1 and summary["tlog_frames_in"] >= 2

@@ -198,3 +198,70 @@ def test_a_disk_that_fills_mid_run_keeps_metrics_manifest_and_no_temporary_files
     assert not [n for n in names if n.endswith(".tmp") or n.startswith(".space")], names
     assert all((out / n).stat().st_size > 0 for n in names), names
     assert (out / "traffic.tlog").stat().st_size > 100_000  # what was written is kept
+
+
+SHORT = """
+name = "short"
+description = "one second, one roll step"
+duration_s = 1.0
+[[reference]]
+time_s = 0.1
+roll_deg = 5.0
+"""
+
+
+def test_an_attacker_on_the_host_cannot_fly_or_disarm_the_vehicle(tmp_path: Path) -> None:
+    """Another process on 127.0.0.1 with the bridge's own ids hears the telemetry (no
+    signing here) and answers every sample with full-scale torque and a disarm. It used to
+    flip the vehicle (179.9 deg) and disarm it; now all of it is refused and counted."""
+    from mavctl.bridge import run_bridge
+    from mavctl.runner import make_session, run_metrics
+
+    path = tmp_path / "short.toml"
+    path.write_text(SHORT)
+    spec = RunSpec(load_scenario(str(path)))
+
+    async def scenario() -> tuple[Vehicle, dict[str, object], int]:
+        vehicle = Vehicle(spec.scenario, plant_params_for(spec.scenario), VehicleConfig())
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        ready: asyncio.Future[tuple[str, int]] = loop.create_future()
+        server = asyncio.create_task(serve(vehicle, ("127.0.0.1", 0), stop=stop, ready=ready))
+        addr = await ready
+        attacker = udp_socket()
+        spoof = codec.Encoder(255, 191)
+        await loop.sock_sendto(attacker, spoof.encode(codec.Heartbeat()), addr)
+        attacks = 0
+
+        async def attack() -> None:
+            nonlocal attacks
+            dec = codec.Decoder()
+            disarm = codec.CommandLong(codec.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,) * 7)
+            while True:
+                data = await loop.sock_recv(attacker, 4096)
+                for rx in dec.feed(data):
+                    if isinstance(rx.msg, codec.HighresImu):
+                        t = rx.msg.time_usec
+                        full = codec.SetActuatorControlTarget(t, (1.0,) * 4 + (0.0,) * 4)
+                        blob = spoof.encode(full) + spoof.encode(disarm)
+                        await loop.sock_sendto(attacker, blob, addr)
+                        attacks += 1
+
+        task = asyncio.create_task(attack())
+        session = make_session(spec)
+        try:
+            async with asyncio.timeout(120):
+                result = await run_bridge(session, addr, timeout_s=100.0)
+        finally:
+            task.cancel()
+            stop.set()
+            await server
+            attacker.close()
+        return vehicle, run_metrics(spec, session, result.wall_s), attacks
+
+    vehicle, metrics, attacks = asyncio.run(scenario())
+    assert attacks > 100
+    assert vehicle.link.refused_commander >= attacks  # two refused frames per attack
+    assert vehicle.link.denied_commands >= 1
+    judgement = metrics["judgement"]
+    assert isinstance(judgement, dict) and judgement["verdict"] != "failed", judgement
