@@ -3,6 +3,12 @@
 It sends what the session returns to the vehicle's address, feeds it what arrives, runs
 its timer, and measures telemetry-to-command latency (the time from a datagram's arrival
 to the command it caused leaving the socket).
+
+It also tells the session how long each datagram waited in the socket's receive queue
+(the kernel's receive time, ``SIOCGSTAMPNS``, against the clock when the datagram is
+handled) and whether another one waits behind it (``FIONREAD``): a starved bridge's own
+backlog, which is not link delay (docs/link.md, "When the bridge falls behind"). Where the
+platform has neither, both are 0 / False and the session falls back on sample ages.
 """
 
 from __future__ import annotations
@@ -10,21 +16,73 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import signal
+import struct
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol, cast
 
+from mavctl.errors import LinkError, PeerError
 from mavctl.link.faults import DelayedSender, FaultInjector
 from mavctl.link.session import BridgeSession
 from mavctl.realtime import quiet_gc
+from mavctl.trace import Spill
 
 Address = tuple[str, int]
 TIMER_S = 0.05
+# Linux ioctls: the receive time of the last datagram read (struct timespec, realtime
+# clock), and the size of the next datagram waiting (0: none)
+SIOCGSTAMPNS = 0x8907
+FIONREAD = 0x541B
+MAX_QUEUE_WAIT_S = 60.0  # a larger figure is a clock step, not a wait: taken as 0
 
 
-class BridgeError(Exception):
+class QueueProbe:
+    """How long the datagram just read waited in the socket, and whether more wait."""
+
+    def __init__(self, sock: Any) -> None:
+        self._fd = -1
+        if sock is None or not sys.platform.startswith("linux"):
+            return
+        try:
+            import fcntl
+
+            self._ioctl = fcntl.ioctl
+            fd = sock.fileno()
+        except (OSError, ImportError, ValueError):
+            return
+        # the first call turns receive timestamps on (and fails: nothing stamped yet);
+        # SO_TIMESTAMPNS must stay off, with it the kernel keeps the stamp for recvmsg
+        with contextlib.suppress(OSError):
+            fcntl.ioctl(fd, SIOCGSTAMPNS, bytes(16))
+        self._fd = fd
+
+    @property
+    def active(self) -> bool:
+        return self._fd >= 0
+
+    def probe(self) -> tuple[float, bool]:
+        """(seconds the last datagram waited, whether another waits behind it)."""
+        if self._fd < 0:
+            return 0.0, False
+        try:
+            sec, nsec = struct.unpack("qq", self._ioctl(self._fd, SIOCGSTAMPNS, bytes(16)))
+            waited = time.time() - (sec + nsec * 1e-9)
+            (pending,) = struct.unpack("i", self._ioctl(self._fd, FIONREAD, bytes(4)))
+        except OSError:
+            return 0.0, False
+        if not (0.0 <= waited <= MAX_QUEUE_WAIT_S):
+            waited = 0.0
+        return waited, pending > 0
+
+
+class BridgeError(LinkError):
     """The run could not complete (no vehicle, refused, timed out)."""
+
+
+class PeerExitedError(BridgeError, PeerError):
+    """The vehicle's process (a child the caller watches) ended during the flight."""
 
 
 @dataclass(slots=True)
@@ -64,9 +122,12 @@ class BridgeProtocol(asyncio.DatagramProtocol):
         self.first_step_s: float | None = None
         self.last_step_s: float | None = None
         self.foreign_datagrams = 0
+        self.queue = QueueProbe(None)
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = cast(asyncio.DatagramTransport, transport)
+        sock = transport.get_extra_info("socket")
+        self.queue = QueueProbe(sock)  # an asyncio TransportSocket: fileno, setsockopt
         if self.faults is not None:
             self._delayed = DelayedSender(self.faults, self._send_late, t0_s=self._t0)
             self._out = self._delayed.submit  # each copy leaves at its drawn deadline
@@ -81,11 +142,12 @@ class BridgeProtocol(asyncio.DatagramProtocol):
             self.foreign_datagrams += 1
             return
         t_rx = time.perf_counter()
+        queued_s, newer = self.queue.probe()
         if self.recorder is not None:
             self.recorder.on_rx(data, t_rx)
         session = self.session
         before = session.stats.commands_sent
-        out = session.on_datagram(data, time.monotonic())
+        out = session.on_datagram(data, time.monotonic(), queued_s, newer)
         self.send(out)
         if session.stats.commands_sent != before:
             t_tx = time.perf_counter()
@@ -123,8 +185,12 @@ async def run_bridge(
     recorder: LinkRecorder | None = None,
     faults: FaultInjector | None = None,
     stop: asyncio.Event | None = None,
+    peer_exit: asyncio.Future[str] | None = None,
 ) -> BridgeResult:
     """Fly ``session`` against the vehicle at ``vehicle`` until it is done.
+
+    ``peer_exit``: completes (with a one-line reason) when the vehicle's process ended;
+    the flight then stops at once with ``PeerExitedError``, not after ``timeout_s``.
 
     ``recorder`` sees every datagram in and out and is called on the service's timer;
     ``faults`` (tests, demonstrations) is applied to every datagram this side sends.
@@ -135,6 +201,9 @@ async def run_bridge(
     loop = asyncio.get_running_loop()
     if stop is not None and stop.is_set():
         return BridgeResult(0.0, True)
+    # full chunks of the trace go to an anonymous temporary file: a long flight's memory
+    # stays bounded (mavctl.trace); nothing is left on disk
+    session.trace.spill_to(Spill())
     interrupted = stop if stop is not None else asyncio.Event()
     # without a caller's stop event, the bridge owns the two signals for the flight; the
     # process's handlers are restored after (a signal between flights keeps its meaning)
@@ -164,12 +233,20 @@ async def run_bridge(
 
         tasks = (asyncio.create_task(timer()), asyncio.create_task(watch()))
         try:
-            await asyncio.wait_for(asyncio.shield(done), timeout_s)
-        except TimeoutError:
-            raise BridgeError(
-                f"no end within {timeout_s:g} s (state {session.state}, "
-                f"{session.stats.samples} samples): is a vehicle at {vehicle[0]}:{vehicle[1]}?"
-            ) from None
+            waiters: set[asyncio.Future[Any]] = {done}
+            if peer_exit is not None:
+                waiters.add(peer_exit)
+            finished, _ = await asyncio.wait(
+                waiters, timeout=timeout_s, return_when=asyncio.FIRST_COMPLETED
+            )
+            if not finished:
+                raise BridgeError(
+                    f"no end within {timeout_s:g} s (state {session.state}, "
+                    f"{session.stats.samples} samples): is a vehicle at "
+                    f"{vehicle[0]}:{vehicle[1]}?"
+                )
+            if peer_exit is not None and peer_exit in finished and not done.done():
+                raise PeerExitedError(peer_exit.result())
         finally:
             for task in tasks:
                 task.cancel()

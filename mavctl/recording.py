@@ -73,8 +73,10 @@ from mcap.records import (
 
 from mavctl import __version__
 from mavctl.control.base import AXES
+from mavctl.errors import MavctlError
 from mavctl.frames import euler_zyx_from_quat, quat_from_euler_zyx, quat_multiply
 from mavctl.link import codec
+from mavctl.link.codec import frame_crc_ok
 from mavctl.link.session import BridgeSession
 
 MCAP_NAME = "run.mcap"
@@ -97,7 +99,7 @@ _INDEX_HEAD = struct.Struct("<BQHI")
 _MESSAGE_HEAD_LEN = 2 + 4 + 8 + 8
 
 
-class RecordingError(Exception):
+class RecordingError(MavctlError):
     """The run folder or its files cannot be written (raised before the loop starts)."""
 
 
@@ -564,6 +566,9 @@ for _cls, _kind in (
     if _st is not None:
         _HOT[codec.message_id(_cls)] = (_st, _kind)
 _BOOL = ("false", "true")
+# Vehicle times beyond this (µs, ~31 years) are not plausible: the frame is kept in the
+# tlog but not plotted (counted in ``implausible``), so an MCAP log time never overflows.
+MAX_VEHICLE_US = 10**15
 
 
 def _json(text: str) -> bytes:
@@ -650,6 +655,9 @@ Batch = tuple[
 _NO_ROWS: tuple[list[Any], ...] = ()
 
 
+MAX_NEW_HEALTH_EVENTS = 32  # health events handed over per tick at most
+
+
 def _snapshot(session: BridgeSession) -> tuple[Any, ...]:
     st = session.stats
     decoder = {k: v for k, v in session.decoder.stats.as_dict().items() if k != "by_name"}
@@ -663,6 +671,9 @@ def _snapshot(session: BridgeSession) -> tuple[Any, ...]:
         st.stale_samples_skipped,
         st.rejected_values,
         decoder,
+        # the link-health events (the list grows; the encoder writes the new ones)
+        [(e["kind"], e["detail"]) for e in session.health_events[-MAX_NEW_HEALTH_EVENTS:]],
+        len(session.health_events),
     )
 
 
@@ -1133,11 +1144,14 @@ class _Encoder:
         self._tlog_bytes = 0
         self._pending: list[tuple[int, int, int, bytes]] = []  # log ns, publish ns, ch, data
         self._vehicle_us = 0
+        self.implausible = 0  # hot frames with a vehicle time beyond MAX_VEHICLE_US
+        self.unrecordable = 0  # datagrams that raised while being recorded (should be 0)
         self._steps_total = 0
         self._latency: list[float] = []
         self._state: str | None = None
         self._stale = False
         self._stale_events = 0
+        self._health_events = 0  # link-health events written so far
         self._vehicle_armed: bool | None = None
         self._vehicle_failsafe = False
         self._last_seq: dict[int, int] = {}
@@ -1205,7 +1219,12 @@ class _Encoder:
                 f.close()
 
     def summary(self) -> dict[str, Any]:
-        return {
+        extra = {
+            k: v
+            for k, v in (("implausible", self.implausible), ("unrecordable", self.unrecordable))
+            if v
+        }
+        return extra | {
             "messages": self.mcap.message_count,
             "chunks": len(self.mcap.chunk_indexes),
             "channel_messages": {
@@ -1250,7 +1269,11 @@ class _Encoder:
             batch.sort(key=_arrival)
         for t, direction, data in batch:
             unix_us = int((t + offset_s) * 1e6)
-            self._datagram(data, direction, unix_us)
+            try:
+                self._datagram(data, direction, unix_us)
+            except (struct.error, OverflowError, ValueError):
+                # a value no check above foresaw: the datagram is lost, not the recording
+                self.unrecordable += 1
         if rows:
             self._steps(rows, snap[4] if snap is not None else 0)
         if snap is not None:
@@ -1296,12 +1319,19 @@ class _Encoder:
                 i = end
                 continue
             st, kind = entry
+            if not frame_crc_ok(data, i, msgid):
+                self._slow_frame(data[i:end], direction, pub_ns)  # counted, not plotted
+                i = end
+                continue
             start = i + codec.HEADER_V2_LEN
             if plen >= st.size:
                 v = st.unpack_from(data, start)
             else:
                 v = st.unpack(data[start : start + plen] + bytes(st.size - plen))
             i = end
+            if v[0] > MAX_VEHICLE_US:
+                self.implausible += 1
+                continue
             # log time = publish time = the wall clock at arrival (or sending)
             if direction == 0:
                 if kind == _K_ATT:
@@ -1351,7 +1381,8 @@ class _Encoder:
         m = r.msg
         pending = self._pending
         if isinstance(m, codec.SystemTime):
-            self._vehicle_us = max(self._vehicle_us, m.time_boot_ms * 1000)
+            if m.time_boot_ms * 1000 <= MAX_VEHICLE_US:
+                self._vehicle_us = max(self._vehicle_us, m.time_boot_ms * 1000)
         elif isinstance(m, codec.Heartbeat):
             armed = m.armed
             if armed != self._vehicle_armed:
@@ -1439,6 +1470,11 @@ class _Encoder:
         if self._stale and not stale:
             self._add_event("telemetry-back", "fresh samples again")
         self._stale = stale
+        if len(snap) > 10 and snap[10] != self._health_events:
+            new, total = snap[9], snap[10]
+            for kind, detail in new[max(0, len(new) - (total - self._health_events)) :]:
+                self._add_event(f"health:{kind}", detail)  # docs/link.md, the health record
+            self._health_events = total
         if error and self._state != "error":
             self._add_event("error", error)
             self._state = "error"
@@ -1663,9 +1699,27 @@ def finish_manifest(
 
 
 def write_json_atomic(path: Path, record: dict[str, Any]) -> None:
+    """Write ``path`` through a temporary file and a rename; on failure (a full disk) the
+    temporary file is removed, the previous ``path`` stays whole, and OSError is raised."""
+    write_text_atomic(path, json.dumps(record, indent=2) + "\n")
+
+
+def write_text_atomic(path: Path, text: str) -> None:
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, path)
+    except OSError:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+
+
+# Space set aside in the run folder while a flight runs (a file of zeros, allocated at the
+# start) and freed just before metrics.json and the final manifest are written: a disk
+# that fills up mid-run still has room for them.
+RESERVE_NAME = ".space-reserve"
+RESERVE_BYTES = 1 << 20
 
 
 def _utc_now() -> str:
@@ -1720,9 +1774,32 @@ class RunRecording:
         self.compression = compression
         self.recorder: Recorder | None = None
         self.error: str | None = None
+        self.lost: list[str] = []  # what could not be written, said in the manifest
+        self.exit_code: int | None = None  # as finally recorded in the manifest
+
+    def reserve_space(self) -> None:
+        """Set ``RESERVE_BYTES`` aside for the files written at the end (best effort)."""
+        path = self.folder / RESERVE_NAME
+        try:
+            fd = os.open(path, os.O_CREAT | os.O_WRONLY | os.O_TRUNC, 0o600)
+        except OSError:
+            return
+        try:
+            os.posix_fallocate(fd, 0, RESERVE_BYTES)
+        except (OSError, AttributeError):
+            with contextlib.suppress(OSError):
+                os.unlink(path)
+        finally:
+            os.close(fd)
+
+    def release_space(self) -> None:
+        """Free the reserved space (before the final files are written)."""
+        with contextlib.suppress(OSError):
+            os.unlink(self.folder / RESERVE_NAME)
 
     def start(self) -> Recorder | None:
         check_writable(self.folder)
+        self.reserve_space()
         self.manifest["recording"] = {"enabled": self.record}
         try:
             write_json_atomic(self.folder / MANIFEST_NAME, self.manifest)
@@ -1747,10 +1824,17 @@ class RunRecording:
             self.error = self.recorder.error
         elif self.live is not None:
             self.live.close()
+        self.release_space()
+        if self.error and exit_code == 0:
+            exit_code = 1  # the flight flew but its recording is incomplete: a failure
+        self.exit_code = exit_code
         self.manifest = finish_manifest(
             self.manifest, status=status, exit_code=exit_code, recording=summary, error=error
         )
+        if self.lost:
+            self.manifest["lost"] = list(self.lost)
         try:
             write_json_atomic(self.folder / MANIFEST_NAME, self.manifest)
         except OSError as exc:
-            self.error = self.error or f"cannot write the manifest: {exc.strerror or exc}"
+            lost = f"manifest.json not completed (it still says 'running'): {exc.strerror or exc}"
+            self.error = f"{self.error}; {lost}" if self.error else lost

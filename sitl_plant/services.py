@@ -103,6 +103,18 @@ PUBLIC_IDS = frozenset(
     )
 )
 
+COMMAND_IDS = frozenset(
+    _ID[n]
+    for n in (
+        "PARAM_SET",
+        "COMMAND_INT",
+        "REQUEST_DATA_STREAM",
+        "SET_MODE",
+        "MISSION_COUNT",
+        "MISSION_CLEAR_ALL",
+    )
+)
+
 
 def _version_word() -> int:
     parts = [int(p) if p.isdigit() else 0 for p in __version__.split(".")[:3]]
@@ -135,6 +147,12 @@ class GroundServices:
     def with_heartbeat(self) -> list[bytes]:
         """Frames sent with every HEARTBEAT (SYS_STATUS)."""
         return [self._encode(self._sys_status())]
+
+    def commands(self, msg: codec.Message) -> bool:
+        """True for a message of this module that commands (PARAM_SET, COMMAND_INT,
+        SET_MODE, REQUEST_DATA_STREAM, mission uploads): it goes through the vehicle's
+        command gate, then to ``on_message``."""
+        return isinstance(msg, codec.RawMessage) and msg.msgid in COMMAND_IDS
 
     def on_public(self, rx: codec.Received) -> bool:
         """Handle a read-only request from any sender; False when ``rx`` is not one."""

@@ -48,7 +48,6 @@ def plant_in_thread(mode: int) -> Iterator[tuple[Vehicle, int]]:
         VehicleConfig(
             timing="realtime",
             ground_services=True,
-            also_accept_system_ids=(245,),
             boot_mode=mode,
             failsafe_timeout_s=2.0,
         ),
