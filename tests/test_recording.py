@@ -573,3 +573,21 @@ def test_a_chunk_closes_at_its_size_bound_whatever_the_clock(
     assert len(sizes) >= 3, sizes  # without the bound: one chunk, written at the end
     # each closed at the first batch that took it past the bound (a batch is one 50 ms tick)
     assert all(size < 200_000 + 400_000 for size in sizes[:-1]), sizes
+
+
+def test_foxglove_layout_names_only_recorded_channels() -> None:
+    layout = json.loads(
+        (Path(__file__).parent.parent / "docs" / "foxglove-layout.json").read_text("utf-8")
+    )
+    panels = layout["configById"]
+    paths = [p["value"] for cfg in panels.values() for p in cfg.get("paths", [])]
+    paths += [cfg["topicPath"] for cfg in panels.values() if "topicPath" in cfg]
+    assert paths
+    for path in paths:
+        topic = path.split(".", 1)[0]
+        assert topic in CHANNELS, path
+        if "." in path:  # the field exists in the channel's schema
+            props = CHANNELS[topic][1]["properties"]
+            assert path.split(".")[1] in props, path
+    follow = [cfg["followTf"] for cfg in panels.values() if "followTf" in cfg]
+    assert follow == ["base_link"] and "/tf" in CHANNELS
