@@ -256,6 +256,8 @@ class CampaignSpec:
         """What makes two runs of this spec comparable (everything but the sample count)."""
         scenario = asdict(self.scenario)
         scenario.pop("source", None)
+        if not scenario.get("judge"):
+            scenario.pop("judge", None)  # (added later: earlier campaigns keep their print)
         data = {
             "scenario": scenario,
             "controllers": self.controllers,
@@ -568,6 +570,10 @@ def sample_parameters(spec: CampaignSpec, index: int) -> dict[str, float]:
     }
 
 
+VERDICT_COLUMNS = ["verdict", "verdict_reasons"]
+"""The flight judge's verdict on each run (``ok``, ``degraded``, ``failed``; empty for a
+run that was not flown) and its reasons (mavctl.judge)."""
+
 LINK_COLUMNS = ["control_steps", "link_datagrams_lost"]
 """Columns of realtime campaigns: the samples the controller ran on (a clean link gives
 one per control period) and the datagrams the link lost, both directions."""
@@ -712,6 +718,7 @@ def columns(spec: CampaignSpec) -> list[str]:
         *DERIVED_COLUMNS,
         "settled",
         "failure",
+        *VERDICT_COLUMNS,
         *(LINK_COLUMNS if spec.timing == "realtime" else ()),
         *metric_columns(),
     ]

@@ -86,6 +86,9 @@ async def start_plant(
             stdout=asyncio.subprocess.PIPE,
             stderr=asyncio.subprocess.PIPE,
             pass_fds=pass_fds,
+            # out of the terminal's process group: Ctrl-C goes to mavctl, which decides how the
+            # flight ends; the plant exits when its stdin closes (mavctl ended, however it ended)
+            start_new_session=True,
         )
     finally:
         for fd in pass_fds:

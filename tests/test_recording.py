@@ -363,7 +363,7 @@ def test_unwritable_folder_fails_before_flying(tmp_path: Path, capsys: Any) -> N
         Recorder(blocker / "run")
     code = cli_main(["sitl", "--out", str(blocker / "run")])
     assert code == 2
-    assert "cannot write the run folder" in capsys.readouterr().err
+    assert "cannot write the output folder" in capsys.readouterr().err
 
 
 def _wait_for_footer(path: Path, timeout_s: float) -> Path:
@@ -480,6 +480,9 @@ def test_sigterm_finishes_the_files(tmp_path: Path) -> None:
     manifest = json.loads((folder / "manifest.json").read_text())
     assert manifest["status"] == "interrupted" and manifest["exit_code"] == 130
     assert manifest["recording"]["complete"] is True
+    metrics = json.loads((folder / "metrics.json").read_text())
+    assert metrics["interrupted"] is True
+    assert metrics["duration_s"] < metrics["scenario_duration_s"]
     with open(folder / MCAP_NAME, "rb") as f:
         summary = make_reader(f).get_summary()
     assert summary is not None and summary.statistics is not None
