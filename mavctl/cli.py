@@ -45,7 +45,14 @@ from mavctl.link import options as link_options
 from mavctl.link.faults import TO_VEHICLE, FaultInjector
 from mavctl.link.session import OUTPUTS, BridgeSession
 from mavctl.link.transport import Endpoint, TransportError, parse_endpoint
-from mavctl.recording import TRUTH_RATE_HZ, Recorder, RecordingError, RunRecording, build_manifest
+from mavctl.recording import (
+    TRUTH_RATE_HZ,
+    Recorder,
+    RecordingError,
+    RunRecording,
+    build_manifest,
+    write_json_atomic,
+)
 from mavctl.runner import (
     LATENCY_COMPENSATION,
     RunSpec,
@@ -194,6 +201,12 @@ def _add_run_options(p: argparse.ArgumentParser, *, sitl: bool) -> None:
             help="lockstep (deterministic, as fast as the loop allows) or realtime",
         )
         p.add_argument("--physics-hz", type=float, default=1000.0, help="plant RK4 rate")
+        p.add_argument(
+            "--no-signing",
+            action="store_true",
+            help="do not sign the link (by default the bridge and the plant sign with a "
+            "fresh random key of this run, handed to the plant through a pipe)",
+        )
     link_options.add_link_arguments(p)
 
 
@@ -408,9 +421,14 @@ def _timeout(args: argparse.Namespace, spec: RunSpec) -> float:
 
 def _finish(args: argparse.Namespace, spec: RunSpec, record: dict[str, Any], folder: Path) -> None:
     path = folder / "metrics.json"
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    try:
+        write_json_atomic(path, record)
+    finally:
+        _print_record(args, record, path)
+
+
+def _print_record(args: argparse.Namespace, record: dict[str, Any], path: Path) -> None:
+    """The table (or JSON) on stdout, also when metrics.json could not be written."""
     try:
         if args.json:
             print(json.dumps(record, indent=2), flush=True)
@@ -424,13 +442,18 @@ def _finish(args: argparse.Namespace, spec: RunSpec, record: dict[str, Any], fol
 
 
 def _recording(
-    args: argparse.Namespace, command: str, spec: RunSpec, folder: Path, session: BridgeSession
+    args: argparse.Namespace,
+    command: str,
+    spec: RunSpec,
+    folder: Path,
+    session: BridgeSession,
+    extra: dict[str, Any] | None = None,
 ) -> RunRecording:
     live = None
     if args.foxglove is not None:
         if args.no_record:
             raise CliError("--foxglove serves what is recorded: drop --no-record")
-        from mavctl.live import FoxgloveLive, LiveUnavailable
+        from mavctl.live import SUBPROTOCOL, FoxgloveLive, LiveUnavailable
 
         try:
             live = FoxgloveLive(port=args.foxglove)
@@ -438,9 +461,16 @@ def _recording(
             raise CliError(str(exc)) from None
         except RuntimeError as exc:  # the port is taken
             raise CliError(f"cannot serve the live view on port {args.foxglove}: {exc}") from None
-        print(f"live view: {live.url}", file=sys.stderr)
+        print(
+            f"live view: {live.url} (Foxglove WebSocket subprotocol {SUBPROTOCOL} only)",
+            file=sys.stderr,
+        )
     manifest = build_manifest(
-        command=command, argv=sys.argv, spec=spec, session_config=session.config
+        command=command,
+        argv=link_options.redact_argv(sys.argv),
+        spec=spec,
+        session_config=session.config,
+        extra=extra,
     )
     run = RunRecording(folder, manifest, record=not args.no_record, live=live)
     try:
@@ -458,10 +488,11 @@ async def _fly(
     spec: RunSpec,
     session: BridgeSession,
     fly: Callable[[Recorder | None], Awaitable[tuple[float, bool]]],
+    extra: dict[str, Any] | None = None,
 ) -> int:
     """Fly with the run folder recorded; metrics, manifest, exit code."""
     folder = _run_folder(args, spec)
-    run = _recording(args, command, spec, folder, session)
+    run = _recording(args, command, spec, folder, session, extra)
     try:
         wall_s, interrupted = await fly(run.recorder)
     except BaseException as exc:
@@ -470,10 +501,13 @@ async def _fly(
     record = run_metrics(spec, session, wall_s)
     record["interrupted"] = interrupted
     verdict = str(record["judgement"]["verdict"])
+    run.release_space()  # room for metrics.json and the manifest on a full disk
     try:
         _finish(args, spec, record, folder)
     except OSError as exc:
-        print(f"mavctl: cannot write metrics.json: {exc.strerror or exc}", file=sys.stderr)
+        lost = f"metrics.json not written: {exc.strerror or exc} (the table above has them)"
+        print(f"mavctl: {lost}", file=sys.stderr)
+        run.lost.append(lost)
         code: int = EXIT_FAILED
     else:
         code = verdict_exit(record, allow_failed=args.allow_failed)
@@ -534,7 +568,13 @@ async def _with_signals(
 async def _sitl(args: argparse.Namespace, stop: asyncio.Event) -> int:
     spec = _spec(args, args.timing)
     session = _session(spec)
-    injector = _link(args, spec, session)
+    try:
+        signing = link_options.sitl_signing(args)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    link_options.attach_signing(signing.config, session.encoder, session.decoder)
+    faults = link_options.link_faults(args, spec.scenario.link)
+    injector = faults.injector(TO_VEHICLE) if faults.to_vehicle.active else None
 
     async def fly(recorder: Recorder | None) -> tuple[float, bool]:
         result = await run_sitl(
@@ -543,14 +583,15 @@ async def _sitl(args: argparse.Namespace, stop: asyncio.Event) -> int:
             timeout_s=_timeout(args, spec),
             recorder=recorder,
             truth_hz=TRUTH_RATE_HZ if recorder is not None else 0.0,
-            plant_args=link_options.forward_arguments(args),
+            plant_args=[*link_options.forward_fault_arguments(args), *signing.plant_args],
             faults=injector,
             stop=stop,
+            signing_key=signing.config.key if signing.config is not None else None,
         )
         _report_link(session)
         return result.wall_s, result.interrupted
 
-    return await _fly(args, "sitl", spec, session, fly)
+    return await _fly(args, "sitl", spec, session, fly, {"signing": signing.manifest()})
 
 
 async def _run(args: argparse.Namespace, stop: asyncio.Event) -> int:

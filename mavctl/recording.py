@@ -19,8 +19,12 @@ MCAP layout: schemas and channels are written once, outside chunks, before any m
 each followed by its message indexes. A file cut anywhere keeps every whole chunk before
 the cut; ``mavctl.recover`` reads such a file record by record.
 
-Log times are vehicle time in nanoseconds (the sample time the vehicle stamped; before
-the first timed message, 0). Publish times are the bridge's wall clock (Unix ns).
+Log times are the wall clock at the sample (Unix ns): when the bridge received a frame or
+sent one; a controller step at its sample's vehicle time carried onto the wall clock by the
+latest ATTITUDE's arrival. Publish time equals log time (never later). Vehicle time is a
+field of every sample (``time_boot_ms``, ``time_usec``, ``t_s``, events' ``vehicle_time_us``).
+``/tf`` (foxglove.FrameTransform, ENU world to FLU body, from each ATTITUDE) drives
+Foxglove's 3D panel.
 
 Disk errors never stop the loop: the first ``OSError`` marks the recording failed
 (``Recorder.error``; the writer reports it up its pipe), the MCAP file is cut back to the
@@ -70,8 +74,9 @@ from mcap.records import (
 from mavctl import __version__
 from mavctl.control.base import AXES
 from mavctl.errors import MavctlError
-from mavctl.frames import euler_zyx_from_quat
+from mavctl.frames import euler_zyx_from_quat, quat_from_euler_zyx, quat_multiply
 from mavctl.link import codec
+from mavctl.link.codec import frame_crc_ok
 from mavctl.link.session import BridgeSession
 
 MCAP_NAME = "run.mcap"
@@ -209,6 +214,7 @@ CHANNELS: dict[str, tuple[str, dict[str, Any]]] = {
                 "samples_skipped": _int("duplicate or old samples (cumulative)"),
                 "rejected_values": _int("non-finite telemetry (cumulative)"),
                 "decoder": _obj({}, "the session's DecodeStats (CRC failures: bad_crc)"),
+                "vehicle_time_us": _int("the vehicle's time of the latest sample (µs)"),
             }
         ),
     ),
@@ -219,9 +225,25 @@ CHANNELS: dict[str, tuple[str, dict[str, Any]]] = {
                 "kind": {"type": "string"},
                 "text": {"type": "string"},
                 "severity": _int("MAV_SEVERITY, where it applies"),
+                "vehicle_time_us": _int("the vehicle's time of the latest sample (µs)"),
             },
             "arming, failsafe, stale telemetry, session states, acknowledgements, STATUSTEXT",
         ),
+    ),
+    "/tf": (
+        "foxglove.FrameTransform",
+        {
+            "type": "object",
+            "description": "the vehicle's attitude (ATTITUDE as received) for the 3D panel: "
+            "parent 'world' (ENU), child 'base_link' (FLU)",
+            "properties": {
+                "timestamp": _obj({"sec": {"type": "integer"}, "nsec": {"type": "integer"}}),
+                "parent_frame_id": {"type": "string"},
+                "child_frame_id": {"type": "string"},
+                "translation": _obj({k: {"type": "number"} for k in ("x", "y", "z")}),
+                "rotation": _obj({k: {"type": "number"} for k in ("x", "y", "z", "w")}),
+            },
+        },
     ),
     "/log": (
         "foxglove.Log",
@@ -544,6 +566,9 @@ for _cls, _kind in (
     if _st is not None:
         _HOT[codec.message_id(_cls)] = (_st, _kind)
 _BOOL = ("false", "true")
+# Vehicle times beyond this (µs, ~31 years) are not plausible: the frame is kept in the
+# tlog but not plotted (counted in ``implausible``), so an MCAP log time never overflows.
+MAX_VEHICLE_US = 10**15
 
 
 def _json(text: str) -> bytes:
@@ -553,11 +578,27 @@ def _json(text: str) -> bytes:
     return text.encode()
 
 
-def _event(kind: str, text: str, severity: int | None = None) -> bytes:
+def _event(kind: str, text: str, severity: int | None = None, vehicle_us: int = 0) -> bytes:
     d: dict[str, Any] = {"kind": kind, "text": text}
     if severity is not None:
         d["severity"] = severity
+    d["vehicle_time_us"] = vehicle_us
     return json.dumps(d).encode()
+
+
+_TF = (
+    '{"timestamp":{"sec":%d,"nsec":%d},"parent_frame_id":"world","child_frame_id":"base_link",'
+    '"translation":{"x":0,"y":0,"z":1},"rotation":{"x":%.9g,"y":%.9g,"z":%.9g,"w":%.9g}}'
+)
+_H = math.sqrt(0.5)
+
+
+def _transform(log_ns: int, roll_rad: float, pitch_rad: float, yaw_rad: float) -> bytes:
+    """foxglove.FrameTransform of an attitude: NED/FRD (MAVLink) turned into ENU/FLU
+    (Foxglove): q_enu_flu = q(NED->ENU) * q_ned_frd * q(FRD->FLU)."""
+    q = quat_multiply((0.0, _H, _H, 0.0), quat_from_euler_zyx(roll_rad, pitch_rad, yaw_rad))
+    w, x, y, z = quat_multiply(q, (0.0, 1.0, 0.0, 0.0))
+    return _json(_TF % (log_ns // 1_000_000_000, log_ns % 1_000_000_000, x, y, z, w))
 
 
 _LOG_LEVEL = {0: 5, 1: 5, 2: 5, 3: 4, 4: 3, 5: 2, 6: 2, 7: 1}  # MAV_SEVERITY -> foxglove.Log
@@ -614,6 +655,9 @@ Batch = tuple[
 _NO_ROWS: tuple[list[Any], ...] = ()
 
 
+MAX_NEW_HEALTH_EVENTS = 32  # health events handed over per tick at most
+
+
 def _snapshot(session: BridgeSession) -> tuple[Any, ...]:
     st = session.stats
     decoder = {k: v for k, v in session.decoder.stats.as_dict().items() if k != "by_name"}
@@ -627,6 +671,9 @@ def _snapshot(session: BridgeSession) -> tuple[Any, ...]:
         st.stale_samples_skipped,
         st.rejected_values,
         decoder,
+        # the link-health events (the list grows; the encoder writes the new ones)
+        [(e["kind"], e["detail"]) for e in session.health_events[-MAX_NEW_HEALTH_EVENTS:]],
+        len(session.health_events),
     )
 
 
@@ -1089,17 +1136,22 @@ class _Encoder:
         self._ch_link = t["/link/stats"]
         self._ch_event = t["/events"]
         self._ch_log = t["/log"]
+        self._ch_tf = t["/tf"]
+        self._wall_minus_vehicle_ns: int | None = None  # at the latest ATTITUDE's arrival
         self._rx_decoder = codec.Decoder()
         self._tx_decoder = codec.Decoder()
         self._tlog = bytearray()
         self._tlog_bytes = 0
         self._pending: list[tuple[int, int, int, bytes]] = []  # log ns, publish ns, ch, data
         self._vehicle_us = 0
+        self.implausible = 0  # hot frames with a vehicle time beyond MAX_VEHICLE_US
+        self.unrecordable = 0  # datagrams that raised while being recorded (should be 0)
         self._steps_total = 0
         self._latency: list[float] = []
         self._state: str | None = None
         self._stale = False
         self._stale_events = 0
+        self._health_events = 0  # link-health events written so far
         self._vehicle_armed: bool | None = None
         self._vehicle_failsafe = False
         self._last_seq: dict[int, int] = {}
@@ -1167,7 +1219,12 @@ class _Encoder:
                 f.close()
 
     def summary(self) -> dict[str, Any]:
-        return {
+        extra = {
+            k: v
+            for k, v in (("implausible", self.implausible), ("unrecordable", self.unrecordable))
+            if v
+        }
+        return extra | {
             "messages": self.mcap.message_count,
             "chunks": len(self.mcap.chunk_indexes),
             "channel_messages": {
@@ -1212,7 +1269,11 @@ class _Encoder:
             batch.sort(key=_arrival)
         for t, direction, data in batch:
             unix_us = int((t + offset_s) * 1e6)
-            self._datagram(data, direction, unix_us)
+            try:
+                self._datagram(data, direction, unix_us)
+            except (struct.error, OverflowError, ValueError):
+                # a value no check above foresaw: the datagram is lost, not the recording
+                self.unrecordable += 1
         if rows:
             self._steps(rows, snap[4] if snap is not None else 0)
         if snap is not None:
@@ -1258,32 +1319,42 @@ class _Encoder:
                 i = end
                 continue
             st, kind = entry
+            if not frame_crc_ok(data, i, msgid):
+                self._slow_frame(data[i:end], direction, pub_ns)  # counted, not plotted
+                i = end
+                continue
             start = i + codec.HEADER_V2_LEN
             if plen >= st.size:
                 v = st.unpack_from(data, start)
             else:
                 v = st.unpack(data[start : start + plen] + bytes(st.size - plen))
             i = end
+            if v[0] > MAX_VEHICLE_US:
+                self.implausible += 1
+                continue
+            # log time = publish time = the wall clock at arrival (or sending)
             if direction == 0:
                 if kind == _K_ATT:
                     self._vehicle_us = v[0] * 1000
-                    pending.append((v[0] * 1_000_000, pub_ns, self._ch_att, _json(_ATT % v)))
+                    self._wall_minus_vehicle_ns = pub_ns - v[0] * 1_000_000
+                    pending.append((pub_ns, pub_ns, self._ch_att, _json(_ATT % v)))
+                    pending.append((pub_ns, pub_ns, self._ch_tf, _transform(pub_ns, *v[1:4])))
                 elif kind == _K_IMU:
                     self._vehicle_us = v[0]
-                    pending.append((v[0] * 1000, pub_ns, self._ch_imu, _json(_IMU % v[:7])))
+                    pending.append((pub_ns, pub_ns, self._ch_imu, _json(_IMU % v[:7])))
                 elif kind == _K_TRUTH:
                     self._vehicle_us = v[0]
                     q = (v[1], v[2], v[3], v[4])
                     text = _TRUTH % (v[0], *q, *euler_zyx_from_quat(q), v[5], v[6], v[7])
-                    pending.append((v[0] * 1000, pub_ns, self._ch_truth, _json(text)))
+                    pending.append((pub_ns, pub_ns, self._ch_truth, _json(text)))
             elif kind == _K_SACT:
-                pending.append((v[0] * 1000, pub_ns, self._ch_cmd, _json(_SACT % v[:9])))
+                pending.append((pub_ns, pub_ns, self._ch_cmd, _json(_SACT % v[:9])))
             elif kind == _K_HILACT:
                 text = _HILACT % (v[0], *v[2:18])
-                pending.append((v[0] * 1000, pub_ns, self._ch_cmd, _json(text)))
+                pending.append((pub_ns, pub_ns, self._ch_cmd, _json(text)))
             elif kind == _K_SATT:
                 text = _SATT % (v[0] * 1000, v[5], v[6], v[7], v[8])
-                pending.append((v[0] * 1_000_000, pub_ns, self._ch_cmd, _json(text)))
+                pending.append((pub_ns, pub_ns, self._ch_cmd, _json(text)))
 
     def _slow(self, rest: bytes, direction: int, ts: bytes, pub_ns: int) -> None:
         """Bytes the fast path cannot frame: the codec's decoder finds what is valid."""
@@ -1310,7 +1381,8 @@ class _Encoder:
         m = r.msg
         pending = self._pending
         if isinstance(m, codec.SystemTime):
-            self._vehicle_us = max(self._vehicle_us, m.time_boot_ms * 1000)
+            if m.time_boot_ms * 1000 <= MAX_VEHICLE_US:
+                self._vehicle_us = max(self._vehicle_us, m.time_boot_ms * 1000)
         elif isinstance(m, codec.Heartbeat):
             armed = m.armed
             if armed != self._vehicle_armed:
@@ -1324,10 +1396,10 @@ class _Encoder:
                     "failsafe" if failsafe else "failsafe-cleared", "vehicle state critical"
                 )
         elif isinstance(m, codec.Statustext):
-            vt = self._vehicle_us * 1000
             kind = "failsafe" if m.text.startswith("failsafe") else "statustext"
-            pending.append((vt, pub_ns, self._ch_event, _event(kind, m.text, m.severity)))
-            pending.append((vt, pub_ns, self._ch_log, _log(vt, m.severity, m.text)))
+            event = _event(kind, m.text, m.severity, self._vehicle_us)
+            pending.append((pub_ns, pub_ns, self._ch_event, event))
+            pending.append((pub_ns, pub_ns, self._ch_log, _log(pub_ns, m.severity, m.text)))
         elif isinstance(m, codec.CommandAck):
             self._add_event("ack", f"command {m.command} result {m.result}")
 
@@ -1340,9 +1412,9 @@ class _Encoder:
             self._add_event("command", f"{name} {list(m.params[:2])}")
 
     def _add_event(self, kind: str, text: str, severity: int | None = None) -> None:
-        vt = self._vehicle_us * 1000
-        pub = time.time_ns()
-        self._pending.append((vt, pub, self._ch_event, _event(kind, text, severity)))
+        now = time.time_ns()
+        event = _event(kind, text, severity, self._vehicle_us)
+        self._pending.append((now, now, self._ch_event, event))
 
     def _steps(self, rows: tuple[list[Any], ...], t0: int) -> None:
         (times, angle, ref, torque, sigma, sigma_dot, alpha, saturated, latency) = rows
@@ -1350,7 +1422,9 @@ class _Encoder:
         self._latency.extend(latency)
         if not times:
             return
-        pub = time.time_ns()
+        offset = self._wall_minus_vehicle_ns
+        if offset is None:  # no ATTITUDE yet: the steps are placed at the wall clock now
+            offset = time.time_ns() - (t0 + round(times[-1] * 1e6)) * 1000
         ch_ctrl = self._ch_ctrl
         append = self._pending.append
         b = _BOOL
@@ -1358,7 +1432,7 @@ class _Encoder:
         for t, a, r, tq, sg, sd, al, sat in zip(
             times, angle, ref, torque, sigma, sigma_dot, alpha, saturated, strict=True
         ):
-            log_ns = (t0 + round(t * 1e6)) * 1000
+            log_ns = (t0 + round(t * 1e6)) * 1000 + offset
             text = _CTRL % (
                 t,
                 r[0],
@@ -1383,7 +1457,7 @@ class _Encoder:
                 tq[2],
                 b[sat[2]],
             )
-            append((log_ns, pub, ch_ctrl, _json(text)))
+            append((log_ns, log_ns, ch_ctrl, _json(text)))
 
     def _session_events(self, snap: tuple[Any, ...]) -> None:
         state, stale, stale_events, error = snap[0], snap[1], snap[2], snap[3]
@@ -1396,6 +1470,11 @@ class _Encoder:
         if self._stale and not stale:
             self._add_event("telemetry-back", "fresh samples again")
         self._stale = stale
+        if len(snap) > 10 and snap[10] != self._health_events:
+            new, total = snap[9], snap[10]
+            for kind, detail in new[max(0, len(new) - (total - self._health_events)) :]:
+                self._add_event(f"health:{kind}", detail)  # docs/link.md, the health record
+            self._health_events = total
         if error and self._state != "error":
             self._add_event("error", error)
             self._state = "error"
@@ -1424,9 +1503,9 @@ class _Encoder:
         }
         self._stats_rx, self._stats_tx, self._stats_steps = self.rx_frames, self.tx_frames, steps
         self._stats_vehicle_us = vehicle_us
-        self._pending.append(
-            (vehicle_us * 1000, time.time_ns(), self._ch_link, json.dumps(record).encode())
-        )
+        now = time.time_ns()
+        record["vehicle_time_us"] = vehicle_us
+        self._pending.append((now, now, self._ch_link, json.dumps(record).encode()))
 
     def _emit(self) -> None:
         pending = self._pending
@@ -1620,9 +1699,27 @@ def finish_manifest(
 
 
 def write_json_atomic(path: Path, record: dict[str, Any]) -> None:
+    """Write ``path`` through a temporary file and a rename; on failure (a full disk) the
+    temporary file is removed, the previous ``path`` stays whole, and OSError is raised."""
+    write_text_atomic(path, json.dumps(record, indent=2) + "\n")
+
+
+def write_text_atomic(path: Path, text: str) -> None:
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, path)
+    except OSError:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+
+
+# Space set aside in the run folder while a flight runs (a file of zeros, allocated at the
+# start) and freed just before metrics.json and the final manifest are written: a disk
+# that fills up mid-run still has room for them.
+RESERVE_NAME = ".space-reserve"
+RESERVE_BYTES = 1 << 20
 
 
 def _utc_now() -> str:
@@ -1677,9 +1774,32 @@ class RunRecording:
         self.compression = compression
         self.recorder: Recorder | None = None
         self.error: str | None = None
+        self.lost: list[str] = []  # what could not be written, said in the manifest
+        self.exit_code: int | None = None  # as finally recorded in the manifest
+
+    def reserve_space(self) -> None:
+        """Set ``RESERVE_BYTES`` aside for the files written at the end (best effort)."""
+        path = self.folder / RESERVE_NAME
+        try:
+            fd = os.open(path, os.O_CREAT | os.O_WRONLY | os.O_TRUNC, 0o600)
+        except OSError:
+            return
+        try:
+            os.posix_fallocate(fd, 0, RESERVE_BYTES)
+        except (OSError, AttributeError):
+            with contextlib.suppress(OSError):
+                os.unlink(path)
+        finally:
+            os.close(fd)
+
+    def release_space(self) -> None:
+        """Free the reserved space (before the final files are written)."""
+        with contextlib.suppress(OSError):
+            os.unlink(self.folder / RESERVE_NAME)
 
     def start(self) -> Recorder | None:
         check_writable(self.folder)
+        self.reserve_space()
         self.manifest["recording"] = {"enabled": self.record}
         try:
             write_json_atomic(self.folder / MANIFEST_NAME, self.manifest)
@@ -1704,10 +1824,17 @@ class RunRecording:
             self.error = self.recorder.error
         elif self.live is not None:
             self.live.close()
+        self.release_space()
+        if self.error and exit_code == 0:
+            exit_code = 1  # the flight flew but its recording is incomplete: a failure
+        self.exit_code = exit_code
         self.manifest = finish_manifest(
             self.manifest, status=status, exit_code=exit_code, recording=summary, error=error
         )
+        if self.lost:
+            self.manifest["lost"] = list(self.lost)
         try:
             write_json_atomic(self.folder / MANIFEST_NAME, self.manifest)
         except OSError as exc:
-            self.error = self.error or f"cannot write the manifest: {exc.strerror or exc}"
+            lost = f"manifest.json not completed (it still says 'running'): {exc.strerror or exc}"
+            self.error = f"{self.error}; {lost}" if self.error else lost

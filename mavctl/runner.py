@@ -131,6 +131,7 @@ def make_session(
         duration_s=spec.scenario.duration_s,
         torque_full_scale_nm=spec.torque_full_scale_nm,
         hover_thrust_n=hover_thrust_n(spec),
+        realtime=spec.timing == "realtime",
         latency_compensation=(
             PredictorConfig()
             if compensates_latency(
@@ -178,15 +179,15 @@ def _rows(rows: list[Any], dtype: type) -> np.ndarray:
 
 def trace_arrays(trace: Trace) -> dict[str, np.ndarray]:
     return {
-        "time_s": np.fromiter(trace.time_s, dtype=float, count=len(trace.time_s)),
-        "angle_rad": _rows(trace.angle_rad, float),
-        "rate_rad_s": _rows(trace.rate_rad_s, float),
-        "ref_rad": _rows(trace.ref_rad, float),
-        "torque_nm": _rows(trace.torque_nm, float),
-        "sigma": _rows(trace.sigma, float),
-        "sigma_dot": _rows(trace.sigma_dot, float),
-        "alpha": _rows(trace.alpha, float),
-        "saturated": _rows(trace.saturated, bool),
+        "time_s": trace.time_s.to_numpy(),
+        "angle_rad": trace.angle_rad.to_numpy(),
+        "rate_rad_s": trace.rate_rad_s.to_numpy(),
+        "ref_rad": trace.ref_rad.to_numpy(),
+        "torque_nm": trace.torque_nm.to_numpy(),
+        "sigma": trace.sigma.to_numpy(),
+        "sigma_dot": trace.sigma_dot.to_numpy(),
+        "alpha": trace.alpha.to_numpy(),
+        "saturated": trace.saturated.to_numpy(),
     }
 
 
@@ -250,8 +251,24 @@ def run_metrics(spec: RunSpec, session: BridgeSession, wall_s: float) -> dict[st
             **_prediction(session),
         },
     }
+    health = health_record(spec, session)
+    if health is not None:
+        record["health"] = health
     judge_record(record, judge_run(spec, arr, record.get("health")))
     return record
+
+
+def health_record(spec: RunSpec, session: BridgeSession) -> dict[str, Any] | None:
+    """``record["health"]`` (the flight judge reads it, docs/link.md "The health record"):
+    always for realtime runs, for lockstep only when something happened (a clean lockstep
+    record stays as it was)."""
+    health = session.health
+    out = health.as_dict()
+    if spec.timing != "realtime" and not (
+        health.stale_s or health.failsafe_s or health.behind_s or health.dropped_stale_samples
+    ):
+        return None
+    return out
 
 
 # Step metrics that describe a response; on a diverged or inverted axis there is none, so
@@ -334,6 +351,7 @@ def _robustness(session: BridgeSession) -> dict[str, Any]:
         "foreign_sender": st.foreign_sender,
         "duplicate_acks": st.duplicate_acks,
         "config_rounds": st.config_rounds,
+        "future_samples": st.future_samples,
     }
     verifier = session.decoder.verifier
     signing = getattr(verifier, "stats", None)

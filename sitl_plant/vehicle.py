@@ -53,6 +53,7 @@ from sitl_plant.integrator import integrate
 from sitl_plant.params import PlantParams
 from sitl_plant.scenario import Scenario
 from sitl_plant.sensors import SensorModel, SensorParams
+from sitl_plant.services import GroundServices
 
 LOCKSTEP = "lockstep"
 REALTIME = "realtime"
@@ -78,6 +79,25 @@ MAX_RATE_HZ = 10_000.0
 # flown. (Controls slightly beyond +-1 are clipped and reported as saturation.)
 CONTROL_LIMIT = 10.0
 BODY_RATE_LIMIT_RAD_S = 1000.0  # as mavctl.link.session.RATE_LIMIT_RAD_S
+# Ground-station system ids that may command by default: 255 (the usual GCS id, also the
+# bridge's), 245 (MAVSDK's default). Entries are (system id, component id or None = any).
+DEFAULT_ACCEPT_FROM: frozenset[tuple[int, int | None]] = frozenset({(255, None), (245, None)})
+COMMAND_MESSAGES = (
+    codec.CommandLong,
+    codec.SetActuatorControlTarget,
+    codec.HilActuatorControls,
+    codec.SetAttitudeTarget,
+)
+# Message-interval floors: the control streams may run up to MAX_RATE_HZ, the others
+# (HEARTBEAT, SYSTEM_TIME, ATTITUDE_QUATERNION, HIL_STATE_QUATERNION) up to 1 kHz.
+CONTROL_STREAM_FLOOR_US = round(1e6 / MAX_RATE_HZ)
+OTHER_STREAM_FLOOR_US = 1000
+# The streams a SET_MESSAGE_INTERVAL may configure together: at most this many bytes per
+# second for one copy (frame sizes as signed frames). The default 1 kHz set is ~0.13 MB/s.
+STREAM_BUDGET_B_S = 1_500_000
+# The vehicle's own rate loop (SET_ATTITUDE_TARGET, levelling) runs at least this often
+# (1 kHz), whatever the telemetry period.
+INNER_LOOP_US = 1000
 
 
 @dataclass(frozen=True, slots=True)
@@ -93,17 +113,31 @@ class VehicleConfig:
     angle_loop_gain_1_s: Vec3 = (6.0, 6.0, 4.0)  # attitude quaternion / failsafe levelling
     saturation_report_interval_s: float = 1.0
     rates_hz: dict[int, float] = field(default_factory=lambda: dict(DEFAULT_RATES_HZ))
-    # Commands are taken only from this system (None: any) and component (None: any).
-    peer_system_id: int | None = 255
-    peer_component_id: int | None = None
+    # Commands are taken only from these (system id, component id or None = any), and,
+    # once bound (first ARM; with signing, first authenticated frame), only from the one
+    # commander; see ``Vehicle.commander``.
+    accept_from: frozenset[tuple[int, int | None]] = DEFAULT_ACCEPT_FROM
     # lockstep: the latest telemetry unanswered for this long (adapter's clock) is sent again
     lockstep_resend_s: float = 0.05
+    # realtime: a setpoint stamped longer ago than this (vehicle time) is refused, counted
+    max_setpoint_age_s: float = 0.5
+    # realtime: time is integrated in steps of at most this, the failsafe checked before
+    # each, so a gap after a stall becomes failsafe periods instead of one long step
+    max_integration_step_s: float = 0.01
+    # Ground-station services (parameters, missions, modes...: sitl_plant.services) and the
+    # mode the vehicle boots in (PX4 main mode: 6 OFFBOARD, 7 STABILIZED).
+    ground_services: bool = False
+    boot_mode: int = 6
 
     def __post_init__(self) -> None:
         if self.timing not in (LOCKSTEP, REALTIME):
             raise ValueError(f"timing must be {LOCKSTEP!r} or {REALTIME!r}, not {self.timing!r}")
         if self.failsafe_timeout_s <= 0.0:
             raise ValueError("failsafe timeout must be positive")
+        if self.max_setpoint_age_s <= 0.0:
+            raise ValueError("max setpoint age must be positive")
+        if not (0.0 < self.max_integration_step_s <= 1.0):
+            raise ValueError("max integration step must be in (0, 1] s")
 
 
 @dataclass(slots=True)
@@ -121,11 +155,17 @@ class VehicleStats:
 class VehicleLinkStats:
     """What the vehicle refused or repeated on the link (all counts)."""
 
-    foreign_sender: int = 0  # frames from another system/component than the peer's
+    foreign_sender: int = 0  # command frames from ids outside ``accept_from``
+    refused_commander: int = 0  # command frames from an accepted id, not the bound commander
+    denied_commands: int = 0  # COMMAND_ACK DENIED sent for the two above
+    denied_intervals: int = 0  # SET_MESSAGE_INTERVAL beyond a floor or the stream budget
+    commander_bindings: int = 0  # times a commander was bound
     wrong_target: int = 0  # commands addressed to another system/component
     rejected_values: int = 0  # non-finite or implausible setpoint fields
     stale_commands: int = 0  # setpoints older than the latest one taken
     future_commands: int = 0  # setpoints stamped after the vehicle's current time
+    expired_commands: int = 0  # realtime: setpoints older than max_setpoint_age_s
+    gap_substeps: int = 0  # realtime: extra integration steps a long advance was cut into
     duplicate_commands: int = 0  # the same COMMAND_LONG frame again (answered once)
     telemetry_resends: int = 0  # lockstep: the latest sample sent again, unanswered
     failsafe_seconds: float = 0.0  # vehicle time spent levelling itself
@@ -194,6 +234,18 @@ class Vehicle:
         self._last_saturation_report_us = -(10**12)
         self.last_saturated = False
         self.outbox: list[bytes] = []
+        # Replies for the sender of the datagram being handled only (refusals): the
+        # adapter sends them to that address, not to every peer.
+        self.direct: list[bytes] = []
+        # The one peer commands are taken from: (adapter's source, system id, component id).
+        self.commander: tuple[object, int, int] | None = None
+        self.last_authenticated = False  # the latest datagram held a verified signed frame
+        self._source: object = None
+        self._sender = (0, 0)  # realtime: setpoint stamps are ordered per sender
+        self._stamps: dict[tuple[int, int], int] = {}
+        self._foreign_lag_us: dict[tuple[int, int], int] = {}  # senders of another clock
+        cfg = self.config
+        self.services = GroundServices(self, cfg.boot_mode) if cfg.ground_services else None
 
     # ----------------------------------------------------------------------------------
     # Properties the adapters use
@@ -223,9 +275,15 @@ class Vehicle:
     # ----------------------------------------------------------------------------------
     # Inputs
 
-    def on_datagram(self, data: bytes, wall_s: float) -> list[bytes]:
-        """Handle one received datagram; return the datagrams to send right away."""
+    def on_datagram(self, data: bytes, wall_s: float, source: object = None) -> list[bytes]:
+        """Handle one received datagram; return the datagrams to send right away (to every
+        peer). ``source`` names the sender (the UDP adapter passes its address): commands
+        are taken from one bound source only. Replies meant for that sender alone are left
+        in ``direct``."""
         self._last_rx_s = wall_s
+        self._source = source
+        self.last_authenticated = False
+        self.direct = []
         for rx in self.decoder.feed(data):
             self._handle(rx, wall_s)
         out, self.outbox = self.outbox, []
@@ -235,14 +293,69 @@ class Vehicle:
         """A HEARTBEAT for a peer that just appeared (the adapter calls it once per peer)."""
         return [self.encoder.encode(self._heartbeat())]
 
+    @property
+    def signing(self) -> bool:
+        return self.decoder.verifier is not None
+
+    def accepts_id(self, sysid: int, compid: int) -> bool:
+        """True when (sysid, compid) is one of the ground stations that may command."""
+        acc = self.config.accept_from
+        return (sysid, None) in acc or (sysid, compid) in acc
+
+    def release_commander(self) -> None:
+        """Forget the bound commander (after a flight); the next ARM binds again."""
+        self.commander = None
+
+    def _may_command(self, rx: codec.Received) -> bool:
+        """Who may command: an accepted id, and once a commander is bound only that one
+        (same source, same ids). Binding: the first authenticated frame with signing on,
+        else the first ARM. Refused COMMAND_LONGs get COMMAND_ACK DENIED (to the sender)."""
+        msg = rx.msg
+        who = (self._source, rx.sysid, rx.compid)
+        if not self.accepts_id(rx.sysid, rx.compid):
+            self.link.foreign_sender += 1
+            return self._refuse(rx)
+        if self.commander is None:
+            arming = (
+                isinstance(msg, codec.CommandLong)
+                and msg.command == codec.MAV_CMD_COMPONENT_ARM_DISARM
+                and msg.params[0] == 1.0
+            )
+            if arming and not self.signing:
+                self.commander = who
+                self.link.commander_bindings += 1
+            return True
+        if who != self.commander:
+            self.link.refused_commander += 1
+            return self._refuse(rx)
+        return True
+
+    def _refuse(self, rx: codec.Received) -> bool:
+        msg = rx.msg
+        if isinstance(msg, codec.CommandLong):
+            self.link.denied_commands += 1
+            ack = codec.CommandAck(msg.command, codec.MAV_RESULT_DENIED, rx.sysid, rx.compid)
+            self.direct.append(self.encoder.encode(ack))
+        return False
+
     def _handle(self, rx: codec.Received, wall_s: float) -> None:
         msg = rx.msg
         cfg = self.config
-        if (cfg.peer_system_id is not None and rx.sysid != cfg.peer_system_id) or (
-            cfg.peer_component_id is not None and rx.compid != cfg.peer_component_id
+        services = self.services
+        if services is not None and services.on_public(rx):
+            return  # read-only requests (parameters, mission lists): whoever asks
+        if rx.signed and self.signing:
+            self.last_authenticated = True
+            if self.commander is None and self.accepts_id(rx.sysid, rx.compid):
+                self.commander = (self._source, rx.sysid, rx.compid)
+                self.link.commander_bindings += 1
+        if not isinstance(msg, COMMAND_MESSAGES) and not (
+            services is not None and services.commands(msg)
         ):
-            self.link.foreign_sender += 1
+            return  # heartbeats and the rest: nothing to act on
+        if not self._may_command(rx):
             return
+        self._sender = (rx.sysid, rx.compid)
         target = getattr(msg, "target_system", None)
         if target is not None and (
             target not in (0, cfg.system_id)
@@ -264,20 +377,49 @@ class Vehicle:
             self._hil_actuators(msg)
         elif isinstance(msg, codec.SetAttitudeTarget):
             self._attitude_target_msg(msg)
+        elif services is not None:
+            services.on_message(rx)
 
     def _fresh(self, stamp_us: int) -> bool:
         """A setpoint older than the latest one taken never replaces it (reordering); one
-        stamped later than the vehicle's own time answers no sample and is refused too."""
+        stamped later than the vehicle's own time answers no sample and is refused too.
+
+        Realtime: stamps are ordered per sender. A sender whose first setpoint is stamped
+        further ahead of the vehicle's time than ``max_setpoint_age_s`` stamps another clock
+        (MAVSDK stamps its host's uptime): its setpoints are never compared with vehicle
+        time; their age is their lag beyond the smallest lag seen from that sender."""
+        cfg = self.config
+        if cfg.timing == REALTIME:
+            key = self._sender
+            if stamp_us < self._stamps.get(key, -1):
+                self.link.stale_commands += 1
+                return False
+            best = self._foreign_lag_us.get(key)
+            ahead_us = stamp_us - self.time_us
+            if best is None and key not in self._stamps and ahead_us > cfg.max_setpoint_age_s * 1e6:
+                best = self._foreign_lag_us[key] = -ahead_us
+            if best is not None:
+                lag = self.time_us - stamp_us
+                if lag < best:
+                    self._foreign_lag_us[key] = best = lag
+                if lag - best > cfg.max_setpoint_age_s * 1e6:
+                    self.link.expired_commands += 1
+                    return False
+                return True
         if stamp_us < self._last_setpoint_us:
             self.link.stale_commands += 1
             return False
         if stamp_us > self.time_us:
             self.link.future_commands += 1
             return False
+        if cfg.timing == REALTIME and self.time_us - stamp_us > cfg.max_setpoint_age_s * 1e6:
+            self.link.expired_commands += 1  # answers a sample of long ago: not flown
+            return False
         return True
 
     def _accept(self, stamp_us: int, *, ms_resolution: bool = False) -> None:
         self._last_setpoint_us = stamp_us
+        self._stamps[self._sender] = stamp_us
         self.stats.commands += 1
         self._last_command_us = self.time_us
         if self.failsafe:
@@ -375,19 +517,66 @@ class Vehicle:
     def _command_long(self, m: codec.CommandLong) -> None:
         result = codec.MAV_RESULT_UNSUPPORTED
         if m.command == codec.MAV_CMD_COMPONENT_ARM_DISARM:
-            arm = m.params[0] >= 0.5
-            if arm and not self.armed:
+            # param1 is 1 (arm) or 0 (disarm); anything else (NaN, 0.7) is refused
+            arm = m.params[0] == 1.0
+            if not arm and m.params[0] != 0.0:
+                result = codec.MAV_RESULT_DENIED
+            elif arm and not self.armed:
                 self._arm()
+                result = codec.MAV_RESULT_ACCEPTED
             elif not arm and self.armed:
                 self.armed = False
                 self._say(codec.MAV_SEVERITY_INFO, "disarmed")
-            result = codec.MAV_RESULT_ACCEPTED
+                self._end_flight()
+                result = codec.MAV_RESULT_ACCEPTED
+            else:
+                result = codec.MAV_RESULT_ACCEPTED
         elif m.command == codec.MAV_CMD_SET_MESSAGE_INTERVAL:
             result = self._set_interval(m.params[0], m.params[1])
-        self.outbox.append(self.encoder.encode(codec.CommandAck(m.command, result)))
+        elif self.services is not None:
+            result = self.services.command(m)
+        to = self._sender if self.services is not None else (0, 0)  # ground stations: ACK by id
+        self.outbox.append(self.encoder.encode(codec.CommandAck(m.command, result, *to)))
+
+    def command(self, m: codec.CommandLong) -> None:
+        """Handle a command (COMMAND_LONG, or a COMMAND_INT converted to it) and ACK it."""
+        self._command_long(m)
+
+    def set_stream_interval(self, msgid: int, interval_us: float) -> int:
+        """SET_MESSAGE_INTERVAL's effect (0: default rate, < 0: off); a MAV_RESULT."""
+        return self._set_interval(float(msgid), interval_us)
+
+    def say(self, severity: int, text: str) -> None:
+        """Send a STATUSTEXT with the next datagram."""
+        self._say(severity, text)
+
+    def _end_flight(self) -> None:
+        """After a disarm: the commander is released and the streams go back to the
+        configured rates (a rate raised for one flight does not outlive it)."""
+        self.release_commander()
+        self.streams = {
+            msgid: _Stream(round(1e6 / hz), self.time_us)
+            for msgid, hz in self.config.rates_hz.items()
+        }
+
+    def stream_bytes_per_s(self, streams: dict[int, _Stream] | None = None) -> float:
+        """What one copy of the configured streams costs, bytes/s (signed frame sizes)."""
+        total = 0.0
+        for msgid, st in (streams if streams is not None else self.streams).items():
+            if st.interval_us > 0:
+                total += _FRAME_BYTES.get(msgid, 80) * 1e6 / st.interval_us
+        return total
 
     def _set_interval(self, msgid_f: float, interval_us_f: float) -> int:
-        if not codec.finite(msgid_f, interval_us_f):
+        result = self._set_interval_checked(msgid_f, interval_us_f)
+        if result == codec.MAV_RESULT_DENIED:
+            self.link.denied_intervals += 1
+        return result
+
+    def _set_interval_checked(self, msgid_f: float, interval_us_f: float) -> int:
+        if not codec.finite(msgid_f, interval_us_f) or not (
+            0.0 <= msgid_f < 2**24 and -1e9 <= interval_us_f <= 1e9
+        ):
             return codec.MAV_RESULT_DENIED
         msgid = int(msgid_f)
         if msgid not in DEFAULT_RATES_HZ:
@@ -400,11 +589,16 @@ class Vehicle:
             interval_us = 0  # disabled
         else:
             interval_us = round(interval_us_f)
-            if interval_us < int(1e6 / MAX_RATE_HZ):
+            control = msgid in (ATTITUDE_ID, HIGHRES_IMU_ID)
+            if interval_us < (CONTROL_STREAM_FLOOR_US if control else OTHER_STREAM_FLOOR_US):
                 return codec.MAV_RESULT_DENIED
         if interval_us == 0 and msgid == ATTITUDE_ID:
             return codec.MAV_RESULT_DENIED  # ATTITUDE is the loop's clock
-        self.streams[msgid] = _Stream(interval_us, self.time_us)
+        proposed = dict(self.streams)
+        proposed[msgid] = _Stream(interval_us, self.time_us)
+        if self.stream_bytes_per_s(proposed) > STREAM_BUDGET_B_S:
+            return codec.MAV_RESULT_DENIED
+        self.streams[msgid] = proposed[msgid]
         return codec.MAV_RESULT_ACCEPTED
 
     def _arm(self) -> None:
@@ -459,6 +653,11 @@ class Vehicle:
         target_us = round(time_s * 1e6)
         if target_us > self.time_us:
             if self.armed:
+                step_us = max(1, round(self.config.max_integration_step_s * 1e6))
+                while target_us - self.time_us > step_us:  # a gap (a stall): bounded steps
+                    self.link.gap_substeps += 1
+                    self._check_failsafe(self.time_us + step_us)
+                    self._integrate(step_us)
                 self._check_failsafe(target_us)
                 self._integrate(target_us - self.time_us)
             else:
@@ -481,6 +680,25 @@ class Vehicle:
             self._say(codec.MAV_SEVERITY_CRITICAL, "failsafe: setpoint lost, levelling")
 
     def _integrate(self, duration_us: int) -> None:
+        if duration_us > INNER_LOOP_US and self._own_loop_flies():
+            # the vehicle's own rate loop runs at its own rate, not at the telemetry rate
+            n = -(-duration_us // INNER_LOOP_US)
+            for k in range(n):
+                self._integrate_once(duration_us * (k + 1) // n - duration_us * k // n)
+            return
+        self._integrate_once(duration_us)
+
+    def _own_loop_flies(self) -> bool:
+        return (
+            self.failsafe
+            or (self.services is not None and self.services.holding)
+            or (
+                self._use_motors
+                and (self._rate_target is not None or self._attitude_target is not None)
+            )
+        )
+
+    def _integrate_once(self, duration_us: int) -> None:
         t0 = (self.time_us - self.arm_time_us) * 1e-6
         u = self._plant_input(t0)
         self.state = integrate(self.state, u, self.params, t0, duration_us * 1e-6)
@@ -488,7 +706,7 @@ class Vehicle:
 
     def _plant_input(self, t_s: float) -> PlantInput:
         disturbance = self.scenario.disturbance_at(t_s)
-        if self.failsafe:
+        if self.failsafe or (self.services is not None and self.services.holding):
             # Level: roll and pitch to zero, hold yaw, through the motors.
             _, _, yaw = euler_zyx_from_quat(self.state.quat)
             rates = self._rates_for_attitude(quat_from_euler_zyx(0.0, 0.0, yaw))
@@ -556,6 +774,8 @@ class Vehicle:
                 stream.next_due_us = now + stream.interval_us
             if msgid == HEARTBEAT_ID:
                 out.append(self.encoder.encode(self._heartbeat()))
+                if self.services is not None:
+                    out.extend(self.services.with_heartbeat())
                 continue
             if msgid == SYSTEM_TIME_ID:
                 out.append(self.encoder.encode(codec.SystemTime(0, now // 1000)))
@@ -606,8 +826,9 @@ class Vehicle:
         status = codec.MAV_STATE_ACTIVE if self.armed else codec.MAV_STATE_STANDBY
         if self.failsafe:
             status = codec.MAV_STATE_CRITICAL
+        mode = self.services.custom_mode if self.services is not None else 0
         return codec.Heartbeat(
-            codec.MAV_TYPE_QUADROTOR, codec.MAV_AUTOPILOT_GENERIC, base, 0, status
+            codec.MAV_TYPE_QUADROTOR, codec.MAV_AUTOPILOT_GENERIC, base, mode, status
         )
 
     def _say(self, severity: int, text: str) -> None:
@@ -645,6 +866,17 @@ def plant_params_for(scenario: Scenario, physics_rate_hz: float = 1000.0) -> Pla
         physics_rate_hz=physics_rate_hz,
         **kwargs,  # type: ignore[arg-type]
     )
+
+
+# Signed frame sizes of the streams (header 10 + payload + CRC 2 + signature 13), bytes.
+_FRAME_BYTES: dict[int, int] = {
+    HEARTBEAT_ID: 34,
+    SYSTEM_TIME_ID: 37,
+    ATTITUDE_ID: 53,
+    ATTITUDE_QUATERNION_ID: 73,
+    HIGHRES_IMU_ID: 88,
+    HIL_STATE_QUATERNION_ID: 89,
+}
 
 
 def _hover_split(total_n: float) -> tuple[float, float, float, float]:
