@@ -51,12 +51,10 @@ class QueueProbe:
             fd = sock.fileno()
         except (OSError, ImportError, ValueError):
             return
-        try:
-            # the first call turns receive timestamps on (and fails: nothing stamped yet);
-            # SO_TIMESTAMPNS must stay off, with it the kernel keeps the stamp for recvmsg
+        # the first call turns receive timestamps on (and fails: nothing stamped yet);
+        # SO_TIMESTAMPNS must stay off, with it the kernel keeps the stamp for recvmsg
+        with contextlib.suppress(OSError):
             fcntl.ioctl(fd, SIOCGSTAMPNS, bytes(16))
-        except OSError:
-            pass
         self._fd = fd
 
     @property

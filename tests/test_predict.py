@@ -176,3 +176,29 @@ def test_jittery_lossy_link_settles_with_compensation_and_the_trace_stays_honest
         for t, ref in zip(trace.time_s, trace.ref_rad, strict=True):
             if abs(t - 0.5) < 0.01 or abs(t - 2.0) < 0.01:
                 assert ref == r.spec.scenario.reference_at(t)
+
+
+def test_command_delay_is_bounded_whatever_the_ages() -> None:
+    """A starved bridge once took its own backlog for a 1.1 s link: the estimate never
+    exceeds max_command_delay_s."""
+    p = LatencyPredictor(INERTIA, PredictorConfig(drift=0.0, max_command_delay_s=0.05))
+    p.observe(0.0, 0.0)
+    for k in range(1, 500):
+        p.observe(k * 0.001 + 1.0, k * 0.001)  # every sample a second late
+    assert p.command_delay_s() == 0.05
+    with pytest.raises(ValueError, match="max command delay"):
+        PredictorConfig(max_command_delay_s=2.0)
+
+
+def test_time_in_the_bridges_own_queue_is_not_taken_for_link_delay() -> None:
+    """The session hands the predictor the datagram's arrival at the socket: samples that
+    waited 30 ms in the bridge's queue leave the command delay at the link's (zero here)."""
+    s = make_session(RunSpec(load_scenario("paper-nominal"), timing="realtime"))
+    from tests.test_session import fly, sample
+
+    fly(s)
+    for k in range(100):
+        queued = 0.03 if k >= 10 else 0.0
+        sample(s, 1000 * k, now=k * 0.001 + queued, queued=queued)
+    assert s.predictor is not None
+    assert s.predictor.command_delay_s() == pytest.approx(0.0, abs=1e-9)

@@ -4,8 +4,17 @@ from __future__ import annotations
 
 import math
 
+import pytest
+
 from mavctl.link import codec
-from mavctl.link.session import ARMING, CONFIGURING, FLYING, WAIT_HEARTBEAT
+from mavctl.link.session import (
+    ARMING,
+    ATTITUDE_ID,
+    CONFIGURING,
+    FLYING,
+    HIGHRES_IMU_ID,
+    WAIT_HEARTBEAT,
+)
 from mavctl.runner import RunSpec, make_session
 from sitl_plant.scenario import load_scenario
 
@@ -31,14 +40,13 @@ def fly(s) -> None:  # type: ignore[no-untyped-def]
     assert s.state == FLYING
 
 
-def sample(s, t_us: int, now: float = 0.0, roll: float = 0.0) -> list[codec.Message]:  # type: ignore[no-untyped-def]
-    out = s.on_datagram(
-        VEH.encode(codec.Attitude(t_us // 1000, roll, 0.0, 0.0, 0.0, 0.0, 0.0)), now
-    )
-    out += s.on_datagram(
-        VEH.encode(codec.HighresImu(t_us, (0.0, 0.0, -9.81), (0.0, 0.0, 0.0))), now
-    )
-    return decode(out)
+def sample(  # type: ignore[no-untyped-def]
+    s, t_us: int, now: float = 0.0, roll: float = 0.0, queued: float = 0.0, newer: bool = False
+) -> list[codec.Message]:
+    """One sample as the vehicle sends it: ATTITUDE and HIGHRES_IMU in one datagram."""
+    pair = VEH.encode(codec.Attitude(t_us // 1000, roll, 0.0, 0.0, 0.0, 0.0, 0.0))
+    pair += VEH.encode(codec.HighresImu(t_us, (0.0, 0.0, -9.81), (0.0, 0.0, 0.0)))
+    return decode(s.on_datagram(pair, now, queued, newer))
 
 
 def test_handshake_requests_intervals_then_arms() -> None:
@@ -195,3 +203,86 @@ def test_a_refused_sample_is_answered_with_the_held_torque_so_lockstep_goes_on()
     assert held.controls[:3] == first.controls[:3]  # the last torque, held
     assert s.stats.rejected_values == 1 and s.stats.commands_held == 1
     assert s.stats.samples == 1  # the controller ran once only
+
+
+def realtime_session():  # type: ignore[no-untyped-def]
+    s = make_session(
+        RunSpec(load_scenario("paper-nominal"), timing="realtime", latency_compensation="off")
+    )
+    fly(s)
+    return s
+
+
+def test_realtime_samples_older_than_the_stale_timeout_are_dropped_not_answered() -> None:
+    """A bridge resumed after a stall finds its queue full of old samples: it drops them
+    (counted, one event per run of drops) and answers the first fresh one."""
+    s = realtime_session()
+    assert sample(s, 0, now=0.0)  # answered: sets the clock floor
+    answers = [sample(s, 1000 * k, now=3.0, queued=3.0 - 0.001 * k) for k in range(1, 50)]
+    assert not any(answers)
+    h = s.health
+    assert h.dropped_stale_samples == 49 and h.max_queue_wait_s == pytest.approx(2.999)
+    assert [e["kind"] for e in h.events].count("dropped-stale") == 1
+    assert h.behind_s == 0.0 or "behind" in [e["kind"] for e in h.events]
+    assert sample(s, 3_000_000, now=3.0)  # fresh again: answered
+
+
+def test_realtime_late_and_superseded_samples_are_skipped_and_make_the_session_behind() -> None:
+    s = realtime_session()
+    sample(s, 0, now=0.0)
+    assert not sample(s, 1000, now=0.001, newer=True)  # a newer one waits behind it
+    assert not sample(s, 2000, now=0.002 + 0.08, queued=0.08)  # 80 ms in our queue: late
+    assert sample(s, 90_000, now=0.090)  # on time
+    h = s.health
+    assert h.dropped_late_samples == 1 and h.superseded_samples == 1
+    assert h.dropped_stale_samples == 0
+    assert [e["kind"] for e in h.events] == ["behind"]
+
+
+def test_lockstep_never_drops_old_samples() -> None:
+    s = session()
+    fly(s)
+    sample(s, 0, now=0.0)
+    assert sample(s, 1000, now=10.0, queued=5.0)  # lockstep: time is the vehicle's
+    assert s.health.dropped_stale_samples == 0 and s.health.events == []
+
+
+def _behind_for(s, seconds: float, t0: float = 0.0) -> list[bytes]:  # type: ignore[no-untyped-def]
+    """Feed samples at 1 kHz of which the bridge answers only every third (superseded)."""
+    out: list[bytes] = []
+    for k in range(int(seconds * 1000)):
+        t = t0 + k * 0.001
+        pair = VEH.encode(codec.Attitude(round(t * 1000), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        pair += VEH.encode(codec.HighresImu(round(t * 1e6), (0.0, 0.0, -9.81), (0.0,) * 3))
+        out += s.on_datagram(pair, t, 0.0, k % 3 != 0)
+    return out
+
+
+def test_behind_for_long_enough_asks_for_half_the_rate_and_reads_the_ack() -> None:
+    s = realtime_session()
+    out = decode(_behind_for(s, 1.2))
+    asks = [m for m in out if isinstance(m, codec.CommandLong)]
+    assert [int(m.params[0]) for m in asks] == [ATTITUDE_ID, HIGHRES_IMU_ID]
+    assert all(m.command == codec.MAV_CMD_SET_MESSAGE_INTERVAL for m in asks)
+    assert {m.params[1] for m in asks} == {2000.0}  # 500 Hz
+    assert s.health.granted_rate_hz == 1000.0  # not before the vehicle says so
+    ok = codec.MAV_RESULT_ACCEPTED
+    for _ in asks:
+        s.on_datagram(VEH.encode(codec.CommandAck(codec.MAV_CMD_SET_MESSAGE_INTERVAL, ok)), 1.2)
+    h = s.health
+    assert h.granted_rate_hz == 500.0 and h.requested_rate_hz == 1000.0
+    kinds = [e["kind"] for e in h.events]
+    assert kinds == ["behind", "rate-requested", "rate-granted"]
+
+
+def test_a_refused_lower_rate_is_said_and_not_asked_again() -> None:
+    s = realtime_session()
+    asks = [m for m in decode(_behind_for(s, 1.2)) if isinstance(m, codec.CommandLong)]
+    assert asks
+    denied = codec.MAV_RESULT_DENIED
+    s.on_datagram(VEH.encode(codec.CommandAck(codec.MAV_CMD_SET_MESSAGE_INTERVAL, denied)), 1.2)
+    assert s.health.granted_rate_hz == 1000.0
+    assert [e["kind"] for e in s.health.events][-1] == "rate-refused"
+    later = decode(_behind_for(s, 1.5, t0=1.2) + s.on_timer(2.8))
+    assert not any(isinstance(m, codec.CommandLong) for m in later)
+    assert s.state == FLYING  # a refused lower rate does not end the flight

@@ -197,3 +197,46 @@ def test_attitude_target_rates_are_flown_by_the_inner_loop() -> None:
         v.step_lockstep()
     assert v.state.r == pytest.approx(0.5, abs=0.02)
     assert abs(v.state.p) < 1e-3 and abs(v.state.q) < 1e-3
+
+
+def test_realtime_gap_after_a_stall_is_integrated_in_bounded_steps_as_failsafe() -> None:
+    """A plant process paused 3 s wakes and advances over the whole gap: in steps of at
+    most max_integration_step_s, the failsafe checked before each, so the held command
+    acts only until the failsafe time-out and the vehicle levels itself for the rest
+    (one step over the gap spun it at 127 rad/s)."""
+    v = vehicle("realtime", failsafe_timeout_s=0.5)
+    arm(v)
+    v.advance_to(0.001)
+    roll_torque = codec.SetActuatorControlTarget(v.time_us, (0.3, 0.0, 0.0, 0.5) + (0.0,) * 4)
+    v.on_datagram(GCS.encode(roll_torque), 0.0)
+    v.advance_to(3.001)  # the stall: one call over 3 s
+    assert v.link.gap_substeps >= 299  # 10 ms steps
+    assert v.failsafe and v.link.failsafe_seconds == pytest.approx(2.5, abs=0.011)
+    assert max(abs(w) for w in v.state.rate_frd_rad_s) < 1.0
+    roll, pitch, _ = euler_zyx_from_quat(v.state.quat)
+    assert abs(roll) < math.radians(5.0) and abs(pitch) < math.radians(5.0)
+
+
+def test_realtime_setpoints_older_than_the_maximum_age_are_refused() -> None:
+    v = vehicle("realtime", max_setpoint_age_s=0.5)
+    arm(v)
+    v.advance_to(2.0)
+    old = codec.SetActuatorControlTarget(v.time_us - 600_000, (0.5,) + (0.0,) * 7)
+    v.on_datagram(GCS.encode(old), 0.0)
+    assert v.link.expired_commands == 1 and v.stats.commands == 0
+    recent = codec.SetActuatorControlTarget(v.time_us - 400_000, (0.5,) + (0.0,) * 7)
+    v.on_datagram(GCS.encode(recent), 0.0)
+    assert v.link.expired_commands == 1 and v.stats.commands == 1
+    with pytest.raises(ValueError, match="max setpoint age"):
+        VehicleConfig(max_setpoint_age_s=0.0)
+
+
+def test_lockstep_setpoints_have_no_maximum_age() -> None:
+    v = vehicle("lockstep", max_setpoint_age_s=0.001)
+    arm(v)
+    v.step_lockstep()
+    for _ in range(10):
+        v.on_datagram(GCS.encode(codec.SetActuatorControlTarget(v.time_us, (0.0,) * 8)), 0.0)
+        v.step_lockstep()
+    v.on_datagram(GCS.encode(codec.SetActuatorControlTarget(v.time_us - 5000, (0.0,) * 8)), 0.0)
+    assert v.link.expired_commands == 0

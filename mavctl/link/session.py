@@ -146,6 +146,7 @@ class LinkHealth:
     granted_rate_hz: float = 0.0  # the rate the vehicle last acknowledged
     max_queue_wait_s: float = 0.0  # longest a sample waited in the bridge's own queue
     events_dropped: int = 0  # events beyond MAX_HEALTH_EVENTS
+    # {"t_s": seconds since the session started, "kind": ..., "detail": ...}
     events: list[dict[str, float | str]] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, object]:
@@ -242,6 +243,7 @@ class BridgeSession:
             requested_rate_hz=config.control_rate_hz, granted_rate_hz=config.control_rate_hz
         )
         self._now_s = 0.0  # the latest bridge time seen
+        self._start_s: float | None = None  # bridge time of start(): health events from it
         # the vehicle's own count of its failsafe time, when the adapter has it
         self.vehicle_failsafe_s: float | None = None
         self._stale_since_s: float | None = None
@@ -318,11 +320,14 @@ class BridgeSession:
         if len(h.events) >= MAX_HEALTH_EVENTS:
             h.events_dropped += 1
             return
-        h.events.append({"t_s": self._now_s, "kind": kind, "detail": detail})
+        t = self._now_s - self._start_s if self._start_s is not None else self._now_s
+        h.events.append({"t_s": t, "kind": kind, "detail": detail})
 
     def start(self, now_s: float) -> list[bytes]:
         """The first datagrams: our HEARTBEAT, so that the vehicle learns our address."""
         self._last_heartbeat_sent_s = now_s
+        self._start_s = now_s
+        self._now_s = now_s
         return [self.encoder.encode(self._heartbeat())]
 
     def on_timer(self, now_s: float) -> list[bytes]:
