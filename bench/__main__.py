@@ -1,7 +1,9 @@
 """``python -m bench``: every benchmark, a table, and ``bench/results.json``.
 
 Sections: controllers, plant, codec, lockstep, realtime, scaling (and ``logs``, the log
-readers' benchmark in ``bench.bench_logs``, only with ``--with-logs``: it takes minutes).
+readers' benchmark in ``bench.bench_logs``, only with ``--with-logs``: it takes minutes;
+and ``starvation``, the realtime loop on one core among busy processes, ``bench.starvation``,
+only with ``--with-starvation``: it takes a quarter of an hour and loads the machine).
 Each figure is the median of several runs with its spread. ``--quick`` shortens the
 realtime runs to a few seconds and uses fewer repetitions. The targets of the loop and the
 controller are checked at the end of the table.
@@ -179,6 +181,9 @@ def main(argv: list[str] | None = None) -> int:
         help=f"run only these sections: {', '.join(SECTIONS)}",
     )
     p.add_argument("--with-logs", action="store_true", help="also run bench.bench_logs")
+    p.add_argument(
+        "--with-starvation", action="store_true", help="also run bench.starvation (10 runs)"
+    )
     p.add_argument("--out", type=Path, default=RESULTS, help=f"default {RESULTS}")
     p.add_argument(
         "--table", type=Path, default=None, help="only print the table of a results file"
@@ -217,6 +222,14 @@ def main(argv: list[str] | None = None) -> int:
             [sys.executable, "-m", "bench.bench_logs", "--out", str(logs_out)], check=False
         )
         results["logs"] = {"see": logs_out.name}
+    if args.with_starvation:
+        starvation_out = args.out.with_name("results_starvation.json")
+        runs_arg = ["--runs", "3"] if args.quick else []
+        done = subprocess.run(
+            [sys.executable, "-m", "bench.starvation", "--out", str(starvation_out), *runs_arg],
+            check=False,
+        )
+        results["starvation"] = {"see": starvation_out.name, "holds": done.returncode == 0}
     results["targets"] = check_targets(results["results"])
     results["elapsed_s"] = time.time() - started
     args.out.write_text(json.dumps(results, indent=1) + "\n", encoding="utf-8")

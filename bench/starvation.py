@@ -35,9 +35,8 @@ from pathlib import Path
 from typing import Any
 
 from bench.common import machine
-from mavctl import accel
+from mavctl import accel, sitl
 from mavctl.runner import RunSpec, make_session, run_metrics
-from mavctl.sitl import run_sitl
 from sitl_plant.scenario import load_scenario
 
 RESULTS = Path(__file__).with_name("results_starvation.json")
@@ -82,7 +81,7 @@ def fly(mode: str, scenario: str) -> dict[str, Any]:
     t0 = time.perf_counter()
     error = None
     try:
-        result = asyncio.run(run_sitl(spec, session=session))
+        result = asyncio.run(sitl.run_sitl(spec, session=session))
         wall = result.wall_s
     except Exception as exc:  # a run that did not finish is counted as such, not hidden
         error = f"{type(exc).__name__}: {exc}"
@@ -98,7 +97,8 @@ def fly(mode: str, scenario: str) -> dict[str, Any]:
         "error": error,
         "verdict": m["judgement"]["verdict"],
         "reasons": m["judgement"]["reasons"],
-        "upright": bool(angles) and tilt_deg < UPRIGHT_DEG,
+        # None: it never flew (the plant did not start, ...): neither upright nor flipped
+        "upright": (tilt_deg < UPRIGHT_DEG) if angles else None,
         "max_tilt_deg": tilt_deg,
         "steps": m["steps"],
         "achieved_rate_hz": m["loop"]["achieved_rate_hz"],
@@ -121,14 +121,17 @@ def summarise(runs: list[dict[str, Any]]) -> dict[str, Any]:
         verdicts[r["verdict"]] = verdicts.get(r["verdict"], 0) + 1
     return {
         "runs": len(runs),
-        "upright": sum(r["upright"] for r in runs),
-        "ok_but_flipped": sum(r["verdict"] == "ok" and not r["upright"] for r in runs),
+        "flown": sum(r["upright"] is not None for r in runs),
+        "upright": sum(r["upright"] is True for r in runs),
+        "ok_but_flipped": sum(r["verdict"] == "ok" and r["upright"] is False for r in runs),
         "errors": sum(r["error"] is not None for r in runs),
         "verdicts": verdicts,
         "rate_hz_median": rates[len(rates) // 2] if rates else None,
         "rate_hz_min": rates[0] if rates else None,
         "rate_hz_max": rates[-1] if rates else None,
-        "max_tilt_deg_worst": max(r["max_tilt_deg"] for r in runs) if runs else None,
+        "max_tilt_deg_worst": max(
+            (r["max_tilt_deg"] for r in runs if r["upright"] is not None), default=math.nan
+        ),
         "granted_rate_hz": sorted({r["health"].get("granted_rate_hz") for r in runs}, key=str),
     }
 
@@ -140,14 +143,15 @@ def table(results: dict[str, Any]) -> str:
         f"with {s['busy']} busy processes on {s['busy_on']} core(s); "
         f"{'compiled' if s['compiled'] else 'sources'}; {results['machine'].get('cpu')}; "
         f"load {results['load_start'][0]:.2f} at start, {results['load_end'][0]:.2f} at end",
-        "mode  upright  ok+flipped  verdicts                        rate Hz median (min-max)"
-        "  worst tilt deg",
+        "mode  flown  upright  ok+flipped  not run  verdicts                  "
+        "rate Hz median (min-max)  worst tilt deg",
     ]
     for mode, v in results["summary"].items():
         verdicts = ", ".join(f"{k} {n}" for k, n in sorted(v["verdicts"].items()))
         lines.append(
-            f"{mode:<5} {v['upright']:>3}/{v['runs']:<3}  {v['ok_but_flipped']:>6}      "
-            f"{verdicts:<30}  {v['rate_hz_median'] or 0:7.1f} ({v['rate_hz_min'] or 0:.0f}-"
+            f"{mode:<5} {v['flown']:>2}/{v['runs']:<3} {v['upright']:>3}/{v['flown']:<3}  "
+            f"{v['ok_but_flipped']:>6}      {v['errors']:>3}     {verdicts:<24}  "
+            f"{v['rate_hz_median'] or 0:7.1f} ({v['rate_hz_min'] or 0:.0f}-"
             f"{v['rate_hz_max'] or 0:.0f})   {v['max_tilt_deg_worst']:.1f}"
         )
     lines.append("holds" if results["holds"] else "DOES NOT HOLD: a flipped vehicle judged ok")
@@ -192,6 +196,8 @@ def main(argv: list[str] | None = None) -> int:
         "load_start": os.getloadavg(),
         "runs": [],
     }
+    # a starved core takes long to start a Python process: give the plant 120 s, not 30
+    sitl.PLANT_START_TIMEOUT_S = 120.0
     os.sched_setaffinity(0, {cpu})  # the plant child inherits it
     busy = start_busy(args.busy, cpu if args.busy_on == "same" else None, args.busy_limit_s)
     try:
