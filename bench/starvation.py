@@ -74,14 +74,14 @@ def stop_busy(procs: list[subprocess.Popen[bytes]]) -> None:
         p.wait()
 
 
-def fly(mode: str, scenario: str) -> dict[str, Any]:
+def fly(mode: str, scenario: str, timeout_s: float) -> dict[str, Any]:
     spec = RunSpec(load_scenario(scenario), timing="realtime", latency_compensation=mode)
     session = make_session(spec)
     load_before = os.getloadavg()
     t0 = time.perf_counter()
     error = None
     try:
-        result = asyncio.run(sitl.run_sitl(spec, session=session))
+        result = asyncio.run(sitl.run_sitl(spec, session=session, timeout_s=timeout_s))
         wall = result.wall_s
     except Exception as exc:  # a run that did not finish is counted as such, not hidden
         error = f"{type(exc).__name__}: {exc}"
@@ -169,6 +169,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
     p.add_argument("--scenario", default="paper-nominal")
     p.add_argument("--busy-limit-s", type=float, default=3600.0)
+    p.add_argument(
+        "--timeout-s", type=float, default=160.0, help="a run not ended by then is an error"
+    )
     p.add_argument("--out", type=Path, default=RESULTS)
     args = p.parse_args(argv)
     if not hasattr(os, "sched_setaffinity"):
@@ -191,6 +194,7 @@ def main(argv: list[str] | None = None) -> int:
             "busy_on": args.busy_on,
             "modes": args.modes,
             "scenario": args.scenario,
+            "timeout_s": args.timeout_s,
             "compiled": accel.state().active,
         },
         "load_start": os.getloadavg(),
@@ -203,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for i in range(args.runs):
             for mode in args.modes:
-                r = fly(mode, args.scenario)
+                r = fly(mode, args.scenario, args.timeout_s)
                 r["run"] = i
                 results["runs"].append(r)
                 print(

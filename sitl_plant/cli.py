@@ -198,7 +198,8 @@ def _link_summary(vehicle: Vehicle, injector: object) -> str:
         f"telemetry resends {link.telemetry_resends}",
         f"rejected: {vehicle.stats.commands_rejected} values, {link.foreign_sender} foreign, "
         f"{link.wrong_target} wrong target, {link.stale_commands} stale, "
-        f"{link.future_commands} future",
+        f"{link.future_commands} future, {link.expired_commands} expired",
+        f"gap steps {link.gap_substeps}",
     ]
     d = vehicle.decoder.stats
     parts.append(
