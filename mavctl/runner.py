@@ -255,7 +255,8 @@ def health_record(spec: RunSpec, session: BridgeSession) -> dict[str, Any] | Non
 
 
 # Step metrics that describe a response; on a diverged or inverted axis there is none, so
-# they say which instead of a number.
+# the table says which instead of a number (metrics.json keeps the numbers beside
+# judgement.envelope.axes[axis].state).
 STEP_METRIC_KEYS = ("rise_time_s", "settling_time_s", "overshoot_pct", "steady_state_error_deg")
 
 
@@ -282,16 +283,25 @@ def judge_run(
 
 
 def judge_record(record: dict[str, Any], judgement: Judgement) -> None:
-    """Put ``judgement`` into a metrics record: ``record["judgement"]``, and the step
-    metrics of a diverged or inverted axis replaced by that word."""
+    """Put ``judgement`` into a metrics record (``record["judgement"]``)."""
     record["judgement"] = judgement.as_dict()
-    for name, m in record.get("axes", {}).items():
-        state = judgement.axis_state(name)
-        m["state"] = state
-        if state != "ok":
-            for key in STEP_METRIC_KEYS:
-                if key in m:
-                    m[key] = state
+
+
+def axis_state(record: dict[str, Any], axis: str) -> str:
+    """``ok``, ``diverged`` or ``inverted``: the judge's word on one axis of a record."""
+    env = (record.get("judgement") or {}).get("envelope", {})
+    return str(env.get("axes", {}).get(axis, {}).get("state", "ok"))
+
+
+def shown_axis_metrics(record: dict[str, Any], axis: str) -> dict[str, Any]:
+    """The metrics of one axis as a table shows them: the step metrics of a diverged or
+    inverted axis replaced by that word."""
+    m = dict(record["axes"][axis])
+    state = axis_state(record, axis)
+    if state != "ok":
+        for key in STEP_METRIC_KEYS:
+            m[key] = state
+    return m
 
 
 def _prediction(session: BridgeSession) -> dict[str, Any]:
@@ -360,7 +370,8 @@ def format_table(record: dict[str, Any]) -> str:
             return v
         return "-" if v is None else f"{v:.{digits}f}"
 
-    for name, m in record["axes"].items():
+    for name in record["axes"]:
+        m = shown_axis_metrics(record, name)
         row = [
             name,
             fmt(m["step_deg"], 1),
@@ -394,15 +405,18 @@ def format_table(record: dict[str, Any]) -> str:
         parts = []
         for name, a in env.get("axes", {}).items():
             d = a.get("max_excursion_deg")
-            if d is not None:
-                part = f"{name} {d:.1f} deg"
-                dist = a.get("disturbance_deviation_deg")
-                if dist is not None:
-                    part += f" (disturbed hold {dist:.1f})"
-                parts.append(part)
+            if d is None:
+                continue
+            extra = []
+            if a.get("max_lag_deg"):
+                extra.append(f"lag {a['max_lag_deg']:.1f}")
+            dist = a.get("disturbance_deviation_deg")
+            if dist is not None:
+                extra.append(f"disturbed hold {dist:.1f}")
+            parts.append(f"{name} {d:.1f}" + (f" ({', '.join(extra)})" if extra else ""))
         if parts:
             tilt = env.get("max_tilt_deg")
             tilt_s = f"; tilt max {tilt:.1f} deg" if tilt is not None else ""
-            lines.append("largest excursion from the reference: " + ", ".join(parts) + tilt_s)
+            lines.append("excursion from the reference deg: " + ", ".join(parts) + tilt_s)
         lines.append(verdict_line(judgement))
     return "\n".join(lines)
