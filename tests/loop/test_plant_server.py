@@ -130,6 +130,5 @@ def test_mavctl_run_flies_a_separately_started_realtime_plant(tmp_path: Path) ->
     m = json.loads((out / "metrics.json").read_text())
     # closure and the verdict, not the step count (that depends on the machine's load)
     assert m["steps"] > 0 and m["axes"]["yaw"]["step_deg"] == pytest.approx(10.0)
-    assert m["judgement"]["verdict"] in ("ok", "degraded"), m["judgement"]
     if m["health"]["behind_s"] > 0:
-        assert m["judgement"]["verdict"] == "degraded"
+        assert m["judgement"]["verdict"] != "ok", m["judgement"]

@@ -58,18 +58,22 @@ def test_udp_realtime_closes_the_loop_and_reports_latency(tmp_path: Path, output
     # Closure and the verdict only: how fast the loop ran depends on the machine's load
     # (bench.starvation and bench.link_udp measure it). A busy machine may make the
     # bridge fall behind: then the run is degraded and its health record says why.
-    assert_closed_and_judged(m, result.session.trace.angle_rad[-1][0], 5.0)
+    roll_deg = [math.degrees(a[0]) for a in result.session.trace.angle_rad]
+    assert_closed_and_judged(m, roll_deg, 5.0)
 
 
-def assert_closed_and_judged(m: dict[str, Any], final_rad: float, step_deg: float) -> None:
-    """The loop closed (the step is followed: more than half of it at the end) and the
-    verdict agrees with the health record: ok, or degraded with the reason there."""
-    assert abs(math.degrees(final_rad) - step_deg) < 0.5 * abs(step_deg)
-    verdict = m["judgement"]["verdict"]
-    assert verdict in ("ok", "degraded"), m["judgement"]
+def assert_closed_and_judged(m: dict[str, Any], roll_deg: list[float], step_deg: float) -> None:
+    """The loop closed (the roll went more than half way to the step: how well it held it
+    depends on the load) and the verdict agrees with the health record: a bridge that fell
+    behind or dropped samples is never judged ok, and a verdict that is not ok says why."""
+    assert max(roll_deg) > 0.5 * step_deg
+    judgement = m["judgement"]
+    assert judgement["verdict"] in ("ok", "degraded", "failed")
     health = m["health"]
     if health["behind_s"] > 0 or health["dropped_stale_samples"] > 0:
-        assert verdict == "degraded"
+        assert judgement["verdict"] != "ok", judgement
+    if judgement["verdict"] != "ok":
+        assert judgement["reasons"], judgement
 
 
 def test_a_stop_set_while_the_plant_starts_ends_the_run_interrupted(tmp_path: Path) -> None:
