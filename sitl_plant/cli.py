@@ -249,7 +249,8 @@ def _link_summary(vehicle: Vehicle, injector: object) -> str:
         f"{link.denied_intervals} intervals denied",
         f"rejected: {vehicle.stats.commands_rejected} values, "
         f"{link.wrong_target} wrong target, {link.stale_commands} stale, "
-        f"{link.future_commands} future",
+        f"{link.future_commands} future, {link.expired_commands} expired",
+        f"gap steps {link.gap_substeps}",
     ]
     d = vehicle.decoder.stats
     parts.append(
