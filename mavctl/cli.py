@@ -32,7 +32,7 @@ from typing import Any
 from mavctl import __version__
 from mavctl.bridge import run_bridge
 from mavctl.control.registry import REGISTRY
-from mavctl.errors import MavctlError, UsageError
+from mavctl.errors import MavctlError, PeerError, UsageError
 from mavctl.exitcodes import ExitCode, for_verdict
 from mavctl.link import options as link_options
 from mavctl.link.faults import TO_VEHICLE, FaultInjector
@@ -379,6 +379,12 @@ async def _fly(
     run = _recording(args, command, spec, folder, session, extra)
     try:
         wall_s, interrupted = await fly(run.recorder)
+    except PeerError as exc:
+        # the vehicle's process died mid-flight: the flight failed, and says so with what
+        # it flew (metrics.json, the verdict), then the error line and its exit status
+        _failed_flight(spec, session, folder, str(exc))
+        run.finish(session, status="failed", exit_code=int(exc.exit_code), error=str(exc))
+        raise
     except BaseException as exc:
         run.finish(session, status="failed", exit_code=EXIT_FAILED, error=str(exc) or repr(exc))
         raise
@@ -403,6 +409,17 @@ async def _fly(
     elif run.recorder is not None:
         print(f"recording: {folder}", file=sys.stderr)
     return code
+
+
+def _failed_flight(spec: RunSpec, session: BridgeSession, folder: Path, why: str) -> None:
+    """metrics.json of a flight cut short by its peer: verdict failed, the reason first."""
+    record = run_metrics(spec, session, 0.0)
+    judgement = dict(record.get("judgement") or {})
+    judgement["verdict"] = "failed"
+    judgement["reasons"] = [why, *(judgement.get("reasons") or [])]
+    record["judgement"] = judgement
+    with contextlib.suppress(OSError):
+        write_json_atomic(folder / "metrics.json", record)
 
 
 def _link(args: argparse.Namespace, spec: RunSpec, session: BridgeSession) -> FaultInjector | None:

@@ -265,3 +265,27 @@ def test_an_attacker_on_the_host_cannot_fly_or_disarm_the_vehicle(tmp_path: Path
     assert vehicle.link.denied_commands >= 1
     judgement = metrics["judgement"]
     assert isinstance(judgement, dict) and judgement["verdict"] != "failed", judgement
+
+
+def test_mavctl_sitl_with_a_dying_plant_says_failed_everywhere(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import json
+
+    from mavctl import cli
+    from mavctl.sitl import run_sitl
+
+    async def killing(*args: object, **kw: object) -> object:
+        kw["on_plant"] = lambda p: p.kill()
+        return await run_sitl(*args, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(cli, "run_sitl", killing)
+    out = tmp_path / "run"
+    code = cli.main(["sitl", "--scenario", "paper-nominal", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 1 and "killed by signal 9" in err, err
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["judgement"]["verdict"] == "failed"
+    assert "killed by signal 9" in metrics["judgement"]["reasons"][0]
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["status"] == "failed" and manifest["exit_code"] == 1
