@@ -238,7 +238,11 @@ def test_an_attacker_on_the_host_cannot_fly_or_disarm_the_vehicle(tmp_path: Path
             dec = codec.Decoder()
             disarm = codec.CommandLong(codec.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,) * 7)
             while True:
-                data = await loop.sock_recv(attacker, 4096)
+                try:  # like a ground station: a heartbeat a second while nothing comes
+                    data = await asyncio.wait_for(loop.sock_recv(attacker, 4096), 1.0)
+                except TimeoutError:
+                    await loop.sock_sendto(attacker, spoof.encode(codec.Heartbeat()), addr)
+                    continue
                 for rx in dec.feed(data):
                     if isinstance(rx.msg, codec.HighresImu):
                         t = rx.msg.time_usec
