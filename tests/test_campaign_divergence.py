@@ -66,9 +66,11 @@ def test_an_attitude_that_blows_up_is_diverged(tmp_path: Path) -> None:
 
 
 def test_a_state_beyond_float32_is_diverged(tmp_path: Path) -> None:
-    # 1e40 N·m: finite in the plant, but past float32 on the wire (struct.pack "f")
+    # 1e40 N·m: finite in the plant, past float32 on the wire: the encoder sends it as
+    # +-inf (it used to raise OverflowError and kill the plant), the bridge refuses it and
+    # the plant's attitude blows up: still a divergence, never an exception
     row = _row(_spec(tmp_path, {"disturbance_roll_nm": 1e40}))
-    assert row["failure"] == "diverged: state overflow (float too large to pack with f format)"
+    assert row["failure"].startswith("diverged: "), row["failure"]
 
 
 def test_telemetry_the_bridge_refuses_is_diverged(tmp_path: Path) -> None:
@@ -131,10 +133,13 @@ def test_each_blow_up_raised_by_the_plant_and_link_is_recognised() -> None:
         "non-finite torque demand": lambda: mix_with_limits(SOLO, (nan, 0.0, 0.0), 10.0),
         "non-finite attitude": lambda: quat_normalize((nan, 0.0, 0.0, 0.0)),
         "pitch reached ±90°": lambda: euler_rates_from_body_rates(0.0, math.pi / 2, (0, 0, 0)),
-        "state overflow": lambda: Encoder(1, 1).encode_attitude(0, 0.0, 0.0, 0.0, 1e39, 0, 0),
     }
     for label, call in cases.items():
         assert cmp.blow_up(_raised(call)) == label
+    # an OverflowError is still a state overflow (the encoder no longer raises one: it
+    # sends a float beyond float32 as +-inf)
+    assert cmp.blow_up(OverflowError("float too large to pack with f format")) == "state overflow"
+    assert Encoder(1, 1).encode_attitude(0, 0.0, 0.0, 0.0, 1e39, 0, 0)
     motor = _raised(lambda: clamp_motor_commands(SOLO, (nan, 1.0, 1.0, 1.0)))
     assert cmp.blow_up(motor) == "non-finite plant input"
 
