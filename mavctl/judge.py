@@ -20,6 +20,7 @@ API (stable):
   ``rate_rad_s``, ``torque_nm``, ``saturated`` (bool), ``alpha``; ``disturbed`` (n,) or
   (n, 3) bool: where an external disturbance acts; ``health``: the link-health mapping
   (keys ``stale_s``, ``failsafe_s``, ``behind_s``, ``dropped_stale_samples``,
+  ``dropped_late_samples``,
   ``prediction_suspended_s``, ``requested_rate_hz``, ``granted_rate_hz``, ``events``;
   missing keys mean 0 / none).
 - :func:`judge_arrays`: the same from a mapping with those keys (``mavctl.runner.
@@ -44,11 +45,12 @@ What is measured, per axis (the tracking error is ``e = wrap(ref - angle)``):
 - ``disturbance_deviation_deg`` / ``_t_s``: the same, restricted to samples where a
   disturbance acts: disturbance rejection, before, between and after steps (None when
   no disturbance acts while the reference holds).
-- ``final_deviation_deg``: |e| at the last sample (failed past ``deviation_failed_deg``).
+- ``final_deviation_deg``: |e| at the last sample (failed past ``deviation_failed_deg``
+  when the reference had held for ``step_allowance_s`` by then).
 - ``saturation_share``: the share of samples with the axis's torque saturated.
 - ``moved_share``: the range the attitude covered over the range the reference covered
-  (0: never moved); None when the reference moves by less than
-  ``reference_move_min_deg``. Below ``follow_share_min`` the vehicle did not follow.
+  up to ``step_allowance_s`` before the end (0: never moved); None when that is less
+  than ``reference_move_min_deg``. Below ``follow_share_min`` the vehicle did not follow.
 - ``peak_rate_deg_s``, ``finite``, ``state`` (``ok`` / ``diverged`` / ``inverted``).
 
 Over the whole vehicle: the largest tilt (the angle between body z and the vertical,
@@ -62,8 +64,8 @@ moving reference; stale or
 failsafe time past ``stale_failed_s`` / ``failsafe_failed_s``. Else ``degraded`` if any
 of: an excursion or a lag past ``deviation_degraded_deg``; saturation past
 ``saturation_degraded``; stale time past ``stale_degraded_s``; any failsafe time; any
-time behind, stale samples dropped, prediction suspended, or a rate granted below the
-rate requested. Else ``ok``. The judge reads only; it never changes a trajectory.
+time behind, stale or late samples dropped, prediction suspended, or a rate granted
+below the rate requested. Else ``ok``. The judge reads only; it never changes a trajectory.
 """
 
 from __future__ import annotations
@@ -207,7 +209,8 @@ def _cols(values: ArrayLike | None, n: int, name: str, dtype: type = np.float64)
 
 
 def _argmax_at(t: FloatArray, v: FloatArray, mask: BoolArray | None = None) -> tuple[Any, Any]:
-    """(max of v, its time) over ``mask`` (degrees of radians); (None, None) if empty."""
+    """(max of v in degrees, its time) over ``mask`` (v in radians); (None, None) if the
+    mask is empty, (0.0, None) if v is 0 throughout."""
     if mask is not None:
         if not np.any(mask):
             return None, None
@@ -217,6 +220,8 @@ def _argmax_at(t: FloatArray, v: FloatArray, mask: BoolArray | None = None) -> t
         if v.size == 0:
             return None, None
         i = int(np.argmax(v))
+    if v[i] == 0.0:
+        return 0.0, None  # never off: no time to name
     return math.degrees(float(v[i])), float(t[i])
 
 
@@ -285,6 +290,9 @@ def _judge_health(
         out.degrade(f"the bridge fell behind for {behind:.2f} s")
     if dropped > 0:
         out.degrade(f"{int(dropped)} stale samples dropped")
+    late = _num(health, "dropped_late_samples")
+    if late > 0:
+        out.degrade(f"{int(late)} late samples dropped")
     if suspended > 0.0:
         out.degrade(f"latency compensation suspended for {suspended:.2f} s")
     if requested > 0.0 and 0.0 < granted < requested:
@@ -294,6 +302,7 @@ def _judge_health(
         "failsafe_s": failsafe,
         "behind_s": behind,
         "dropped_stale_samples": int(dropped) if math.isfinite(dropped) else dropped,
+        "dropped_late_samples": int(late) if math.isfinite(late) else late,
         "prediction_suspended_s": suspended,
         "requested_rate_hz": requested,
         "granted_rate_hz": granted,
@@ -415,7 +424,9 @@ def judge_flight(
             a = alph[:m, i]
             a = a[np.isfinite(a)]
             env["alpha_max"] = float(np.max(a)) if a.size else None
-        span = float(np.max(ref_path) - np.min(ref_path))
+        # the reference's range as far as it had step_allowance_s to be flown
+        flown = tt <= tt[-1] - th.step_allowance_s
+        span = float(np.ptp(ref_path[flown])) if np.any(flown) else 0.0
         moved: float | None = None
         if span >= math.radians(th.reference_move_min_deg):
             moved = float(np.max(response) - np.min(response)) / span
@@ -439,7 +450,8 @@ def judge_flight(
             state = "inverted"
         env["state"] = state
         if state == "ok":
-            where = f"at t = {env['max_excursion_t_s']:.2f} s"
+            exc_t = env["max_excursion_t_s"]
+            where = "" if exc_t is None else f"at t = {exc_t:.2f} s"
             if exc_deg > th.deviation_failed_deg:
                 out.fail(
                     f"{name}: {exc_deg:.1f} deg from the reference {where} "
@@ -457,7 +469,7 @@ def judge_flight(
                     f"reference's {math.degrees(span):.1f} deg, at least "
                     f"{th.follow_share_min:.0%})"
                 )
-            elif final_deg > th.deviation_failed_deg:
+            elif held[-1] and final_deg > th.deviation_failed_deg:
                 out.fail(
                     f"{name}: still {final_deg:.1f} deg from the reference at the end of "
                     f"the run (limit {th.deviation_failed_deg:g})"
