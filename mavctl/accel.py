@@ -4,9 +4,11 @@ The control step runs through a dozen small, fully typed, plain-float modules: t
 the bridge session, the controllers, the frames and mixers, and the plant (vehicle,
 sensors, dynamics, integrator). ``mavctl accel build`` compiles exactly those source files
 with mypyc (which ships with mypy) into a cache folder, checks that the compiled build
-flies bit-for-bit the same trajectories as the interpreter, and from then on every
-``import mavctl`` or ``import sitl_plant`` loads the compiled modules instead of the
-sources. Nothing else changes: same code, same results, about twice as fast.
+flies bit-for-bit the same trajectories as the interpreter, and from then on the entry
+points (``mavctl``, ``sitl-plant``, ``python -m bench``, their worker processes) load the
+compiled modules instead of the sources: each calls :func:`install` before it imports a hot
+module (importing mavctl alone installs nothing). Nothing else changes: same code, same
+results, about twice as fast.
 
 Safety rules:
 
@@ -96,7 +98,7 @@ def build_key() -> str:
 
 @dataclass(frozen=True, slots=True)
 class State:
-    """What ``import mavctl`` did about the compiled build."""
+    """What :func:`install` did about the compiled build."""
 
     active: bool
     reason: str  # why it is (not) active, one line
@@ -152,7 +154,8 @@ def _read_manifest(folder: Path) -> dict[str, Any] | None:
 def install() -> State:
     """Put the compiled build in front of the sources if it matches them (idempotent).
 
-    Called by ``mavctl/__init__.py`` before any hot module is imported. Never raises: any
+    Called by the entry points (``mavctl.cli``, ``sitl_plant.cli``, ``bench``) and the
+    worker processes they start, before any hot module is imported. Never raises: any
     problem leaves the sources in use and says why in :func:`state`.
     """
     global _state
@@ -379,6 +382,7 @@ def build(quiet: bool = False) -> Path:
             "python": sys.version,
             "cflags": CFLAGS,
             "built_unix_s": time.time(),
+            "tree": str(_ROOT),  # the checkout that built it (``accel clear`` removes only its own)
             "verified": False,
         }
         (staging / MANIFEST).write_text(json.dumps(manifest, indent=1))
@@ -408,17 +412,25 @@ def build(quiet: bool = False) -> Path:
     return folder
 
 
-def clear() -> int:
-    """Delete every build; returns how many were removed."""
+def clear(*, every_tree: bool = False) -> tuple[int, int]:
+    """Delete the builds this checkout made (every build with ``every_tree``).
+
+    The cache folder is shared by every checkout of the user; a build records the tree that
+    made it. Returns (removed, kept): kept counts the other checkouts' builds left alone."""
     root = cache_root()
     if not root.is_dir():
-        return 0
-    n = 0
+        return 0, 0
+    removed = kept = 0
     for child in root.iterdir():
-        if child.is_dir():
+        if not child.is_dir():
+            continue
+        manifest = _read_manifest(child) or {}
+        if every_tree or manifest.get("tree") == str(_ROOT):
             shutil.rmtree(child, ignore_errors=True)
-            n += 1
-    return n
+            removed += 1
+        else:
+            kept += 1
+    return removed, kept
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -437,13 +449,20 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("action", choices=("build", "status", "clear"))
     parser.add_argument("--json", action="store_true", help="status as JSON")
+    parser.add_argument(
+        "--all",
+        action="store_true",
+        help="clear: remove the builds of every checkout, not only this one's",
+    )
     args = parser.parse_args(argv)
     try:
         if args.action == "build":
             build()
             return 0
         if args.action == "clear":
-            print(f"accel: removed {clear()} build(s) from {cache_root()}")
+            removed, kept = clear(every_tree=args.all)
+            other = f"; kept {kept} of other checkouts (--all removes them)" if kept else ""
+            print(f"accel: removed {removed} build(s) of {_ROOT} from {cache_root()}{other}")
             return 0
     except AccelError as exc:
         print(f"mavctl accel: {exc}", file=sys.stderr)

@@ -12,7 +12,7 @@ import base64
 import html
 import math
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -269,13 +269,19 @@ def _variants(study: paper.Study, scenarios: Sequence[str], title: str, path: Pa
     return True
 
 
-def write_figures(study: paper.Study, out: Path) -> list[Figure]:
-    """Draw every figure the study's runs allow; return them in report order."""
+def write_figures(
+    study: paper.Study, out: Path, progress: Callable[[str], None] | None = None
+) -> list[Figure]:
+    """Draw every figure the study's runs allow; return them in report order.
+
+    ``progress`` is told the name of each figure as it is written."""
     figures: list[Figure] = []
 
     def add(set_name: str, name: str, caption: str, made: bool) -> None:
         if made:
             figures.append(Figure(name, caption, set_name))
+            if progress is not None:
+                progress(name)
 
     for set_name, (nom, dist, par) in paper.SCENARIO_SETS.items():
         sfx = _suffix(set_name)
@@ -649,6 +655,12 @@ def report_html(markdown: str, folder: Path) -> str:
     body: list[str] = []
     in_list = False
     table: list[str] = []
+    paragraph: list[str] = []  # the lines of the paragraph being read (Markdown wraps them)
+
+    def flush_paragraph() -> None:
+        if paragraph:
+            body.append(f"<p>{_inline(' '.join(paragraph))}</p>")
+            paragraph.clear()
 
     def flush_table() -> None:
         if not table:
@@ -665,6 +677,10 @@ def report_html(markdown: str, folder: Path) -> str:
 
     for raw in markdown.splitlines():
         line = raw.rstrip()
+        if paragraph and line and not line.startswith(("|", "#", "![", "- ")):
+            paragraph.append(line.strip())  # a wrapped line continues its paragraph
+            continue
+        flush_paragraph()
         if line.startswith("|"):
             table.append(line)
             continue
@@ -676,7 +692,7 @@ def report_html(markdown: str, folder: Path) -> str:
                 in_list = True
             body.append(f"<li>{_inline(item.group(1))}</li>")
             continue
-        if in_list and line.startswith("   "):
+        if in_list and line.startswith("  "):
             body[-1] = body[-1].removesuffix("</li>") + " " + _inline(line.strip()) + "</li>"
             continue
         if in_list:
@@ -692,7 +708,8 @@ def report_html(markdown: str, folder: Path) -> str:
             level = len(line) - len(line.lstrip("#"))
             body.append(f"<h{level}>{_inline(line[level:].strip())}</h{level}>")
         elif line:
-            body.append(f"<p>{_inline(line)}</p>")
+            paragraph.append(line)
+    flush_paragraph()
     flush_table()
     if in_list:
         body.append("</ul>")
@@ -710,11 +727,21 @@ def report_html(markdown: str, folder: Path) -> str:
     )
 
 
-def write_report(study: paper.Study, out: Path, *, command: str = "mavctl paper") -> list[Path]:
-    """summary.json, the figures, report.md and report.html into ``out``; the paths written."""
+def write_report(
+    study: paper.Study,
+    out: Path,
+    *,
+    command: str = "mavctl paper",
+    progress: Callable[[str], None] | None = None,
+) -> list[Path]:
+    """summary.json, the figures, report.md and report.html into ``out``; the paths written.
+
+    ``progress`` is told the name of each file as it is written."""
     out.mkdir(parents=True, exist_ok=True)
     paper.write_json(out / "summary.json", study.summary())
-    figures = write_figures(study, out)
+    if progress is not None:
+        progress("summary.json")
+    figures = write_figures(study, out, progress)
     md = report_markdown(study, figures, command=command)
     (out / "report.md").write_text(md, encoding="utf-8")
     (out / "report.html").write_text(report_html(md, out), encoding="utf-8")
