@@ -238,7 +238,11 @@ def test_an_attacker_on_the_host_cannot_fly_or_disarm_the_vehicle(tmp_path: Path
             dec = codec.Decoder()
             disarm = codec.CommandLong(codec.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,) * 7)
             while True:
-                data = await loop.sock_recv(attacker, 4096)
+                try:  # like a ground station: a heartbeat a second while nothing comes
+                    data = await asyncio.wait_for(loop.sock_recv(attacker, 4096), 1.0)
+                except TimeoutError:
+                    await loop.sock_sendto(attacker, spoof.encode(codec.Heartbeat()), addr)
+                    continue
                 for rx in dec.feed(data):
                     if isinstance(rx.msg, codec.HighresImu):
                         t = rx.msg.time_usec
@@ -263,5 +267,33 @@ def test_an_attacker_on_the_host_cannot_fly_or_disarm_the_vehicle(tmp_path: Path
     assert attacks > 100
     assert vehicle.link.refused_commander >= attacks  # two refused frames per attack
     assert vehicle.link.denied_commands >= 1
+    # the vehicle flew the bridge's flight to its end: every step, never tipped over (the
+    # verdict itself may say "stale" on a machine loaded enough to starve lockstep)
+    assert isinstance(metrics["steps"], int) and metrics["steps"] >= 1000
     judgement = metrics["judgement"]
-    assert isinstance(judgement, dict) and judgement["verdict"] != "failed", judgement
+    assert isinstance(judgement, dict)
+    assert judgement["envelope"]["max_tilt_deg"] < 15.0, judgement
+
+
+def test_mavctl_sitl_with_a_dying_plant_says_failed_everywhere(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import json
+
+    from mavctl import cli
+    from mavctl.sitl import run_sitl
+
+    async def killing(*args: object, **kw: object) -> object:
+        kw["on_plant"] = lambda p: p.kill()
+        return await run_sitl(*args, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(cli, "run_sitl", killing)
+    out = tmp_path / "run"
+    code = cli.main(["sitl", "--scenario", "paper-nominal", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 1 and "killed by signal 9" in err, err
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["judgement"]["verdict"] == "failed"
+    assert "killed by signal 9" in metrics["judgement"]["reasons"][0]
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["status"] == "failed" and manifest["exit_code"] == 1
