@@ -277,9 +277,10 @@ def run_campaign(
     cpu_s = 0.0
     used_workers = 0
     if todo:
+        # the backend first: a cluster that fails to start leaves no journal file open
+        engine = make_backend(backend, workers, scheduler)
         journal = Journal(journal_path, valid)
         bar = Progress(progress, n, skipped, spec.name)
-        engine = make_backend(backend, workers, scheduler)
         used_workers = engine.workers
         size = batch_size or batch_size_for(len(todo), engine.workers)
 

@@ -360,7 +360,8 @@ class DaskBackend:
                 n_workers=self.workers,
                 threads_per_worker=1,
                 processes=True,
-                dashboard_address=None,
+                # no dashboard: its fixed default port (8787) may be another program's
+                dashboard_address=":0",
                 silence_logs=logging.ERROR,
             )
             self._client = distributed.Client(self._cluster)

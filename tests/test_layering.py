@@ -26,6 +26,8 @@ BASE = {
     "mavctl.tomlfiles",
     "mavctl.metrics",
     "mavctl.judge",
+    "mavctl.trace",
+    "mavctl",  # the package itself: its version, nothing else
 }
 # The asyncio helpers of the adapters (timerfd wake-ups, a quiet GC): I/O, so not base, but
 # used by both ends' adapters.
@@ -169,5 +171,7 @@ def test_the_known_debts_still_exist() -> None:
 @pytest.mark.parametrize("module", sorted(BASE))
 def test_the_base_imports_no_third_party_io(module: str) -> None:
     path = ROOT / (module.replace(".", "/") + ".py")
+    if not path.is_file():
+        path = ROOT / module.replace(".", "/") / "__init__.py"
     names = {t.split(".")[0] for _, t in _imports(path)}
     assert not names & {"asyncio", "socket", "pymavlink", "mcap", "matplotlib"}, names
