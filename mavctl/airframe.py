@@ -31,6 +31,7 @@ from enum import StrEnum
 
 import numpy as np
 
+from mavctl import calibration
 from mavctl.frames import Vec3
 
 Thrust4 = tuple[float, float, float, float]
@@ -38,8 +39,8 @@ Inertia3x3 = tuple[Vec3, Vec3, Vec3]
 MixerMatrix = tuple[Thrust4, Thrust4, Thrust4, Thrust4]
 """Rows: roll torque, pitch torque, yaw torque (N·m), total thrust (N); columns: motors 1..4."""
 
-_SOLO_MASS_KG = 1.50
-_STANDARD_GRAVITY_M_S2 = 9.81
+_SOLO_MASS_KG = calibration.SOLO_MASS_KG
+_STANDARD_GRAVITY_M_S2 = calibration.STANDARD_GRAVITY_M_S2
 _SIN_45 = math.sqrt(0.5)
 _MIX_TOLERANCE = 1e-9  # relative tolerance used to decide "achieved differs from demand"
 
@@ -96,14 +97,14 @@ class Airframe:
     # Motor arrangement; the real Solo is an X frame (its logs: FRAME_TYPE 1).
     layout: FrameLayout = FrameLayout.X
     # m (N·m of yaw reaction per N of thrust), the paper's c (Eq. 6); not given in the paper.
-    # Assumption: 0.016 m, the usual kM/kF ratio of 10-inch propellers like the Solo's.
-    yaw_torque_per_thrust_m: float = 0.016
-    # N per motor. Assumption: thrust/weight 2 (mass*g/2 per motor, 7.36 N), which gives the
-    # PLUS roll authority l*m*g/2 = 1.51 N·m at hover used in the paper notes.
-    motor_max_thrust_n: float = _SOLO_MASS_KG * _STANDARD_GRAVITY_M_S2 / 2.0
-    # s, first-order thrust lag of motor + ESC + propeller. Assumption: 30 ms, typical of
-    # 10-inch propellers on ~900 KV motors (ArduCopter does not model it).
-    motor_time_constant_s: float = 0.03
+    # Fitted on the Solo log's three yaw turns (mavctl.calibration, docs/plant.md).
+    yaw_torque_per_thrust_m: float = calibration.SOLO_YAW_TORQUE_PER_THRUST_M.value
+    # N per motor, from the Solo log's MOT_THST_HOVER = 0.24: m g / (4 * 0.24) = 15.33 N
+    # (thrust/weight 4.2; mavctl.calibration).
+    motor_max_thrust_n: float = calibration.SOLO_MOTOR_MAX_THRUST_N
+    # s, first-order thrust lag of motor + ESC + propeller, fitted on the Solo log's yaw
+    # turns together with c (mavctl.calibration).
+    motor_time_constant_s: float = calibration.SOLO_MOTOR_TIME_CONSTANT_S.value
     # kg·m², rotor + propeller about its spin axis (the paper's Ir). Assumption: 3e-5, a
     # 10-inch propeller (~12 g) plus motor bell.
     rotor_inertia_kgm2: float = 3e-5
@@ -376,6 +377,29 @@ def torque_authority_nm(airframe: Airframe, thrust_n: float) -> Vec3:
                 up = min(up, base[i] / -k)
                 down = min(down, (fmax - base[i]) / -k)
         out.append(min(up, down))
+    return (out[0], out[1], out[2])
+
+
+def normalised_full_scale_nm(airframe: Airframe) -> Vec3:
+    """The torque a normalised roll/pitch/yaw command of 1 asks for, as ArduCopter mixes it.
+
+    ArduCopter's ``AP_MotorsMatrix::normalise_rpy_factors`` scales each axis' motor factors
+    so that the largest magnitude is 0.5, and ``output_armed_stabilizing`` adds
+    ``factor_i * command`` to each motor's thrust, a fraction of its maximum. A command of
+    1 therefore changes motor i's thrust by ``0.5 F_max f_i / max|f|``, with ``f_i``
+    proportional to the motor's lever (roll, pitch) or spin direction (yaw), i.e. to the
+    mixer row. The torque is ``sum_i row_i * 0.5 F_max row_i / max|row|``: ``2 a F_max``
+    on roll and pitch of an X frame (a = l sin 45°), ``l F_max`` on a PLUS frame, and
+    ``2 c F_max`` on yaw. It depends on neither the payload nor the hover thrust; whether
+    the motors can deliver it at the current throttle is the mixer's business.
+    """
+    m = _mixing(airframe).mixer
+    fmax = airframe.motor_max_thrust_n
+    out = []
+    for axis in range(3):
+        row = m[axis]
+        biggest = max(abs(v) for v in row)
+        out.append(0.5 * fmax * sum(v * v for v in row) / biggest)
     return (out[0], out[1], out[2])
 
 

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from mavctl import metrics
-from mavctl.airframe import SOLO, Airframe, torque_authority_nm
+from mavctl.airframe import SOLO, Airframe, normalised_full_scale_nm, torque_authority_nm
 from mavctl.control.base import AXES, ControllerContext
 from mavctl.control.registry import make_controller
 from mavctl.frames import Vec3
@@ -106,7 +106,7 @@ def make_session(spec: RunSpec) -> BridgeSession:
         inertia_kgm2=spec.airframe.inertia_diag(),
         torque_limit_nm=limit,
         control_rate_hz=spec.control_rate_hz,
-        authority_nm=authority_for(spec),
+        normalised_full_scale_nm=normalised_full_scale_nm(spec.airframe),
     )
     controller = make_controller(spec.controller, context, spec.controller_options)
     config = SessionConfig(

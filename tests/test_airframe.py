@@ -20,6 +20,7 @@ from mavctl.airframe import (
     motor_positions_frd_m,
     motor_spin_directions,
     motor_thrusts_from_wrench,
+    normalised_full_scale_nm,
     rotor_speed_rad_s,
     thrust_coefficient_n_s2,
     thrusts_from_motor_outputs,
@@ -50,7 +51,55 @@ def test_solo_defaults() -> None:
     assert FrameLayout("x") is FrameLayout.X and FrameLayout("plus") is FrameLayout.PLUS
     assert SOLO.inertia_diag() == (8.85e-3, 15.5e-3, 23.09e-3)
     assert SOLO.mass_kg == 1.50 and SOLO.arm_length_m == 0.205
-    assert pytest.approx(1.5 * 9.81 / 2) == FMAX
+    # the Solo log's MOT_THST_HOVER = 0.24: four motors carry m g at 24 % of their maximum
+    assert pytest.approx(1.5 * 9.81 / (4 * 0.24)) == FMAX
+    assert pytest.approx(15.33, abs=0.005) == FMAX
+
+
+def _arducopter_quad_x_factors() -> list[tuple[float, float, float]]:
+    """Roll, pitch, yaw factors of ArduCopter's QUAD X after normalisation.
+
+    Re-derived from ArduPilot's libraries/AP_Motors/AP_MotorsMatrix.cpp (ArduPilot/ardupilot):
+    ``setup_quad_matrix`` / ``add_motor(motor, angle_deg, yaw_factor)`` gives motor 1 at
+    45° CCW, 2 at -135° CCW, 3 at -45° CW, 4 at 135° CW, with roll factor
+    cos(angle + 90°), pitch factor cos(angle), yaw factor +1 (CCW) / -1 (CW);
+    ``normalise_rpy_factors`` then scales each axis so that its largest |factor| is 0.5.
+    """
+    motors = ((45.0, 1.0), (-135.0, 1.0), (-45.0, -1.0), (135.0, -1.0))
+    raw = [(math.cos(math.radians(a + 90.0)), math.cos(math.radians(a)), y) for a, y in motors]
+    scale = [max(abs(f[axis]) for f in raw) for axis in range(3)]
+    return [tuple(0.5 * f[axis] / scale[axis] for axis in range(3)) for f in raw]  # type: ignore[misc]
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_normalised_full_scale_is_arducopters_mixer(axis: int) -> None:
+    """A normalised command of 1 on one axis, mixed as ArduCopter mixes it.
+
+    ``AP_MotorsMatrix::output_armed_stabilizing`` sets each motor's thrust (a fraction of
+    its maximum, MOT_THST_EXPO having linearised the curve) to throttle +
+    roll_in·roll_factor + pitch_in·pitch_factor + yaw_in·yaw_factor. Turning those
+    fractions into newtons (× F_max) and the newtons into torque with our X mixer must give
+    ``normalised_full_scale_nm``: 2·a·F_max on roll and pitch, 2·c·F_max on yaw, at any
+    throttle (the payload does not enter).
+    """
+    factors = _arducopter_quad_x_factors()
+    expected = normalised_full_scale_nm(SOLO)
+    for throttle in (0.24, 0.37, 0.5):
+        thrusts = tuple((throttle + f[axis]) * FMAX for f in factors)
+        torque, _ = wrench_from_motor_thrusts(SOLO, thrusts)  # type: ignore[arg-type]
+        assert torque[axis] == pytest.approx(expected[axis], rel=1e-12)
+        for other in {0, 1, 2} - {axis}:
+            assert torque[other] == pytest.approx(0.0, abs=1e-12)
+    a = SOLO.arm_length_m * math.sqrt(0.5)
+    two = (2 * a * FMAX, 2 * a * FMAX, 2 * SOLO.yaw_torque_per_thrust_m * FMAX)
+    assert expected[axis] == pytest.approx(two[axis], rel=1e-12)
+
+
+def test_normalised_full_scale_of_a_plus_frame() -> None:
+    # PLUS: two motors per roll/pitch axis with factors ±0.5: l·F_max; yaw still 2·c·F_max
+    roll, pitch, yaw = normalised_full_scale_nm(PLUS)
+    assert roll == pytest.approx(SOLO.arm_length_m * FMAX) and pitch == pytest.approx(roll)
+    assert yaw == pytest.approx(2 * SOLO.yaw_torque_per_thrust_m * FMAX)
 
 
 def test_plus_mixer_is_paper_eq6() -> None:
@@ -308,7 +357,8 @@ def test_rotor_speed() -> None:
     assert rotor_speed_rad_s(SOLO, 0.0) == 0.0 and rotor_speed_rad_s(SOLO, -1.0) == 0.0
     hover = rotor_speed_rad_s(SOLO, HOVER_N / 4)
     assert thrust_coefficient_n_s2(SOLO) * hover**2 == pytest.approx(HOVER_N / 4)
-    assert hover == pytest.approx(SOLO.motor_max_speed_rad_s / math.sqrt(2.0))
+    # hover at MOT_THST_HOVER = 0.24 of the maximum thrust: sqrt(0.24) of the maximum speed
+    assert hover == pytest.approx(SOLO.motor_max_speed_rad_s * math.sqrt(0.24))
 
 
 # --- validation ----------------------------------------------------------------------------

@@ -88,8 +88,9 @@ def test_both_ways_out_of_the_algebraic_loop_fly_the_nominal_scenario(controller
         assert axis(m, name, "steady_state_error_deg") <= 0.1
 
 
-def test_tde_is_unstable_under_the_papers_inertia_perturbation_and_integral_is_not() -> None:
-    # TDE needs the eigenvalues of I_true^-1 I_nominal in (0, 2); with I0 - dI one is 2.85.
+def test_tde_stability_under_the_papers_inertia_perturbation_is_a_gain_choice() -> None:
+    # TDE needs the eigenvalues of I_true^-1 I_nominal / s in (0, 2) (b̄ = s/I): with
+    # I0 - dI and s = 1 one is 2.85 and the loop diverges; s = 2 (the default) halves them.
     import numpy as np
 
     from sitl_plant.vehicle import plant_params_for
@@ -97,11 +98,14 @@ def test_tde_is_unstable_under_the_papers_inertia_perturbation_and_integral_is_n
     params = plant_params_for(load_scenario("paper-parametric"))
     ratio = np.linalg.inv(np.array(params.inertia_kgm2())) @ np.diag(params.airframe.inertia_diag())
     assert max(abs(np.linalg.eigvals(ratio))) > 2.0
-    tde = closed("paper-parametric", "aqcsm-tde")
+    assert max(abs(np.linalg.eigvals(ratio / 2.0))) < 2.0
+    tde_one = closed("paper-parametric", "aqcsm-tde", b_bar_scale=1.0)
+    tde_two = closed("paper-parametric", "aqcsm-tde")
     integral = closed("paper-parametric", "aqcsm")
-    assert axis(tde, "pitch", "settling_time_s") is None
+    assert axis(tde_one, "pitch", "settling_time_s") is None
     for name in ("roll", "pitch", "yaw"):
         assert axis(integral, name, "settling_time_s") < 2.0
+        assert axis(tde_two, name, "settling_time_s") < 2.0
 
 
 @given(

@@ -37,11 +37,13 @@ HEADLINES = {
     ("paper-nominal", "aqcsm"): ((1.024, 1.027, 1.394), (7.76, 7.28, 4.25)),
     ("paper-disturbance", "aqcsm"): ((1.290, 0.723, 1.388), (7.62, 7.61, 6.32)),
     ("paper-parametric", "aqcsm"): ((1.026, 1.027, 1.395), (7.92, 7.88, 4.58)),
-    ("paper-nominal", "aqcsm-tde"): ((0.977, 0.994, 1.391), (0.63, 0.73, 0.76)),
-    ("paper-nominal", "smc-bl"): ((None, 0.839, 1.041), (2224.0, 0.78, 0.69)),
-    # PID output +-1 maps to the Solo's authority at hover (2.13, 2.13, 0.235 N·m), as on
-    # the real vehicle, not to the 5 N·m ideal-torque full scale.
-    ("paper-nominal", "pid"): ((3.271, 3.273, 1.698), (0.029, 0.047, 0.043)),
+    # b̄ = 2/I (inside the TDE bound), no step kick
+    ("paper-nominal", "aqcsm-tde"): ((1.015, 1.016, 1.400), (0.034, 0.061, 0.111)),
+    # φ = 0.15: K dt/(φ I) = 0.93 / 0.53 / 0.36 (φ = 0.05 limit-cycled on roll, 2.80)
+    ("paper-nominal", "smc-bl"): ((0.835, 0.834, 1.034), (0.55, 0.595, 0.593)),
+    # PID output +-1 maps to ArduCopter's mixer full scale, 2·a·F_max = 4.44 N·m on roll
+    # and pitch, 2·c·F_max = 0.433 N·m on yaw (F_max = 15.33 N from MOT_THST_HOVER).
+    ("paper-nominal", "pid"): ((1.012, 0.981, 1.560), (0.031, 0.051, 0.038)),
 }
 
 
@@ -96,8 +98,9 @@ def test_direct_variant_chatters_between_plus_and_minus_alpha() -> None:
         assert m["settling_time_s"] is None
 
 
-def test_tde_variant_goes_unstable_under_the_inertia_perturbation() -> None:
-    axes = _axes("paper-parametric", "aqcsm-tde")
+def test_tde_with_b_bar_one_over_i_goes_unstable_under_the_inertia_perturbation() -> None:
+    # b̄ = 1/I: eigenvalues of I_true⁻¹ I0 are 0.49 / 1.59 / 2.85, outside (0, 2)
+    axes = _axes("paper-parametric", "aqcsm-tde", (("b_bar_scale", 1.0),))
     assert axes["pitch"]["settling_time_s"] is None
     assert axes["yaw"]["steady_state_error_deg"] > 10.0
     assert all(m["chattering_nm_s"] > 1000.0 for m in axes.values())
@@ -105,6 +108,7 @@ def test_tde_variant_goes_unstable_under_the_inertia_perturbation() -> None:
 
 def test_solo_yaw_cannot_hold_the_disturbance() -> None:
     yaw = _axes("paper-disturbance-solo", "aqcsm")["yaw"]
-    assert yaw["peak_torque_nm"] == pytest.approx(0.2354, abs=1e-3)
+    # the yaw authority at hover: 4 × c × hover share, c = 0.0141 m (calibration)
+    assert yaw["peak_torque_nm"] == pytest.approx(0.2077, abs=1e-3)
     assert yaw["saturation_fraction"] > 0.9
     assert yaw["settling_time_s"] is None

@@ -72,13 +72,18 @@ class AqcsmParams:
     # Euler steps of U (``integral``) and α span at most this many control periods
     # (decision 10): a longer gap between samples is not integrated in one step
     max_step_periods: float = 2.0
+    # ``tde`` only: the nominal input gain b̄_i = b_bar_scale / I_ii. The time-delay
+    # estimate converges iff the eigenvalues of I_true⁻¹ I_nominal / b_bar_scale lie in
+    # (0, 2) (mavctl.control.stability); 2 keeps the paper's ΔI inside (0.25, 0.80, 1.43),
+    # 1 does not (0.49, 1.59, 2.85). Decision 2.
+    b_bar_scale: Vec3 = (2.0, 2.0, 2.0)
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
             raise ValueError(f"aqcsm variant must be one of {VARIANTS}, not {self.variant!r}")
         if self.kinematics not in KINEMATICS:
             raise ValueError(f"kinematics must be one of {KINEMATICS}, not {self.kinematics!r}")
-        for name in ("lambda_", "omega_bar", "alpha_min", "beta", "alpha_max"):
+        for name in ("lambda_", "omega_bar", "alpha_min", "beta", "alpha_max", "b_bar_scale"):
             if any(not (v > 0.0 and math.isfinite(v)) for v in getattr(self, name)):
                 raise ValueError(f"aqcsm {name} must be positive and finite")
         if not (self.max_step_periods >= 1.0):  # NaN fails too; inf turns the bound off
@@ -161,7 +166,9 @@ class AqcsmController:
         ]
         # only the integral variant's torque is continuous in time (latency compensation)
         self.smooth_torque = self.params.variant == "integral"
-        self._b = tuple(1.0 / i for i in context.inertia_kgm2)
+        self._b = tuple(
+            s / i for s, i in zip(self.params.b_bar_scale, context.inertia_kgm2, strict=True)
+        )
         self._limit = context.torque_limit_nm
         self._axes = _axis_constants(self.params, self._limit)
         self._axes_of = self.params  # the params _axes was made from
@@ -173,6 +180,7 @@ class AqcsmController:
         self._u = [0.0, 0.0, 0.0]
         self._sigma_prev: list[float] | None = None
         self._t_prev: float | None = None
+        self._ref_prev: tuple[float, float, float] | None = None
         self._e = [0.0, 0.0, 0.0]
         self._sigma = [0.0, 0.0, 0.0]
         self._sigma_dot = [0.0, 0.0, 0.0]
@@ -201,6 +209,14 @@ class AqcsmController:
             self._max_step_s = prm.max_step_periods / self.context.control_rate_hz
         # the integration step: the sample interval, at most max_step_periods periods
         h = dt if dt <= self._max_step_s else self._max_step_s
+        # tde and direct use σ̇ itself, not only its sign: a reference step would put
+        # λ·Δ/dt into the finite difference (a one-sample kick of U = ±α). Their σ̇ leaves
+        # out the reference's jump beyond its own rate, so across a step it is the
+        # measurement's σ̇ (the integral variant sees the step only through the bounded Φ).
+        ref_now = (reference.roll_rad, reference.pitch_rad, reference.yaw_rad)
+        ref_prev = self._ref_prev
+        self._ref_prev = ref_now
+        unkick = variant != "integral" and ref_prev is not None and not first
         for i, (lam, beta, limit, alpha_lo, alpha_hi, omega_bar, epsilon, eta) in enumerate(
             self._axes
         ):
@@ -209,6 +225,12 @@ class AqcsmController:
             sigma = ref_rate[i] - dtheta[i] + lam * e[i]
             sigmas[i] = sigma
             sigma_dot = 0.0 if first or sigma_prev is None else (sigma - sigma_prev[i]) / dt
+            if unkick and ref_prev is not None:
+                jump = ref_now[i] - ref_prev[i]
+                if i == 2:
+                    jump = wrap_pi(jump)
+                jump -= ref_rate[i] * dt  # a trajectory's own motion stays in σ̇
+                sigma_dot -= lam * jump / dt
             alpha = self._alpha[i]
             if variant == "integral":
                 u = self._u[i]

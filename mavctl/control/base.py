@@ -80,17 +80,19 @@ class ControllerContext:
     inertia_kgm2: nominal diagonal inertia (Ixx, Iyy, Izz) of the paper's Table 1.
     torque_limit_nm: the largest torque magnitude per axis the output path can deliver;
         controllers clamp to it and report saturation.
-    authority_nm: the airframe's torque authority at hover; the PID maps its normalised
-        output by it (ArduCopter semantics), whatever the output path.
+    normalised_full_scale_nm: the torque (N·m per axis) that a normalised mix command of
+        1 asks for, as ArduCopter's mixer maps it (2·a·F_max roll/pitch on an X frame,
+        2·c·F_max yaw; ``mavctl.airframe.normalised_full_scale_nm``); the PID multiplies
+        its normalised output by it, whatever the output path, then clamps to the limit.
     control_rate_hz: the nominal control rate (controllers use measured sample times).
     """
 
     inertia_kgm2: Vec3 = (8.85e-3, 15.5e-3, 23.09e-3)
     torque_limit_nm: Vec3 = (5.0, 5.0, 5.0)
     control_rate_hz: float = 1000.0
-    # The airframe's own torque authority at hover (motors at their limits), N·m. What an
-    # ArduCopter-style controller means by a normalised output of +-1; None: the limit above.
-    authority_nm: Vec3 | None = None
+    # What an ArduCopter-style controller means by a normalised output of 1, N·m per axis
+    # (independent of payload and throttle); None: the torque limit above.
+    normalised_full_scale_nm: Vec3 | None = None
     options: dict[str, float | str | bool] = field(default_factory=dict)
 
 

@@ -16,10 +16,12 @@ Two cascaded loops per axis, as the 3DR Solo flew them:
    the output is saturated, and an optional target feed-forward (``ATC_RAT_*_FF``). The sum
    is ArduCopter's normalised motor-mix command, clamped to [-1, 1].
 
-The normalised command is mapped to torque by multiplying it by the axis torque authority
-``ControllerContext.torque_limit_nm``: +-1 means all the torque the airframe can make on that
-axis. The controller uses measured sample times (``now_s`` differences); the first-order
-filters use the exact discretisation ``alpha = 1 - exp(-2 pi f dt)`` for any ``dt``.
+The normalised command is mapped to torque as ArduCopter's mixer maps it: multiplied by
+``ControllerContext.normalised_full_scale_nm`` (2·a·F_max roll/pitch, 2·c·F_max yaw, the
+same with any payload), then clamped to ``ControllerContext.torque_limit_nm`` (what the
+output path can deliver; a clamp is reported as saturation). The controller uses measured
+sample times (``now_s`` differences); the first-order filters use the exact discretisation
+``alpha = 1 - exp(-2 pi f dt)`` for any ``dt``.
 See docs/pid.md for what was modelled and what was simplified.
 """
 
@@ -424,10 +426,10 @@ class PidController:
     """ArduCopter 4.0-style attitude controller (registry name ``"pid"``).
 
     ``update`` returns body torques: the rate loop's normalised output in [-1, 1] times
-    ``context.torque_limit_nm`` per axis. Diagnostics per axis: ``error_rad`` is the
-    reference tracking error ``wrap(reference - measured)`` (Euler), ``sigma`` the filtered
-    body-rate error the rate PID acts on (rad/s), ``sigma_dot`` and ``alpha`` NaN,
-    ``saturated`` whether the normalised output hit +-1.
+    ``context.normalised_full_scale_nm`` per axis, clamped to ``context.torque_limit_nm``.
+    Diagnostics per axis: ``error_rad`` is the reference tracking error
+    ``wrap(reference - measured)`` (Euler), ``sigma`` the filtered body-rate error the rate PID acts on (rad/s), ``sigma_dot`` and ``alpha`` NaN,
+    ``saturated`` whether the normalised output hit +-1 or the torque its limit.
 
     Without ``gains`` the Solo's are used, with any ``ATC_*`` entries of
     ``context.options`` (ArduCopter names and units) applied.
@@ -445,15 +447,15 @@ class PidController:
         for limit in context.torque_limit_nm:
             if not (limit > 0.0 and math.isfinite(limit)):
                 raise ValueError(f"torque limits must be positive and finite: {limit!r}")
-        # ArduCopter's rate-loop output is a normalised motor-mix command: +-1 is the
-        # airframe's authority (context.authority_nm), then clamped to what the output path
-        # can deliver (context.torque_limit_nm).
-        authority = context.authority_nm
-        if authority is None:
-            authority = context.torque_limit_nm
-        self._torque_limit_nm = tuple(
-            min(a, lim) for a, lim in zip(authority, context.torque_limit_nm, strict=True)
-        )
+        # ArduCopter's rate-loop output is a normalised motor-mix command: 1 asks for the
+        # mixer's full scale (context.normalised_full_scale_nm, 2·a·F_max / 2·c·F_max), the
+        # torque is then clamped to what the output path can deliver (torque_limit_nm).
+        scale = context.normalised_full_scale_nm
+        self._full_scale_nm: Vec3 = scale if scale is not None else context.torque_limit_nm
+        self._torque_limit_nm: Vec3 = context.torque_limit_nm
+        for value in self._full_scale_nm:
+            if not (value > 0.0 and math.isfinite(value)):
+                raise ValueError(f"normalised full scale must be positive and finite: {value!r}")
         self._accel_max_rad_s2: Vec3 = (
             g.accel_roll_max_cdeg_s2 * CDEG_TO_RAD,
             g.accel_pitch_max_cdeg_s2 * CDEG_TO_RAD,
@@ -651,10 +653,20 @@ class PidController:
         if sat_y:
             uy = math.copysign(lim, uy)
         self._output = (ur, up, uy)
-        self._saturated = (sat_r, sat_p, sat_y)
         self._measurement = measurement
         self._reference = reference
-        kr, kp, ky = self._torque_limit_nm
-        self._command = Command((ur * kr, up * kp, uy * ky))
+        # Torque = normalised output x full scale, clamped to the output path's limit; a
+        # clamp counts as saturation (ArduCopter's motors.limit flags come from the mixer).
+        kr, kp, ky = self._full_scale_nm
+        lr, lp, ly = self._torque_limit_nm
+        tr, tp, ty = ur * kr, up * kp, uy * ky
+        if tr > lr or tr < -lr:
+            tr, sat_r = math.copysign(lr, tr), True
+        if tp > lp or tp < -lp:
+            tp, sat_p = math.copysign(lp, tp), True
+        if ty > ly or ty < -ly:
+            ty, sat_y = math.copysign(ly, ty), True
+        self._saturated = (sat_r, sat_p, sat_y)
+        self._command = Command((tr, tp, ty))
         self._diagnostics = None
         return self._command

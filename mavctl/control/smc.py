@@ -29,7 +29,9 @@ NAN = float("nan")
 class SmcParams:
     lambda_: Vec3 = (4.68, 4.68, 3.84)  # same surface as AQCSM (paper Table 2)
     gain_nm: Vec3 = (1.24, 1.24, 1.24)  # K; the paper's α0 so both start with equal authority
-    boundary_layer: Vec3 = (0.05, 0.05, 0.05)  # φ (rad/s), boundary variant only
+    # φ (rad/s), boundary variant only. K dt / (φ I) must stay below 2 (stability.py): at
+    # 1 kHz φ = 0.05 gives 2.80 on roll (a limit cycle), φ = 0.15 gives 0.93 / 0.53 / 0.36.
+    boundary_layer: Vec3 = (0.15, 0.15, 0.15)
     variant: str = "sign"
 
     def __post_init__(self) -> None:

@@ -103,7 +103,9 @@ def test_aqcsm_integral_does_not_wind_up_at_the_torque_limit() -> None:
 
 
 def test_pid_integrator_never_grows_while_saturated() -> None:
-    ctx = ControllerContext(torque_limit_nm=(0.05, 0.05, 0.05), authority_nm=(0.05, 0.05, 0.05))
+    ctx = ControllerContext(
+        torque_limit_nm=(0.05, 0.05, 0.05), normalised_full_scale_nm=(0.05, 0.05, 0.05)
+    )
     c = PidController(ctx)
     ref = Reference(0.8, 0.0, 0.0)
     imax = c.gains.rate_roll.imax
