@@ -429,7 +429,8 @@ class PidController:
     ``context.normalised_full_scale_nm`` per axis, clamped to ``context.torque_limit_nm``.
     Diagnostics per axis: ``error_rad`` is the reference tracking error
     ``wrap(reference - measured)`` (Euler), ``sigma`` the filtered body-rate error the
-    rate PID acts on (rad/s), ``sigma_dot`` and ``alpha`` NaN, ``saturated`` whether the normalised output hit +-1 or the torque its limit.
+    rate PID acts on (rad/s), ``sigma_dot`` and ``alpha`` NaN, ``saturated`` whether the
+    normalised output hit +-1 or the torque its limit.
 
     Without ``gains`` the Solo's are used, with any ``ATC_*`` entries of
     ``context.options`` (ArduCopter names and units) applied.
