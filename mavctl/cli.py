@@ -217,6 +217,10 @@ def build_parser() -> argparse.ArgumentParser:
         "paper", help="the paper's simulation study (see mavctl paper -h)", add_help=False
     )
     pp.add_argument("args", nargs=argparse.REMAINDER)
+    pt = sub.add_parser(
+        "tune", help="tune a controller by the fair protocol (see mavctl tune -h)", add_help=False
+    )
+    pt.add_argument("args", nargs=argparse.REMAINDER)
     from mavctl.campaign import add_arguments as add_campaign_arguments
 
     add_campaign_arguments(
@@ -511,6 +515,10 @@ def _main(argv: list[str]) -> int:
         from mavctl.paper import main as paper_main
 
         return paper_main(argv[1:])
+    if argv and argv[0] == "tune":
+        from mavctl.tune import main as tune_main
+
+        return tune_main(argv[1:])
     if argv and argv[0] == "compare":
         from tools.compare import main as compare_main
 

@@ -40,7 +40,14 @@ from mavctl.control.base import (
 )
 from mavctl.control.registry import REGISTRY
 from mavctl.judge import DEFAULT_THRESHOLDS
-from mavctl.runner import RunSpec, make_session, run_metrics, torque_limit_for, trace_arrays
+from mavctl.runner import (
+    RunSpec,
+    hover_thrust_n,
+    make_session,
+    run_metrics,
+    torque_limit_for,
+    trace_arrays,
+)
 from mavctl.sitl import run_sitl
 from sitl_plant.scenario import PAPER_DELTA_I, Scenario, load_scenario
 
@@ -80,9 +87,28 @@ ENTRIES: tuple[Entry, ...] = (
         printed_sign=True,
     ),
     Entry("smc", "smc", {}, "first-order SMC, sign (the chattering reference)"),
-    Entry("smc-bl", "smc-bl", {}, "first-order SMC, boundary layer φ = 0.05"),
+    Entry("smc-bl", "smc-bl", {}, "first-order SMC, boundary layer φ = 0.15"),
     Entry("pid", "pid", {}, "ArduCopter-style angle P + rate PID, Solo gains"),
 )
+DEFAULT_ENTRIES = ENTRIES
+"""'As the paper and ArduCopter set them' (with the project's stated deviations)."""
+
+
+def _tuned_entries() -> tuple[Entry, ...]:
+    """One entry per controller tuned by ``mavctl tune`` (the shipped mavctl/tuned.json)."""
+    from mavctl.tune import load_tuned
+
+    out = []
+    for name, res in load_tuned().get("controllers", {}).items():
+        opts = {k: float(v) for k, v in res["options"].items()}
+        desc = f"{name} tuned by the same protocol ({res['command']})"
+        out.append(Entry(f"{name}[tuned]", name, opts, desc))
+    return tuple(out)
+
+
+TUNED_ENTRIES = _tuned_entries()
+"""'Tuned by the same protocol': the same budget of training flights for every controller."""
+ENTRIES = DEFAULT_ENTRIES + TUNED_ENTRIES
 ENTRY_BY_LABEL = {e.label: e for e in ENTRIES}
 QUICK_LABELS = ("aqcsm", "smc", "pid")
 
@@ -187,6 +213,8 @@ class Study:
     results: list[RunResult]
     wall_s: float
     interrupted: bool = False
+    # Sec. 4.4 on the real Solo's yaw turns (tools.solo_yaw), when its log is at hand
+    real_solo: dict[str, Any] | None = None
 
     def summary(self) -> dict[str, dict[str, dict[str, Any]]]:
         out: dict[str, dict[str, dict[str, Any]]] = {}
@@ -217,12 +245,13 @@ def mixer_saturation(spec: RunSpec, torque_nm: np.ndarray) -> dict[str, float] |
     """Per axis, the fraction of commands the motor mixer could not deliver (motors output).
 
     The bridge's inverse mixer (``mix_with_limits``, roll/pitch before yaw) at the hover
-    thrust the bridge sends; None for outputs that are not mixed by the bridge.
+    thrust the bridge sends (the loaded vehicle's, ``runner.hover_thrust_n``); None for
+    outputs that are not mixed by the bridge.
     """
     if spec.output != "motors" or torque_nm.size == 0:
         return None
     af = spec.airframe
-    hover = af.mass_kg * af.gravity_m_s2
+    hover = hover_thrust_n(spec)
     counts = [0, 0, 0]
     for row in torque_nm:
         if not np.all(np.isfinite(row)):
@@ -250,9 +279,71 @@ async def run_one(scenario: Scenario, entry: Entry, control_rate_hz: float = 100
         "printed_sign": entry.printed_sign,
         "torque_limit_nm": list(torque_limit_for(spec)),
         "mixer_saturation_fraction": mixer_saturation(spec, arrays["torque_nm"]),
+        "hover_thrust_n": hover_thrust_n(spec),
         "interrupted": result.interrupted,
+        "alpha": alpha_summary(arrays, entry, session.controller),
+        "coupling_deg": coupling_deg(scenario, arrays),
     }
     return RunResult(scenario.name, entry, record, arrays, result.interrupted)
+
+
+def alpha_summary(
+    arrays: Mapping[str, np.ndarray], entry: Entry, controller: Any
+) -> dict[str, Any] | None:
+    """Per axis: α at the start and the end, its mean, and the share of samples at the upper
+    clamp αmax (within 0.1 %); None for controllers without α."""
+    alpha = arrays.get("alpha")
+    if alpha is None or alpha.size == 0 or not np.all(np.isfinite(alpha)):
+        return None
+    inner = getattr(controller, "inner", controller)
+    params = getattr(inner, "params", None)
+    hi = getattr(params, "alpha_max", None)
+    out: dict[str, Any] = {}
+    for i, a in enumerate(AXES):
+        col = alpha[:, i]
+        top = None if hi is None else float(np.mean(col >= hi[i] * (1 - 1e-3)))
+        out[a] = {
+            "start": float(col[0]),
+            "end": float(col[-1]),
+            "mean": float(np.mean(col)),
+            "max": float(np.max(col)),
+            "alpha_max": None if hi is None else float(hi[i]),
+            "share_at_clamp": top,
+        }
+    return out
+
+
+def coupling_deg(scenario: Scenario, arrays: Mapping[str, np.ndarray]) -> dict[str, Any] | None:
+    """Decoupling: the largest roll and pitch deviation (deg) from their held reference
+    while yaw makes its step (from the yaw step to the end), and the yaw step's time."""
+    yaw_steps = [s.time_s for s in scenario.references if s.yaw_rad is not None]
+    if not yaw_steps or arrays["time_s"].size == 0:
+        return None
+    t0 = yaw_steps[-1]
+    later = [
+        s.time_s
+        for s in scenario.references
+        if s.time_s > t0 and (s.roll_rad is not None or s.pitch_rad is not None)
+    ]
+    t1 = later[0] if later else math.inf
+    t = arrays["time_s"]
+    mask = (t >= t0) & (t < t1)
+    if not bool(mask.any()):
+        return None
+    err = np.degrees(np.abs(arrays["ref_rad"][mask, :2] - arrays["angle_rad"][mask, :2]))
+    before = (t >= t0 - 0.5) & (t < t0)
+    base = (
+        np.degrees(np.abs(arrays["ref_rad"][before, :2] - arrays["angle_rad"][before, :2]))
+        if bool(before.any())
+        else np.zeros((1, 2))
+    )
+    return {
+        "yaw_step_s": float(t0),
+        "roll": float(err[:, 0].max()),
+        "pitch": float(err[:, 1].max()),
+        "roll_before": float(base[:, 0].max()),
+        "pitch_before": float(base[:, 1].max()),
+    }
 
 
 class Progress:
@@ -537,15 +628,138 @@ def check_chattering(summary: Summary, sets: tuple[str, str, str], label: str) -
     return good, lines
 
 
+PAPER_COMPARED = ("aqcsm", "smc", "pid")
+"""The controllers the paper's Sec. 4 compares (AQCSM, a first-order SMC, the Solo's PID)."""
+ALPHA_CLAMP_SHARE_MAX = 0.5
+COUPLING_MAX_DEG = 0.1
+
+
+def check_all_settle(summary: Summary, sets: tuple[str, str, str], label: str) -> Check:
+    """Every controller the paper compares settles every axis within 2 s (nominal); the
+    other rows of the set are listed too. ``label`` is not used (a claim on all)."""
+    del label
+    sc = sets[0]
+    runs = summary.get(sc, {})
+    if not all(lab in runs for lab in PAPER_COMPARED):
+        return None, [f"{sc}: not every one of {', '.join(PAPER_COMPARED)} was run"]
+    good = True
+    lines = []
+    for lab in runs:
+        axes = _axes(summary, sc, lab)
+        if axes is None:
+            continue
+        vals = [axes[a]["settling_time_s"] for a in AXES]
+        ok = all(v is not None and v <= SETTLE_CLAIM_S for v in vals)
+        if lab in PAPER_COMPARED:
+            good = good and ok
+        lines.append(
+            f"{sc} `{lab}`: "
+            + ", ".join(f"{a} {_fmt(v, ' s', 2)}" for a, v in zip(AXES, vals, strict=True))
+            + (" (within 2 s)" if ok else " (**not** within 2 s)")
+        )
+    return good, lines
+
+
+def _alpha(summary: Summary, sc: str, label: str) -> Mapping[str, Any] | None:
+    rec = summary.get(sc, {}).get(label)
+    if rec is None:
+        return None
+    a = (rec.get("study") or {}).get("alpha")
+    return a if a else None
+
+
+def check_alpha_adapts(summary: Summary, sets: tuple[str, str, str], label: str) -> Check:
+    """α(t) adapts: it is at its upper clamp less than half of the run on every axis of every
+    scenario, and its mean is higher under the disturbance than in the nominal run."""
+    nom, dist, par = sets
+    lines = []
+    good = True
+    for sc in sets:
+        a = _alpha(summary, sc, label)
+        if a is None:
+            return None, [f"{sc} × {label}: no α (not run, or not an adaptive controller)"]
+        parts = []
+        for ax in AXES:
+            share = a[ax]["share_at_clamp"]
+            good = good and share is not None and share < ALPHA_CLAMP_SHARE_MAX
+            parts.append(
+                f"{ax} mean {a[ax]['mean']:.2f}, max {a[ax]['max']:.2f}, at the clamp "
+                f"{_fmt(None if share is None else 100 * share, ' %', 0)}"
+            )
+        lines.append(f"{sc}: " + "; ".join(parts))
+    an, ad = _alpha(summary, nom, label), _alpha(summary, dist, label)
+    assert an is not None and ad is not None
+    higher = [ad[ax]["mean"] > an[ax]["mean"] for ax in AXES]
+    good = good and all(higher)
+    lines.append(
+        "mean α under the disturbance vs nominal: "
+        + ", ".join(
+            f"{ax} {ad[ax]['mean']:.2f} vs {an[ax]['mean']:.2f} ({'higher' if h else 'not higher'})"
+            for ax, h in zip(AXES, higher, strict=True)
+        )
+    )
+    del par
+    return good, lines
+
+
+def check_decoupling(summary: Summary, sets: tuple[str, str, str], label: str) -> Check:
+    """Roll and pitch stay within COUPLING_MAX_DEG of their held references while yaw steps."""
+    lines = []
+    good = True
+    for sc in sets:
+        rec = summary.get(sc, {}).get(label)
+        if rec is None:
+            return None, [f"{sc} × {label} was not run"]
+        c = (rec.get("study") or {}).get("coupling_deg")
+        if c is None:
+            return None, [f"{sc} × {label}: no yaw step"]
+        ok = c["roll"] <= COUPLING_MAX_DEG and c["pitch"] <= COUPLING_MAX_DEG
+        good = good and ok
+        lines.append(
+            f"{sc}: from the yaw step at {c['yaw_step_s']:.1f} s, roll {c['roll']:.3f}°, "
+            f"pitch {c['pitch']:.3f}° off their references (0.5 s before it: "
+            f"{c['roll_before']:.3f}°, {c['pitch_before']:.3f}°)"
+        )
+    return good, lines
+
+
+def tracks(summary: Summary, sets: tuple[str, str, str], label: str) -> tuple[bool, str]:
+    """Whether a row tracks in every scenario of the set that was run: the flight judge did
+    not say failed, every axis settles, overshoot ≤ OVERSHOOT_MAX_PCT. With the reason."""
+    for sc in sets:
+        rec = summary.get(sc, {}).get(label)
+        if rec is None:
+            continue
+        verdict = (rec.get("judgement") or {}).get("verdict", "failed")
+        if verdict == "failed":
+            return False, f"flight judge: failed in {sc}"
+        for a in AXES:
+            m = (rec.get("axes") or {}).get(a)
+            if m is None or m["settling_time_s"] is None:
+                return False, f"{a} never settles in {sc}"
+            if m["overshoot_pct"] is None or m["overshoot_pct"] > OVERSHOOT_MAX_PCT:
+                return False, f"{a} overshoots {_fmt(m['overshoot_pct'], ' %', 1)} in {sc}"
+    return True, ""
+
+
 @dataclass(frozen=True, slots=True)
 class Claim:
     key: str
     text: str  # the paper's words
     criterion: str
     check: Callable[[Summary, tuple[str, str, str], str], Check]
+    on_all: bool = False  # a claim about every controller: no ladder of AQCSM rows
 
 
 CLAIMS: tuple[Claim, ...] = (
+    Claim(
+        "all-settle-2s",
+        "all controllers reach the references within two seconds (Sec. 4.1)",
+        f"nominal: {', '.join(PAPER_COMPARED)} settle every axis (2 % band) within "
+        f"{SETTLE_CLAIM_S:g} s of its step",
+        check_all_settle,
+        on_all=True,
+    ),
     Claim(
         "settles-2s",
         "all angles reach the reference … within two seconds (Sec. 4.1)",
@@ -581,6 +795,20 @@ CLAIMS: tuple[Claim, ...] = (
         "sign SMC's on every axis in every scenario of the set",
         check_chattering,
     ),
+    Claim(
+        "alpha-adapts",
+        "the adaptive gain adapts, higher under disturbance (Sec. 4.3, Fig. 8)",
+        f"α(t) at its upper clamp less than {100 * ALPHA_CLAMP_SHARE_MAX:g} % of every run, "
+        "every axis; mean α higher in the disturbance run than in the nominal one, every axis",
+        check_alpha_adapts,
+    ),
+    Claim(
+        "decoupling",
+        "roll and pitch unaffected by the yaw step (Sec. 4.1)",
+        f"roll and pitch within {COUPLING_MAX_DEG:g}° of their references from the yaw step "
+        "on, every scenario of the set",
+        check_decoupling,
+    ),
 )
 
 
@@ -597,37 +825,67 @@ class Verdict:
 def claim_verdicts(summary: Summary, set_name: str) -> list[Verdict]:
     """A verdict per claim for one scenario set (``ideal`` or ``solo``).
 
-    holds: the law as printed passes. holds only with a stated deviation: the project's
-    default passes; the deviation named is the first rung of ``LADDER`` that passes.
-    fails: the default does not pass.
+    holds: the law as printed passes and tracks. holds only with a stated deviation: the
+    project's default passes; the deviation named is the first rung of ``LADDER`` that
+    passes *and tracks* (:func:`tracks`: a row that passes one criterion while it
+    overshoots or never settles is not credited). fails: the default does not pass; the
+    AQCSM rows that do pass and track are named. Claims on every controller
+    (``Claim.on_all``) hold or fail on their own numbers.
     """
     sets = SCENARIO_SETS[set_name]
     out = []
     for claim in CLAIMS:
+        ok_default, evidence = claim.check(summary, sets, "aqcsm")
+        if claim.on_all:
+            status = MISSING if ok_default is None else (HOLDS if ok_default else FAILS)
+            out.append(Verdict(claim, set_name, status, evidence, [], ""))
+            continue
         ladder: list[tuple[str, bool | None]] = []
+        credit: list[bool] = []
+        notes: list[str] = []
         for label, desc in LADDER:
             ok, _ = claim.check(summary, sets, label)
             ladder.append((desc, ok))
-        ok_default, evidence = claim.check(summary, sets, "aqcsm")
+            good, why = tracks(summary, sets, label)
+            credit.append(bool(ok) and good)
+            if ok and not good:
+                notes.append(f"`{label}` meets the criterion but does not track ({why})")
         first = next(
-            (
-                f"{desc} (row `{lab}`)"
-                for (lab, _), (desc, ok) in zip(LADDER, ladder, strict=True)
-                if ok
-            ),
+            (f"{desc} (row `{lab}`)" for (lab, desc), ok in zip(LADDER, credit, strict=True) if ok),
             None,
         )
         if ok_default is None:
             status, deviation = MISSING, ""
-        elif ladder[0][1]:
+        elif credit[0]:
             status, deviation = HOLDS, ""
         elif ok_default:
             status = DEVIATION
             deviation = f"deviations needed: {first}" if first else ""
         else:
             status = FAILS
-            deviation = f"passes only with: {first}" if first else "no AQCSM row passes"
+            others = passing_aqcsm_rows(summary, sets, claim)
+            if first:
+                deviation = f"passes only with: {first}"
+            elif others:
+                deviation = "passes, tracking, with other AQCSM rows: " + ", ".join(
+                    f"`{o}`" for o in others
+                )
+            else:
+                deviation = "no AQCSM row of the study passes it and tracks"
+        if notes:
+            deviation = "; ".join(([deviation] if deviation else []) + notes)
         out.append(Verdict(claim, set_name, status, evidence, ladder, deviation))
+    return out
+
+
+def passing_aqcsm_rows(summary: Summary, sets: tuple[str, str, str], claim: Claim) -> list[str]:
+    """Labels of AQCSM rows (any variant, tuned included) that pass ``claim`` and track."""
+    labels = sorted({lab for sc in sets for lab in summary.get(sc, {}) if lab.startswith("aqcsm")})
+    out = []
+    for lab in labels:
+        ok, _ = claim.check(summary, sets, lab)
+        if ok and tracks(summary, sets, lab)[0]:
+            out.append(lab)
     return out
 
 
@@ -702,6 +960,18 @@ def write_json(path: Path, data: Any) -> None:
 # --- command line -------------------------------------------------------------------------
 
 
+SOLO_LOG = Path("../shared/flightlogs/solo_opensolo-4.0.1_guided_yaw_turns.BIN")
+
+
+def real_solo(path: Path) -> dict[str, Any] | None:
+    """Sec. 4.4: the Solo log's yaw turns flown by aqcsm, smc and pid (tools.solo_yaw)."""
+    if not path.exists():
+        return None
+    from tools.solo_yaw import solo_yaw_study
+
+    return solo_yaw_study(path)
+
+
 def default_jobs() -> int:
     """Runs in flight at once: lockstep runs wait on the socket about half the time, so two
     per core fill the cores (measured on 2 cores: 1 job 87 s, 2 jobs 51 s, 4 jobs 43 s)."""
@@ -747,6 +1017,12 @@ def build_parser() -> Any:
         "--jobs", type=int, default=None, help=f"runs at a time (default {default_jobs()})"
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.add_argument(
+        "--solo-log",
+        type=Path,
+        default=SOLO_LOG,
+        help="the real Solo's log for Sec. 4.4 (default %(default)s; skipped when absent)",
+    )
     p.add_argument(
         "--allow-failed",
         action="store_true",
@@ -803,6 +1079,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         total = len(config.scenarios) * len(config.entries)
         progress = None if args.no_progress else Progress(total)
         study = asyncio.run(run_study(config, progress))
+        if not study.interrupted and set(SOLO_SET) <= set(config.scenarios):
+            t_solo = time.perf_counter()
+            study.real_solo = real_solo(args.solo_log)
+            if study.real_solo is not None:
+                study.real_solo["wall_s"] = time.perf_counter() - t_solo
         command = "mavctl paper " + " ".join(
             str(a) for a in (sys.argv[1:] if argv is None else argv)
         )

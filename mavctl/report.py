@@ -12,7 +12,7 @@ import base64
 import html
 import math
 import re
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -374,9 +374,13 @@ def _verdict_section(summary: paper.Summary, set_name: str) -> list[str]:
         lines.append(f"| {v.claim.text} | {v.claim.criterion} | **{v.status}** |")
     lines.append("")
     for v in verdicts:
-        lines.append(f"**{v.claim.key}: {v.status}.** Numbers of `aqcsm`:")
+        who = "every row" if v.claim.on_all else "`aqcsm`"
+        lines.append(f"**{v.claim.key}: {v.status}.** Numbers of {who}:")
         lines.append("")
         lines += [f"- {e}" for e in v.evidence]
+        if v.claim.on_all:
+            lines.append("")
+            continue
         rungs = ", ".join(
             f"`{lab}` {'passes' if ok else ('not run' if ok is None else 'fails')}"
             for (lab, _), (_, ok) in zip(paper.LADDER, v.ladder, strict=True)
@@ -427,9 +431,80 @@ def _axes_line(summary: paper.Summary, sc: str, label: str, key: str, digits: in
     return ", ".join(f"{a} {_n(_get(summary, sc, label, a, key), digits)}" for a in AXES)
 
 
+def outcome(summary: paper.Summary, sc: str, label: str) -> str:
+    """'settles', 'stays bounded but never settles (largest deviation X°)', 'diverges' or
+    'inverts', from the flight judge's envelope and the settling times of the run."""
+    rec = summary.get(sc, {}).get(label)
+    if rec is None:
+        return "was not run"
+    env = (rec.get("judgement") or {}).get("envelope") or {}
+    axes_env = env.get("axes") or {}
+    states = [str((axes_env.get(a) or {}).get("state", "ok")) for a in AXES]
+    if "inverted" in states or env.get("inverted_t_s") is not None:
+        return "turns over"
+    if "diverged" in states or env.get("diverged_t_s") is not None:
+        return "diverges"
+    settle = [(rec.get("axes") or {}).get(a, {}).get("settling_time_s") for a in AXES]
+    if all(v is not None for v in settle):
+        return "settles"
+    worst = max(
+        ((axes_env.get(a) or {}).get("max_excursion_deg") or 0.0 for a in AXES), default=0.0
+    )
+    return f"stays bounded but never settles (largest excursion {worst:.1f}°)"
+
+
+def tde_sentence(summary: paper.Summary) -> str:
+    """The TDE variant: its eigenvalues at the default b̄ and at b̄ = 1/I, and what it did."""
+    from mavctl.airframe import SOLO
+    from mavctl.control.stability import tde_eigenvalues, tde_stable
+    from sitl_plant.scenario import PAPER_DELTA_I
+
+    nom, _, par = paper.IDEAL_SET
+    scale = AqcsmParams().b_bar_scale[0]
+    true = np.asarray(SOLO.inertia_kgm2) - np.asarray(PAPER_DELTA_I)
+    e_def = tde_eigenvalues(true.tolist(), SOLO.inertia_diag(), (scale,) * 3)
+    e_one = tde_eigenvalues(true.tolist(), SOLO.inertia_diag(), (1.0, 1.0, 1.0))
+
+    def fmt(e: Sequence[float]) -> str:
+        return " / ".join(f"{v:.2f}" for v in e)
+
+    inside = "inside" if tde_stable(e_def) else "outside"
+    return (
+        "`aqcsm-tde` (algebraic loop solved with a one-sample time-delay estimate, "
+        f"b̄ = {scale:g}/I_ii) {outcome(summary, nom, 'aqcsm-tde')} in {nom} "
+        f"({_row(summary, nom, 'aqcsm-tde')}) and {outcome(summary, par, 'aqcsm-tde')} under "
+        f"the paper's inertia perturbation ({_row(summary, par, 'aqcsm-tde')}). The TDE loop "
+        "needs the eigenvalues of I_true⁻¹·I_nominal/(b̄·I) in (0, 2): with I0 − ΔI they are "
+        f"{fmt(e_def)} at the default ({inside} the bound) and {fmt(e_one)} with b̄ = 1/I_ii "
+        "(`mavctl.control.stability`). Its weakness is sensor noise: the one-sample estimate "
+        "differences σ, which amplifies noise by 1/dt."
+    )
+
+
+def clamp_sentence(summary: paper.Summary, sc: str, label: str) -> str:
+    rec = summary.get(sc, {}).get(label)
+    alpha = None if rec is None else (rec.get("study") or {}).get("alpha")
+    if not alpha:
+        return f"({sc} × {label}: no α recorded)"
+    parts = [
+        f"{a} {100 * (alpha[a]['share_at_clamp'] or 0.0):.0f} %"
+        for a in AXES
+        if alpha[a]["share_at_clamp"] is not None
+    ]
+    return f"{label} in {sc}: " + ", ".join(parts)
+
+
+def _row(summary: paper.Summary, sc: str, label: str) -> str:
+    return (
+        f"settling s {_axes_line(summary, sc, label, 'settling_time_s')}; "
+        f"overshoot % {_axes_line(summary, sc, label, 'overshoot_pct', 1)}; chattering N·m/s "
+        f"{_axes_line(summary, sc, label, 'chattering_nm_s', 1)}"
+    )
+
+
 def _deviations_section(summary: paper.Summary) -> list[str]:
     eig = paper.inertia_eigenvalues()
-    nom, _, par = paper.IDEAL_SET
+    nom = paper.IDEAL_SET[0]
 
     def row(sc: str, label: str) -> str:
         return (
@@ -441,6 +516,7 @@ def _deviations_section(summary: paper.Summary) -> list[str]:
         )
 
     step_alpha = 200.0 * 0.7 * 1e-3
+    dist = paper.IDEAL_SET[1]
     return [
         "## Deviations from the paper, and the evidence for each",
         "",
@@ -449,19 +525,14 @@ def _deviations_section(summary: paper.Summary) -> list[str]:
         "",
         "1. **Sign.** With e = Θd − Θ the torque enters σ̇ with a negative sign, so the printed",
         "   U = −αΦ with α > 0 pushes σ away from zero; the law is applied as U = +αΦ.",
-        f"   Evidence, the law exactly as printed: {row(nom, 'aqcsm[as-printed]')}.",
+        f"   Evidence, the law exactly as printed ({outcome(summary, nom, 'aqcsm[as-printed]')}): "
+        f"{row(nom, 'aqcsm[as-printed]')}.",
         "2. **σ̇ (relative degree one).** Eq. 16 needs σ̇, which depends on the U being",
         "   computed. Default (`aqcsm`, = `aqcsm-integral`): the 2-sliding law drives U̇ and U",
         "   is its integral, so α is in N·m/s and U is continuous. Alternatives flown:",
         f"   - `aqcsm-direct` (finite-difference σ̇, as printed but with the sign fixed) "
-        f"switches between ±α every sample and diverges: {row(nom, 'aqcsm-direct')}.",
-        f"   - `aqcsm-tde` (algebraic loop solved with a one-sample time-delay estimate) is the "
-        f"best of all in the nominal case ({row(nom, 'aqcsm-tde')}) but goes unstable under "
-        f"the paper's inertia perturbation: {row(par, 'aqcsm-tde')}. The TDE loop is stable "
-        "only if the eigenvalues of I_true⁻¹·I_nominal lie in (0, 2); with I_true = I0 − ΔI "
-        f"they are {', '.join(f'{v:.2f}' for v in eig['tde_gain_ratio'])} (computed from the "
-        "matrices), so one mode is over-corrected every sample. This is why the default is "
-        "the U̇ variant.",
+        f"{outcome(summary, nom, 'aqcsm-direct')}: {row(nom, 'aqcsm-direct')}.",
+        f"   - {tde_sentence(summary)}",
         "3. **β = 4 instead of 1.** σ̇ + |σ|^½ mixes units; the hidden coefficient β sets the "
         "convergence speed. With the paper's β = 1: "
         f"{row(nom, 'aqcsm[paper-beta]')}.",
@@ -472,14 +543,10 @@ def _deviations_section(summary: paper.Summary) -> list[str]:
         f"5. **α clamped to [αm, αmax]** (αmax = {AqcsmParams().alpha_max[0]:g}, not in the "
         "paper; docs/decisions.md point 5 gives the measurement behind it). Eq. 18 integrated "
         f"with a 1 ms Euler step and ε = 0.7 can lower α by up to ω̄·ε·dt = {step_alpha:.2f} "
-        "in one step, while αm is 0.01–0.03: without the clamp α would change sign and with "
-        "it the control direction. The clamp cannot be switched off by an option, so there "
-        "is no run without it; the α columns show it active: α min = αm where ε = 0.7 "
-        "drives α down, and α max = αmax for `aqcsm-direct` and also for the default `aqcsm` "
-        f"(yaw in {nom}: {_axes_line(summary, nom, 'aqcsm', 'alpha_max', 1)}; in "
-        f"{paper.IDEAL_SET[1]}: {_axes_line(summary, paper.IDEAL_SET[1], 'aqcsm', 'alpha_max', 1)})"
-        ". So the upper bound, which the paper does not have, is an active design "
-        "parameter of the default controller, not only a safety net.",
+        "in one step, while αm is 0.01–0.03: without the lower clamp α would change sign and "
+        "with it the control direction. The upper clamp can be moved out of reach with "
+        "`--option alpha_max=1e9`. How much of each run the default spends at αmax: "
+        f"{clamp_sentence(summary, nom, 'aqcsm')}; {clamp_sentence(summary, dist, 'aqcsm')}.",
         "6. **ΔI applied as I0 − ΔI.** I0 + ΔI taken literally has eigenvalues "
         f"{', '.join(f'{v:.2e}' for v in eig['I0_plus_dI'])} kg·m² (one negative: no rigid "
         "body has it); I0 − ΔI has "
@@ -497,7 +564,7 @@ def _deviations_section(summary: paper.Summary) -> list[str]:
 
 def _solo_section(study: paper.Study) -> list[str]:
     summary = study.summary()
-    nom, dist, _ = paper.SOLO_SET
+    nom, dist, par = paper.SOLO_SET
     lim = None
     rec = summary.get(nom, {}).get("aqcsm") or summary.get(dist, {}).get("aqcsm")
     if rec is not None:
@@ -511,15 +578,15 @@ def _solo_section(study: paper.Study) -> list[str]:
         "## Real Solo actuators (`-solo` scenarios)",
         "",
         "The `-solo` runs go through the X mixer with motor thrust limits, first-order motor "
-        "lag and roll/pitch-before-yaw priority (`--output motors`). The controllers clamp "
-        f"to the single-axis authority at hover thrust{lim_text}. The Solo's yaw authority "
-        "is below the 0.5 N·m yaw disturbance of the second scenario, so no controller can "
-        "hold yaw there: the yaw error grows without bound and the vehicle spins up. While "
-        "it spins at thousands of °/s, roll and pitch drift off their references too "
-        "(every controller ends about 9–11° off on both), so every axis fails in "
-        "`paper-disturbance-solo` for every controller.",
+        "lag and roll/pitch-before-yaw priority (`--output motors`), with the airframe "
+        "calibrated from the Solo's log (`mavctl.calibration`: F_max from MOT_THST_HOVER, c "
+        "fitted on its yaw turns). The controllers clamp to the single-axis authority at "
+        f"hover thrust{lim_text}.",
     ]
+    if lim is not None:
+        lines[-1] += " " + yaw_authority_sentence(lim[2], 0.5)
     if summary.get(dist):
+        lines.append(disturbance_solo_sentence(summary, dist))
         for label in ("aqcsm", "smc", "pid"):
             r = summary[dist].get(label)
             if r is None or not r.get("axes"):
@@ -540,39 +607,187 @@ def _solo_section(study: paper.Study) -> list[str]:
                 f"{_n(r['axes']['roll']['steady_state_error_deg'], 1)}° / "
                 f"{_n(r['axes']['pitch']['steady_state_error_deg'], 1)}°."
             )
-    lines += [
-        "",
-        '"saturation" is the controller\'s clamp at the authority; "mixer sat." is the '
-        "fraction of commands the bridge's inverse mixer could not deliver as asked "
-        "(computed from the commanded torques with the same mixer and hover thrust the "
-        "bridge used). The bridge sends the hover thrust of the unloaded Solo, also in "
-        "`paper-parametric-solo`; with the 0.8 kg payload carried by the motors the "
-        "authority would be lower still (about 1.0, 1.0, 0.11 N·m).",
-        "",
-    ]
+    lines += ["", hover_sentence(summary, par), ""]
     return lines
 
 
+def yaw_authority_sentence(yaw_authority_nm: float, disturbance_nm: float) -> str:
+    if yaw_authority_nm < disturbance_nm:
+        return (
+            f"The Solo's yaw authority at hover ({yaw_authority_nm:.3f} N·m) is below the "
+            f"{disturbance_nm:g} N·m yaw disturbance of the second scenario, so no controller "
+            "can hold yaw there."
+        )
+    return (
+        f"The Solo's yaw authority at hover ({yaw_authority_nm:.3f} N·m) covers the "
+        f"{disturbance_nm:g} N·m yaw disturbance of the second scenario."
+    )
+
+
+def disturbance_solo_sentence(summary: paper.Summary, sc: str) -> str:
+    """How many rows the judge failed in ``sc``, and the range of their roll/pitch errors."""
+    rows = {k: v for k, v in summary.get(sc, {}).items() if v.get("axes")}
+    failed = [k for k, v in rows.items() if (v.get("judgement") or {}).get("verdict") == "failed"]
+    errs = [
+        rows[k]["axes"][a]["steady_state_error_deg"]
+        for k in failed
+        for a in ("roll", "pitch")
+        if rows[k]["axes"][a]["steady_state_error_deg"] is not None
+    ]
+    spread = (
+        "" if not errs else f"; their final roll/pitch errors span {min(errs):.1f}–{max(errs):.1f}°"
+    )
+    return f"In `{sc}` the flight judge says failed for {len(failed)} of {len(rows)} rows{spread}."
+
+
+def hover_sentence(summary: paper.Summary, sc: str) -> str:
+    """The collective the bridge sent in ``sc`` (the loaded vehicle's weight) and the
+    authority it leaves."""
+    rec = summary.get(sc, {}).get("aqcsm")
+    study_block = {} if rec is None else (rec.get("study") or {})
+    thrust = study_block.get("hover_thrust_n")
+    lim = study_block.get("torque_limit_nm")
+    if thrust is None or lim is None:
+        return f"({sc} × aqcsm was not run.)"
+    return (
+        '"saturation" is the controller\'s clamp at the authority; "mixer sat." is the '
+        "fraction of commands the bridge's inverse mixer could not deliver as asked "
+        "(computed with the same mixer and hover thrust the bridge used). In "
+        f"`{sc}` the bridge sends the loaded vehicle's hover thrust, {thrust:.2f} N "
+        f"(standing in for an ideal altitude loop), which leaves ({lim[0]:.2f}, {lim[1]:.2f}, "
+        f"{lim[2]:.3f}) N·m of single-axis authority."
+    )
+
+
+def pid_clamp_share(summary: paper.Summary, sc: str, label: str = "pid") -> list[float] | None:
+    rec = summary.get(sc, {}).get(label)
+    if rec is None or not rec.get("axes"):
+        return None
+    return [float(rec["axes"][a]["saturation_fraction"] or 0.0) for a in AXES]
+
+
 def _pid_section(summary: paper.Summary) -> list[str]:
-    nom, nom_solo = paper.IDEAL_SET[0], paper.SOLO_SET[0]
-    return [
-        "## How the PID's numbers depend on the torque mapping",
+    from mavctl.airframe import SOLO, normalised_full_scale_nm
+
+    nom, dist, _ = paper.IDEAL_SET
+    nom_solo = paper.SOLO_SET[0]
+    fs = normalised_full_scale_nm(SOLO)
+    lines = [
+        "## How the PID's output becomes torque",
         "",
-        "The ArduCopter rate loop outputs a normalised command; ±1 is mapped to the "
-        "airframe's torque authority at hover (`ControllerContext.authority_nm`, "
-        "`runner.authority_for`: about 2.13, 2.13 and 0.235 N·m for the Solo, less with the "
-        "0.8 kg payload), whatever the output path, as on the real vehicle (docs/pid.md). The "
-        "loop gain the plant sees is therefore ATC_RAT_*_P × authority / I in every row; "
-        "with ideal torque input only the clamp differs (the 5 N·m full scale is never "
-        "reached). The PID's slower settling than AQCSM in the ideal rows is the Solo's own "
-        "gains on the Solo's own authority, not a scaling artefact.",
+        "The ArduCopter rate loop outputs a normalised command. ArduCopter's mixer "
+        "(`AP_MotorsMatrix::normalise_rpy_factors`) scales its motor factors to ±0.5, so ±1 "
+        f"asks for 2·a·F_max = {fs[0]:.2f} N·m on roll and pitch and 2·c·F_max = "
+        f"{fs[2]:.3f} N·m on yaw (F_max = {SOLO.motor_max_thrust_n:.2f} N from the Solo "
+        "log's MOT_THST_HOVER), with or without payload; the output path then clamps "
+        "(`mavctl.airframe.normalised_full_scale_nm`, docs/pid.md). The same mapping holds "
+        "with ideal torque input.",
         f"- `pid` in {nom}: settling s {_axes_line(summary, nom, 'pid', 'settling_time_s')}, "
         f"overshoot % {_axes_line(summary, nom, 'pid', 'overshoot_pct', 2)}.",
         f"- `pid` in {nom_solo}: settling s "
         f"{_axes_line(summary, nom_solo, 'pid', 'settling_time_s')}, overshoot % "
         f"{_axes_line(summary, nom_solo, 'pid', 'overshoot_pct', 2)}.",
+    ]
+    share = pid_clamp_share(summary, dist)
+    if share is not None:
+        lines.append(
+            f"- `pid` in {dist}: its output sits at the clamp "
+            + " / ".join(f"{100 * v:.0f}" for v in share)
+            + " % of the time (roll / pitch / yaw)"
+            + (
+                f"; the yaw full scale {fs[2]:.3f} N·m is below the 0.5 N·m disturbance."
+                if fs[2] < 0.5
+                else "."
+            )
+        )
+    lines.append("")
+    return lines
+
+
+def real_solo_section(real: dict[str, Any] | None) -> list[str]:
+    """Sec. 4.4: the real Solo's yaw turns (tools.solo_yaw), with the smoothness verdict."""
+    lines = ["## Sec. 4.4: the real Solo's yaw turns", ""]
+    if real is None:
+        return lines + ["Not evaluated: the Solo log was not found (`--solo-log`).", ""]
+    verdict = real["verdict"]
+    lines += [
+        f"Log `{real['log']}`; every controller flies each logged yaw turn on the calibrated "
+        "plant (motors, 400 Hz) from the logged initial attitude against the logged demand; "
+        "all numbers are taken at the log's own sample times (about 10 Hz), for the logged "
+        "flight as for the simulated ones. Smoothness is the total variation of the yaw-rate "
+        "tracking error per second (what the paper plots); the simulated torque's chattering "
+        "index is given beside it (the log has no torque).",
+        "",
+        f"**AQCSM smoother than SMC and the real Solo's PID: {verdict['status']}.**",
         "",
     ]
+    lines += [f"- {x}" for x in verdict["lines"]]
+    lines += [
+        "",
+        "| turn | flown by | yaw RMS error ° | yaw-rate RMS error °/s | yaw-rate error "
+        "variation °/s² | torque chattering N·m/s |",
+        "|---|---|---|---|---|---|",
+    ]
+    for t in real["turns"]:
+        for who in ("logged", "aqcsm", "smc", "pid"):
+            m = t[who]
+            name = "real Solo (logged PID)" if who == "logged" else f"`{who}` (simulated)"
+            lines.append(
+                f"| {t['turn']} ({t['magnitude_deg']:+.0f}°) | {name} | "
+                f"{_n(m.get('rms_error_deg'), 2)} | {_n(m.get('rate_rms_error_deg_s'), 2)} | "
+                f"{_n(m.get('rate_error_tv_deg_s2'), 1)} | "
+                f"{_n(m.get('torque_chattering_nm_s'), 2)} |"
+            )
+    lines.append("")
+    return lines
+
+
+def comparison_tables(summary: paper.Summary) -> list[str]:
+    """Per scenario, every controller as the paper and ArduCopter set it, then as tuned by
+    the same protocol: settling, overshoot, chattering and the judge's envelope."""
+    default = [e.label for e in paper.DEFAULT_ENTRIES]
+    tuned = [e.label for e in paper.TUNED_ENTRIES]
+    lines = [
+        "## Every controller × scenario: defaults beside fair-tuned",
+        "",
+        "Each cell is roll / pitch / yaw. Envelope: the flight judge's largest excursion from "
+        "the reference (°, the step being flown does not count); verdict: the flight "
+        "judge's. Tuned rows: `mavctl tune` with the same flight budget for every "
+        "controller, on training scenarios that are not the paper's (mavctl/tune.py).",
+        "",
+    ]
+
+    def triple(rec: Mapping[str, Any], key: str, digits: int) -> str:
+        return " / ".join(_n(rec["axes"][a][key], digits) for a in AXES)
+
+    def envelope(rec: Mapping[str, Any]) -> str:
+        env = ((rec.get("judgement") or {}).get("envelope") or {}).get("axes") or {}
+        return " / ".join(_n((env.get(a) or {}).get("max_excursion_deg"), 1) for a in AXES)
+
+    for sc, records in summary.items():
+        for title, labels in (
+            ("as the paper and ArduCopter set them", default),
+            ("tuned by the same protocol", tuned),
+        ):
+            rows = [lab for lab in labels if lab in records and records[lab].get("axes")]
+            if not rows:
+                continue
+            lines += [
+                f"**{sc}, {title}**",
+                "",
+                "| controller | settle s | overshoot % | chattering N·m/s | envelope ° | verdict |",
+                "|---|---|---|---|---|---|",
+            ]
+            for lab in rows:
+                rec = records[lab]
+                verdict = (rec.get("judgement") or {}).get("verdict", "–")
+                lines.append(
+                    f"| {lab} | {triple(rec, 'settling_time_s', 2)} | "
+                    f"{triple(rec, 'overshoot_pct', 1)} | {triple(rec, 'chattering_nm_s', 1)} | "
+                    f"{envelope(rec)} | {verdict} |"
+                )
+            lines.append("")
+    return lines
 
 
 def report_markdown(
@@ -619,6 +834,9 @@ def report_markdown(
     if any(s in summary for s in paper.SOLO_SET):
         lines += _solo_section(study)
     lines += _pid_section(summary)
+    if any(s in summary for s in paper.SOLO_SET):
+        lines += real_solo_section(study.real_solo)
+    lines += comparison_tables(summary)
     lines += ["## Tables", ""]
     for sc, records in summary.items():
         lines += [f"### {sc}", "", *scenario_table(dict(records)), ""]
