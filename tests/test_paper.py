@@ -36,9 +36,30 @@ def _record(
     """A metrics record; ``held_deg``: the largest deviation while the disturbance acts with
     a held reference, ``verdict``: the flight judge's (mavctl.judge)."""
     env = {a: {"disturbance_deviation_deg": held_deg} for a in ("roll", "pitch", "yaw")}
+    at_clamp = 0.9 if settle is None else 0.1  # a row that never settles sits at αmax
+    alpha = {
+        a: {
+            "mean": 2.0,
+            "max": 10.0,
+            "start": 1.24,
+            "end": 2.0,
+            "alpha_max": 10.0,
+            "share_at_clamp": at_clamp,
+        }
+        for a in ("roll", "pitch", "yaw")
+    }
+    off = 5.0 if settle is None else 0.02  # a row that never settles is off everywhere
+    coupling = {
+        "yaw_step_s": 2.0,
+        "roll": off,
+        "pitch": off,
+        "roll_before": 0.0,
+        "pitch_before": 0.0,
+    }
     return {
         "axes": {a: _axis(settle, overshoot, sse, chatter) for a in ("roll", "pitch", "yaw")},
         "judgement": {"verdict": verdict, "reasons": [], "envelope": {"axes": env}},
+        "study": {"alpha": alpha, "coupling_deg": coupling},
     }
 
 
@@ -48,11 +69,18 @@ SMC = _record(0.9, 2.0, 0.1, 1800.0)
 
 
 def _summary(rows: dict[str, dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]:
-    return {sc: copy.deepcopy(rows) for sc in paper.IDEAL_SET}
+    out = {sc: copy.deepcopy(rows) for sc in paper.IDEAL_SET}
+    for rec in out[paper.IDEAL_SET[1]].values():  # α works harder against the disturbance
+        for a in rec["study"]["alpha"].values():
+            a["mean"] = 3.0
+    return out
 
 
 def _status(summary: Any) -> dict[str, str]:
-    return {v.claim.key: v.status for v in paper.claim_verdicts(summary, "ideal")}
+    """Statuses of the claims the AQCSM ladder decides (claims on all rows aside)."""
+    return {
+        v.claim.key: v.status for v in paper.claim_verdicts(summary, "ideal") if not v.claim.on_all
+    }
 
 
 def test_every_claim_holds_when_the_law_as_printed_passes() -> None:
@@ -71,7 +99,7 @@ def test_deviation_names_the_fewest_deviations_that_pass() -> None:
             "smc": SMC,
         }
     )
-    verdicts = paper.claim_verdicts(s, "ideal")
+    verdicts = [v for v in paper.claim_verdicts(s, "ideal") if not v.claim.on_all]
     assert {v.status for v in verdicts} == {paper.DEVIATION}
     assert all("ε = 0.02" in v.deviation and "β = 4" not in v.deviation for v in verdicts)
 
@@ -231,7 +259,94 @@ def test_quick_study_over_udp_writes_everything(
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     md = (out / "report.md").read_text(encoding="utf-8")
     assert "## Verdicts" in md and "| aqcsm | roll |" in md
-    assert "0.49, 1.59, 2.85" in md
+    assert "0.49 / 1.59 / 2.85 with b̄ = 1/I_ii" in md
     html = (out / "report.html").read_text(encoding="utf-8")
     assert html.count("data:image/png;base64,") == md.count("![")
     assert 'src="fig' not in html  # nothing refers to a file outside the report
+
+
+def _verdict(summary: Any, key: str) -> paper.Verdict:
+    return {v.claim.key: v for v in paper.claim_verdicts(summary, "ideal")}[key]
+
+
+def test_all_controllers_claim_needs_aqcsm_smc_and_pid_within_two_seconds() -> None:
+    s = _summary({"aqcsm": GOOD, "smc": SMC, "pid": GOOD})
+    assert _verdict(s, "all-settle-2s").status == paper.HOLDS
+    s["paper-nominal"]["pid"] = _record(3.1, 1.0, 0.01, 0.1)
+    v = _verdict(s, "all-settle-2s")
+    assert v.status == paper.FAILS
+    assert any("`pid`: roll 3.10 s" in line and "**not**" in line for line in v.evidence)
+
+
+def test_a_rung_that_passes_but_does_not_track_is_not_credited() -> None:
+    # paper-table2 meets the settling criterion but overshoots 60 %: the credit goes on
+    overshooting = _record(1.0, 60.0, 0.01, 20.0)
+    s = _summary(
+        {
+            "aqcsm[as-printed]": BAD,
+            "aqcsm[paper-table2]": overshooting,
+            "aqcsm[paper-eps]": BAD,
+            "aqcsm[paper-beta]": GOOD,
+            "aqcsm": GOOD,
+            "smc": SMC,
+        }
+    )
+    v = _verdict(s, "settles-2s")
+    assert "row `aqcsm[paper-beta]`" in v.deviation
+    assert "`aqcsm[paper-table2]` meets the criterion but does not track" in v.deviation
+    assert "overshoots 60.0 %" in v.deviation
+
+
+def test_a_failing_default_names_the_other_aqcsm_rows_that_pass() -> None:
+    s = _summary({"aqcsm[as-printed]": BAD, "aqcsm": BAD, "aqcsm-tde": GOOD, "smc": SMC})
+    v = _verdict(s, "settles-2s")
+    assert v.status == paper.FAILS
+    assert "`aqcsm-tde`" in v.deviation and "no AQCSM row" not in v.deviation
+
+
+def test_alpha_claim_wants_alpha_off_the_clamp_and_higher_under_disturbance() -> None:
+    s = _summary({"aqcsm": GOOD, "smc": SMC})
+    assert _verdict(s, "alpha-adapts").status == paper.DEVIATION  # passes (ladder missing)
+    for a in s["paper-disturbance"]["aqcsm"]["study"]["alpha"].values():
+        a["mean"] = 1.0
+    v = _verdict(s, "alpha-adapts")
+    assert v.status == paper.FAILS and "not higher" in v.evidence[-1]
+    s = _summary({"aqcsm": GOOD, "smc": SMC})
+    s["paper-nominal"]["aqcsm"]["study"]["alpha"]["yaw"]["share_at_clamp"] = 0.97
+    v = _verdict(s, "alpha-adapts")
+    assert v.status == paper.FAILS and "at the clamp 97 %" in v.evidence[0]
+
+
+def test_decoupling_claim_reads_the_roll_and_pitch_excursion_after_the_yaw_step() -> None:
+    s = _summary({"aqcsm": GOOD, "smc": SMC})
+    assert _verdict(s, "decoupling").status == paper.DEVIATION
+    s["paper-parametric"]["aqcsm"]["study"]["coupling_deg"]["pitch"] = 0.4
+    v = _verdict(s, "decoupling")
+    assert v.status == paper.FAILS and "pitch 0.400°" in v.evidence[2]
+
+
+def test_coupling_and_alpha_are_measured_from_the_trace() -> None:
+    import numpy as np
+
+    scen = load_scenario("paper-nominal")
+    t = np.arange(0.0, 5.0, 0.001)
+    ref = np.zeros((t.size, 3))
+    ang = np.zeros((t.size, 3))
+    ang[(t >= 2.0) & (t < 2.5), 1] = np.radians(0.3)  # pitch bumped by the yaw step
+    ang[(t >= 1.8) & (t < 1.9), 0] = np.radians(0.05)
+    c = paper.coupling_deg(scen, {"time_s": t, "ref_rad": ref, "angle_rad": ang})
+    assert c is not None
+    assert c["yaw_step_s"] == 2.0
+    assert c["pitch"] == pytest.approx(0.3) and c["roll"] == pytest.approx(0.0)
+    assert c["roll_before"] == pytest.approx(0.05)
+    alpha = np.ones((t.size, 3)) * 10.0
+    alpha[: t.size // 4] = 1.24
+
+    class Ctl:
+        class params:
+            alpha_max = (10.0, 10.0, 10.0)
+
+    a = paper.alpha_summary({"alpha": alpha}, paper.ENTRY_BY_LABEL["aqcsm"], Ctl())
+    assert a is not None
+    assert a["roll"]["share_at_clamp"] == pytest.approx(0.75, abs=1e-3)
+    assert a["roll"]["start"] == 1.24 and a["roll"]["end"] == 10.0
