@@ -709,7 +709,7 @@ def real_solo_section(real: dict[str, Any] | None) -> list[str]:
     """Sec. 4.4: the real Solo's yaw turns (tools.solo_yaw), with the smoothness verdict."""
     lines = ["## Sec. 4.4: the real Solo's yaw turns", ""]
     if real is None:
-        return lines + ["Not evaluated: the Solo log was not found (`--solo-log`).", ""]
+        return [*lines, "Not evaluated: the Solo log was not found (`--solo-log`).", ""]
     verdict = real["verdict"]
     lines += [
         f"Log `{real['log']}`; every controller flies each logged yaw turn on the calibrated "

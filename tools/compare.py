@@ -662,6 +662,10 @@ def run_compare(
         "logged": tracking_metrics(window, logged),
         "controllers": {},
     }
+    if window.view.rate_out is not None:  # the PID emulation against the logged outputs
+        from tools.pid_check import pid_check
+
+        record["pid_check"] = pid_check(window, used, window.params)
     res = CompareResult(record)
     for name in controllers:
         kind = resolve_reference(reference, name)
@@ -1115,6 +1119,10 @@ def _summary(rec: Mapping[str, Any]) -> str:
                 f"(command reference), {val[key]['shaped']['rms_error_difference_deg']:.3f} "
                 "deg (shaped)"
             )
+    if rec.get("pid_check"):
+        from tools.pid_check import summary_lines
+
+        lines += summary_lines(rec["pid_check"])
     fit = rec.get("fit")
     if fit:
         vals = ", ".join(f"{k} = {fit['fitted'][k]:.5g}" for k in fit["fitted_names"])
