@@ -85,3 +85,14 @@ def test_cost_counts_failure_and_chattering() -> None:
     noisy = {"axes": {a: dict(m, chattering_nm_s=101.0) for a, m in ok["axes"].items()}}
     noisy["judgement"] = ok["judgement"]
     assert tune.flight_cost(noisy) == pytest.approx(base + 3 * 100 * tune.CHATTER_WEIGHT)
+
+
+def test_real_flights_give_the_same_parameters_for_the_same_seed() -> None:
+    # one short training flight (1 s) so that two tunings of 4 flights each stay cheap
+    from dataclasses import replace
+
+    short = replace(tune.training_scenarios()[0], duration_s=1.0)
+    a = tune.tune("smc", 4, seed=3, scenarios=[short])
+    b = tune.tune("smc", 4, seed=3, scenarios=[short])
+    assert a.flights == b.flights == 4
+    assert a.parameters == b.parameters and a.cost == b.cost and a.history == b.history
