@@ -723,9 +723,9 @@ def check_decoupling(summary: Summary, sets: tuple[str, str, str], label: str) -
     return good, lines
 
 
-def tracks(summary: Summary, sets: tuple[str, str, str], label: str) -> tuple[bool, str]:
-    """Whether a row tracks in every scenario of the set that was run: the flight judge did
-    not say failed, every axis settles, overshoot ≤ OVERSHOOT_MAX_PCT. With the reason."""
+def tracks(summary: Summary, sets: Sequence[str], label: str) -> tuple[bool, str]:
+    """Whether a row tracks in every one of ``sets`` that was run: the flight judge did not
+    say failed, every axis settles, overshoot ≤ OVERSHOOT_MAX_PCT. With the reason."""
     for sc in sets:
         rec = summary.get(sc, {}).get(label)
         if rec is None:
@@ -749,6 +749,9 @@ class Claim:
     criterion: str
     check: Callable[[Summary, tuple[str, str, str], str], Check]
     on_all: bool = False  # a claim about every controller: no ladder of AQCSM rows
+    # which scenarios of the set (0 nominal, 1 disturbance, 2 parametric) the claim reads;
+    # a row must track in those to be credited
+    reads: tuple[int, ...] = (0, 1, 2)
 
 
 CLAIMS: tuple[Claim, ...] = (
@@ -759,18 +762,21 @@ CLAIMS: tuple[Claim, ...] = (
         f"{SETTLE_CLAIM_S:g} s of its step",
         check_all_settle,
         on_all=True,
+        reads=(0,),
     ),
     Claim(
         "settles-2s",
         "all angles reach the reference … within two seconds (Sec. 4.1)",
         f"nominal: every axis settles (2 % band) within {SETTLE_CLAIM_S:g} s of its step",
         check_settling,
+        reads=(0,),
     ),
     Claim(
         "small-overshoot",
         "relatively small overshoot (Sec. 4.1)",
         f"nominal: overshoot ≤ {OVERSHOOT_MAX_PCT:g} % on every axis",
         check_overshoot,
+        reads=(0,),
     ),
     Claim(
         "robust-disturbance",
@@ -780,6 +786,7 @@ CLAIMS: tuple[Claim, ...] = (
         f"deviation ≤ {DISTURBED_HOLD_MAX_DEG:g}° while the disturbance acts with a held "
         "reference (before, between and after the steps), flight judge not failed",
         check_disturbance,
+        reads=(1,),
     ),
     Claim(
         "parametric-identical",
@@ -787,6 +794,7 @@ CLAIMS: tuple[Claim, ...] = (
         f"parametric vs nominal: settling within {100 * PARAM_REL_TOL:g} %, overshoot within "
         f"max({100 * PARAM_REL_TOL:g} % of nominal, {OVERSHOOT_ABS_FLOOR_PP:g} point)",
         check_parametric,
+        reads=(0, 2),
     ),
     Claim(
         "smoother-than-smc",
@@ -826,11 +834,12 @@ def claim_verdicts(summary: Summary, set_name: str) -> list[Verdict]:
     """A verdict per claim for one scenario set (``ideal`` or ``solo``).
 
     holds: the law as printed passes and tracks. holds only with a stated deviation: the
-    project's default passes; the deviation named is the first rung of ``LADDER`` that
-    passes *and tracks* (:func:`tracks`: a row that passes one criterion while it
-    overshoots or never settles is not credited). fails: the default does not pass; the
-    AQCSM rows that do pass and track are named. Claims on every controller
-    (``Claim.on_all``) hold or fail on their own numbers.
+    project's default passes and tracks in the scenarios the claim reads; the deviation
+    named is the first rung of ``LADDER`` that passes *and tracks* (:func:`tracks`: a row
+    that passes one criterion while it overshoots or never settles is not credited).
+    fails: the default does not pass, or passes without tracking; the AQCSM rows that do
+    pass and track are named. Claims on every controller (``Claim.on_all``) hold or fail
+    on their own numbers.
     """
     sets = SCENARIO_SETS[set_name]
     out = []
@@ -846,7 +855,7 @@ def claim_verdicts(summary: Summary, set_name: str) -> list[Verdict]:
         for label, desc in LADDER:
             ok, _ = claim.check(summary, sets, label)
             ladder.append((desc, ok))
-            good, why = tracks(summary, sets, label)
+            good, why = tracks(summary, [sets[i] for i in claim.reads], label)
             credit.append(bool(ok) and good)
             if ok and not good:
                 notes.append(f"`{label}` meets the criterion but does not track ({why})")
@@ -854,11 +863,12 @@ def claim_verdicts(summary: Summary, set_name: str) -> list[Verdict]:
             (f"{desc} (row `{lab}`)" for (lab, desc), ok in zip(LADDER, credit, strict=True) if ok),
             None,
         )
+        default_tracks, default_why = tracks(summary, [sets[i] for i in claim.reads], "aqcsm")
         if ok_default is None:
             status, deviation = MISSING, ""
         elif credit[0]:
             status, deviation = HOLDS, ""
-        elif ok_default:
+        elif ok_default and default_tracks:
             status = DEVIATION
             deviation = f"deviations needed: {first}" if first else ""
         else:
@@ -872,6 +882,11 @@ def claim_verdicts(summary: Summary, set_name: str) -> list[Verdict]:
                 )
             else:
                 deviation = "no AQCSM row of the study passes it and tracks"
+            if ok_default:
+                deviation = f"`aqcsm` meets the criterion but does not track ({default_why}); " + (
+                    deviation
+                )
+                notes = [n for n in notes if not n.startswith("`aqcsm` ")]
         if notes:
             deviation = "; ".join(([deviation] if deviation else []) + notes)
         out.append(Verdict(claim, set_name, status, evidence, ladder, deviation))
@@ -884,7 +899,7 @@ def passing_aqcsm_rows(summary: Summary, sets: tuple[str, str, str], claim: Clai
     out = []
     for lab in labels:
         ok, _ = claim.check(summary, sets, lab)
-        if ok and tracks(summary, sets, lab)[0]:
+        if ok and tracks(summary, [sets[i] for i in claim.reads], lab)[0]:
             out.append(lab)
     return out
 

@@ -933,10 +933,14 @@ def write_report(study: paper.Study, out: Path, *, command: str = "mavctl paper"
     """summary.json, the figures, report.md and report.html into ``out``; the paths written."""
     out.mkdir(parents=True, exist_ok=True)
     paper.write_json(out / "summary.json", study.summary())
+    extra = []
+    if study.real_solo is not None:
+        paper.write_json(out / "real_solo.json", study.real_solo)
+        extra.append(out / "real_solo.json")
     figures = write_figures(study, out)
     md = report_markdown(study, figures, command=command)
     (out / "report.md").write_text(md, encoding="utf-8")
     (out / "report.html").write_text(report_html(md, out), encoding="utf-8")
-    return [out / "summary.json", out / "report.md", out / "report.html"] + [
+    return [out / "summary.json", out / "report.md", out / "report.html", *extra] + [
         out / f.file for f in figures
     ]

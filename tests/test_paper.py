@@ -350,3 +350,16 @@ def test_coupling_and_alpha_are_measured_from_the_trace() -> None:
     assert a is not None
     assert a["roll"]["share_at_clamp"] == pytest.approx(0.75, abs=1e-3)
     assert a["roll"]["start"] == 1.24 and a["roll"]["end"] == 10.0
+
+
+def test_a_default_that_passes_without_tracking_fails_the_claim() -> None:
+    # smooth, but the flight judge failed it in the disturbance run: the claim rests on a
+    # row that does not track there, so it fails, and a row that does is named
+    s = _summary({"aqcsm": GOOD, "smc": SMC, "aqcsm-tde": GOOD})
+    s["paper-disturbance"]["aqcsm"]["judgement"]["verdict"] = "failed"
+    v = _verdict(s, "smoother-than-smc")
+    assert v.status == paper.FAILS
+    assert "`aqcsm` meets the criterion but does not track" in v.deviation
+    assert "`aqcsm-tde`" in v.deviation
+    # the nominal-only claims do not read the disturbance run
+    assert _verdict(s, "settles-2s").status == paper.DEVIATION
