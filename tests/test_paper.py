@@ -355,7 +355,7 @@ def test_coupling_and_alpha_are_measured_from_the_trace() -> None:
 def test_a_default_that_passes_without_tracking_fails_the_claim() -> None:
     # smooth, but the flight judge failed it in the disturbance run: the claim rests on a
     # row that does not track there, so it fails, and a row that does is named
-    s = _summary({"aqcsm": GOOD, "smc": SMC, "aqcsm-tde": GOOD})
+    s = _summary({"aqcsm": GOOD, "smc": SMC, "aqcsm-tde": _record(1.0, 0.5, 0.01, 20.0)})
     s["paper-disturbance"]["aqcsm"]["judgement"]["verdict"] = "failed"
     v = _verdict(s, "smoother-than-smc")
     assert v.status == paper.FAILS
