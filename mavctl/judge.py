@@ -20,6 +20,7 @@ API (stable):
   ``rate_rad_s``, ``torque_nm``, ``saturated`` (bool), ``alpha``; ``disturbed`` (n,) or
   (n, 3) bool: where an external disturbance acts; ``health``: the link-health mapping
   (keys ``stale_s``, ``failsafe_s``, ``behind_s``, ``dropped_stale_samples``,
+  ``dropped_late_samples``,
   ``prediction_suspended_s``, ``requested_rate_hz``, ``granted_rate_hz``, ``events``;
   missing keys mean 0 / none).
 - :func:`judge_arrays`: the same from a mapping with those keys (``mavctl.runner.
@@ -63,8 +64,8 @@ moving reference; stale or
 failsafe time past ``stale_failed_s`` / ``failsafe_failed_s``. Else ``degraded`` if any
 of: an excursion or a lag past ``deviation_degraded_deg``; saturation past
 ``saturation_degraded``; stale time past ``stale_degraded_s``; any failsafe time; any
-time behind, stale samples dropped, prediction suspended, or a rate granted below the
-rate requested. Else ``ok``. The judge reads only; it never changes a trajectory.
+time behind, stale or late samples dropped, prediction suspended, or a rate granted
+below the rate requested. Else ``ok``. The judge reads only; it never changes a trajectory.
 """
 
 from __future__ import annotations
@@ -208,7 +209,8 @@ def _cols(values: ArrayLike | None, n: int, name: str, dtype: type = np.float64)
 
 
 def _argmax_at(t: FloatArray, v: FloatArray, mask: BoolArray | None = None) -> tuple[Any, Any]:
-    """(max of v, its time) over ``mask`` (degrees of radians); (None, None) if empty."""
+    """(max of v in degrees, its time) over ``mask`` (v in radians); (None, None) if the
+    mask is empty, (0.0, None) if v is 0 throughout."""
     if mask is not None:
         if not np.any(mask):
             return None, None
@@ -218,6 +220,8 @@ def _argmax_at(t: FloatArray, v: FloatArray, mask: BoolArray | None = None) -> t
         if v.size == 0:
             return None, None
         i = int(np.argmax(v))
+    if v[i] == 0.0:
+        return 0.0, None  # never off: no time to name
     return math.degrees(float(v[i])), float(t[i])
 
 
@@ -286,6 +290,9 @@ def _judge_health(
         out.degrade(f"the bridge fell behind for {behind:.2f} s")
     if dropped > 0:
         out.degrade(f"{int(dropped)} stale samples dropped")
+    late = _num(health, "dropped_late_samples")
+    if late > 0:
+        out.degrade(f"{int(late)} late samples dropped")
     if suspended > 0.0:
         out.degrade(f"latency compensation suspended for {suspended:.2f} s")
     if requested > 0.0 and 0.0 < granted < requested:
@@ -295,6 +302,7 @@ def _judge_health(
         "failsafe_s": failsafe,
         "behind_s": behind,
         "dropped_stale_samples": int(dropped) if math.isfinite(dropped) else dropped,
+        "dropped_late_samples": int(late) if math.isfinite(late) else late,
         "prediction_suspended_s": suspended,
         "requested_rate_hz": requested,
         "granted_rate_hz": granted,
@@ -442,7 +450,8 @@ def judge_flight(
             state = "inverted"
         env["state"] = state
         if state == "ok":
-            where = f"at t = {env['max_excursion_t_s']:.2f} s"
+            exc_t = env["max_excursion_t_s"]
+            where = "" if exc_t is None else f"at t = {exc_t:.2f} s"
             if exc_deg > th.deviation_failed_deg:
                 out.fail(
                     f"{name}: {exc_deg:.1f} deg from the reference {where} "

@@ -218,6 +218,7 @@ def run_metrics(spec: RunSpec, session: BridgeSession, wall_s: float) -> dict[st
         "timing": spec.timing,
         "control_rate_hz": spec.control_rate_hz,
         "duration_s": duration,
+        "scenario_duration_s": spec.scenario.duration_s,
         "steps": n,
         "wall_s": wall_s,
         "realtime_factor": (duration / wall_s) if wall_s > 0 else None,
@@ -347,6 +348,13 @@ def format_table(record: dict[str, Any]) -> str:
         ("chatter N·m/s", "{:>13}"),
     ]
     lines = [head, "  ".join(f.format(c) for c, f in cols)]
+    if record.get("interrupted"):
+        lines.insert(
+            1,
+            f"INTERRUPTED at {record['duration_s']:.2f} s of the scenario's "
+            f"{record.get('scenario_duration_s', float('nan')):.2f} s: the numbers below "
+            "cover the part flown",
+        )
 
     def fmt(v: Any, digits: int) -> str:
         if isinstance(v, str):
@@ -388,15 +396,18 @@ def format_table(record: dict[str, Any]) -> str:
         parts = []
         for name, a in env.get("axes", {}).items():
             d = a.get("max_excursion_deg")
-            if d is not None:
-                part = f"{name} {d:.1f} deg"
-                dist = a.get("disturbance_deviation_deg")
-                if dist is not None:
-                    part += f" (disturbed hold {dist:.1f})"
-                parts.append(part)
+            if d is None:
+                continue
+            extra = []
+            if a.get("max_lag_deg"):
+                extra.append(f"lag {a['max_lag_deg']:.1f}")
+            dist = a.get("disturbance_deviation_deg")
+            if dist is not None:
+                extra.append(f"disturbed hold {dist:.1f}")
+            parts.append(f"{name} {d:.1f}" + (f" ({', '.join(extra)})" if extra else ""))
         if parts:
             tilt = env.get("max_tilt_deg")
             tilt_s = f"; tilt max {tilt:.1f} deg" if tilt is not None else ""
-            lines.append("largest excursion from the reference: " + ", ".join(parts) + tilt_s)
+            lines.append("excursion from the reference deg: " + ", ".join(parts) + tilt_s)
         lines.append(verdict_line(judgement))
     return "\n".join(lines)

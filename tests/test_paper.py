@@ -363,3 +363,16 @@ def test_a_default_that_passes_without_tracking_fails_the_claim() -> None:
     assert "`aqcsm-tde`" in v.deviation
     # the nominal-only claims do not read the disturbance run
     assert _verdict(s, "settles-2s").status == paper.DEVIATION
+
+
+def test_the_html_report_keeps_a_wrapped_paragraph_whole(tmp_path: Path) -> None:
+    from mavctl.report import report_html
+
+    md = (
+        "# Title\n\nA sentence that is\nwrapped over 2. lines.\n\n"
+        "Next one.\n- item one\n  continued\n"
+    )
+    page = report_html(md, tmp_path)
+    assert "<p>A sentence that is wrapped over 2. lines.</p>" in page
+    assert "<p>Next one.</p>" in page
+    assert "<li>item one continued</li>" in page
