@@ -76,6 +76,8 @@ FIELD_RANGES: dict[str, Range] = {
     "alpha_max": Range(0.0, math.inf, low_open=True, high_open=True, unit="N·m or N·m/s"),
     "beta": Range(0.0, math.inf, low_open=True, high_open=True),
     "max_step_periods": Range(1.0, math.inf, unit="control periods"),
+    # aqcsm-tde: b̄ = b_bar_scale / I_ii (stability needs eig(I_true⁻¹ I0) / s in (0, 2))
+    "b_bar_scale": Range(0.0, math.inf, low_open=True, high_open=True, unit="× 1/I_ii"),
     "gain_nm": Range(0.0, math.inf, low_open=True, high_open=True, unit="N·m"),
     "boundary_layer": Range(0.0, math.inf, low_open=True, high_open=True, unit="rad/s"),
 }
