@@ -63,6 +63,7 @@ COVERED = {
     "mavctl sitl",
     "mavctl run",
     "mavctl paper",
+    "mavctl tune",
     "mavctl log",
     "mavctl replay",
     "mavctl compare",
@@ -186,6 +187,11 @@ def test_the_readme_commands_run_from_the_base_install(base_env: Path, tmp_path:
         "--controllers", "aqcsm", "--jobs", "1", "--no-progress", cwd=w, ok=(0, 3),
     )  # fmt: skip
     assert (w / "paper" / "report.html").is_file()
+
+    # the fair tuning protocol at its smallest budget (two evaluations of three flights)
+    _run(b, "mavctl", "tune", "smc", "--budget", "6", "--out", str(w / "tune.json"), cwd=w)
+    tuned = json.loads((w / "tune.json").read_text())["controllers"]["smc"]
+    assert tuned["flights"] == 6 and tuned["command"] == "mavctl tune smc --budget 6 --seed 1"
 
     # flight logs: the tlog of the first run is a log like any other
     tlog = w / "r1" / "traffic.tlog"
