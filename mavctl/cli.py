@@ -30,14 +30,21 @@ from collections.abc import Awaitable, Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+from mavctl import accel as _accel
+
+# the compiled hot path (mavctl accel), when built for these sources, goes in front of them
+# before the first hot module is imported below
+_accel.install()
+
 from mavctl import __version__
-from mavctl.bridge import run_bridge
+from mavctl.autopilot import PROFILES
 from mavctl.control.registry import REGISTRY
 from mavctl.errors import MavctlError, UsageError
 from mavctl.exitcodes import ExitCode, for_verdict
 from mavctl.link import options as link_options
 from mavctl.link.faults import TO_VEHICLE, FaultInjector
 from mavctl.link.session import OUTPUTS, BridgeSession
+from mavctl.link.transport import Endpoint, TransportError, parse_endpoint
 from mavctl.recording import TRUTH_RATE_HZ, Recorder, RecordingError, RunRecording, build_manifest
 from mavctl.runner import (
     LATENCY_COMPENSATION,
@@ -66,6 +73,23 @@ def _address(text: str) -> tuple[str, int]:
     from sitl_plant.cli import parse_address
 
     return parse_address(text)
+
+
+def _endpoint(text: str) -> Endpoint:
+    try:
+        return parse_endpoint(text)
+    except TransportError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _triple(text: str) -> tuple[float, float, float]:
+    try:
+        a, b, c = (float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected three numbers A,B,C, got {text!r}") from None
+    if min(a, b, c) <= 0.0:
+        raise argparse.ArgumentTypeError(f"expected positive numbers, got {text!r}")
+    return (a, b, c)
 
 
 def _option(text: str) -> tuple[str, Any]:
@@ -198,12 +222,68 @@ def build_parser() -> argparse.ArgumentParser:
         "run",
         help="run the bridge against any MAVLink vehicle",
         description=(
-            "Connect to a vehicle at HOST:PORT over UDP, wait for its HEARTBEAT, request "
-            "ATTITUDE and HIGHRES_IMU at the control rate, arm, fly the scenario's references "
-            "and disarm at the end."
+            "Connect to a vehicle (UDP out or in, TCP, serial), choose its profile from its "
+            "HEARTBEAT and run its flight procedure: negotiate the stream rate, set the "
+            "mode, arm (printing the pre-arm reasons), take off or hand over, fly the "
+            "scenario's references (relative to the attitude at hand-over) and end safely "
+            "(ArduPilot: a holding mode; the plant: disarm). See docs/ardupilot.md."
         ),
     )
-    pr.add_argument("--connect", type=_address, required=True, metavar="HOST:PORT")
+    pr.add_argument(
+        "--connect",
+        type=_endpoint,
+        required=True,
+        metavar="LINK",
+        help="udpout:HOST:PORT (or bare HOST:PORT: send to the vehicle there), "
+        "udpin:HOST:PORT (listen; answer the vehicle that speaks), tcp:HOST:PORT, "
+        "or a serial port /dev/X[,BAUD]",
+    )
+    pr.add_argument(
+        "--profile",
+        choices=PROFILES,
+        default="auto",
+        help="the vehicle's flight procedure; auto (default): from its HEARTBEAT "
+        "(ArduPilot, PX4, this project's plant, generic); docs/ardupilot.md",
+    )
+    pr.add_argument(
+        "--takeoff-m",
+        type=float,
+        default=3.0,
+        help="ArduPilot: climb to this height above home before handing over (default 3)",
+    )
+    pr.add_argument(
+        "--takeoff-timeout",
+        type=float,
+        default=30.0,
+        help="give up the take-off after this many seconds (default 30)",
+    )
+    pr.add_argument(
+        "--prearm-timeout",
+        type=float,
+        default=90.0,
+        help="give up arming after this many seconds of failing pre-arm checks (default 90)",
+    )
+    pr.add_argument(
+        "--absolute",
+        action="store_true",
+        help="references as written in the scenario (default: relative to the attitude "
+        "at hand-over)",
+    )
+    pr.add_argument(
+        "--rate-loop-bw",
+        type=_triple,
+        default=None,
+        metavar="R,P,Y",
+        help="attitude-target: the vehicle's rate-loop bandwidth in rad/s per axis, used to "
+        "turn torque into a body-rate setpoint (default: the plant's, or for ArduPilot "
+        "estimated from its ATC_RAT_*_P and airframe; docs/ardupilot.md)",
+    )
+    pr.add_argument(
+        "--vehicle-attitude",
+        action="store_true",
+        help="the yardstick: fly the references with the vehicle's own attitude controller "
+        "(quaternion SET_ATTITUDE_TARGET); the chosen controller is only recorded",
+    )
     _add_run_options(pr, sitl=False)
     pl = sub.add_parser("log", help="flight logs: info, manoeuvres, export", add_help=False)
     pl.add_argument("args", nargs=argparse.REMAINDER)
@@ -478,23 +558,9 @@ async def _sitl(args: argparse.Namespace, stop: asyncio.Event) -> int:
 
 
 async def _run(args: argparse.Namespace, stop: asyncio.Event) -> int:
-    spec = _spec(args, "realtime")
-    session = _session(spec)
-    injector = _link(args, spec, session)
+    from mavctl.vehicle_run import run_vehicle
 
-    async def fly(recorder: Recorder | None) -> tuple[float, bool]:
-        result = await run_bridge(
-            session,
-            args.connect,
-            timeout_s=_timeout(args, spec),
-            recorder=recorder,
-            faults=injector,
-            stop=stop,
-        )
-        _report_link(session)
-        return result.wall_s, result.interrupted
-
-    return await _fly(args, "run", spec, session, fly)
+    return await run_vehicle(args, stop)
 
 
 def _recover(args: argparse.Namespace) -> int:
