@@ -202,7 +202,7 @@ def test_cli_sitl_a_failed_flight_exits_3_and_says_why(tmp_path: Path) -> None:
         (["sitl", "--scenario", "no-such-scenario"], "neither a bundled scenario"),
         (["sitl", "--rate-hz", "0"], "control rate"),
         (["run", "--connect", "nonsense"], "HOST:PORT"),
-        (["sitl", "--option", "no_such_option=1"], "unknown aqcsm option"),
+        (["sitl", "--option", "no_such_option=1"], "aqcsm option no_such_option: unknown"),
     ],
 )
 def test_cli_bad_input_is_one_line_and_non_zero(argv: list[str], message: str) -> None:
