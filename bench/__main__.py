@@ -2,9 +2,12 @@
 
 Sections: controllers, plant, codec, predictor, lockstep, realtime, scaling, batch (the
 batched engine: throughput against batch size, memory, scalar against batched), campaign
-(paper-robustness 1,000 x 3 on 2 workers) and ardupilot (ArduCopter SITL's top speed-up
-from ../shared/ardupilot, the same run's yardstick; skipped when absent). ``logs``, the log
-readers' benchmark in ``bench.bench_logs``, runs only with ``--with-logs`` (minutes).
+(paper-robustness 1,000 x 3 on 2 workers) and sitl_speedup (ArduCopter SITL's top
+speed-up from ../shared/ardupilot, the same run's yardstick; skipped when absent). Only on
+request: ``logs`` (``--with-logs``, the log readers' benchmark in ``bench.bench_logs``,
+minutes), ``ardupilot`` (``--with-ardupilot``, ArduCopter SITL against mavctl's controllers
+in ``bench.ardupilot``) and ``starvation`` (``--with-starvation``, the realtime loop on one
+core among busy processes, ``bench.starvation``: a quarter of an hour, loads the machine).
 Each figure is the median of several runs with its spread. ``--quick`` shortens the
 realtime runs to a few seconds and uses fewer repetitions. The targets of the loop and the
 controller are checked at the end of the table.
@@ -20,7 +23,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bench import ardupilot, batch, loops, micro
+from bench import batch, loops, micro, sitl_speedup
 from bench.common import machine
 
 SECTIONS = (
@@ -33,7 +36,7 @@ SECTIONS = (
     "scaling",
     "batch",
     "campaign",
-    "ardupilot",
+    "sitl_speedup",
 )
 RESULTS = Path(__file__).with_name("results.json")
 
@@ -165,8 +168,8 @@ def table(results: dict[str, Any]) -> str:
             f"message path projected {sc['projected_wall_s'] or float('nan'):.0f} s "
             f"(from {sc['samples']} samples)"
         )
-    if "ardupilot" in r:
-        a = r["ardupilot"]
+    if "sitl_speedup" in r:
+        a = r["sitl_speedup"]
         if "speedup" in a:
             add(
                 f"9. ArduCopter SITL (same run): {a['speedup']:.1f}x real time "
@@ -217,7 +220,7 @@ def check_targets(r: dict[str, Any]) -> dict[str, Any]:
             ],
             True,
         )
-        a = r.get("ardupilot", {})
+        a = r.get("sitl_speedup", {})
         if "speedup" in a:
             put(
                 "in-process RTF / ArduCopter SITL (same run)",
@@ -276,6 +279,14 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="samples of the campaign section (default: the spec's 1,000)",
     )
+    p.add_argument(
+        "--with-ardupilot",
+        action="store_true",
+        help="also run bench.ardupilot (ArduCopter SITL from ../shared/ardupilot; minutes)",
+    )
+    p.add_argument(
+        "--with-starvation", action="store_true", help="also run bench.starvation (10 runs)"
+    )
     p.add_argument("--out", type=Path, default=RESULTS, help=f"default {RESULTS}")
     p.add_argument(
         "--table", type=Path, default=None, help="only print the table of a results file"
@@ -304,7 +315,7 @@ def main(argv: list[str] | None = None) -> int:
         "scaling": lambda: loops.scaling(max(1, runs - 2)),
         "batch": lambda: batch.batch(max(1, runs - 2)),
         "campaign": lambda: batch.campaign(args.campaign_samples),
-        "ardupilot": lambda: ardupilot.speedup(),
+        "sitl_speedup": lambda: sitl_speedup.speedup(),
     }
     for name in sections:
         t0 = time.perf_counter()
@@ -317,6 +328,19 @@ def main(argv: list[str] | None = None) -> int:
             [sys.executable, "-m", "bench.bench_logs", "--out", str(logs_out)], check=False
         )
         results["logs"] = {"see": logs_out.name}
+    if args.with_ardupilot:
+        ardu_out = args.out.with_name("results_ardupilot.json")
+        ardu_cmd = [sys.executable, "-m", "bench.ardupilot", "--out", str(ardu_out)]
+        subprocess.run(ardu_cmd + (["--quick"] if args.quick else []), check=False)
+        results["ardupilot"] = {"see": ardu_out.name}
+    if args.with_starvation:
+        starvation_out = args.out.with_name("results_starvation.json")
+        runs_arg = ["--runs", "3"] if args.quick else []
+        done = subprocess.run(
+            [sys.executable, "-m", "bench.starvation", "--out", str(starvation_out), *runs_arg],
+            check=False,
+        )
+        results["starvation"] = {"see": starvation_out.name, "holds": done.returncode == 0}
     hot = results["machine"].get("compiled_hot_path") or {}
     results["targets"] = check_targets({**results["results"], "_compiled": hot.get("active")})
     results["elapsed_s"] = time.time() - started

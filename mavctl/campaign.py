@@ -83,6 +83,7 @@ from mavctl.campaign_spec import (
     Sample,
     build_sample,
     bundled_campaigns,
+    check_samples,
     columns,
     link_seed,
     load_campaign,
@@ -277,6 +278,7 @@ def run_campaign(
     n = samples if samples is not None else spec.samples
     if n < 1:
         raise CampaignError("the number of samples must be positive")
+    check_samples(n, "--samples")
     prepare_folder(folder, spec)
     journal_path = folder / JOURNAL
     rows, valid = read_journal(journal_path, spec)
@@ -293,9 +295,10 @@ def run_campaign(
     batched_runs = 0
     used_workers = 0
     if todo:
+        # the backend first: a cluster that fails to start leaves no journal file open
+        engine = make_backend(backend, workers, scheduler)
         journal = Journal(journal_path, valid)
         bar = Progress(progress, n, skipped, spec.name)
-        engine = make_backend(backend, workers, scheduler)
         used_workers = engine.workers
         size = batch_size or batch_size_for(len(todo), engine.workers, batched)
 

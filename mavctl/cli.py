@@ -37,14 +37,22 @@ from mavctl import accel as _accel
 _accel.install()
 
 from mavctl import __version__
-from mavctl.bridge import run_bridge
+from mavctl.autopilot import PROFILES
 from mavctl.control.registry import REGISTRY
-from mavctl.errors import MavctlError, UsageError
+from mavctl.errors import MavctlError, PeerError, UsageError
 from mavctl.exitcodes import ExitCode, for_verdict
 from mavctl.link import options as link_options
 from mavctl.link.faults import TO_VEHICLE, FaultInjector
 from mavctl.link.session import OUTPUTS, BridgeSession
-from mavctl.recording import TRUTH_RATE_HZ, Recorder, RecordingError, RunRecording, build_manifest
+from mavctl.link.transport import Endpoint, TransportError, parse_endpoint
+from mavctl.recording import (
+    TRUTH_RATE_HZ,
+    Recorder,
+    RecordingError,
+    RunRecording,
+    build_manifest,
+    write_json_atomic,
+)
 from mavctl.runner import (
     LATENCY_COMPENSATION,
     RunSpec,
@@ -72,6 +80,23 @@ def _address(text: str) -> tuple[str, int]:
     from sitl_plant.cli import parse_address
 
     return parse_address(text)
+
+
+def _endpoint(text: str) -> Endpoint:
+    try:
+        return parse_endpoint(text)
+    except TransportError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _triple(text: str) -> tuple[float, float, float]:
+    try:
+        a, b, c = (float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected three numbers A,B,C, got {text!r}") from None
+    if min(a, b, c) <= 0.0:
+        raise argparse.ArgumentTypeError(f"expected positive numbers, got {text!r}")
+    return (a, b, c)
 
 
 def _option(text: str) -> tuple[str, Any]:
@@ -176,6 +201,12 @@ def _add_run_options(p: argparse.ArgumentParser, *, sitl: bool) -> None:
             help="lockstep (deterministic, as fast as the loop allows) or realtime",
         )
         p.add_argument("--physics-hz", type=float, default=1000.0, help="plant RK4 rate")
+        p.add_argument(
+            "--no-signing",
+            action="store_true",
+            help="do not sign the link (by default the bridge and the plant sign with a "
+            "fresh random key of this run, handed to the plant through a pipe)",
+        )
     link_options.add_link_arguments(p)
 
 
@@ -204,12 +235,68 @@ def build_parser() -> argparse.ArgumentParser:
         "run",
         help="run the bridge against any MAVLink vehicle",
         description=(
-            "Connect to a vehicle at HOST:PORT over UDP, wait for its HEARTBEAT, request "
-            "ATTITUDE and HIGHRES_IMU at the control rate, arm, fly the scenario's references "
-            "and disarm at the end."
+            "Connect to a vehicle (UDP out or in, TCP, serial), choose its profile from its "
+            "HEARTBEAT and run its flight procedure: negotiate the stream rate, set the "
+            "mode, arm (printing the pre-arm reasons), take off or hand over, fly the "
+            "scenario's references (relative to the attitude at hand-over) and end safely "
+            "(ArduPilot: a holding mode; the plant: disarm). See docs/ardupilot.md."
         ),
     )
-    pr.add_argument("--connect", type=_address, required=True, metavar="HOST:PORT")
+    pr.add_argument(
+        "--connect",
+        type=_endpoint,
+        required=True,
+        metavar="LINK",
+        help="udpout:HOST:PORT (or bare HOST:PORT: send to the vehicle there), "
+        "udpin:HOST:PORT (listen; answer the vehicle that speaks), tcp:HOST:PORT, "
+        "or a serial port /dev/X[,BAUD]",
+    )
+    pr.add_argument(
+        "--profile",
+        choices=PROFILES,
+        default="auto",
+        help="the vehicle's flight procedure; auto (default): from its HEARTBEAT "
+        "(ArduPilot, PX4, this project's plant, generic); docs/ardupilot.md",
+    )
+    pr.add_argument(
+        "--takeoff-m",
+        type=float,
+        default=3.0,
+        help="ArduPilot: climb to this height above home before handing over (default 3)",
+    )
+    pr.add_argument(
+        "--takeoff-timeout",
+        type=float,
+        default=30.0,
+        help="give up the take-off after this many seconds (default 30)",
+    )
+    pr.add_argument(
+        "--prearm-timeout",
+        type=float,
+        default=90.0,
+        help="give up arming after this many seconds of failing pre-arm checks (default 90)",
+    )
+    pr.add_argument(
+        "--absolute",
+        action="store_true",
+        help="references as written in the scenario (default: relative to the attitude "
+        "at hand-over)",
+    )
+    pr.add_argument(
+        "--rate-loop-bw",
+        type=_triple,
+        default=None,
+        metavar="R,P,Y",
+        help="attitude-target: the vehicle's rate-loop bandwidth in rad/s per axis, used to "
+        "turn torque into a body-rate setpoint (default: the plant's, or for ArduPilot "
+        "estimated from its ATC_RAT_*_P and airframe; docs/ardupilot.md)",
+    )
+    pr.add_argument(
+        "--vehicle-attitude",
+        action="store_true",
+        help="the yardstick: fly the references with the vehicle's own attitude controller "
+        "(quaternion SET_ATTITUDE_TARGET); the chosen controller is only recorded",
+    )
     _add_run_options(pr, sitl=False)
     pl = sub.add_parser("log", help="flight logs: info, manoeuvres, export", add_help=False)
     pl.add_argument("args", nargs=argparse.REMAINDER)
@@ -236,6 +323,10 @@ def build_parser() -> argparse.ArgumentParser:
         "paper", help="the paper's simulation study (see mavctl paper -h)", add_help=False
     )
     pp.add_argument("args", nargs=argparse.REMAINDER)
+    pt = sub.add_parser(
+        "tune", help="tune a controller by the fair protocol (see mavctl tune -h)", add_help=False
+    )
+    pt.add_argument("args", nargs=argparse.REMAINDER)
     from mavctl.campaign import add_arguments as add_campaign_arguments
 
     add_campaign_arguments(
@@ -334,9 +425,14 @@ def _timeout(args: argparse.Namespace, spec: RunSpec) -> float:
 
 def _finish(args: argparse.Namespace, spec: RunSpec, record: dict[str, Any], folder: Path) -> None:
     path = folder / "metrics.json"
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    try:
+        write_json_atomic(path, record)
+    finally:
+        _print_record(args, record, path)
+
+
+def _print_record(args: argparse.Namespace, record: dict[str, Any], path: Path) -> None:
+    """The table (or JSON) on stdout, also when metrics.json could not be written."""
     try:
         if args.json:
             print(json.dumps(record, indent=2), flush=True)
@@ -350,13 +446,18 @@ def _finish(args: argparse.Namespace, spec: RunSpec, record: dict[str, Any], fol
 
 
 def _recording(
-    args: argparse.Namespace, command: str, spec: RunSpec, folder: Path, session: BridgeSession
+    args: argparse.Namespace,
+    command: str,
+    spec: RunSpec,
+    folder: Path,
+    session: BridgeSession,
+    extra: dict[str, Any] | None = None,
 ) -> RunRecording:
     live = None
     if args.foxglove is not None:
         if args.no_record:
             raise CliError("--foxglove serves what is recorded: drop --no-record")
-        from mavctl.live import FoxgloveLive, LiveUnavailable
+        from mavctl.live import SUBPROTOCOL, FoxgloveLive, LiveUnavailable
 
         try:
             live = FoxgloveLive(port=args.foxglove)
@@ -364,9 +465,16 @@ def _recording(
             raise CliError(str(exc)) from None
         except RuntimeError as exc:  # the port is taken
             raise CliError(f"cannot serve the live view on port {args.foxglove}: {exc}") from None
-        print(f"live view: {live.url}", file=sys.stderr)
+        print(
+            f"live view: {live.url} (Foxglove WebSocket subprotocol {SUBPROTOCOL} only)",
+            file=sys.stderr,
+        )
     manifest = build_manifest(
-        command=command, argv=sys.argv, spec=spec, session_config=session.config
+        command=command,
+        argv=link_options.redact_argv(sys.argv),
+        spec=spec,
+        session_config=session.config,
+        extra=extra,
     )
     run = RunRecording(folder, manifest, record=not args.no_record, live=live)
     try:
@@ -384,22 +492,32 @@ async def _fly(
     spec: RunSpec,
     session: BridgeSession,
     fly: Callable[[Recorder | None], Awaitable[tuple[float, bool]]],
+    extra: dict[str, Any] | None = None,
 ) -> int:
     """Fly with the run folder recorded; metrics, manifest, exit code."""
     folder = _run_folder(args, spec)
-    run = _recording(args, command, spec, folder, session)
+    run = _recording(args, command, spec, folder, session, extra)
     try:
         wall_s, interrupted = await fly(run.recorder)
+    except PeerError as exc:
+        # the vehicle's process died mid-flight: the flight failed, and says so with what
+        # it flew (metrics.json, the verdict), then the error line and its exit status
+        _failed_flight(spec, session, folder, str(exc))
+        run.finish(session, status="failed", exit_code=int(exc.exit_code), error=str(exc))
+        raise
     except BaseException as exc:
         run.finish(session, status="failed", exit_code=EXIT_FAILED, error=str(exc) or repr(exc))
         raise
     record = run_metrics(spec, session, wall_s)
     record["interrupted"] = interrupted
     verdict = str(record["judgement"]["verdict"])
+    run.release_space()  # room for metrics.json and the manifest on a full disk
     try:
         _finish(args, spec, record, folder)
     except OSError as exc:
-        print(f"mavctl: cannot write metrics.json: {exc.strerror or exc}", file=sys.stderr)
+        lost = f"metrics.json not written: {exc.strerror or exc} (the table above has them)"
+        print(f"mavctl: {lost}", file=sys.stderr)
+        run.lost.append(lost)
         code: int = EXIT_FAILED
     else:
         code = verdict_exit(record, allow_failed=args.allow_failed)
@@ -412,6 +530,17 @@ async def _fly(
     elif run.recorder is not None:
         print(f"recording: {folder}", file=sys.stderr)
     return code
+
+
+def _failed_flight(spec: RunSpec, session: BridgeSession, folder: Path, why: str) -> None:
+    """metrics.json of a flight cut short by its peer: verdict failed, the reason first."""
+    record = run_metrics(spec, session, 0.0)
+    judgement = dict(record.get("judgement") or {})
+    judgement["verdict"] = "failed"
+    judgement["reasons"] = [why, *(judgement.get("reasons") or [])]
+    record["judgement"] = judgement
+    with contextlib.suppress(OSError):
+        write_json_atomic(folder / "metrics.json", record)
 
 
 def _link(args: argparse.Namespace, spec: RunSpec, session: BridgeSession) -> FaultInjector | None:
@@ -460,7 +589,13 @@ async def _with_signals(
 async def _sitl(args: argparse.Namespace, stop: asyncio.Event) -> int:
     spec = _spec(args, args.timing)
     session = _session(spec)
-    injector = _link(args, spec, session)
+    try:
+        signing = link_options.sitl_signing(args)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    link_options.attach_signing(signing.config, session.encoder, session.decoder)
+    faults = link_options.link_faults(args, spec.scenario.link)
+    injector = faults.injector(TO_VEHICLE) if faults.to_vehicle.active else None
 
     async def fly(recorder: Recorder | None) -> tuple[float, bool]:
         result = await run_sitl(
@@ -469,34 +604,21 @@ async def _sitl(args: argparse.Namespace, stop: asyncio.Event) -> int:
             timeout_s=_timeout(args, spec),
             recorder=recorder,
             truth_hz=TRUTH_RATE_HZ if recorder is not None else 0.0,
-            plant_args=link_options.forward_arguments(args),
+            plant_args=[*link_options.forward_fault_arguments(args), *signing.plant_args],
             faults=injector,
             stop=stop,
+            signing_key=signing.config.key if signing.config is not None else None,
         )
         _report_link(session)
         return result.wall_s, result.interrupted
 
-    return await _fly(args, "sitl", spec, session, fly)
+    return await _fly(args, "sitl", spec, session, fly, {"signing": signing.manifest()})
 
 
 async def _run(args: argparse.Namespace, stop: asyncio.Event) -> int:
-    spec = _spec(args, "realtime")
-    session = _session(spec)
-    injector = _link(args, spec, session)
+    from mavctl.vehicle_run import run_vehicle
 
-    async def fly(recorder: Recorder | None) -> tuple[float, bool]:
-        result = await run_bridge(
-            session,
-            args.connect,
-            timeout_s=_timeout(args, spec),
-            recorder=recorder,
-            faults=injector,
-            stop=stop,
-        )
-        _report_link(session)
-        return result.wall_s, result.interrupted
-
-    return await _fly(args, "run", spec, session, fly)
+    return await run_vehicle(args, stop)
 
 
 def _recover(args: argparse.Namespace) -> int:
@@ -586,6 +708,10 @@ def _main(argv: list[str]) -> int:
         from mavctl.paper import main as paper_main
 
         return paper_main(argv[1:])
+    if argv and argv[0] == "tune":
+        from mavctl.tune import main as tune_main
+
+        return tune_main(argv[1:])
     if argv and argv[0] == "compare":
         from tools.compare import main as compare_main
 

@@ -26,10 +26,14 @@ BASE = {
     "mavctl.tomlfiles",
     "mavctl.metrics",
     "mavctl.judge",
+    "mavctl.trace",
+    "mavctl",  # the package itself: its version, nothing else
 }
 # The asyncio helpers of the adapters (timerfd wake-ups, a quiet GC): I/O, so not base, but
 # used by both ends' adapters.
 IO = {"mavctl.realtime"}
+# The command-line layer: the entry point and the command modules built on its helpers.
+COMMANDS = {"mavctl.cli", "mavctl.vehicle_run"}
 # The loader of the compiled hot path, which every entry point calls first.
 LOADER = {"mavctl.accel", "mavctl.workers"}
 # The wire: the codec (the one pymavlink import), signing and link faults, which both the
@@ -54,7 +58,7 @@ def _layer(module: str) -> str:
         return "plant"
     if module.startswith("tools"):
         return "tools"
-    if module == "mavctl.cli":
+    if module in COMMANDS:
         return "cli"
     return "service"  # the bridge's services: runner, loops, recording, study, campaigns
 
@@ -167,5 +171,7 @@ def test_the_known_debts_still_exist() -> None:
 @pytest.mark.parametrize("module", sorted(BASE))
 def test_the_base_imports_no_third_party_io(module: str) -> None:
     path = ROOT / (module.replace(".", "/") + ".py")
+    if not path.is_file():
+        path = ROOT / module.replace(".", "/") / "__init__.py"
     names = {t.split(".")[0] for _, t in _imports(path)}
     assert not names & {"asyncio", "socket", "pymavlink", "mcap", "matplotlib"}, names

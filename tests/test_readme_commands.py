@@ -63,6 +63,7 @@ COVERED = {
     "mavctl sitl",
     "mavctl run",
     "mavctl paper",
+    "mavctl tune",
     "mavctl log",
     "mavctl replay",
     "mavctl compare",
@@ -187,6 +188,11 @@ def test_the_readme_commands_run_from_the_base_install(base_env: Path, tmp_path:
     )  # fmt: skip
     assert (w / "paper" / "report.html").is_file()
 
+    # the fair tuning protocol at its smallest budget (two evaluations of three flights)
+    _run(b, "mavctl", "tune", "smc", "--budget", "6", "--out", str(w / "tune.json"), cwd=w)
+    tuned = json.loads((w / "tune.json").read_text())["controllers"]["smc"]
+    assert tuned["flights"] == 6 and tuned["command"] == "mavctl tune smc --budget 6 --seed 1"
+
     # flight logs: the tlog of the first run is a log like any other
     tlog = w / "r1" / "traffic.tlog"
     assert "tlog" in _run(b, "mavctl", "log", "info", str(tlog), cwd=w).stdout
@@ -213,11 +219,16 @@ def test_the_readme_commands_run_from_the_base_install(base_env: Path, tmp_path:
     spec = w / "tiny.toml"
     spec.write_text(
         'name = "tiny"\nscenario = "paper-nominal"\ncontrollers = ["aqcsm"]\nsamples = 2\n'
-        'seed = 1\n[vary.disturbance_roll_nm]\ndistribution = "uniform"\nlow = 0.0\n'
-        "high = 0.5\n",
+        'seed = 1\n[vary.payload_kg]\ndistribution = "uniform"\nlow = 0.0\n'
+        "high = 0.3\n",
         encoding="utf-8",
     )
-    _run(b, "mavctl", "campaign", str(spec), "--out", str(w / "camp"), "--workers", "1", cwd=w)
+    # (a roll disturbance from t = 0 tilts AQCSM past the flight judge's 15°: both runs
+    # settle their steps but fail, so the command exits 3)
+    _run(
+        b, "mavctl", "campaign", str(spec), "--out", str(w / "camp"), "--workers", "1",
+        cwd=w, ok=(3,),
+    )  # fmt: skip
     assert list((w / "camp").glob("*.png")), sorted(p.name for p in (w / "camp").iterdir())
 
     # listings

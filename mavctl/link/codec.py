@@ -40,6 +40,8 @@ MAV_TYPE_GCS = int(_dialect.MAV_TYPE_GCS)
 MAV_TYPE_ONBOARD_CONTROLLER = int(_dialect.MAV_TYPE_ONBOARD_CONTROLLER)
 MAV_AUTOPILOT_GENERIC = int(_dialect.MAV_AUTOPILOT_GENERIC)
 MAV_AUTOPILOT_INVALID = int(_dialect.MAV_AUTOPILOT_INVALID)
+MAV_AUTOPILOT_ARDUPILOTMEGA = int(_dialect.MAV_AUTOPILOT_ARDUPILOTMEGA)
+MAV_AUTOPILOT_PX4 = int(_dialect.MAV_AUTOPILOT_PX4)
 MAV_MODE_FLAG_SAFETY_ARMED = int(_dialect.MAV_MODE_FLAG_SAFETY_ARMED)
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = int(_dialect.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
 MAV_STATE_STANDBY = int(_dialect.MAV_STATE_STANDBY)
@@ -47,6 +49,8 @@ MAV_STATE_ACTIVE = int(_dialect.MAV_STATE_ACTIVE)
 MAV_STATE_CRITICAL = int(_dialect.MAV_STATE_CRITICAL)
 MAV_CMD_SET_MESSAGE_INTERVAL = int(_dialect.MAV_CMD_SET_MESSAGE_INTERVAL)
 MAV_CMD_COMPONENT_ARM_DISARM = int(_dialect.MAV_CMD_COMPONENT_ARM_DISARM)
+MAV_CMD_DO_SET_MODE = int(_dialect.MAV_CMD_DO_SET_MODE)
+MAV_PARAM_TYPE_REAL32 = int(_dialect.MAV_PARAM_TYPE_REAL32)
 MAV_RESULT_ACCEPTED = int(_dialect.MAV_RESULT_ACCEPTED)
 MAV_RESULT_DENIED = int(_dialect.MAV_RESULT_DENIED)
 MAV_RESULT_UNSUPPORTED = int(_dialect.MAV_RESULT_UNSUPPORTED)
@@ -179,6 +183,47 @@ class HilStateQuaternion:
 
 
 @dataclass(slots=True)
+class GlobalPositionInt:
+    """Position estimate; the project reads the height above home and the climb rate."""
+
+    time_boot_ms: int
+    relative_alt_mm: int
+    vz_cm_s: int  # down positive (NED)
+    lat_e7: int = 0
+    lon_e7: int = 0
+    alt_mm: int = 0
+    vx_cm_s: int = 0
+    vy_cm_s: int = 0
+    hdg_cdeg: int = 0
+
+
+@dataclass(slots=True)
+class ParamValue:
+    param_id: str
+    value: float
+    param_type: int = MAV_PARAM_TYPE_REAL32
+    param_count: int = 0
+    param_index: int = 0
+
+
+@dataclass(slots=True)
+class ParamRequestRead:
+    param_id: str
+    param_index: int = -1  # -1: by name
+    target_system: int = 1
+    target_component: int = 1
+
+
+@dataclass(slots=True)
+class ParamSet:
+    param_id: str
+    value: float
+    param_type: int = MAV_PARAM_TYPE_REAL32
+    target_system: int = 1
+    target_component: int = 1
+
+
+@dataclass(slots=True)
 class RawMessage:
     """A valid frame of a message this codec does not model."""
 
@@ -199,6 +244,10 @@ Message = (
     | CommandAck
     | Statustext
     | HilStateQuaternion
+    | GlobalPositionInt
+    | ParamValue
+    | ParamRequestRead
+    | ParamSet
     | RawMessage
 )
 
@@ -354,7 +403,54 @@ def _build_specs() -> dict[type, _Spec]:
         lambda m: (m.time_usec, *m.q_frd2ned, *m.rate_frd_rad_s, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0),
         lambda v: HilStateQuaternion(v[0], (v[1], v[2], v[3], v[4]), (v[5], v[6], v[7])),
     )
+    add(
+        GlobalPositionInt,
+        "global_position_int",
+        lambda m: (
+            m.time_boot_ms,
+            m.lat_e7,
+            m.lon_e7,
+            m.alt_mm,
+            m.relative_alt_mm,
+            m.vx_cm_s,
+            m.vy_cm_s,
+            m.vz_cm_s,
+            m.hdg_cdeg,
+        ),
+        lambda v: GlobalPositionInt(v[0], v[4], v[7], v[1], v[2], v[3], v[5], v[6], v[8]),
+    )
+    add(
+        ParamValue,
+        "param_value",
+        lambda m: (m.value, m.param_count, m.param_index, _param_id(m.param_id), m.param_type),
+        lambda v: ParamValue(_text(v[3]), v[0], v[4], v[1], v[2]),
+    )
+    add(
+        ParamRequestRead,
+        "param_request_read",
+        lambda m: (m.param_index, m.target_system, m.target_component, _param_id(m.param_id)),
+        lambda v: ParamRequestRead(_text(v[3]), v[0], v[1], v[2]),
+    )
+    add(
+        ParamSet,
+        "param_set",
+        lambda m: (
+            m.value,
+            m.target_system,
+            m.target_component,
+            _param_id(m.param_id),
+            m.param_type,
+        ),
+        lambda v: ParamSet(_text(v[3]), v[0], v[4], v[1], v[2]),
+    )
     return specs
+
+
+def _param_id(name: str) -> bytes:
+    raw = name.encode("ascii")
+    if len(raw) > 16:
+        raise CodecError(f"parameter name longer than 16 characters: {name!r}")
+    return raw
 
 
 _SPECS: dict[type, _Spec] = _build_specs()
@@ -392,6 +488,24 @@ def known_message_id(msgid: int) -> bool:
     return msgid in _CRC_EXTRA
 
 
+def crc_extra(msgid: int) -> int | None:
+    """The CRC extra byte of a message id of the common dialect (None: unknown)."""
+    return _CRC_EXTRA.get(msgid)
+
+
+def frame_crc_ok(data: bytes | bytearray | memoryview, start: int, msgid: int) -> bool:
+    """True when the MAVLink 2 frame at ``data[start:]`` (whole, length byte trusted) has
+    the right CRC for ``msgid``."""
+    extra = _CRC_EXTRA.get(msgid)
+    if extra is None:
+        return False
+    end = start + HEADER_V2_LEN + data[start + 1] + 2
+    if end > len(data):
+        return False
+    crc = _crc16(_BYTE[extra], _crc16(bytes(data[start + 1 : end - 2])))
+    return crc == (data[end - 2] | (data[end - 1] << 8))
+
+
 def payload_struct(msgid: int) -> struct.Struct | None:
     """The wire struct of a message this codec models (for readers that skip the dataclass,
     e.g. the recorder); the payload must be zero-extended to its size first."""
@@ -413,6 +527,15 @@ class FrameVerifier(Protocol):
     """What a ``Decoder`` needs to verify (``mavctl.link.signing.Verifier``)."""
 
     def check(self, frame: bytes, signed: bool, msgid: int, sysid: int, compid: int) -> bool: ...
+
+
+_FLOAT32_MAX = 3.4028234663852886e38
+
+
+def _float32_or_inf(value: Any) -> Any:
+    if isinstance(value, float) and math.isfinite(value) and abs(value) > _FLOAT32_MAX:
+        return math.copysign(math.inf, value)
+    return value
 
 
 class Encoder:
@@ -500,9 +623,14 @@ class Encoder:
     def _pack(self, spec: _Spec, wire: tuple[Any, ...]) -> bytes:
         try:
             payload = spec.packer.pack(*wire)
-        except struct.error as exc:
-            name = next(c.__name__ for c, s in _SPECS.items() if s is spec)
-            raise CodecError(f"cannot encode {name}: {exc}") from None
+        except (struct.error, OverflowError):
+            # A float beyond float32 (a diverging plant) goes out as +-inf, the wire's
+            # own "out of range"; anything else that does not fit is a bug of the caller.
+            try:
+                payload = spec.packer.pack(*map(_float32_or_inf, wire))
+            except (struct.error, OverflowError) as exc:
+                name = next(c.__name__ for c, s in _SPECS.items() if s is spec)
+                raise CodecError(f"cannot encode {name}: {exc}") from None
         return self._frame(spec.msgid, spec.crc_extra, payload)
 
     def _frame(self, msgid: int, crc_extra: int, payload: bytes) -> bytes:
@@ -598,7 +726,8 @@ class Decoder:
     """Splits datagrams into MAVLink 2 frames, checks CRCs and decodes known messages.
 
     Never raises on input: every malformed or foreign byte is counted in ``stats``.
-    MAVLink 1 frames are counted and skipped (the project speaks MAVLink 2 only).
+    MAVLink 1 frames are counted (``mavlink1``) and decoded when their CRC holds (the
+    project sends MAVLink 2 only).
     Datagrams longer than ``max_datagram`` bytes are counted and dropped unread. With a
     ``verifier`` each CRC-valid frame must also pass it (signing) to be decoded.
     """
@@ -676,7 +805,10 @@ class Decoder:
                     i += 1
                     continue
                 stats.mavlink1 += 1
+                v1 = self._mavlink1(datagram, i, end1)
                 i = end1
+                if v1 is not None:
+                    out.append(v1)
                 continue
             if magic != MAGIC_V2:
                 # resynchronise on the next magic byte
@@ -745,10 +877,131 @@ class Decoder:
             out.append(Received(msg, sysid, compid, seq, msgid, signed, bytes(frame)))
         return out
 
+    def _mavlink1(self, datagram: bytes, i: int, end: int) -> Received | None:
+        """A whole MAVLink 1 frame at ``i``: decoded when its CRC holds (a ground station
+        may start in MAVLink 1, e.g. its first HEARTBEAT), else only counted (``mavlink1``).
+        Signing does not exist in MAVLink 1, so a verifier refuses it."""
+        if end - i < 8:
+            return None
+        msgid = datagram[i + 5]
+        extra = _CRC_EXTRA.get(msgid)
+        if extra is None:
+            return None
+        crc_rx = datagram[end - 2] | (datagram[end - 1] << 8)
+        if crc_rx != _crc16(_BYTE[extra], _crc16(datagram[i + 1 : end - 2])):
+            return None
+        frame = bytes(datagram[i:end])
+        if self.verifier is not None and not self.verifier.check(
+            frame, False, msgid, frame[3], frame[4]
+        ):
+            self.stats.signature_rejected += 1
+            return None
+        spec = _BY_ID.get(msgid)
+        payload = frame[6:-2]
+        msg: Message
+        if spec is None:
+            msg = RawMessage(msgid, payload)
+        else:
+            try:
+                msg = _from_payload(spec, payload)
+            except (struct.error, ValueError, UnicodeError):
+                self.stats.bad_payload += 1
+                return None
+        stats = self.stats
+        stats.frames_ok += 1
+        name = spec.name if spec is not None else message_name(msgid)
+        stats.by_name[name] = stats.by_name.get(name, 0) + 1
+        return Received(msg, frame[3], frame[4], frame[2], msgid, False, frame)
+
 
 def finite(*values: float) -> bool:
     """True when every value is a finite float (rejects NaN and inf)."""
     return all(map(math.isfinite, values))
+
+
+# ---------------------------------------------------------------------------------------
+# Any message of the common dialect as a field mapping (the plant's ground-station
+# services: parameters, missions, versions; none of it on the per-step path)
+
+
+@dataclass(frozen=True, slots=True)
+class _Layout:
+    msgid: int
+    packer: struct.Struct
+    fields: tuple[tuple[str, int, bool], ...]  # wire order: name, array length, is text
+
+
+def _layout_of(name: str) -> _Layout:
+    cls = getattr(_dialect, f"MAVLink_{name.lower()}_message", None)
+    if cls is None:
+        raise CodecError(f"no message {name!r} in the common dialect")
+    types = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
+    spec = tuple(
+        (f, int(n), types[f] == "char")
+        for f, n in zip(cls.ordered_fieldnames, cls.array_lengths, strict=True)
+    )
+    return _Layout(int(cls.id), struct.Struct(cls.unpacker.format), spec)
+
+
+_LAYOUTS: dict[str, _Layout] = {}
+_LAYOUTS_BY_ID: dict[int, _Layout] = {}
+
+
+def _layout(name: str) -> _Layout:
+    lay = _LAYOUTS.get(name)
+    if lay is None:
+        lay = _LAYOUTS[name] = _layout_of(name)
+        _LAYOUTS_BY_ID[lay.msgid] = lay
+    return lay
+
+
+def message_id_of(name: str) -> int:
+    """The id of a common-dialect message by its MAVLink name (e.g. "PARAM_VALUE")."""
+    return _layout(name).msgid
+
+
+def raw_message(name: str, **values: Any) -> RawMessage:
+    """A message of the common dialect from its field values (missing fields are zero;
+    text fields take str, array fields sequences)."""
+    lay = _layout(name)
+    wire: list[Any] = []
+    for f, n, text in lay.fields:
+        v = values.get(f)
+        if text:
+            wire.append((v or "").encode("utf-8")[:n] if isinstance(v, str) else (v or b""))
+        elif n:
+            seq = list(v) if v is not None else []
+            wire.extend((seq + [0] * n)[:n])
+        else:
+            wire.append(0 if v is None else v)
+    try:
+        return RawMessage(lay.msgid, lay.packer.pack(*wire))
+    except struct.error as exc:
+        raise CodecError(f"cannot encode {name}: {exc}") from None
+
+
+def raw_fields(name: str, msg: RawMessage) -> dict[str, Any]:
+    """The fields of a received ``RawMessage`` of message ``name`` (text decoded, arrays
+    as tuples); raises ``CodecError`` when the frame is another message."""
+    lay = _layout(name)
+    if msg.msgid != lay.msgid:
+        raise CodecError(f"message {msg.msgid} is not {name}")
+    size = lay.packer.size
+    payload = msg.payload[:size] + bytes(max(0, size - len(msg.payload)))
+    values = lay.packer.unpack(payload)
+    out: dict[str, Any] = {}
+    i = 0
+    for f, n, text in lay.fields:
+        if text:
+            out[f] = _text(values[i])
+            i += 1
+        elif n:
+            out[f] = tuple(values[i : i + n])
+            i += n
+        else:
+            out[f] = values[i]
+            i += 1
+    return out
 
 
 def field_units(name: str) -> dict[str, str]:
@@ -757,3 +1010,82 @@ def field_units(name: str) -> dict[str, str]:
     cls = getattr(_dialect, f"MAVLink_{name.lower()}_message", None)
     units = getattr(cls, "fieldunits_by_name", None) or {}
     return {str(k): str(v) for k, v in units.items() if v}
+
+
+class StreamFramer:
+    """Cuts a byte stream (TCP, serial) into whole MAVLink frames.
+
+    A stream has no datagram boundaries: a frame may be split across reads and a read may
+    hold many frames. ``feed`` keeps the unfinished tail and returns the whole frames of
+    the stream so far as one chunk, ready for ``Decoder.feed`` (which then counts them as
+    one datagram). Frames of known messages are checked by their CRC before they are cut
+    out, so a corrupted length byte costs one resynchronisation, never the frames behind
+    it. Bytes that belong to no frame are counted in ``garbage_bytes``.
+    """
+
+    __slots__ = ("_buf", "garbage_bytes", "max_buffer")
+
+    def __init__(self, max_buffer: int = 1 << 20) -> None:
+        self._buf = bytearray()
+        self.garbage_bytes = 0
+        self.max_buffer = max_buffer
+
+    @property
+    def pending(self) -> int:
+        """Bytes held back: the start of a frame not yet whole."""
+        return len(self._buf)
+
+    def feed(self, data: bytes) -> bytes:
+        buf = self._buf
+        buf += data
+        out = bytearray()
+        i = 0
+        n = len(buf)
+        while i < n:
+            magic = buf[i]
+            if magic != MAGIC_V2 and magic != MAGIC_V1:
+                j = i + 1
+                while j < n and buf[j] != MAGIC_V2 and buf[j] != MAGIC_V1:
+                    j += 1
+                self.garbage_bytes += j - i
+                i = j
+                continue
+            if i + 2 > n:
+                break
+            plen = buf[i + 1]
+            if magic == MAGIC_V1:
+                total = 8 + plen
+                if i + total > n:
+                    break
+                msgid = buf[i + 5]
+                crc_at = i + 6 + plen
+                body = bytes(buf[i + 1 : crc_at])
+            else:
+                if i + HEADER_V2_LEN > n:
+                    break
+                signed = buf[i + 2] & INCOMPAT_SIGNED
+                total = HEADER_V2_LEN + plen + 2 + (SIGNATURE_LEN if signed else 0)
+                if i + total > n:
+                    break
+                msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
+                crc_at = i + HEADER_V2_LEN + plen
+                body = bytes(buf[i + 1 : crc_at])
+            extra = _CRC_EXTRA.get(msgid)
+            if extra is not None:
+                crc_rx = buf[crc_at] | (buf[crc_at + 1] << 8)
+                if _crc16(_BYTE[extra], _crc16(body)) != crc_rx:
+                    self.garbage_bytes += 1  # not a frame start: resynchronise
+                    i += 1
+                    continue
+            elif i + total < n and buf[i + total] != MAGIC_V2 and buf[i + total] != MAGIC_V1:
+                # a frame that cannot be checked is trusted only when a frame follows it
+                self.garbage_bytes += 1
+                i += 1
+                continue
+            out += buf[i : i + total]
+            i += total
+        del buf[:i]
+        if len(buf) > self.max_buffer:  # cannot happen with valid lengths; bound it anyway
+            self.garbage_bytes += len(buf)
+            buf.clear()
+        return bytes(out)
