@@ -112,7 +112,7 @@ class BatchAqcsm:
         self.omega_bar = _cols([p.omega_bar for p in prms])
         self.epsilon = _cols([p.epsilon for p in prms])
         self.eta = _cols([p.eta for p in prms])
-        self.b = _cols([tuple(1.0 / i for i in c.context.inertia_kgm2) for c in controllers])
+        self.b = _cols([c._b for c in controllers])  # the controller's own b̄ (b_bar_scale / I)
         self.max_step_s = np.array(
             [
                 p.max_step_periods / c.context.control_rate_hz
@@ -124,6 +124,7 @@ class BatchAqcsm:
         self.u = [np.zeros(n) for _ in range(3)]
         self.sigma_prev: list[F64] | None = None
         self.t_prev: float | None = None
+        self.ref_prev: list[F64] | None = None
         self.sigma_dot = [np.zeros(n) for _ in range(3)]
         self.sat = [np.zeros(n, dtype=bool) for _ in range(3)]
 
@@ -136,6 +137,11 @@ class BatchAqcsm:
         dt = 0.0 if self.t_prev is None else now_s - self.t_prev
         first = self.sigma_prev is None or dt <= 0.0
         h = np.where(dt <= self.max_step_s, dt, self.max_step_s)
+        # tde and direct: the reference's jump beyond its own rate is left out of σ̇
+        ref_now = [ref[0], ref[1], ref[2]]
+        ref_prev = self.ref_prev
+        self.ref_prev = ref_now
+        unkick = self.variant != "integral" and ref_prev is not None and not first
         sigmas = []
         for i in range(3):
             sigma = ref_rate[i] - dtheta[i] + self.lam[i] * e[i]
@@ -144,6 +150,12 @@ class BatchAqcsm:
                 sigma_dot = np.zeros_like(sigma)
             else:
                 sigma_dot = (sigma - self.sigma_prev[i]) / dt
+            if unkick and ref_prev is not None:
+                jump = ref_now[i] - ref_prev[i]
+                if i == 2:
+                    jump = wrap_pi(jump)
+                jump = jump - ref_rate[i] * dt
+                sigma_dot = sigma_dot - self.lam[i] * jump / dt
             alpha = self.alpha[i]
             beta = self.beta[i]
             if self.variant == "integral":
@@ -289,7 +301,8 @@ class BatchPid:
         self.slew = np.array([c._slew_yaw_rad_s for c in controllers])
         self.input_p = np.array([1.0 / max(g.input_tc_s, pidmod.INPUT_TC_MIN_S) for g in gains])
         self.angle_p = _cols([(g.angle_roll_p, g.angle_pitch_p, g.angle_yaw_p) for g in gains])
-        self.torque_k = _cols([c._torque_limit_nm for c in controllers])
+        self.full_scale = _cols([c._full_scale_nm for c in controllers])
+        self.torque_limit = _cols([c._torque_limit_nm for c in controllers])
         axes = [[g.rate_roll, g.rate_pitch, g.rate_yaw] for g in gains]
         self.rate_gains = [[a[i] for a in axes] for i in range(3)]
 
@@ -457,8 +470,13 @@ class BatchPid:
         for i, out in enumerate(outs):
             sat = (out > lim) | (out < -lim)
             out = np.where(sat, np.copysign(lim, out), out)
-            self.sat[i] = sat
-            torques.append(out * self.torque_k[i])
+            # torque = output x full scale, clamped to the path's limit (a clamp saturates)
+            tq = out * self.full_scale[i]
+            tl = self.torque_limit[i]
+            clamp = (tq > tl) | (tq < -tl)
+            tq = np.where(clamp, np.copysign(tl, tq), tq)
+            self.sat[i] = sat | clamp
+            torques.append(tq)
         return torques, [self.f_error[0], self.f_error[1], self.f_error[2]]
 
     def _euler_accel_limit(self, roll: F64, pitch: F64) -> tuple[F64, F64, F64]:
