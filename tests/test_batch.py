@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from mavctl.batch import simulate_batch
-from mavctl.batch.engine import BatchUnsupported, fly, supports
+from mavctl.batch.engine import OUTPUTS, BatchUnsupported, fly, supports
 from mavctl.campaign import build_sample, judge, load_campaign, run_controller
 from mavctl.campaign_exec import run_samples_batched
 from mavctl.loop import run_inprocess
@@ -35,13 +35,15 @@ def _short(name: str) -> Any:
 
 
 def _lockstep_scenarios() -> dict[str, list[str]]:
-    """Bundled scenarios the batch can fly, by output."""
+    """Bundled scenarios the batch can fly (no link faults; torque or motors output), by
+    output. A scenario preferring another output is flown with torque."""
     out: dict[str, list[str]] = {}
     for name in bundled_scenarios():
         sc = load_scenario(name)
         if sc.link.active:
             continue
-        out.setdefault(sc.output or "torque", []).append(name)
+        output = sc.output if sc.output in OUTPUTS else "torque"
+        out.setdefault(output, []).append(name)
     return out
 
 
