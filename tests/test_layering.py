@@ -27,6 +27,7 @@ BASE = {
     "mavctl.metrics",
     "mavctl.judge",
     "mavctl.trace",
+    "mavctl.calibration",  # the Solo's constants identified from its log (numbers only)
     "mavctl",  # the package itself: its version, nothing else
 }
 # The asyncio helpers of the adapters (timerfd wake-ups, a quiet GC): I/O, so not base, but
@@ -85,6 +86,10 @@ _FINGERPRINT = (
     "belong in a service module shared with bench.identity, which has its own copy"
 )
 KNOWN: dict[tuple[str, str], str] = {
+    ("mavctl.paper", "tools.solo_yaw"): (
+        "the study answers Sec. 4.4 from the real Solo's log through the log toolkit; the "
+        "study belongs above tools (a study package beside compare), not in the service layer"
+    ),
     ("mavctl.accel", "mavctl.loop"): _FINGERPRINT,
     ("mavctl.accel", "mavctl.runner"): _FINGERPRINT,
     ("mavctl.accel", "sitl_plant.scenario"): _FINGERPRINT,

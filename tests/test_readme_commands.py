@@ -43,11 +43,16 @@ def readme_commands() -> list[str]:
     names = []
     for line in block.splitlines():
         words = line.split()
-        if not words or words[0].startswith("["):
-            continue  # a continuation of the line above
+        if not words or words[0].startswith(("[", "#")):
+            continue  # a continuation of the line above, or of its comment
         if words[0] == "mavctl":
             name = f"mavctl {words[1]}"
-            extra = [w for w in words[2:] if w.startswith("--") and w != "[...]"]
+            # a flag written outside brackets names a variant ("mavctl sitl --timing ...")
+            extra, depth = [], 0
+            for w in words[2:]:
+                if depth == 0 and w.startswith("--"):
+                    extra.append(w)
+                depth += w.count("[") - w.count("]")
             if words[1] == "sitl" and extra and not extra[0].startswith("--scenario"):
                 name += " " + extra[0].split("=")[0]
         elif words[0] == "python":
