@@ -360,8 +360,10 @@ class DaskBackend:
                 n_workers=self.workers,
                 threads_per_worker=1,
                 processes=True,
-                # no dashboard: its fixed default port (8787) may be another program's
-                dashboard_address=":0",
+                # on loopback only, and the dashboard on a free port (its default, 8787,
+                # may be another program's)
+                host="127.0.0.1",
+                dashboard_address="127.0.0.1:0",
                 silence_logs=logging.ERROR,
             )
             self._client = distributed.Client(self._cluster)

@@ -227,7 +227,10 @@ def test_a_tlog_replays_open_loop_or_says_why_not(tmp_path: Path) -> None:
     view = _view(read_log(tlog))
     assert time_boot_offset_s(view) == float(view.time_s[0]) > 1e9
     msgs = attitude_messages(view)
-    assert msgs[0][1].time_boot_ms == 0 and 400 <= msgs[-1][1].time_boot_ms <= 600
+    stamps = [m.time_boot_ms for _, m in msgs]
+    # the tlog's clock is the reception time: a lockstep flight is recorded faster than real
+    # time, so only the origin and the order are known here
+    assert stamps[0] == 0 < stamps[-1] and stamps == sorted(stamps)
     code = cli_main(
         ["replay", str(tlog), "--bridge", "aqcsm", "--out", str(tmp_path / "o"),
          "--connect", "127.0.0.1:9", "--speed", "0", "--quiet"]
