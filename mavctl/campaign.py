@@ -275,9 +275,14 @@ def run_campaign(
     cpu_s = 0.0
     used_workers = 0
     if todo:
-        journal = Journal(journal_path, valid)
-        bar = Progress(progress, n, skipped, spec.name)
+        # the backend first: if it cannot start, no journal file is left open
         engine = make_backend(backend, workers, scheduler)
+        try:
+            journal = Journal(journal_path, valid)
+        except BaseException:
+            engine.close()
+            raise
+        bar = Progress(progress, n, skipped, spec.name)
         used_workers = engine.workers
         size = batch_size or batch_size_for(len(todo), engine.workers)
 
