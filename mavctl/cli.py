@@ -188,6 +188,15 @@ def _add_run_options(p: argparse.ArgumentParser, *, sitl: bool) -> None:
         "127.0.0.1 (default port 8765; needs mavctl[live])",
     )
     p.add_argument(
+        "--foxglove-wait",
+        type=float,
+        default=None,
+        metavar="S",
+        help="with --foxglove, hold the flight until a client subscribes, at most S seconds "
+        f"(default {VIEWER_WAIT_LOCKSTEP_S:g} in lockstep, which is over before a viewer "
+        "could connect; 0 in realtime)",
+    )
+    p.add_argument(
         "--timeout",
         type=float,
         default=None,
@@ -486,6 +495,37 @@ def _recording(
     return run
 
 
+def _viewer_wait_s(args: argparse.Namespace, spec: RunSpec) -> float:
+    wait = getattr(args, "foxglove_wait", None)
+    if wait is not None:
+        return float(wait)
+    # a lockstep flight is over in a fraction of a second: give a viewer time to connect
+    return VIEWER_WAIT_LOCKSTEP_S if spec.timing == "lockstep" else 0.0
+
+
+async def _wait_for_viewer(live: Any, wait_s: float, stop: asyncio.Event | None) -> None:
+    """Hold the flight until a Foxglove client subscribes, at most ``wait_s`` (Ctrl-C flies
+    at once)."""
+    if wait_s <= 0.0 or live.has_subscriber():
+        return
+    print(
+        f"live view: waiting up to {wait_s:g} s for a Foxglove client to subscribe before "
+        f"flying (--foxglove-wait 0 flies at once)",
+        file=sys.stderr,
+        flush=True,
+    )
+    deadline = time.monotonic() + wait_s
+    while time.monotonic() < deadline and not live.has_subscriber():
+        if stop is not None and stop.is_set():
+            return
+        await asyncio.sleep(0.05)
+    seen = "a client subscribed" if live.has_subscriber() else "no client came"
+    print(f"live view: {seen}; flying", file=sys.stderr, flush=True)
+
+
+VIEWER_WAIT_LOCKSTEP_S = 30.0
+
+
 async def _fly(
     args: argparse.Namespace,
     command: str,
@@ -493,10 +533,13 @@ async def _fly(
     session: BridgeSession,
     fly: Callable[[Recorder | None], Awaitable[tuple[float, bool]]],
     extra: dict[str, Any] | None = None,
+    stop: asyncio.Event | None = None,
 ) -> int:
     """Fly with the run folder recorded; metrics, manifest, exit code."""
     folder = _run_folder(args, spec)
     run = _recording(args, command, spec, folder, session, extra)
+    if run.live is not None:
+        await _wait_for_viewer(run.live, _viewer_wait_s(args, spec), stop)
     try:
         wall_s, interrupted = await fly(run.recorder)
     except PeerError as exc:
@@ -612,7 +655,7 @@ async def _sitl(args: argparse.Namespace, stop: asyncio.Event) -> int:
         _report_link(session)
         return result.wall_s, result.interrupted
 
-    return await _fly(args, "sitl", spec, session, fly, {"signing": signing.manifest()})
+    return await _fly(args, "sitl", spec, session, fly, {"signing": signing.manifest()}, stop=stop)
 
 
 async def _run(args: argparse.Namespace, stop: asyncio.Event) -> int:

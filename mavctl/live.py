@@ -129,6 +129,10 @@ class FoxgloveLive:
             return known
         return self._create(topic, schema_name, json_schema)
 
+    def has_subscriber(self) -> bool:
+        """True once a client subscribed to any channel."""
+        return any(ch.has_sinks() for ch in self._channels)
+
     def log(self, channel: int, log_ns: int, data: bytes) -> None:
         ch = self._channels[channel]
         if ch.has_sinks():
