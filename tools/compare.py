@@ -853,7 +853,9 @@ def run_compare(
     path.write_text(json.dumps(_jsonable(record), indent=2) + "\n", encoding="utf-8")
     res.files.append(path)
     if figures:
+        say("drawing the figures")
         res.files += write_figures(window, logged, res.runs, out_dir)
+    say("writing the report")
     res.files.append(write_report(record, out_dir, res.files))
     return res
 
