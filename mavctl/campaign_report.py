@@ -310,7 +310,7 @@ def _success_figure(spec: CampaignSpec, rows: Sequence[Row], path: Path) -> Path
         ax.grid(True, alpha=0.3)
     for k in range(len(names), nrows * cols):
         axs[k // cols][k % cols].set_visible(False)
-    axs[0][0].legend(fontsize=8)
+    axs[0][0].legend(fontsize=8, loc="best", framealpha=0.6)
     fig.suptitle(f"{spec.name}: success rate against each varied parameter ({len(rows)} runs)")
     fig.savefig(path, dpi=110)
     return path
@@ -385,7 +385,7 @@ def _envelope_figure(spec: CampaignSpec, controller: str, rows: Sequence[Row], p
         ax.scatter(x[invalid], y[invalid], s=10, c="0.5", marker="s", label="not flown")
     ax.set_xlabel(kx)
     ax.set_ylabel(ky)
-    ax.legend(fontsize=7, loc="upper right")
+    ax.legend(fontsize=7, loc="best", framealpha=0.6)
     rate_all = 100.0 * ok[~invalid].mean() if (~invalid).any() else float("nan")
     ax.set_title(f"{spec.name}: {controller}, {rate_all:.1f} % of {int((~invalid).sum())} settled")
     fig.savefig(path, dpi=110)

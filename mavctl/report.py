@@ -125,7 +125,7 @@ def _clip_to_reference(
 
 def _finish_grid(fig: Any, ax: Any, title: str, path: Path, legend_at: tuple[int, int]) -> bool:
     """The common tail of the 3 x 2 time-series figures: legend, time labels, title, save."""
-    ax[legend_at].legend(fontsize=8, loc="best")
+    ax[legend_at].legend(fontsize=8, loc="best", framealpha=0.6)
     ax[2, 0].set_xlabel("time (s)")
     ax[2, 1].set_xlabel("time (s)")
     fig.suptitle(title)
@@ -261,7 +261,7 @@ def _variants(study: paper.Study, scenarios: Sequence[str], title: str, path: Pa
         ax[k, 0].set_ylabel("roll (°)")
         ax[k, 1].set_ylabel("u_roll (N·m)")
         ax[k, 0].set_title(sc, fontsize=9)
-    ax[0, 0].legend(fontsize=7, loc="lower left")
+    ax[0, 0].legend(fontsize=7, loc="best", framealpha=0.6)
     ax[-1, 0].set_xlabel("time (s)")
     ax[-1, 1].set_xlabel("time (s)")
     fig.suptitle(title)

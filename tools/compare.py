@@ -906,7 +906,7 @@ def write_figures(
     for a in axes:
         a.axvspan(0.0, m.end_s - m.start_s, color="0.9", zorder=0)
         a.grid(True, lw=0.3)
-    ax_rate.legend(fontsize=7, loc="best")
+    ax_rate.legend(fontsize=7, loc="best", framealpha=0.6)
     ax_rate.set_title(
         f"{Path(window.log_path).name}: {axis} manoeuvre {window.index} "
         f"({m.magnitude_deg:+.1f} deg); errors vs the logged demand",
@@ -938,7 +938,7 @@ def write_figures(
             )
         a.set_ylabel(f"{name} (deg)")
         a.grid(True, lw=0.3)
-    axes[0].legend(fontsize=7, loc="best")
+    axes[0].legend(fontsize=7, loc="best", framealpha=0.6)
     axes[2].set_xlabel("time since manoeuvre start (s)")
     fig.tight_layout()
     path = out_dir / "angles.png"
