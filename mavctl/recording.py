@@ -1338,7 +1338,9 @@ class _Encoder:
                     self._vehicle_us = v[0] * 1000
                     self._wall_minus_vehicle_ns = pub_ns - v[0] * 1_000_000
                     pending.append((pub_ns, pub_ns, self._ch_att, _json(_ATT % v)))
-                    pending.append((pub_ns, pub_ns, self._ch_tf, _transform(pub_ns, *v[1:4])))
+                    if math.isfinite(v[1] + v[2] + v[3]):  # no pose for a vehicle's inf/NaN
+                        tf = _transform(pub_ns, *v[1:4])
+                        pending.append((pub_ns, pub_ns, self._ch_tf, tf))
                 elif kind == _K_IMU:
                     self._vehicle_us = v[0]
                     pending.append((pub_ns, pub_ns, self._ch_imu, _json(_IMU % v[:7])))
