@@ -228,12 +228,8 @@ def test_the_readme_commands_run_from_the_base_install(base_env: Path, tmp_path:
         "high = 0.3\n",
         encoding="utf-8",
     )
-    # (a roll disturbance from t = 0 tilts AQCSM past the flight judge's 15°: both runs
-    # settle their steps but fail, so the command exits 3)
-    _run(
-        b, "mavctl", "campaign", str(spec), "--out", str(w / "camp"), "--workers", "1",
-        cwd=w, ok=(3,),
-    )  # fmt: skip
+    # (a payload up to 0.3 kg: both runs are judged ok, so the command exits 0)
+    _run(b, "mavctl", "campaign", str(spec), "--out", str(w / "camp"), "--workers", "1", cwd=w)
     assert list((w / "camp").glob("*.png")), sorted(p.name for p in (w / "camp").iterdir())
 
     # listings
