@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from mavctl.link.faults import LinkFaults
@@ -57,7 +58,10 @@ def test_a_slow_bridge_degrades_and_the_vehicle_stays_upright(sees_queue: bool) 
     assert max_tilt_deg(r) < 30.0
     assert health["behind_s"] > 0.0 and health["prediction_suspended_s"] > 0.0
     assert health["granted_rate_hz"] < health["requested_rate_hz"] == 1000.0
-    assert 1e6 / r.vehicle.period_us == health["granted_rate_hz"]  # the vehicle streams so
+    # the vehicle streamed at the granted rate by the end of the flight (its own period is
+    # reset to the default once it is disarmed, so it is read from the samples)
+    tail = np.diff(np.asarray(r.session.trace.time_s[-200:], dtype=float))
+    assert float(np.median(tail)) == pytest.approx(1.0 / health["granted_rate_hz"], rel=0.01)
     assert {"behind", "prediction-suspended", "rate-requested", "rate-granted"} <= set(kinds(r))
     assert any(e.startswith("bridge behind") for e in r.session.stats.events)  # stderr
 
