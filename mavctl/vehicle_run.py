@@ -130,7 +130,12 @@ async def run_vehicle(args: argparse.Namespace, stop: asyncio.Event) -> int:
     if args.vehicle_attitude:
         record["controller"] = "vehicle-attitude"
     record["procedure"] = procedure_record(flight)
-    record["health"] = health_record(flight) | (record.get("health") or {})
+    # the procedure knows what was asked of the vehicle and what it granted (the session
+    # was built at the granted rate); events of both, the procedure's first
+    session_health = record.get("health") or {}
+    flight_health = health_record(flight)
+    record["health"] = session_health | flight_health
+    record["health"]["events"] = flight_health["events"] + list(session_health.get("events", []))
     judge_record(record, judge_run(spec, trace_arrays(session.trace), record["health"]))
     verdict = str(record["judgement"]["verdict"])
     code: int
