@@ -37,6 +37,7 @@ from mavctl import accel as _accel
 _accel.install()
 
 from mavctl import __version__
+from mavctl.atomic import write_json_atomic
 from mavctl.autopilot import PROFILES
 from mavctl.control.registry import REGISTRY
 from mavctl.errors import MavctlError, PeerError, UsageError
@@ -45,14 +46,7 @@ from mavctl.link import options as link_options
 from mavctl.link.faults import TO_VEHICLE, FaultInjector
 from mavctl.link.session import OUTPUTS, BridgeSession
 from mavctl.link.transport import Endpoint, TransportError, parse_endpoint
-from mavctl.recording import (
-    TRUTH_RATE_HZ,
-    Recorder,
-    RecordingError,
-    RunRecording,
-    build_manifest,
-    write_json_atomic,
-)
+from mavctl.recording import TRUTH_RATE_HZ, Recorder, RecordingError, RunRecording, build_manifest
 from mavctl.runner import (
     LATENCY_COMPENSATION,
     RunSpec,

@@ -989,12 +989,10 @@ def target_checks(summary: Summary, set_name: str, label: str = "aqcsm") -> list
 
 
 def write_json(path: Path, data: Any) -> None:
-    import json
-    import os
+    """``data`` as JSON, whole or not at all (no NaN: the summary is read by other tools)."""
+    from mavctl.atomic import write_json_atomic
 
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    write_json_atomic(path, data, allow_nan=False)
 
 
 # --- command line -------------------------------------------------------------------------

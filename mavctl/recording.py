@@ -72,6 +72,7 @@ from mcap.records import (
 )
 
 from mavctl import __version__
+from mavctl.atomic import write_json_atomic
 from mavctl.control.base import AXES
 from mavctl.errors import MavctlError
 from mavctl.frames import euler_zyx_from_quat, quat_from_euler_zyx, quat_multiply
@@ -1698,23 +1699,6 @@ def finish_manifest(
     if error is not None:
         manifest["error"] = error
     return manifest
-
-
-def write_json_atomic(path: Path, record: dict[str, Any]) -> None:
-    """Write ``path`` through a temporary file and a rename; on failure (a full disk) the
-    temporary file is removed, the previous ``path`` stays whole, and OSError is raised."""
-    write_text_atomic(path, json.dumps(record, indent=2) + "\n")
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)
-    except OSError:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
 
 
 # Space set aside in the run folder while a flight runs (a file of zeros, allocated at the
