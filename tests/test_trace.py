@@ -47,3 +47,14 @@ def test_when_the_spill_file_cannot_be_written_the_rows_stay_in_memory() -> None
         col.append(float(i))
     assert list(col) == [float(i) for i in range(2 * CHUNK_ROWS)]
     assert spill.failed_writes == 2 and spill.bytes_written == 0
+
+
+def test_columns_names_every_column_of_the_trace() -> None:
+    from mavctl.link.session import Trace
+
+    slots = getattr(Trace, "__slots__", None)
+    if slots is None:
+        pytest.skip("the compiled Trace has no __slots__ to compare with (mavctl accel)")
+    trace = Trace()
+    assert {id(c) for c in trace.columns()} == {id(getattr(trace, n)) for n in slots}
+    assert len(trace.columns()) == len(slots)

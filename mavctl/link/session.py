@@ -164,7 +164,20 @@ class Trace:
         self.wall_s = column(wall_s, 1)
 
     def columns(self) -> list[Column]:
-        return [getattr(self, name) for name in self.__slots__]
+        # named one by one: a class compiled by mypyc (mavctl accel) has no __slots__ to read
+        return [
+            self.alpha,
+            self.angle_rad,
+            self.latency_s,
+            self.rate_rad_s,
+            self.ref_rad,
+            self.saturated,
+            self.sigma,
+            self.sigma_dot,
+            self.time_s,
+            self.torque_nm,
+            self.wall_s,
+        ]
 
     def spill_to(self, spill: Spill) -> None:
         """From now on full chunks go to ``spill`` (the adapter's file)."""
