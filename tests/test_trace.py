@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from mavctl.link.session import Trace
 from mavctl.trace import CHUNK_ROWS, Column, Spill
