@@ -12,6 +12,8 @@ the fast lane (``-m "not slow and not udp"``) is the unit tests.
 
 from __future__ import annotations
 
+import faulthandler
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -37,3 +39,18 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     for item in items:
         if LOOP in Path(str(item.fspath)).resolve().parents:
             item.add_marker(pytest.mark.udp)
+
+
+# A test that hangs would hold CI until its time limit with no word of where: past this,
+# the traceback of every thread is printed and the test process ends (the stage fails and
+# .ci/run goes on to the next). The longest test takes a few minutes.
+HANG_S = 900
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> Iterator[None]:
+    faulthandler.dump_traceback_later(HANG_S, exit=True)
+    try:
+        yield
+    finally:
+        faulthandler.cancel_dump_traceback_later()
