@@ -54,3 +54,14 @@ def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> 
         yield
     finally:
         faulthandler.cancel_dump_traceback_later()
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    """End the worker processes a test's pool left behind (an idle ProcessPoolExecutor
+    worker otherwise holds the interpreter's exit, and so CI, for ever). Seen once, in the
+    compiled pass: one idle pool worker after the whole suite had passed."""
+    import multiprocessing
+
+    for child in multiprocessing.active_children():
+        child.terminate()
+        child.join(timeout=10.0)
