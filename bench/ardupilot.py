@@ -40,6 +40,17 @@ SITL_DIR = Path(
     )
 )
 RESULTS = Path(__file__).with_name("results_ardupilot.json")
+LIMITS_RESULTS = Path(__file__).with_name("results_ardupilot_limits.json")
+# What limits a controller through body rates (--limits): the same steps at the stream
+# rates ArduCopter's 400 Hz loop divides evenly, and at 200 Hz with a one-way delay added
+# to every command (mavctl's --delay-ms; the latency compensation sees it as command delay)
+LIMITS_VARIANTS: dict[str, tuple[str, ...]] = {
+    "50Hz": ("--rate-hz", "50"),
+    "100Hz": ("--rate-hz", "100"),
+    "200Hz": ("--rate-hz", "200"),
+    "200Hz+10ms": ("--rate-hz", "200", "--delay-ms", "10"),
+    "200Hz+20ms": ("--rate-hz", "200", "--delay-ms", "20"),
+}
 YARDSTICK = "vehicle-attitude"
 CONTROLLERS = (
     YARDSTICK,
@@ -68,7 +79,9 @@ def _free_instance() -> int:
     raise RuntimeError("no free port for an ArduCopter SITL instance")
 
 
-def _fly(port: int, controller: str, scenario: str, out: Path) -> dict[str, Any]:
+def _fly(
+    port: int, controller: str, scenario: str, out: Path, extra: tuple[str, ...] = ()
+) -> dict[str, Any]:
     cmd = [
         sys.executable,
         "-c",
@@ -78,8 +91,6 @@ def _fly(port: int, controller: str, scenario: str, out: Path) -> dict[str, Any]
         f"tcp:127.0.0.1:{port}",
         "--scenario",
         scenario,
-        "--rate-hz",
-        "200",
         "--timeout",
         "60",
         "--prearm-timeout",
@@ -91,6 +102,7 @@ def _fly(port: int, controller: str, scenario: str, out: Path) -> dict[str, Any]
         "--controller",
         "aqcsm" if controller == YARDSTICK else controller,
     ]
+    cmd += extra if "--rate-hz" in extra else ("--rate-hz", "200", *extra)
     if controller == YARDSTICK:
         cmd.append("--vehicle-attitude")
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=240, check=False)
@@ -120,7 +132,16 @@ def _median(values: list[Any]) -> float | None:
     return statistics.median(vals) if vals else None
 
 
-def run(reps: int, controllers: tuple[str, ...]) -> dict[str, Any]:
+def run(
+    reps: int,
+    controllers: tuple[str, ...],
+    variants: dict[str, tuple[str, ...]] | None = None,
+    axes: tuple[str, ...] = tuple(STEPS),
+) -> dict[str, Any]:
+    """Every (axis, controller, variant) flown once per repetition, in turn. A variant is
+    a label and the extra ``mavctl run`` arguments it flies with (default: none, 200 Hz);
+    its cells are named ``controller @label``."""
+    variants = variants or {"": ()}
     start = SITL_DIR / "start-sitl"
     if not start.exists():
         return {"skipped": f"ArduCopter SITL not found in {SITL_DIR}"}
@@ -134,37 +155,56 @@ def run(reps: int, controllers: tuple[str, ...]) -> dict[str, Any]:
         )
     flights: list[dict[str, Any]] = []
     t0 = time.perf_counter()
+
+    def label(controller: str, variant: str) -> str:
+        return f"{controller} @{variant}" if variant else controller
+
     try:
         for rep in range(reps):
-            for axis, scenario in STEPS.items():
-                for controller in controllers:
-                    out = work / f"{rep}-{axis}-{controller}"
-                    row = _fly(port, controller, scenario, out)
-                    row.update(rep=rep, axis=axis, controller=controller)
-                    flights.append(row)
-                    print(
-                        f"[ardupilot] {rep} {axis:<4} {controller:<16} "
-                        + ", ".join(f"{k}={row.get(k)}" for k in (*KEYS, "verdict")),
-                        file=sys.stderr,
-                        flush=True,
-                    )
+            for axis in axes:
+                scenario = STEPS[axis]
+                for variant, extra in variants.items():
+                    for controller in controllers:
+                        name = label(controller, variant).replace(" @", "-").replace(" ", "")
+                        out = work / f"{rep}-{axis}-{name}"
+                        row = _fly(port, controller, scenario, out, extra)
+                        row.update(rep=rep, axis=axis, controller=controller, variant=variant)
+                        flights.append(row)
+                        print(
+                            f"[ardupilot] {rep} {axis:<4} {label(controller, variant):<24} "
+                            + ", ".join(
+                                f"{k}={row.get(k)}" for k in (*KEYS, "verdict", "horizon_ms_mean")
+                            )
+                            + f" load {os.getloadavg()[0]:.1f}",
+                            file=sys.stderr,
+                            flush=True,
+                        )
     finally:
         if sitl.poll() is None:
             os.killpg(sitl.pid, signal.SIGKILL)
         sitl.wait(timeout=10)
     summary: dict[str, dict[str, Any]] = {}
-    for axis in STEPS:
-        for controller in controllers:
-            rows = [f for f in flights if f["axis"] == axis and f["controller"] == controller]
-            cell: dict[str, Any] = {k: _median([r.get(k) for r in rows]) for k in KEYS}
-            cell["verdicts"] = [r.get("verdict", "error") for r in rows]
-            cell["horizon_ms_mean"] = _median([r.get("horizon_ms_mean") for r in rows])
-            summary.setdefault(axis, {})[controller] = cell
+    for axis in axes:
+        for variant in variants:
+            for controller in controllers:
+                rows = [
+                    f
+                    for f in flights
+                    if f["axis"] == axis
+                    and f["controller"] == controller
+                    and f["variant"] == variant
+                ]
+                cell: dict[str, Any] = {k: _median([r.get(k) for r in rows]) for k in KEYS}
+                cell["verdicts"] = [r.get("verdict", "error") for r in rows]
+                cell["residuals"] = [r.get("steady_state_error_deg") for r in rows]
+                cell["horizon_ms_mean"] = _median([r.get("horizon_ms_mean") for r in rows])
+                summary.setdefault(axis, {})[label(controller, variant)] = cell
     return {
         "flights": flights,
         "summary": summary,
         "goal": goal(summary),
         "reps": reps,
+        "variants": {k: list(v) for k, v in variants.items()},
         "elapsed_s": time.perf_counter() - t0,
     }
 
@@ -189,7 +229,7 @@ def table(result: dict[str, Any]) -> str:
     if "skipped" in result:
         return f"ardupilot: skipped: {result['skipped']}"
     lines = [
-        "step  controller        rise s  settle s  overshoot %  residual deg  verdicts     "
+        "step  controller                rise s  settle s  overshoot %  residual deg  verdicts     "
         "sample age ms"
     ]
 
@@ -199,7 +239,7 @@ def table(result: dict[str, Any]) -> str:
     for axis, cells in result["summary"].items():
         for controller, c in cells.items():
             lines.append(
-                f"{axis:<5} {controller:<16} {f(c['rise_time_s'], 3):>7} "
+                f"{axis:<5} {controller:<24} {f(c['rise_time_s'], 3):>7} "
                 f"{f(c['settling_time_s'], 3):>9} {f(c['overshoot_pct'], 1):>12} "
                 f"{f(c['steady_state_error_deg'], 3):>13}  {','.join(c['verdicts']):<12} "
                 f"{f(c['horizon_ms_mean'], 1):>6}"
@@ -218,17 +258,43 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m bench.ardupilot", description=__doc__)
     p.add_argument("--reps", type=int, default=3, help="repetitions (default 3; quick 1)")
     p.add_argument("--quick", action="store_true", help="1 repetition; ArduCopter, aqcsm, pid")
-    p.add_argument("--out", type=Path, default=RESULTS, help=f"default {RESULTS}")
+    p.add_argument(
+        "--limits",
+        action="store_true",
+        help="what limits the body-rate path: ArduCopter and aqcsm at 50/100/200 Hz and at "
+        f"200 Hz with 10 and 20 ms added command delay (default --out {LIMITS_RESULTS.name})",
+    )
+    p.add_argument("--controllers", help="comma-separated subset (default: all, or the mode's)")
+    p.add_argument("--axes", default="roll,yaw", help="comma-separated: roll, yaw")
+    p.add_argument(
+        "--variant",
+        action="append",
+        default=[],
+        metavar="LABEL=ARGS",
+        help="fly also with these extra `mavctl run` arguments (space-separated), cells "
+        "named 'controller @LABEL' (repeatable)",
+    )
+    p.add_argument("--out", type=Path, help=f"default {RESULTS}")
     args = p.parse_args(argv)
     reps = 1 if args.quick else args.reps
     controllers = QUICK_CONTROLLERS if args.quick else CONTROLLERS
+    variants: dict[str, tuple[str, ...]] = {"": ()}
+    if args.limits:
+        controllers, variants = (YARDSTICK, "aqcsm"), dict(LIMITS_VARIANTS)
+    for v in args.variant:
+        name, _, extra = v.partition("=")
+        variants[name] = tuple(extra.split())
+    if args.controllers:
+        controllers = tuple(c.strip() for c in args.controllers.split(",") if c.strip())
+    axes = tuple(a.strip() for a in args.axes.split(",") if a.strip())
+    out = args.out or (LIMITS_RESULTS if args.limits else RESULTS)
     started = time.time()
-    result = {"machine": machine(), "result": run(reps, controllers)}
+    result = {"machine": machine(), "result": run(reps, controllers, variants, axes)}
     result["machine"]["load_after"] = os.getloadavg()
     result["elapsed_s"] = time.time() - started
-    args.out.write_text(json.dumps(result, indent=1) + "\n", encoding="utf-8")
+    out.write_text(json.dumps(result, indent=1) + "\n", encoding="utf-8")
     print(table(result["result"]))
-    print(f"results: {args.out}")
+    print(f"results: {out}")
     return 0
 
 

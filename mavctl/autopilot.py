@@ -78,6 +78,8 @@ ARDUPILOT_PARAMS = (
     "ATC_ACCEL_P_MAX",
     "ATC_ACCEL_Y_MAX",
 )
+PX4_PARAMS = ("MPC_THR_HOVER",)  # hover thrust over full thrust: SET_ATTITUDE_TARGET.thrust
+PX4_OFFBOARD_LEAD_S = 0.5  # setpoints streamed this long before OFFBOARD is asked for
 HOLD_SETPOINT_HZ = 50.0
 
 
@@ -186,6 +188,7 @@ class Procedure:
         self._changed = asyncio.Event()
         self._hold: asyncio.Task[None] | None = None
         self._hold_thrust = 0.5
+        self._px4_hover = 0.5  # MPC_THR_HOVER when the vehicle has it
         self._hold_yaw_rad = 0.0
         self._statustext_seen = 0
 
@@ -323,6 +326,14 @@ class Procedure:
                 ),
             )
             loop_hz = params.get("SCHED_LOOP_RATE")
+        elif self.profile == "px4":
+            params = await self.read_params(PX4_PARAMS)
+            self._px4_hover = params.get("MPC_THR_HOVER", 0.5)
+            self.step(
+                "parameters",
+                f"MPC_THR_HOVER={self._px4_hover:g}"
+                + ("" if params else " (no answer: 0.5 assumed)"),
+            )
         refused: list[str] = []
         for rate in candidate_rates_hz(requested_hz, loop_hz):
             interval_us = round(1e6 / rate)
@@ -368,10 +379,16 @@ class Procedure:
             + ("; references absolute" if self.config.absolute else "; references relative to it"),
         )
 
+    def _mode_params(self, custom_mode: int) -> tuple[float, ...]:
+        """DO_SET_MODE's parameters: ArduPilot takes the custom mode in param2; PX4 its main
+        mode in param2 and its sub mode in param3 (the custom mode's bytes 2 and 3)."""
+        flag = float(codec.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
+        if self.profile == "px4":
+            return (flag, float((custom_mode >> 16) & 0xFF), float((custom_mode >> 24) & 0xFF))
+        return (flag, float(custom_mode))
+
     async def _set_mode(self, custom_mode: int, name: str) -> bool:
-        res = await self.command(
-            codec.MAV_CMD_DO_SET_MODE, (codec.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode)
-        )
+        res = await self.command(codec.MAV_CMD_DO_SET_MODE, self._mode_params(custom_mode))
         if res != codec.MAV_RESULT_ACCEPTED:
             texts = self._new_statustexts()
             self.step(
@@ -439,10 +456,18 @@ class Procedure:
             self.heartbeat_out()
             await self._wait(lambda: False, 1.0)
 
+    def _stamp_ms(self) -> int:
+        """A setpoint's time stamp: the vehicle's time of its latest ATTITUDE, as the
+        session stamps its commands (never ahead of the vehicle's clock), else ours."""
+        att = self.state.attitude
+        if att is not None:
+            return att.time_boot_ms & 0xFFFFFFFF
+        return int((time.monotonic() - self.t0_s) * 1000) & 0xFFFFFFFF
+
     def _level_setpoint(self, thrust: float) -> codec.SetAttitudeTarget:
         q = quat_from_euler_zyx(0.0, 0.0, self._hold_yaw_rad)
         return codec.SetAttitudeTarget(
-            int((time.monotonic() - self.t0_s) * 1000) & 0xFFFFFFFF,
+            self._stamp_ms(),
             q,
             (0.0, 0.0, 0.0),
             thrust,
@@ -571,49 +596,76 @@ class Procedure:
         )
 
     async def _px4_offboard(self) -> None:
-        self.start_hold(0.5)  # PX4 needs the setpoint stream before OFFBOARD
-        await self._wait(lambda: False, 0.5)
+        # PX4 switches to OFFBOARD only while setpoints arrive: the stream comes first
+        self.start_hold(self._px4_hover)
+        self.step(
+            "setpoints",
+            f"level attitude at {HOLD_SETPOINT_HZ:g} Hz, thrust {self._px4_hover:g} "
+            f"(MPC_THR_HOVER), {PX4_OFFBOARD_LEAD_S:g} s before OFFBOARD",
+        )
+        await self._wait(lambda: False, PX4_OFFBOARD_LEAD_S)
         if not await self._set_mode(PX4_OFFBOARD, "OFFBOARD"):
             raise ProcedureError("the vehicle refused OFFBOARD")
         self.commanding = True
         await self._arm(PX4_OFFBOARD, "OFFBOARD")
-        self.step("take-off", "PX4: thrust 0.5 as normalised throttle; no climb procedure")
+        self.step(
+            "take-off",
+            f"none: thrust {self._px4_hover:g} (hover, normalised thrust); the vehicle is "
+            "handed over where it is",
+        )
 
     # --- the end ----------------------------------------------------------------------
 
     async def safe_end(self, reason: str) -> None:
-        """Hand the vehicle to a holding mode while a level setpoint is streamed."""
-        if not self.commanding:
+        """Hand the vehicle to a holding mode while a level setpoint is streamed (ArduPilot,
+        PX4); the plant and generic vehicles are disarmed (the session's own end)."""
+        # a signal may have set the stop event: the end must still run
+        stop, self.stop = self.stop, asyncio.Event()
+        try:
+            if not self.commanding:
+                await self.stop_hold()
+                if self.profile in ("plant", "generic") and self.state.heartbeat is not None:
+                    await self._disarm_end(reason)
+                return
+            await self._hold_end(reason)
+        finally:
+            self.stop = stop
             await self.stop_hold()
+
+    async def _disarm_end(self, reason: str) -> None:
+        if not self._armed():
+            self.step("end", f"{reason}: the vehicle is disarmed")
             return
+        res = await self.command(codec.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,))
+        self.step(
+            "end",
+            f"{reason}: disarmed"
+            if res == codec.MAV_RESULT_ACCEPTED
+            else f"{reason}: disarm {'not answered' if res is None else f'refused (result {res})'}",
+        )
+
+    async def _hold_end(self, reason: str) -> None:
         self.commanding = False
         hb = self.state.heartbeat
         if hb is not None and not hb.armed and self.profile == "ardupilot":
             self.step("end", f"{reason}: the vehicle is disarmed")
-            await self.stop_hold()
             return
-        self.start_hold(self._thrust(0.0) if self.profile == "ardupilot" else 0.5)
+        self.start_hold(self._thrust(0.0) if self.profile == "ardupilot" else self._px4_hover)
         modes = (
             [(COPTER_BRAKE, "BRAKE"), (COPTER_LOITER, "LOITER"), (COPTER_ALT_HOLD, "ALT_HOLD")]
             if self.profile == "ardupilot"
             else [(PX4_AUTO_LOITER, "HOLD")]
         )
-        # a signal may have set the stop event: the end must still run
-        stop, self.stop = self.stop, asyncio.Event()
-        try:
-            for mode, name in modes:
-                if await self._set_mode(mode, name):
-                    self.safe_end_mode = name
-                    self.step("end", f"{reason}: the vehicle holds in {name}")
-                    return
-            self.step(
-                "end",
-                f"{reason}: no holding mode was accepted; the vehicle keeps the last "
-                "level attitude setpoint until its guided time-out",
-            )
-        finally:
-            self.stop = stop
-            await self.stop_hold()
+        for mode, name in modes:
+            if await self._set_mode(mode, name):
+                self.safe_end_mode = name
+                self.step("end", f"{reason}: the vehicle holds in {name}")
+                return
+        self.step(
+            "end",
+            f"{reason}: no holding mode was accepted; the vehicle keeps the last "
+            "level attitude setpoint until its guided time-out",
+        )
 
 
 def relative_reference(base: Callable[[float], Vec3], offset_rad: Vec3) -> Callable[[float], Vec3]:

@@ -645,7 +645,9 @@ def _open_raw(path: Path) -> IO[bytes]:
 #   rows: the new Trace rows, one list per column (time_s, angle_rad, ref_rad, torque_nm,
 #         sigma, sigma_dot, alpha, saturated) and the new latency_s entries
 #   snap: the session at the tick (state, stale, stale_events, error, first_sample_us,
-#         missed_periods, stale_samples_skipped, rejected_values, decoder stats) or None
+#         missed_periods, stale_samples_skipped, rejected_values, decoder stats, health
+#         events, their count[, the command's events since the last batch: (kind, text,
+#         perf_counter s)]) or None
 Batch = tuple[
     list[tuple[bytes, float]],
     list[tuple[list[bytes], float]],
@@ -728,6 +730,7 @@ class Recorder:
         self.compression = mcap.compression or "none"
         self._rx: list[tuple[bytes, float]] = []
         self._tx: list[tuple[list[bytes], float]] = []
+        self._events: list[tuple[str, str, float]] = []  # on_event's, for the next batch
         self._trace_cursor = 0
         self._latency_cursor = 0
         self._encoder: _Encoder | None = None
@@ -787,6 +790,11 @@ class Recorder:
     def on_tx(self, datagrams: list[bytes], t_s: float) -> None:
         self._tx.append((datagrams, t_s))
 
+    def on_event(self, kind: str, text: str, t_s: float) -> None:
+        """An event of the command around the flight (``mavctl run``'s procedure steps) at
+        ``t_s`` (the recorder's clock): written to ``/events`` with the next batch."""
+        self._events.append((kind, text, t_s))
+
     # --- the timer ---------------------------------------------------------------------
 
     def on_timer(self, session: BridgeSession) -> None:
@@ -795,6 +803,7 @@ class Recorder:
         if self.error is not None or self.closed:
             self._rx.clear()
             self._tx.clear()
+            self._events.clear()
             return
         batch = self._batch(session)
         if self._encoder is not None:
@@ -855,7 +864,11 @@ class Recorder:
                 tr.saturated[start:end],
                 tr.latency_s[lat_start:lat_end],
             )
-        return rx, tx, rows, _snapshot(session), self._clock()
+        snap = _snapshot(session)
+        if self._events:
+            events, self._events = self._events, []
+            snap += (events,)
+        return rx, tx, rows, snap, self._clock()
 
 
 # ---------------------------------------------------------------------------------------
@@ -1481,6 +1494,11 @@ class _Encoder:
         if error and self._state != "error":
             self._add_event("error", error)
             self._state = "error"
+        if len(snap) > 11:  # the command's own events (Recorder.on_event), at their time
+            for kind, text, t in snap[11]:
+                log_ns = int((t + self._unix_offset_s) * 1e9)
+                event = _event(kind, text, None, self._vehicle_us)
+                self._pending.append((log_ns, log_ns, self._ch_event, event))
 
     def _link_stats(self, snap: tuple[Any, ...], now: float) -> None:
         dt = now - self._last_stats

@@ -16,7 +16,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 from mavctl.airframe import Airframe, FrameLayout
 from mavctl.autopilot import (
@@ -88,6 +88,18 @@ def ardupilot_rate_bandwidth(params: dict[str, float], airframe: Airframe) -> tu
     return tuple(gains[i] * per_unit[i] / inertia[i] for i in range(3))
 
 
+class EventRecorder(LinkRecorder, Protocol):
+    """A recorder that also keeps the procedure's steps (``mavctl.recording.Recorder``)."""
+
+    def on_event(self, kind: str, text: str, t_s: float) -> None: ...
+
+
+# The procedure's steps go to the recording's /events as ``procedure:<kind>``; its echo of
+# a STATUSTEXT (``vehicle-says``) does not: the message itself is recorded as ``statustext``
+STEP_EVENT_PREFIX = "procedure:"
+NOT_RECORDED_STEPS = frozenset({"vehicle-says"})
+
+
 class AttitudeSetpointSession(BridgeSession):
     """The yardstick: the vehicle's own attitude controller flies the references. Each
     sample is answered with the reference attitude as a quaternion SET_ATTITUDE_TARGET
@@ -138,7 +150,7 @@ class VehicleFlight:
         self.decoder = codec.Decoder()
         self.link: Link | None = None
         self.session: BridgeSession | None = None
-        self.recorder: LinkRecorder | None = None
+        self.recorder: EventRecorder | None = None
         self._early: list[tuple[bool, bytes, float]] = []  # (tx, data, t) before recording
         self._session_flying = False
         self._quiet = codec.Decoder()  # the procedure's view while the session owns the link
@@ -147,7 +159,7 @@ class VehicleFlight:
         self.procedure = Procedure(
             config, self.encoder, self.decoder, self._send, stop, log=log, note=self._note
         )
-        self._notes: list[tuple[str, str]] = []
+        self._notes: list[tuple[str, str, float]] = []  # steps before the recording
         self._delayed: DelayedSender | None = None
         self._timer: asyncio.Task[None] | None = None
 
@@ -209,11 +221,19 @@ class VehicleFlight:
             self._send(d)
 
     def _note(self, kind: str, detail: str) -> None:
-        self._notes.append((kind, detail))
+        """A procedure step, for the recording (its clock is ``perf_counter``, as the
+        frames'): written at once once it is attached, replayed into it at ``attach``."""
+        if kind in NOT_RECORDED_STEPS:
+            return
+        t = time.perf_counter()
+        if self.recorder is not None:
+            self.recorder.on_event(STEP_EVENT_PREFIX + kind, detail, t)
+        elif self.session is None:
+            self._notes.append((kind, detail, t))
 
     # --- phases -----------------------------------------------------------------------
 
-    def attach(self, session: BridgeSession, recorder: LinkRecorder | None) -> None:
+    def attach(self, session: BridgeSession, recorder: EventRecorder | None) -> None:
         """The session built for the granted rate, and the recording (replays what came
         before it); the procedure now signs and counts with the session's codec."""
         self.session = session
@@ -228,7 +248,10 @@ class VehicleFlight:
                     recorder.on_tx([data], t)
                 else:
                     recorder.on_rx(data, t)
+            for kind, detail, t in self._notes:
+                recorder.on_event(STEP_EVENT_PREFIX + kind, detail, t)
         self._early.clear()
+        self._notes.clear()
         self._timer = asyncio.get_running_loop().create_task(self._tick())
 
     async def _tick(self) -> None:
@@ -340,7 +363,11 @@ def _profile_options(profile: str, params: dict[str, float], spec: RunSpec) -> d
             "rate_loop_bandwidth_rad_s": ardupilot_rate_bandwidth(params, spec.airframe),
         } | ({} if limit is None else {"torque_limit_nm": limit})
     if profile == "px4":
-        return {"use_highres_imu": False, "attitude_thrust": 0.5, "disarm_at_end": False}
+        return {
+            "use_highres_imu": False,
+            "attitude_thrust": params.get("MPC_THR_HOVER", 0.5),
+            "disarm_at_end": False,
+        }
     return {}
 
 

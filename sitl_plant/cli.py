@@ -16,6 +16,7 @@ from mavctl import accel as _accel
 # before the first hot module is imported below
 _accel.install()
 
+from mavctl.link import codec
 from mavctl.link import options as link_options
 from mavctl.link.faults import TO_BRIDGE, FaultConfigError
 from mavctl.link.signing import KEY_LEN, SigningConfig, SigningError
@@ -106,10 +107,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--mode",
         choices=sorted(MODE_BY_NAME),
-        default="offboard",
+        default=None,
         help="the mode the vehicle boots in: offboard flies the setpoints it receives, "
         "stabilized holds it level (ground stations switch with DO_SET_MODE, PX4 numbering; "
-        "default offboard)",
+        "default offboard, with --autopilot px4 stabilized)",
+    )
+    p.add_argument(
+        "--autopilot",
+        choices=("generic", "px4"),
+        default="generic",
+        help="what the HEARTBEAT announces: generic (default; `mavctl run` flies it with its "
+        "plant profile) or px4 (MAV_AUTOPILOT_PX4: clients fly it as PX4, and OFFBOARD is "
+        "refused until setpoints arrive, as PX4 does). The dynamics are the plant's either way",
     )
     link_options.add_link_arguments(p)
     p.add_argument(
@@ -161,7 +170,12 @@ async def _main(args: argparse.Namespace) -> int:
             rates_hz=rates,
             accept_from=accept,
             ground_services=True,
-            boot_mode=MODE_BY_NAME[args.mode],
+            boot_mode=MODE_BY_NAME[
+                args.mode or ("stabilized" if args.autopilot == "px4" else "offboard")
+            ],
+            autopilot=codec.MAV_AUTOPILOT_PX4
+            if args.autopilot == "px4"
+            else codec.MAV_AUTOPILOT_GENERIC,
         ),
     )
     faults = link_options.link_faults(args, scenario.link)

@@ -69,6 +69,10 @@ def _failsafe_set(v: Vehicle, value: float) -> None:
     v.config = replace(v.config, failsafe_timeout_s=value)
 
 
+def _hover_fraction(v: Vehicle) -> float:
+    return v.hover_thrust_n / (4.0 * v.params.airframe.motor_max_thrust_n)
+
+
 def build_specs() -> list[ParamSpec]:
     """The table, in index order."""
     from sitl_plant.vehicle import ATTITUDE_ID, ATTITUDE_QUATERNION_ID, HIGHRES_IMU_ID
@@ -111,6 +115,8 @@ def build_specs() -> list[ParamSpec]:
         ParamSpec("FRAME_IZZ", lambda v: v.params.airframe.inertia_kgm2[2][2], None),
         ParamSpec("MOT_THST_MAX_N", lambda v: v.params.airframe.motor_max_thrust_n, None),
         ParamSpec("MOT_TC_S", lambda v: v.params.airframe.motor_time_constant_s, None),
+        # PX4's name: SET_ATTITUDE_TARGET.thrust (normalised thrust) that holds the weight
+        ParamSpec("MPC_THR_HOVER", _hover_fraction, None),
     ]
     assert all(len(p.name) <= 16 for p in specs)
     return specs

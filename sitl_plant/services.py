@@ -29,6 +29,11 @@ CUSTOM_MODE_ENABLED):
   goes): the same levelling hold (the plant has no position to hold).
 
 DO_SET_MODE takes the main mode in param2 (what MAVSDK, and MAVProxy's ``mode 6``, send).
+
+Announced as PX4 (``VehicleConfig.autopilot``), the plant keeps PX4's rule for OFFBOARD: the
+switch is refused (TEMPORARILY_REJECTED, with a STATUSTEXT) unless a setpoint was taken
+within the last ``OFFBOARD_SIGNAL_S`` (PX4's COM_OF_LOSS_T default), so a client has to
+start its setpoint stream first.
 """
 
 from __future__ import annotations
@@ -49,6 +54,7 @@ MODES = {MODE_HOLD: "HOLD", MODE_OFFBOARD: "OFFBOARD", MODE_STABILIZED: "STABILI
 SUB_MODES = {MODE_HOLD: 3}
 MODE_BY_NAME = {v.lower(): k for k, v in MODES.items()}
 
+OFFBOARD_SIGNAL_S = 1.0  # PX4 (as announced): OFFBOARD needs a setpoint this recent
 MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_GET_HOME_POSITION = 410
 MAV_CMD_REQUEST_MESSAGE = 512
@@ -310,6 +316,16 @@ class GroundServices:
     def _set_mode(self, main_mode: int) -> int:
         if main_mode not in MODES:
             return codec.MAV_RESULT_DENIED
+        v = self.vehicle
+        if (
+            main_mode == MODE_OFFBOARD
+            and main_mode != self.mode
+            and v.config.autopilot == codec.MAV_AUTOPILOT_PX4
+        ):
+            last = v.last_setpoint_taken_us
+            if last is None or v.time_us - last > OFFBOARD_SIGNAL_S * 1e6:
+                v.say(codec.MAV_SEVERITY_WARNING, "Switching to OFFBOARD rejected: no setpoints")
+                return codec.MAV_RESULT_TEMPORARILY_REJECTED
         if main_mode != self.mode:
             self.mode = main_mode
             self.vehicle.say(codec.MAV_SEVERITY_INFO, f"mode {MODES[main_mode]}")

@@ -128,6 +128,10 @@ class VehicleConfig:
     # mode the vehicle boots in (PX4 main mode: 6 OFFBOARD, 7 STABILIZED).
     ground_services: bool = False
     boot_mode: int = 6
+    # The HEARTBEAT's autopilot: generic (this plant), or PX4 (MAV_AUTOPILOT_PX4) for
+    # clients that fly PX4: OFFBOARD is then refused unless setpoints arrive (see
+    # ``sitl_plant.services``). The plant's dynamics and modes are the same either way.
+    autopilot: int = codec.MAV_AUTOPILOT_GENERIC
 
     def __post_init__(self) -> None:
         if self.timing not in (LOCKSTEP, REALTIME):
@@ -136,6 +140,8 @@ class VehicleConfig:
             raise ValueError("failsafe timeout must be positive")
         if self.max_setpoint_age_s <= 0.0:
             raise ValueError("max setpoint age must be positive")
+        if self.autopilot not in (codec.MAV_AUTOPILOT_GENERIC, codec.MAV_AUTOPILOT_PX4):
+            raise ValueError("autopilot must be MAV_AUTOPILOT_GENERIC or MAV_AUTOPILOT_PX4")
         if not (0.0 < self.max_integration_step_s <= 1.0):
             raise ValueError("max integration step must be in (0, 1] s")
 
@@ -222,6 +228,7 @@ class Vehicle:
         self._attitude_target: tuple[float, float, float, float] | None = None
         self._thrust_n = self._hover_thrust_n
         self._last_command_us: int | None = None
+        self.last_setpoint_taken_us: int | None = None  # vehicle time of the latest setpoint
         # lockstep bookkeeping
         self._awaiting_stamp_us: int | None = None
         self._answered = False
@@ -421,7 +428,7 @@ class Vehicle:
         self._last_setpoint_us = stamp_us
         self._stamps[self._sender] = stamp_us
         self.stats.commands += 1
-        self._last_command_us = self.time_us
+        self._last_command_us = self.last_setpoint_taken_us = self.time_us
         if self.failsafe:
             self.failsafe = False
             self._say(codec.MAV_SEVERITY_NOTICE, "setpoints back: failsafe cleared")
@@ -827,9 +834,7 @@ class Vehicle:
         if self.failsafe:
             status = codec.MAV_STATE_CRITICAL
         mode = self.services.custom_mode if self.services is not None else 0
-        return codec.Heartbeat(
-            codec.MAV_TYPE_QUADROTOR, codec.MAV_AUTOPILOT_GENERIC, base, mode, status
-        )
+        return codec.Heartbeat(codec.MAV_TYPE_QUADROTOR, self.config.autopilot, base, mode, status)
 
     def _say(self, severity: int, text: str) -> None:
         self.stats.statustexts += 1
@@ -841,6 +846,11 @@ class Vehicle:
         if self.time_us - self._last_saturation_report_us >= interval_us:
             self._last_saturation_report_us = self.time_us
             self._say(codec.MAV_SEVERITY_WARNING, f"saturation: {text}")
+
+    @property
+    def hover_thrust_n(self) -> float:
+        """The thrust that holds the vehicle's weight (N)."""
+        return self._hover_thrust_n
 
     def torque_authority_nm(self) -> Vec3:
         return torque_authority_nm(self.params.airframe, self._hover_thrust_n)

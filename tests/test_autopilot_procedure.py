@@ -13,8 +13,10 @@ import socket
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
+from mcap.reader import make_reader
 
 from mavctl.cli import main as cli_main
 from mavctl.link import codec
@@ -156,7 +158,7 @@ class FakeCopter(threading.Thread):
         return before[-1]
 
 
-def _run(fake: FakeCopter, tmp: Path, *extra: str) -> tuple[int, dict[str, object] | None]:
+def _run(fake: FakeCopter, tmp: Path, *extra: str) -> tuple[int, dict[str, Any] | None]:
     fake.start()
     try:
         code = cli_main(
@@ -172,7 +174,6 @@ def _run(fake: FakeCopter, tmp: Path, *extra: str) -> tuple[int, dict[str, objec
                 "1.0",
                 "--timeout",
                 "30",
-                "--no-record",
                 "--out",
                 str(tmp),
                 *extra,
@@ -183,6 +184,25 @@ def _run(fake: FakeCopter, tmp: Path, *extra: str) -> tuple[int, dict[str, objec
         fake.join(timeout=5)
     path = tmp / "metrics.json"
     return code, json.loads(path.read_text()) if path.exists() else None
+
+
+def _recorded_steps(folder: Path) -> list[tuple[str, str]]:
+    """The procedure's steps in the recording's /events, in log-time order."""
+    with (folder / "run.mcap").open("rb") as f:
+        events = [
+            json.loads(m.data)
+            for _, _, m in make_reader(f).iter_messages(topics=["/events"], log_time_order=True)
+        ]
+    return [
+        (e["kind"].removeprefix("procedure:"), e["text"])
+        for e in events
+        if e["kind"].startswith("procedure:")
+    ]
+
+
+def _first_kinds(steps: list[tuple[str, str]]) -> list[str]:
+    kinds = [k for k, _ in steps]
+    return [k for i, k in enumerate(kinds) if k not in kinds[:i]]
 
 
 def test_normal_end_hands_over_to_brake(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -198,6 +218,29 @@ def test_normal_end_hands_over_to_brake(tmp_path: Path, capsys: pytest.CaptureFi
     # the last command before BRAKE was a level attitude, not a body rate
     assert fake.last_command_before_hold_mode() == 7
     assert isinstance(record["steps"], int) and record["steps"] > 0
+    # every step is in the recording too, in order: the same as metrics.json's
+    steps = _recorded_steps(tmp_path)
+    assert steps == [(s["kind"], s["detail"]) for s in proc["steps"] if s["kind"] != "vehicle-says"]
+    assert _first_kinds(steps) == [
+        "vehicle",
+        "parameters",
+        "stream-rate",
+        "model",
+        "mode",
+        "pre-arm",
+        "arm",
+        "take-off",
+        "hand-over",
+        "end",
+    ]
+    rate = dict(steps)["stream-rate"]
+    assert "refused 1000 Hz" in rate and "granted 200 Hz" in rate
+    assert ("pre-arm", "PreArm: Gyros inconsistent") in steps
+    assert ("mode", "GUIDED_NOGPS set") in steps
+    assert steps[-2:] == [
+        ("mode", "BRAKE set"),
+        ("end", "the flight ended: the vehicle holds in BRAKE"),
+    ]
 
 
 def test_sigint_in_flight_ends_in_a_holding_mode(
@@ -212,6 +255,16 @@ def test_sigint_in_flight_ends_in_a_holding_mode(
     assert record is not None and record["procedure"]["safe_end_mode"] == "ALT_HOLD"  # type: ignore[index]
     assert fake.modes[-1][1] == 2
     assert fake.last_command_before_hold_mode() == 7
+    steps = _recorded_steps(tmp_path)
+    assert ("hand-over" in _first_kinds(steps)) and steps[-1] == (
+        "end",
+        "interrupted: the vehicle holds in ALT_HOLD",
+    )
+    assert [d for k, d in steps if k == "mode"][-3:] == [
+        "BRAKE refused (result 4): Mode change failed: requires position",
+        "LOITER refused (result 4): Mode change failed: requires position",
+        "ALT_HOLD set",
+    ]
 
 
 def test_an_error_during_take_off_still_ends_safely(
@@ -228,6 +281,11 @@ def test_an_error_during_take_off_still_ends_safely(
     assert record is None  # the flight never started: no metrics, the manifest says failed
     manifest = json.loads((tmp_path / "manifest.json").read_text())
     assert manifest["status"] == "failed"
+    # the recording (started once the rate was granted) ends with the error's safe end
+    steps = _recorded_steps(tmp_path)
+    assert "hand-over" not in _first_kinds(steps)
+    assert steps[-1][0] == "end" and steps[-1][1].startswith("error: take-off did not reach 1 m")
+    assert steps[-1][1].endswith("the vehicle holds in BRAKE")
 
 
 def test_references_are_relative_to_the_hand_over_attitude() -> None:
