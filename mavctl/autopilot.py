@@ -77,10 +77,15 @@ ARDUPILOT_PARAMS = (
     "ATC_ACCEL_R_MAX",
     "ATC_ACCEL_P_MAX",
     "ATC_ACCEL_Y_MAX",
+    "ATC_ANG_RLL_P",
+    "ATC_ANG_PIT_P",
+    "ATC_ANG_YAW_P",
+    "ATC_RATE_FF_ENAB",
 )
 PX4_PARAMS = ("MPC_THR_HOVER",)  # hover thrust over full thrust: SET_ATTITUDE_TARGET.thrust
 PX4_OFFBOARD_LEAD_S = 0.5  # setpoints streamed this long before OFFBOARD is asked for
 HOLD_SETPOINT_HZ = 50.0
+ROUND_TRIP_SAMPLES = 8  # the granted interval asked for again, to time the round trip
 
 
 class ProcedureError(PeerError):
@@ -191,6 +196,7 @@ class Procedure:
         self._px4_hover = 0.5  # MPC_THR_HOVER when the vehicle has it
         self._hold_yaw_rad = 0.0
         self._statustext_seen = 0
+        self.round_trips_s: list[float] = []  # COMMAND_LONG -> its COMMAND_ACK
 
     # --- link -------------------------------------------------------------------------
 
@@ -259,10 +265,18 @@ class Procedure:
         per_try = self.config.step_timeout_s / max(1, retries)
         for _ in range(retries):
             self.state.acks.pop(command, None)
+            sent = time.monotonic()
             self.send(msg)
             if await self._wait(lambda: command in self.state.acks, per_try):
+                self.round_trips_s.append(time.monotonic() - sent)
                 return self.state.acks[command]
         return None
+
+    def round_trip_s(self) -> float | None:
+        """The median command round trip measured so far (None before any ACK)."""
+        if not self.round_trips_s:
+            return None
+        return sorted(self.round_trips_s)[len(self.round_trips_s) // 2]
 
     async def read_params(self, names: tuple[str, ...]) -> dict[str, float]:
         for _ in range(3):
@@ -344,6 +358,11 @@ class Procedure:
                 if res != codec.MAV_RESULT_ACCEPTED:
                     break
             if all(r == codec.MAV_RESULT_ACCEPTED for r in results):
+                # the same request again, for the command round trip (idempotent)
+                for _ in range(ROUND_TRIP_SAMPLES):
+                    await self.command(
+                        codec.MAV_CMD_SET_MESSAGE_INTERVAL, (message_ids[0], interval_us)
+                    )
                 texts = [t for t in self._new_statustexts() if "rate" in t.lower()]
                 self.granted_rate_hz = rate
                 self.step(
@@ -351,6 +370,7 @@ class Procedure:
                     f"requested {requested_hz:g} Hz"
                     + (f", refused {', '.join(refused)}" if refused else "")
                     + f"; granted {rate:g} Hz (interval {interval_us} us)"
+                    + self._round_trip_text()
                     + (f"; vehicle: {' '.join(texts)}" if texts else ""),
                 )
                 return rate
@@ -359,6 +379,13 @@ class Procedure:
         raise ProcedureError(
             f"the vehicle granted none of the stream rates asked for: {', '.join(refused)}"
         )
+
+    def _round_trip_text(self) -> str:
+        rtt = self.round_trip_s()
+        if rtt is None:
+            return ""
+        n = len(self.round_trips_s)
+        return f"; command round trip {rtt * 1e3:.1f} ms (median of {n})"
 
     async def prepare_flight(self) -> None:
         """Mode, arming, take-off and hand-over, as the profile needs."""
@@ -474,6 +501,10 @@ class Procedure:
             IGNORE_BODY_RATES,
             *self.target,
         )
+
+    def hold_quat(self) -> tuple[float, float, float, float]:
+        """The attitude the hold streams (level at the held heading), FRD -> NED."""
+        return quat_from_euler_zyx(0.0, 0.0, self._hold_yaw_rad)
 
     def start_hold(self, thrust: float) -> None:
         """Stream a level attitude at the present heading with ``thrust`` (50 Hz)."""

@@ -295,6 +295,25 @@ def build_parser() -> argparse.ArgumentParser:
         "estimated from its ATC_RAT_*_P and airframe; docs/ardupilot.md)",
     )
     pr.add_argument(
+        "--delay-bound",
+        choices=("on", "off"),
+        default="on",
+        help="AQCSM (integral law) against ArduPilot or PX4: bound its gain alpha_max by the "
+        "loop's delay (epsilon I / tau^2, tau = period + measured command round trip), but "
+        "not under lambda x torque limit (default on; off: the controller's own alpha_max; "
+        "docs/ardupilot.md)",
+    )
+    pr.add_argument(
+        "--onboard-target",
+        choices=("cancel", "ignore"),
+        default="ignore",
+        help="attitude-target against ArduPilot, which integrates every body rate it is sent "
+        "into an attitude target and adds ATC_ANG_*_P x (target - attitude): ignore "
+        "(default) sends the mapped rate as it is; cancel models that target and subtracts "
+        "its term, so the rate loop sees the rate the torque mapping means (measured: no "
+        "better; docs/ardupilot.md)",
+    )
+    pr.add_argument(
         "--vehicle-attitude",
         action="store_true",
         help="the yardstick: fly the references with the vehicle's own attitude controller "

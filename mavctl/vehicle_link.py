@@ -29,7 +29,16 @@ from mavctl.autopilot import (
 from mavctl.bridge import TIMER_S, BridgeError, LinkRecorder
 from mavctl.control.base import Command
 from mavctl.errors import LinkError
-from mavctl.frames import Vec3, quat_from_euler_zyx
+from mavctl.frames import (
+    Quat,
+    Vec3,
+    quat_conjugate,
+    quat_from_axis_angle,
+    quat_from_euler_zyx,
+    quat_multiply,
+    quat_normalize,
+    quat_to_rotation_vector,
+)
 from mavctl.link import codec
 from mavctl.link.faults import DelayedSender, FaultInjector
 from mavctl.link.session import ATTITUDE_ID, FLYING, HIGHRES_IMU_ID, BridgeSession
@@ -120,6 +129,98 @@ class AttitudeSetpointSession(BridgeSession):
                 IGNORE_BODY_RATES,
                 cfg.target_system,
                 cfg.target_component,
+            )
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class OnboardTarget:
+    """What ArduCopter does with a body-rate SET_ATTITUDE_TARGET (AC_AttitudeControl's
+    ``input_rate_bf_roll_pitch_yaw`` with rate feed-forward, ATC_RATE_FF_ENAB = 1): the
+    rate is slewed by the acceleration limits ATC_ACCEL_*_MAX and *integrated into an
+    attitude target*; the rate loop is then fed that rate plus ATC_ANG_*_P x (target -
+    attitude). A body rate is not passed to the rate loop as it is."""
+
+    angle_p_1_s: Vec3  # ATC_ANG_RLL_P, ATC_ANG_PIT_P, ATC_ANG_YAW_P
+    accel_max_rad_s2: Vec3 | None  # ATC_ACCEL_*_MAX; None: no slew
+
+
+def onboard_target(params: dict[str, float]) -> OnboardTarget | None:
+    """The onboard attitude target model, from the vehicle's parameters; None when its
+    rate feed-forward is off (the target is then moved by the rate alone, with no feed-
+    forward: not modelled)."""
+    if params.get("ATC_RATE_FF_ENAB", 1.0) < 0.5:
+        return None
+    p = (
+        params.get("ATC_ANG_RLL_P", 4.5),
+        params.get("ATC_ANG_PIT_P", 4.5),
+        params.get("ATC_ANG_YAW_P", 4.5),
+    )
+    names = ("ATC_ACCEL_R_MAX", "ATC_ACCEL_P_MAX", "ATC_ACCEL_Y_MAX")
+    acc = tuple(math.radians(params.get(n, 0.0) / 100.0) for n in names)
+    return OnboardTarget(p, (acc[0], acc[1], acc[2]) if all(a > 0.0 for a in acc) else None)
+
+
+class OnboardTargetSession(BridgeSession):
+    """Body rates for ArduCopter that make its rate loop see the rate the torque mapping
+    means (``w + tau / (I bw)``, the P rate loop the mapping inverts).
+
+    ArduCopter integrates each body rate it is sent into its own attitude target and adds
+    ATC_ANG_P x (target - attitude) to it: sent as they are, the rate setpoints made the
+    vehicle add a hidden integral of the controller's torque (4.5 /s) to it. This session
+    keeps a copy of that target (integrating what it sends, slewed as the vehicle slews
+    it, from the level attitude the vehicle was holding at hand-over) and sends
+    ``w_sp = w + tau / (I bw) - ATC_ANG_P x (target - attitude)``, so the onboard angle
+    term cancels; the target's error itself stays a first-order filter of the torque."""
+
+    onboard: OnboardTarget | None = None
+    onboard_q: Quat | None = None  # the modelled onboard target (FRD -> NED)
+    _sent_rate: Vec3 = (0.0, 0.0, 0.0)  # the rate after the vehicle's slew
+    _sent_us: int | None = None
+
+    def start_target(self, q0: Quat) -> None:
+        self.onboard_q = q0
+        self._sent_rate = (0.0, 0.0, 0.0)
+        self._sent_us = None
+
+    def _encode_command(self, stamp_us: int, cmd: Command, rates: Vec3) -> bytes:
+        model, q_t, meas = self.onboard, self.onboard_q, self.last_measurement
+        if model is None or q_t is None or meas is None:
+            return super()._encode_command(stamp_us, cmd, rates)
+        # the target as it stands, the last rate having acted since it was sent
+        if self._sent_us is not None:
+            dt = max(0.0, (stamp_us - self._sent_us) * 1e-6)
+            w = self._sent_rate
+            n = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+            if n > 0.0 and dt > 0.0:
+                q_t = quat_normalize(quat_multiply(q_t, quat_from_axis_angle(w, n * dt)))
+        q_meas = quat_from_euler_zyx(meas.roll_rad, meas.pitch_rad, meas.yaw_rad)
+        err = quat_to_rotation_vector(quat_multiply(quat_conjugate(q_meas), q_t))
+        inertia = self.airframe.inertia_diag()
+        bw = self.config.rate_loop_bandwidth_rad_s
+        kp = model.angle_p_1_s
+        tq = cmd.torque_frd_nm
+        want = [rates[i] + tq[i] / (inertia[i] * bw[i]) - kp[i] * err[i] for i in range(3)]
+        acc = model.accel_max_rad_s2
+        period_s = 1.0 / self.config.control_rate_hz
+        if acc is not None:  # the vehicle slews it so: keep the copy true
+            for i in range(3):
+                step = acc[i] * period_s
+                want[i] = self._sent_rate[i] + max(-step, min(step, want[i] - self._sent_rate[i]))
+        self.onboard_q, self._sent_us = q_t, stamp_us
+        self._sent_rate = (want[0], want[1], want[2])
+        thrust = self.config.attitude_thrust
+        if thrust is None:
+            thrust = self._hover_thrust_n / (4.0 * self.airframe.motor_max_thrust_n)
+        return self.encoder.encode(
+            codec.SetAttitudeTarget(
+                stamp_us // 1000,
+                (1.0, 0.0, 0.0, 0.0),
+                self._sent_rate,
+                thrust,
+                codec.ATTITUDE_TARGET_IGNORE_ATTITUDE,
+                self.config.target_system,
+                self.config.target_component,
             )
         )
 
@@ -273,6 +374,9 @@ class VehicleFlight:
             session.reference_at = relative_reference(
                 session.reference_at, self.procedure.handover_rad
             )
+        if isinstance(session, OnboardTargetSession):
+            # the vehicle's attitude target at hand-over: the level attitude it was holding
+            session.start_target(self.procedure.hold_quat())
         self._session_flying = True
         self._send_all(session.start(time.monotonic()))
         hb = self.procedure.heartbeat_frame
@@ -369,6 +473,65 @@ def _profile_options(profile: str, params: dict[str, float], spec: RunSpec) -> d
             "disarm_at_end": False,
         }
     return {}
+
+
+# AQCSM's integral law drives the torque's rate of change, U' = alpha Phi, |Phi| <= 1
+DELAY_BOUNDED_CONTROLLERS = ("aqcsm", "aqcsm-integral")
+
+
+def delay_bounded_alpha_max(
+    spec: RunSpec, round_trip_s: float, torque_limit_nm: Vec3
+) -> tuple[Vec3, bool] | None:
+    """AQCSM's gain bound for a loop with delay, per axis, and whether the loop leaves
+    the law a window of gains on every axis (an axis without one keeps the controller's
+    own alpha_max).
+
+    Upper end, real sliding: sampled with period T and delayed, the law holds |sigma| only
+    to the order of alpha tau^2 / I (tau the loop's delay). Its adaptation lowers alpha
+    only while |sigma| < epsilon, so with alpha_max tau^2 / I > epsilon it ratchets alpha
+    up to alpha_max and holds it there, and the loop limit-cycles at that gain (measured
+    on ArduCopter: alpha at its bound of 10 N·m/s for the whole flight, sigma swinging
+    +-0.2 rad/s at 5-7 Hz). So alpha_max <= epsilon I / tau^2.
+
+    Lower end, authority: alpha is the torque's largest rate of change; the torque must
+    be able to swing over its range (the output path's limit) within the sliding
+    surface's time constant 1/lambda, so alpha_max >= lambda x torque limit. Where the
+    delay leaves no window (epsilon I / tau^2 < lambda x limit) no gain meets both and
+    the bound is not applied: flown there, the bound made things worse (roll 65 %
+    overshoot at 200 Hz + 20 ms; the lower end in yaw, 1.2-1.5 N·m/s, overshot 123-136 %
+    at 50 Hz and at 200 Hz + 20 ms where alpha_max 10 had not).
+
+    tau = the control period + the command round trip measured by the procedure. None:
+    not an AQCSM integral law, or a bound given by the operator (``--option
+    alpha_max``)."""
+    if spec.controller not in DELAY_BOUNDED_CONTROLLERS:
+        return None
+    if "alpha_max" in spec.controller_options:
+        return None
+    from mavctl.control.aqcsm import AqcsmParams
+
+    prm = AqcsmParams()
+    opts = spec.controller_options
+
+    def triple(name: str, default: Vec3) -> Vec3:
+        v = opts.get(name, default)
+        t = tuple(float(x) for x in v) if isinstance(v, (list, tuple)) else (float(v),) * 3
+        return (t[0], t[1], t[2])
+
+    eps, lam = triple("epsilon", prm.epsilon), triple("lambda_", prm.lambda_)
+    tau = 1.0 / spec.control_rate_hz + max(0.0, round_trip_s)
+    inertia = spec.airframe.inertia_diag()
+    window = True
+    out = []
+    for i in range(3):
+        hi = eps[i] * inertia[i] / (tau * tau)
+        lo = lam[i] * torque_limit_nm[i]
+        if hi < lo:
+            window = False
+            out.append(prm.alpha_max[i])
+        else:
+            out.append(max(prm.alpha_min[i], min(prm.alpha_max[i], hi)))
+    return (out[0], out[1], out[2]), window
 
 
 def telemetry_ids(profile: str) -> list[int]:

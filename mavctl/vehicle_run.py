@@ -5,19 +5,32 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import dataclasses
 import math
 import sys
 from typing import Any
 
 from mavctl import cli
 from mavctl.autopilot import Interrupted, ProcedureConfig
+from mavctl.control.aqcsm import AqcsmParams
 from mavctl.link import options as link_options
 from mavctl.link.faults import TO_VEHICLE
 from mavctl.link.session import BridgeSession
-from mavctl.runner import judge_record, judge_run, make_session, run_metrics, trace_arrays
+from mavctl.runner import (
+    judge_record,
+    judge_run,
+    make_session,
+    run_metrics,
+    torque_limit_for,
+    trace_arrays,
+)
 from mavctl.vehicle_link import (
     AttitudeSetpointSession,
+    OnboardTargetSession,
     VehicleFlight,
+    ardupilot_torque_limit_nm,
+    delay_bounded_alpha_max,
+    onboard_target,
     profile_spec,
     session_options,
     telemetry_ids,
@@ -76,16 +89,71 @@ async def run_vehicle(args: argparse.Namespace, stop: asyncio.Event) -> int:
             profile = await proc.connect()
             granted = await proc.negotiate_rate(spec.control_rate_hz, telemetry_ids(profile))
             spec = profile_spec(spec, profile, granted)
+            rtt = proc.round_trip_s()
+            limit = torque_limit_for(spec)
+            if profile == "ardupilot":
+                ol = ardupilot_torque_limit_nm(proc.state.params, spec.airframe)
+                if ol is not None:
+                    limit = (min(limit[0], ol[0]), min(limit[1], ol[1]), min(limit[2], ol[2]))
+            bounded_gain = (
+                delay_bounded_alpha_max(spec, rtt, limit)
+                if profile in ("ardupilot", "px4")
+                and rtt is not None
+                and spec.output == "attitude-target"
+                and not args.vehicle_attitude
+                and args.delay_bound == "on"
+                else None
+            )
+            if bounded_gain is not None and rtt is not None:
+                bound, window = bounded_gain
+                bounded: dict[str, Any] = {"alpha_max": list(bound)}
+                if "alpha0" not in spec.controller_options:  # the default, kept under it
+                    a0 = AqcsmParams().alpha0
+                    bounded["alpha0"] = [min(a, b) for a, b in zip(a0, bound, strict=True)]
+                spec = dataclasses.replace(
+                    spec, controller_options=spec.controller_options | bounded
+                )
+                proc.step(
+                    "delay-bound",
+                    "AQCSM alpha_max = epsilon I / tau^2 = "
+                    + ", ".join(f"{b:.3g}" for b in bound)
+                    + f" N·m/s (tau = period {1e3 / spec.control_rate_hz:.1f} ms + command "
+                    f"round trip {rtt * 1e3:.1f} ms; --option alpha_max=... overrides)"
+                    + (
+                        ""
+                        if window
+                        else "; on an axis where the delay leaves no gain window (epsilon I "
+                        "/ tau^2 < lambda x torque limit) the controller's own alpha_max is kept"
+                    ),
+                )
             options = session_options(profile, proc.state.params, spec, args.rate_loop_bw)
             if spec.controller == "pid":
                 # the PID's output is a normalised mix command scaled by the torque limit:
                 # a tighter limit would scale its gains down; the vehicle shapes its own
                 options.pop("torque_limit_nm", None)
-            session = make_session(
-                spec,
-                session_type=AttitudeSetpointSession if args.vehicle_attitude else BridgeSession,
-                **options,
+            onboard = (
+                onboard_target(proc.state.params)
+                if profile == "ardupilot"
+                and spec.output == "attitude-target"
+                and not args.vehicle_attitude
+                and args.onboard_target == "cancel"
+                else None
             )
+            session_type: type[BridgeSession] = BridgeSession
+            if args.vehicle_attitude:
+                session_type = AttitudeSetpointSession
+            elif onboard is not None:
+                session_type = OnboardTargetSession
+            session = make_session(spec, session_type=session_type, **options)
+            if isinstance(session, OnboardTargetSession):
+                session.onboard = onboard
+                assert onboard is not None
+                proc.step(
+                    "onboard-target",
+                    "body rates move ArduCopter's own attitude target (ATC_ANG_P "
+                    + ", ".join(f"{v:g}" for v in onboard.angle_p_1_s)
+                    + " /s): its term is cancelled in the rates sent",
+                )
             if spec.output == "attitude-target":
                 bw = session.config.rate_loop_bandwidth_rad_s
                 proc.step(

@@ -290,6 +290,8 @@ class BridgeSession:
         self._last_command: bytes | None = None  # the answer to the latest sample
         self._last_torque: Command = Command((0.0, 0.0, 0.0))  # what a held answer repeats
         self._last_rates: Vec3 = (0.0, 0.0, 0.0)
+        # the measurement the latest command was computed on (predicted, when predicting)
+        self.last_measurement: Measurement | None = None
         self._rejected_att_ms: int | None = None  # ATTITUDE refused; its IMU pair is held
         # Configuration rounds: an ACK does not say which message interval it is for, so a
         # round in which a request had to be resent is ambiguous and is repeated.
@@ -621,6 +623,7 @@ class BridgeSession:
             else Reference(ref[0], ref[1], ref[2], rate_at(t_ctrl))
         )
         cmd = self.controller.update(t_ctrl, used, reference)
+        self.last_measurement = used
         if pred is not None:
             pred.commanded(target, cmd.torque_frd_nm)
         self.stats.samples += 1

@@ -186,10 +186,12 @@ def test_run_flies_the_px4_profile_setpoints_before_offboard_and_ends_in_hold(
     assert [(s["kind"], s["detail"]) for s in proc["steps"] if s["kind"] != "vehicle-says"] == [
         (k, e["text"]) for k, e in zip(kinds, steps, strict=True)
     ]
-    order = ["vehicle", "parameters", "stream-rate", "model", "setpoints", "mode", "arm"]
+    order = ["vehicle", "parameters", "stream-rate", "delay-bound", "model", "setpoints"]
+    order += ["mode", "arm"]
     order += ["take-off", "hand-over", "end"]
     assert [k for i, k in enumerate(kinds) if k not in kinds[:i]] == order
     assert "granted 200 Hz" in steps[kinds.index("stream-rate")]["text"]
+    assert "command round trip" in steps[kinds.index("stream-rate")]["text"]
     assert steps[-1]["text"] == "the flight ended: the vehicle holds in HOLD"
     # the bridge's flight lies between the hand-over and the end
     flying = [i for i, e in enumerate(events) if e["kind"] == "state" and "flying" in e["text"]]
