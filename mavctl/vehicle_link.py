@@ -477,14 +477,18 @@ def _profile_options(profile: str, params: dict[str, float], spec: RunSpec) -> d
 
 # AQCSM's integral law drives the torque's rate of change, U' = alpha Phi, |Phi| <= 1
 DELAY_BOUNDED_CONTROLLERS = ("aqcsm", "aqcsm-integral")
+# Roll and pitch only: in yaw the lower end below did not hold (flown on ArduCopter: alpha
+# 1.2-1.5 N·m/s overshot a 30 deg step by 113-136 % at 50 Hz and 200 Hz + 20 ms, where its
+# own 10 had not); decided from those benchmark flights, not derived
+DELAY_BOUNDED_AXES = (0, 1)
 
 
 def delay_bounded_alpha_max(
     spec: RunSpec, round_trip_s: float, torque_limit_nm: Vec3
 ) -> tuple[Vec3, bool] | None:
-    """AQCSM's gain bound for a loop with delay, per axis, and whether the loop leaves
-    the law a window of gains on every axis (an axis without one keeps the controller's
-    own alpha_max).
+    """AQCSM's gain bound for a loop with delay on roll and pitch (yaw keeps the
+    controller's own alpha_max: ``DELAY_BOUNDED_AXES``), and whether the loop leaves the
+    law a window of gains on those axes (an axis without one keeps its own alpha_max).
 
     Upper end, real sliding: sampled with period T and delayed, the law holds |sigma| only
     to the order of alpha tau^2 / I (tau the loop's delay). Its adaptation lowers alpha
@@ -526,7 +530,9 @@ def delay_bounded_alpha_max(
     for i in range(3):
         hi = eps[i] * inertia[i] / (tau * tau)
         lo = lam[i] * torque_limit_nm[i]
-        if hi < lo:
+        if i not in DELAY_BOUNDED_AXES:
+            out.append(prm.alpha_max[i])
+        elif hi < lo:
             window = False
             out.append(prm.alpha_max[i])
         else:

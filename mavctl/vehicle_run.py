@@ -115,7 +115,7 @@ async def run_vehicle(args: argparse.Namespace, stop: asyncio.Event) -> int:
                 )
                 proc.step(
                     "delay-bound",
-                    "AQCSM alpha_max = epsilon I / tau^2 = "
+                    "AQCSM alpha_max (roll, pitch: epsilon I / tau^2; yaw: its own) = "
                     + ", ".join(f"{b:.3g}" for b in bound)
                     + f" N·m/s (tau = period {1e3 / spec.control_rate_hz:.1f} ms + command "
                     f"round trip {rtt * 1e3:.1f} ms; --option alpha_max=... overrides)"

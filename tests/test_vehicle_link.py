@@ -47,21 +47,22 @@ def test_alpha_bound_is_epsilon_inertia_over_the_squared_loop_delay() -> None:
     bound, window = got
     tau = 0.005 + 0.005  # the period at 200 Hz + the round trip
     inertia = ARDUCOPTER_SITL_QUAD.inertia_diag()
-    for i in range(3):
+    for i in (0, 1):  # roll and pitch; yaw keeps its own
         assert bound[i] == pytest.approx(prm.epsilon[i] * inertia[i] / tau**2)
         assert bound[i] > prm.lambda_[i] * LIMIT[i]  # inside the window
+    assert bound[2] == prm.alpha_max[2]
     assert window
     # a longer delay: a lower bound ...
     slower = delay_bounded_alpha_max(_spec(), 0.008, LIMIT)
-    assert slower is not None and all(s < b for s, b in zip(slower[0], bound, strict=True))
+    assert slower is not None and all(slower[0][i] < bound[i] for i in (0, 1))
     # ... but where it would fall under lambda x the torque limit, the loop leaves no
     # window: that axis keeps the controller's own alpha_max
     far = delay_bounded_alpha_max(_spec(), 0.030, LIMIT)
     assert far is not None and not far[1]
     assert far[0] == prm.alpha_max
-    mixed = delay_bounded_alpha_max(_spec(), 0.012, (0.44, 0.44, 0.01))
+    mixed = delay_bounded_alpha_max(_spec(), 0.012, (0.44, 0.01, 0.01))
     assert mixed is not None and not mixed[1]
-    assert mixed[0][0] == prm.alpha_max[0] and mixed[0][2] < prm.alpha_max[2]
+    assert mixed[0][0] == prm.alpha_max[0] and mixed[0][1] < prm.alpha_max[1]
     # nor over the controller's own alpha_max
     fast = delay_bounded_alpha_max(profile_spec(spec, "ardupilot", 1e4), 0.0, LIMIT)
     assert fast is not None and fast[0] == prm.alpha_max
