@@ -21,7 +21,7 @@ from typing import Any
 from bench.common import summary
 from mavctl import accel
 from mavctl.batch.engine import fly
-from mavctl.runner import RunSpec
+from mavctl.run.runner import RunSpec
 from sitl_plant.scenario import Disturbance, load_scenario
 
 SIZES = (1, 10, 100, 1000, 10000)
@@ -103,8 +103,8 @@ _SCALAR_CHILD = """
 import json, sys, time
 from mavctl import accel
 accel.install()  # an entry point: the compiled build when one matches (MAVCTL_PURE: never)
-from mavctl.loop import run_inprocess
-from mavctl.runner import RunSpec
+from mavctl.run.loop import run_inprocess
+from mavctl.run.runner import RunSpec
 from sitl_plant.scenario import load_scenario
 spec = RunSpec(load_scenario("paper-disturbance"), controller=sys.argv[1])
 run_inprocess(spec)

@@ -28,8 +28,8 @@ from typing import Any
 
 from mavctl.link.session import BridgeSession
 from mavctl.recording import TRUTH_RATE_HZ, Recorder
-from mavctl.runner import RunSpec, make_session
-from mavctl.sitl import run_sitl
+from mavctl.run.runner import RunSpec, make_session
+from mavctl.run.sitl import run_sitl
 from sitl_plant.scenario import load_scenario
 
 RESULTS = Path(__file__).resolve().parent / "results_recording.json"

@@ -20,7 +20,7 @@ from collections.abc import Callable
 
 from mavctl.link import codec
 from mavctl.link.session import FLYING, BridgeSession
-from mavctl.runner import RunSpec, make_session
+from mavctl.run.runner import RunSpec, make_session
 from sitl_plant.scenario import load_scenario
 from sitl_plant.vehicle import Vehicle, VehicleConfig, plant_params_for
 

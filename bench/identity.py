@@ -24,10 +24,10 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from mavctl import loop as loop_module
 from mavctl.link.session import BridgeSession
-from mavctl.runner import RunSpec
-from mavctl.runner import make_session as runner_make_session
+from mavctl.run import loop as loop_module
+from mavctl.run.runner import RunSpec
+from mavctl.run.runner import make_session as runner_make_session
 from sitl_plant.scenario import bundled_scenarios, load_scenario
 from sitl_plant.vehicle import Vehicle
 
@@ -94,7 +94,7 @@ def fingerprint(spec: RunSpec) -> dict[str, str]:
     """Run ``spec`` in-process and fingerprint everything it produced."""
     to_vehicle = hashlib.sha256()
     to_bridge = hashlib.sha256()
-    make_session = runner_make_session  # what mavctl.loop uses
+    make_session = runner_make_session  # what mavctl.run.loop uses
     make_vehicle = loop_module.make_vehicle
 
     def session_factory(s: RunSpec) -> BridgeSession:

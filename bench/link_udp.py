@@ -5,7 +5,7 @@
     python -m bench.link_udp --out FILE.json      # default bench/results_link_udp.json
 
 paper-nominal, AQCSM, realtime 1 kHz, the plant a child process on 127.0.0.1
-(``mavctl.sitl.run_sitl``), the same faults in both directions, seeded with
+(``mavctl.run.sitl.run_sitl``), the same faults in both directions, seeded with
 ``--link-seed`` = the seed (the bridge injects on its commands, the plant on its
 telemetry). "settles" is docs/link.md's criterion: every axis inside the 2 % band within
 2.5 s of its step. Per run: the settling times, control steps, samples the bridge
@@ -38,9 +38,9 @@ from typing import Any
 from bench.common import machine
 from mavctl.link.faults import TO_VEHICLE, DirectionFaults, LinkFaults
 from mavctl.link.options import FAULT_FLAGS
-from mavctl.paper import SETTLE_TARGET_S
-from mavctl.runner import RunSpec, make_session, run_metrics
-from mavctl.sitl import run_sitl
+from mavctl.run.runner import RunSpec, make_session, run_metrics
+from mavctl.run.sitl import run_sitl
+from mavctl.study.paper import SETTLE_TARGET_S
 from sitl_plant.scenario import load_scenario
 
 RESULTS = Path(__file__).with_name("results_link_udp.json")

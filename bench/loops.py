@@ -8,8 +8,8 @@ from typing import Any
 
 from bench import pingpong, placement, topology
 from bench.common import summary
-from mavctl.loop import run_inprocess
-from mavctl.runner import RunSpec, run_metrics
+from mavctl.run.loop import run_inprocess
+from mavctl.run.runner import RunSpec, run_metrics
 from sitl_plant.scenario import load_scenario
 
 PING_COUNT = 20000

@@ -12,8 +12,8 @@ from mavctl.control.base import ControllerContext, Measurement, Reference
 from mavctl.control.registry import make_controller
 from mavctl.link import codec
 from mavctl.link.predict import LatencyPredictor
-from mavctl.loop import run_inprocess
-from mavctl.runner import RunSpec
+from mavctl.run.loop import run_inprocess
+from mavctl.run.runner import RunSpec
 from sitl_plant.dynamics import ideal_torque_input, initial_state, motor_input
 from sitl_plant.integrator import integrate
 from sitl_plant.params import PlantParams

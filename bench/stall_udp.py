@@ -25,8 +25,8 @@ from typing import Any
 
 from bench.common import machine
 from bench.link_udp import AXES, plant_summary, settles
-from mavctl.runner import RunSpec, make_session, run_metrics
-from mavctl.sitl import run_sitl
+from mavctl.run.runner import RunSpec, make_session, run_metrics
+from mavctl.run.sitl import run_sitl
 from sitl_plant.scenario import load_scenario
 
 RESULTS = Path(__file__).with_name("results_stall_udp.json")

@@ -36,7 +36,7 @@ from typing import Any
 
 from bench.common import machine
 from mavctl import accel, sitl
-from mavctl.runner import RunSpec, make_session, run_metrics
+from mavctl.run.runner import RunSpec, make_session, run_metrics
 from sitl_plant.scenario import load_scenario
 
 RESULTS = Path(__file__).with_name("results_starvation.json")

@@ -1,8 +1,8 @@
-"""Closed-loop topologies over UDP on 127.0.0.1, beyond ``mavctl.sitl``'s child process.
+"""Closed-loop topologies over UDP on 127.0.0.1, beyond ``mavctl.run.sitl``'s child process.
 
 - ``run_same_process``: the plant's ``serve()`` and the bridge's ``run_bridge()`` in one
   event loop, each on its own socket (real datagrams, one process).
-- ``run_child`` : ``mavctl.sitl.start_plant`` (the bundled plant in a child process),
+- ``run_child`` : ``mavctl.run.sitl.start_plant`` (the bundled plant in a child process),
   optionally pinned to the same or another core.
 - ``run_many``: N bridges against one plant process that serves N vehicles, each vehicle on
   its own port (``sitl_plant.server`` serves one vehicle per endpoint, so "one plant
@@ -19,11 +19,11 @@ import time
 from dataclasses import dataclass
 
 from bench import placement
-from mavctl.bridge import run_bridge
 from mavctl.link.session import BridgeSession
-from mavctl.loop import make_vehicle
-from mavctl.runner import RunSpec, make_session
-from mavctl.sitl import default_timeout_s, start_plant, stop_plant
+from mavctl.run.bridge import run_bridge
+from mavctl.run.loop import make_vehicle
+from mavctl.run.runner import RunSpec, make_session
+from mavctl.run.sitl import default_timeout_s, start_plant, stop_plant
 from sitl_plant.scenario import load_scenario
 from sitl_plant.server import Address, serve
 from sitl_plant.vehicle import Vehicle, VehicleConfig, plant_params_for

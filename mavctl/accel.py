@@ -55,7 +55,7 @@ HOT_MODULES: tuple[str, ...] = (
     "mavctl.link.codec",
     "mavctl.link.predict",
     "mavctl.link.session",
-    "mavctl.loop",
+    "mavctl.run.loop",
     "sitl_plant.dynamics",
     "sitl_plant.integrator",
     "sitl_plant.sensors",
@@ -242,8 +242,8 @@ def fingerprint() -> dict[str, str]:
     """
     import tempfile
 
-    from mavctl.loop import run_inprocess
-    from mavctl.runner import RunSpec
+    from mavctl.run.loop import run_inprocess
+    from mavctl.run.runner import RunSpec
     from sitl_plant.scenario import load_scenario
 
     with tempfile.TemporaryDirectory() as tmp:

@@ -38,7 +38,6 @@ _accel.install()
 
 from mavctl import __version__
 from mavctl.atomic import write_json_atomic
-from mavctl.autopilot import PROFILES
 from mavctl.control.registry import REGISTRY
 from mavctl.errors import MavctlError, PeerError, UsageError
 from mavctl.exitcodes import ExitCode, for_verdict
@@ -47,14 +46,15 @@ from mavctl.link.faults import TO_VEHICLE, FaultInjector
 from mavctl.link.session import OUTPUTS, BridgeSession
 from mavctl.link.transport import Endpoint, TransportError, parse_endpoint
 from mavctl.recording import TRUTH_RATE_HZ, Recorder, RecordingError, RunRecording, build_manifest
-from mavctl.runner import (
+from mavctl.run.autopilot import PROFILES
+from mavctl.run.runner import (
     LATENCY_COMPENSATION,
     RunSpec,
     format_table,
     make_session,
     run_metrics,
 )
-from mavctl.sitl import default_timeout_s, run_sitl
+from mavctl.run.sitl import default_timeout_s, run_sitl
 from sitl_plant.scenario import bundled_scenarios, load_scenario
 
 # The exit status of every command: mavctl.exitcodes (docs/judge.md).
@@ -460,7 +460,7 @@ def _recording(
     if args.foxglove is not None:
         if args.no_record:
             raise CliError("--foxglove serves what is recorded: drop --no-record")
-        from mavctl.live import SUBPROTOCOL, FoxgloveLive, LiveUnavailable
+        from mavctl.recording.live import SUBPROTOCOL, FoxgloveLive, LiveUnavailable
 
         try:
             live = FoxgloveLive(port=args.foxglove)
@@ -659,7 +659,7 @@ async def _run(args: argparse.Namespace, stop: asyncio.Event) -> int:
 
 
 def _recover(args: argparse.Namespace) -> int:
-    from mavctl.recover import RecoverError, recover
+    from mavctl.recording.recover import RecoverError, recover
 
     try:
         res = recover(args.source, args.target)
@@ -742,11 +742,11 @@ def _main(argv: list[str]) -> int:
 
         return replay_main(argv[1:])
     if argv and argv[0] == "paper":
-        from mavctl.paper import main as paper_main
+        from mavctl.study.paper import main as paper_main
 
         return paper_main(argv[1:])
     if argv and argv[0] == "tune":
-        from mavctl.tune import main as tune_main
+        from mavctl.study.tune import main as tune_main
 
         return tune_main(argv[1:])
     if argv and argv[0] == "compare":
@@ -754,7 +754,7 @@ def _main(argv: list[str]) -> int:
 
         return compare_main(argv[1:])
     if argv and argv[0] == "plot":
-        from mavctl.plot import main as plot_main
+        from mavctl.recording.plot import main as plot_main
 
         return plot_main(argv[1:])
     if argv and argv[0] == "accel":

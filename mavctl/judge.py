@@ -23,7 +23,7 @@ API (stable):
   ``dropped_late_samples``,
   ``prediction_suspended_s``, ``requested_rate_hz``, ``granted_rate_hz``, ``events``;
   missing keys mean 0 / none).
-- :func:`judge_arrays`: the same from a mapping with those keys (``mavctl.runner.
+- :func:`judge_arrays`: the same from a mapping with those keys (``mavctl.run.runner.
   trace_arrays`` gives one).
 - :class:`Judgement`: ``verdict``, ``reasons``, ``envelope``, ``axis_state(axis)``
   (``"ok"``, ``"diverged"`` or ``"inverted"``), ``as_dict()``.

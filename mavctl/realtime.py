@@ -5,7 +5,7 @@ within microseconds (a Linux timerfd; ``loop.call_at`` elsewhere, which a select
 millisecond timeout makes up to 1 ms late). It drives the faulty link's delivery
 (``mavctl.link.faults.DelayedSender``) and the plant's realtime period loop.
 ``quiet_gc`` keeps the garbage collector's pauses short while a loop flies.
-Used by the bridge (``mavctl.bridge``) and the plant (``sitl_plant.server``).
+Used by the bridge (``mavctl.run.bridge``) and the plant (``sitl_plant.server``).
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """The ``mavctl run`` command: fly a scenario against a vehicle with its profile's flight
-procedure (``mavctl.vehicle_link``), record it and judge it."""
+procedure (``mavctl.run.vehicle_link``), record it and judge it."""
 
 from __future__ import annotations
 
@@ -10,12 +10,12 @@ import sys
 from typing import Any
 
 from mavctl import cli
-from mavctl.autopilot import Interrupted, ProcedureConfig
 from mavctl.link import options as link_options
 from mavctl.link.faults import TO_VEHICLE
 from mavctl.link.session import BridgeSession
-from mavctl.runner import judge_record, judge_run, make_session, run_metrics, trace_arrays
-from mavctl.vehicle_link import (
+from mavctl.run.autopilot import Interrupted, ProcedureConfig
+from mavctl.run.runner import judge_record, judge_run, make_session, run_metrics, trace_arrays
+from mavctl.run.vehicle_link import (
     AttitudeSetpointSession,
     VehicleFlight,
     profile_spec,

@@ -2,7 +2,7 @@
 
 ``Vehicle`` owns the plant state and speaks MAVLink 2 through ``mavctl.link.codec``. It
 never opens sockets or reads clocks: the adapter (``sitl_plant.server`` for UDP, or
-``mavctl.loop`` in-process) hands it datagrams and times and sends what it returns.
+``mavctl.run.loop`` in-process) hands it datagrams and times and sends what it returns.
 
 Timing:
 - lockstep: the simulation advances one control period (the ATTITUDE stream interval)

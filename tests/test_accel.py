@@ -116,7 +116,7 @@ def test_clear_removes_only_this_checkouts_builds(
 
 def test_importing_mavctl_installs_nothing() -> None:
     code = (
-        "import sys, mavctl.loop, sitl_plant.vehicle, mavctl.accel as a; "
+        "import sys, mavctl.run.loop, sitl_plant.vehicle, mavctl.accel as a; "
         "print(a._state is None, any(isinstance(f, a._Finder) for f in sys.meta_path))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

@@ -17,8 +17,8 @@ from hypothesis import strategies as st
 
 from mavctl.control.aqcsm import AqcsmController, AqcsmParams, qc_ratio, solve_tde
 from mavctl.control.base import ControllerContext, Measurement, Reference
-from mavctl.loop import run_inprocess
-from mavctl.runner import RunSpec
+from mavctl.run.loop import run_inprocess
+from mavctl.run.runner import RunSpec
 from sitl_plant.scenario import load_scenario
 
 CTX = ControllerContext()

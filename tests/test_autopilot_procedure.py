@@ -231,7 +231,7 @@ def test_an_error_during_take_off_still_ends_safely(
 
 
 def test_references_are_relative_to_the_hand_over_attitude() -> None:
-    from mavctl.autopilot import relative_reference
+    from mavctl.run.autopilot import relative_reference
 
     def base(t: float) -> tuple[float, float, float]:
         return (0.0, 0.0, 0.0) if t < 1.0 else (math.radians(10.0), 0.0, math.radians(30.0))

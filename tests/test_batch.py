@@ -17,9 +17,9 @@ import pytest
 from mavctl.batch import simulate_batch
 from mavctl.batch.engine import OUTPUTS, BatchUnsupported, fly, supports
 from mavctl.campaign import build_sample, judge, load_campaign, run_controller
-from mavctl.campaign_exec import run_samples_batched
-from mavctl.loop import run_inprocess
-from mavctl.runner import RunSpec, trace_arrays
+from mavctl.campaign.execute import run_samples_batched
+from mavctl.run.loop import run_inprocess
+from mavctl.run.runner import RunSpec, trace_arrays
 from sitl_plant.scenario import Disturbance, SensorNoise, bundled_scenarios, load_scenario
 
 TOLERANCE = 1e-9

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from mavctl import campaign as cmp
-from mavctl.campaign_store import read_table
+from mavctl.campaign.store import read_table
 from mavctl.cli import main as cli_main
 from mavctl.metrics import AXIS_METRIC_KEYS
 
@@ -159,8 +159,8 @@ def test_bundled_paper_robustness_spec() -> None:
 
 
 def test_every_metric_of_run_metrics_is_a_column(spec: cmp.CampaignSpec) -> None:
-    from mavctl.loop import run_inprocess
-    from mavctl.runner import RunSpec
+    from mavctl.run.loop import run_inprocess
+    from mavctl.run.runner import RunSpec
 
     axes = run_inprocess(RunSpec(spec.scenario, controller="pid")).metrics["axes"]
     for m in axes.values():
@@ -313,7 +313,7 @@ def test_csv_table_round_trips_exactly(
 
 
 def test_summary_counts_and_envelope(spec: cmp.CampaignSpec, reference: list[cmp.Row]) -> None:
-    from mavctl.campaign_report import summarise
+    from mavctl.campaign.report import summarise
 
     s = summarise(spec, reference, 6, {}, True)
     for c in spec.controllers:

@@ -10,7 +10,7 @@ import pytest
 
 from mavctl import campaign as cmp
 from mavctl.airframe import SOLO, mix_with_limits
-from mavctl.campaign_report import summarise
+from mavctl.campaign.report import summarise
 from mavctl.frames import euler_rates_from_body_rates, quat_normalize
 from mavctl.link.codec import Encoder
 from sitl_plant.dynamics import PlantInput, PlantState

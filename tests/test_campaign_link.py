@@ -10,7 +10,7 @@ from typing import Any
 import pytest
 
 from mavctl import campaign as cmp
-from mavctl.campaign_report import summarise
+from mavctl.campaign.report import summarise
 
 HAVE_DASK = importlib.util.find_spec("distributed") is not None
 

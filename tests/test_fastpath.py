@@ -34,8 +34,8 @@ from mavctl.control.base import (
 )
 from mavctl.control.registry import make_controller
 from mavctl.link import codec
-from mavctl.loop import run_inprocess
-from mavctl.runner import RunSpec
+from mavctl.run.loop import run_inprocess
+from mavctl.run.runner import RunSpec
 from sitl_plant.dynamics import (
     PlantInput,
     PlantState,
@@ -195,8 +195,8 @@ class _DiagnosticsOnly:
 def test_session_trace_is_the_same_with_and_without_trace_row(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    from mavctl import runner
     from mavctl.control.registry import make_controller as make
+    from mavctl.run import runner
 
     scenario = dataclasses.replace(load_scenario("paper-nominal"), duration_s=0.8)
     spec = RunSpec(scenario=scenario)

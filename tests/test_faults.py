@@ -18,9 +18,9 @@ from mavctl.link.faults import (
     LinkFaults,
     link_faults_from_table,
 )
-from mavctl.loop import run_inprocess
-from mavctl.netloop import run_simulated
-from mavctl.runner import RunSpec
+from mavctl.run.loop import run_inprocess
+from mavctl.run.netloop import run_simulated
+from mavctl.run.runner import RunSpec
 from sitl_plant.scenario import ScenarioError, load_scenario
 
 N = 20_000

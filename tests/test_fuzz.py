@@ -24,7 +24,7 @@ from hypothesis import strategies as st
 
 from mavctl.link import codec
 from mavctl.link.session import FLYING
-from mavctl.runner import RunSpec, make_session
+from mavctl.run.runner import RunSpec, make_session
 from sitl_plant.scenario import load_scenario
 from sitl_plant.vehicle import Vehicle, VehicleConfig, plant_params_for
 from tools.attitude_view import AttitudeView

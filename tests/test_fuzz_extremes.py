@@ -31,7 +31,7 @@ from test_fuzz import (
 
 from mavctl.link import codec
 from mavctl.recording import Recorder
-from mavctl.runner import RunSpec, make_session
+from mavctl.run.runner import RunSpec, make_session
 from sitl_plant.scenario import load_scenario
 
 HUGE = (1e39, -1e300, math.inf, -math.inf, math.nan, 5e-324)

@@ -291,7 +291,7 @@ def test_one_far_future_sample_neither_ends_the_flight_nor_blocks_genuine_ones()
     """A forged ATTITUDE + HIGHRES_IMU stamped far ahead used to end the scenario and
     disarm (6 s of 15); now it is refused and the genuine samples go on being answered."""
     from mavctl.link.session import FLYING, BridgeSession
-    from mavctl.runner import RunSpec, make_session
+    from mavctl.run.runner import RunSpec, make_session
 
     vehicle_enc = codec.Encoder(1, 1)
     for timing in ("lockstep", "realtime"):
@@ -404,7 +404,7 @@ def test_one_bad_highres_imu_from_a_stranger_does_not_kill_the_recorder(tmp_path
     import struct
 
     from mavctl.recording import Recorder
-    from mavctl.runner import RunSpec, make_session
+    from mavctl.run.runner import RunSpec, make_session
 
     payload = struct.pack("<Q", 2**63) + bytes(8)
     frame = bytearray(STRANGER.encode(codec.RawMessage(105, payload + bytes(47))))

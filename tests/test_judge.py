@@ -218,8 +218,8 @@ def test_a_scenario_overrides_the_thresholds(tmp_path: object) -> None:
 
 
 def test_the_table_names_a_diverged_or_inverted_axis_instead_of_a_number() -> None:
-    from mavctl.loop import run_inprocess
-    from mavctl.runner import RunSpec, format_table, judge_record
+    from mavctl.run.loop import run_inprocess
+    from mavctl.run.runner import RunSpec, format_table, judge_record
 
     scenario = load_scenario("paper-nominal")
     short = type(scenario)(

@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("mavctl", "sitl_plant", "tools")
 
 # The pure parts both ends use: conversions, the airframe, errors, file helpers, metrics,
-# the flight judge. They import nothing of the project but each other.
+# the flight judge, the trace columns. They import nothing of the project but each other.
 BASE = {
     "mavctl.frames",
     "mavctl.airframe",
@@ -24,6 +24,7 @@ BASE = {
     "mavctl.exitcodes",
     "mavctl.atomic",
     "mavctl.tomlfiles",
+    "mavctl.outdir",
     "mavctl.metrics",
     "mavctl.judge",
     "mavctl.trace",
@@ -40,6 +41,18 @@ LOADER = {"mavctl.accel", "mavctl.workers"}
 # The wire: the codec (the one pymavlink import), signing and link faults, which both the
 # bridge and the vehicle speak.
 WIRE = {"mavctl.link.codec", "mavctl.link.signing", "mavctl.link.faults"}
+# The packages that are parts of their own: every module inside is of its package's part.
+PARTS = {
+    "mavctl.control": "control",  # the controllers behind one Protocol
+    "mavctl.link": "link",  # the sans-I/O session (the wire modules above excepted)
+    "sitl_plant": "plant",  # the bundled vehicle
+    "mavctl.run": "run",  # a run's assembly and the adapters that fly a session
+    "mavctl.recording": "recording",  # a run's files: MCAP, tlog, manifest, recover, plot, live
+    "mavctl.batch": "batch",  # many vehicles at once as arrays
+    "mavctl.campaign": "campaign",  # robustness campaigns
+    "tools": "tools",  # flight logs: readers, replay, compare with the logged PID
+    "mavctl.study": "study",  # the paper's study, its report, the tuning protocol
+}
 
 
 def _layer(module: str) -> str:
@@ -51,21 +64,18 @@ def _layer(module: str) -> str:
         return "loader"
     if module in WIRE:
         return "wire"
-    if module.startswith("mavctl.control"):
-        return "control"
-    if module.startswith("mavctl.link"):
-        return "link"
-    if module.startswith("sitl_plant"):
-        return "plant"
-    if module.startswith("tools"):
-        return "tools"
     if module in COMMANDS:
         return "cli"
-    return "service"  # the bridge's services: runner, loops, recording, study, campaigns
+    for package, part in PARTS.items():
+        if module == package or module.startswith(package + "."):
+            return part
+    # a new module outside every part: place it in a part's package or in one of the sets
+    raise AssertionError(f"{module} belongs to no part of the layering")
 
 
 # layer -> the layers it may import (its own always)
 _EVERYWHERE = {"base", "loader"}
+_CORE = _EVERYWHERE | {"io", "wire", "control", "link"}
 ALLOWED = {
     "base": {"base"},
     "loader": {"base", "loader"},
@@ -74,24 +84,25 @@ ALLOWED = {
     "control": _EVERYWHERE | {"control"},
     "link": _EVERYWHERE | {"wire", "control", "link"},
     "plant": _EVERYWHERE | {"io", "wire", "plant"},
-    "service": _EVERYWHERE | {"io", "wire", "control", "link", "plant", "service"},
-    "tools": _EVERYWHERE | {"io", "wire", "control", "link", "plant", "service", "tools"},
-    "cli": _EVERYWHERE | {"io", "wire", "control", "link", "plant", "service", "tools", "cli"},
+    "run": _CORE | {"plant", "run"},
+    "recording": _CORE | {"recording"},
+    "batch": _CORE | {"plant", "run", "batch"},
+    "campaign": _CORE | {"plant", "run", "batch", "campaign"},
+    "tools": _CORE | {"plant", "run", "tools"},
+    "study": _CORE | {"plant", "run", "tools", "study"},
+    "cli": set(PARTS.values()) | _CORE | {"cli"},
 }
+
 
 # Arrows that break the layering today, each with what removing it takes. An arrow listed
 # here that no longer exists fails the test too, so the list only shrinks.
 _FINGERPRINT = (
     "the build's fingerprint runs (deferred imports in accel.fingerprint) fly the loop; they "
-    "belong in a service module shared with bench.identity, which has its own copy"
+    "belong in a run module shared with bench.identity, which has its own copy"
 )
 KNOWN: dict[tuple[str, str], str] = {
-    ("mavctl.paper", "tools.solo_yaw"): (
-        "the study answers Sec. 4.4 from the real Solo's log through the log toolkit; the "
-        "study belongs above tools (a study package beside compare), not in the service layer"
-    ),
-    ("mavctl.accel", "mavctl.loop"): _FINGERPRINT,
-    ("mavctl.accel", "mavctl.runner"): _FINGERPRINT,
+    ("mavctl.accel", "mavctl.run.loop"): _FINGERPRINT,
+    ("mavctl.accel", "mavctl.run.runner"): _FINGERPRINT,
     ("mavctl.accel", "sitl_plant.scenario"): _FINGERPRINT,
     ("mavctl.link.faults", "mavctl.realtime"): (
         "the link-fault injector's asyncio delivery (DelayedSender) lives beside the pure "

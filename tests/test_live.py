@@ -19,7 +19,7 @@ import pytest
 from mavctl.recording import CHANNELS
 
 pytest.importorskip("foxglove", reason="the live view needs foxglove-sdk (the test extra)")
-from mavctl.live import SUBPROTOCOL, FoxgloveLive
+from mavctl.recording.live import SUBPROTOCOL, FoxgloveLive
 
 TIMEOUT_S = 10.0
 

@@ -10,9 +10,9 @@ from typing import Any
 
 import pytest
 
-from mavctl import paper
-from mavctl.loop import run_inprocess
-from mavctl.runner import RunSpec
+from mavctl.run.loop import run_inprocess
+from mavctl.run.runner import RunSpec
+from mavctl.study import paper
 from sitl_plant.scenario import load_scenario
 
 
@@ -366,7 +366,7 @@ def test_a_default_that_passes_without_tracking_fails_the_claim() -> None:
 
 
 def test_the_html_report_keeps_a_wrapped_paragraph_whole(tmp_path: Path) -> None:
-    from mavctl.report import report_html
+    from mavctl.study.report import report_html
 
     md = (
         "# Title\n\nA sentence that is\nwrapped over 2. lines.\n\n"

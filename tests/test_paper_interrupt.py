@@ -8,7 +8,7 @@ from typing import Any
 
 import pytest
 
-from mavctl import paper
+from mavctl.study import paper
 
 
 class _Tell:

@@ -10,8 +10,8 @@ from hypothesis import strategies as st
 
 from mavctl.link.faults import DirectionFaults, LinkFaults
 from mavctl.link.predict import LatencyPredictor, PredictorConfig
-from mavctl.netloop import NetLoopResult, run_simulated
-from mavctl.runner import RunSpec, compensates_latency, make_session
+from mavctl.run.netloop import NetLoopResult, run_simulated
+from mavctl.run.runner import RunSpec, compensates_latency, make_session
 from sitl_plant.scenario import load_scenario
 
 INERTIA = (0.00885, 0.0155, 0.02309)

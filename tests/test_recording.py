@@ -37,9 +37,9 @@ from mavctl.recording import (
     Recorder,
     RecordingError,
 )
-from mavctl.recover import recover
-from mavctl.runner import RunSpec, make_session
-from mavctl.sitl import run_sitl
+from mavctl.recording.recover import recover
+from mavctl.run.runner import RunSpec, make_session
+from mavctl.run.sitl import run_sitl
 from sitl_plant.scenario import load_scenario
 
 SHORT = """
@@ -517,7 +517,7 @@ def test_cli_run_folder_and_manifest(tmp_path: Path) -> None:
 
 def test_live_view_serves_the_channels() -> None:
     pytest.importorskip("foxglove")
-    from mavctl.live import FoxgloveLive
+    from mavctl.recording.live import FoxgloveLive
 
     live = FoxgloveLive(port=0)
     try:

@@ -13,8 +13,8 @@ from typing import Any
 
 import pytest
 
-from mavctl.loop import run_inprocess
-from mavctl.runner import RunSpec
+from mavctl.run.loop import run_inprocess
+from mavctl.run.runner import RunSpec
 from sitl_plant.scenario import load_scenario
 
 SETTLE_TOL_S = 0.02

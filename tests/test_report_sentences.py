@@ -6,8 +6,8 @@ from typing import Any
 
 import pytest
 
-from mavctl import report
 from mavctl.airframe import SOLO, normalised_full_scale_nm
+from mavctl.study import report
 
 
 def _rec(

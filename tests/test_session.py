@@ -15,7 +15,7 @@ from mavctl.link.session import (
     HIGHRES_IMU_ID,
     WAIT_HEARTBEAT,
 )
-from mavctl.runner import RunSpec, make_session
+from mavctl.run.runner import RunSpec, make_session
 from sitl_plant.scenario import load_scenario
 
 VEH = codec.Encoder(1, 1)

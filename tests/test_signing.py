@@ -24,8 +24,8 @@ from mavctl.link.signing import (
     signing_config,
     ticks_of,
 )
-from mavctl.loop import LoopStalled, run_inprocess
-from mavctl.runner import RunSpec
+from mavctl.run.loop import LoopStalled, run_inprocess
+from mavctl.run.runner import RunSpec
 from sitl_plant.scenario import load_scenario
 
 KEY = key_from_passphrase("correct horse battery staple")
@@ -196,8 +196,8 @@ def test_timestamps_strictly_increase_and_a_restart_never_reuses_one(tmp_path: P
 
 
 def _run_signed(key_bridge: bytes, key_vehicle: bytes, max_exchanges: int | None = None):  # type: ignore[no-untyped-def]
-    from mavctl.loop import make_vehicle
-    from mavctl.runner import make_session
+    from mavctl.run.loop import make_vehicle
+    from mavctl.run.runner import make_session
 
     spec = RunSpec(load_scenario("paper-nominal"))
     return run_inprocess(

@@ -15,12 +15,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mavctl.autopilot import ProcedureConfig, candidate_rates_hz, profile_for
 from mavctl.link import codec
 from mavctl.link.transport import Endpoint, TransportError, parse_endpoint, resolve
-from mavctl.loop import make_vehicle, run_inprocess
-from mavctl.runner import RunSpec, make_session
-from mavctl.vehicle_link import VehicleFlight, telemetry_ids
+from mavctl.run.autopilot import ProcedureConfig, candidate_rates_hz, profile_for
+from mavctl.run.loop import make_vehicle, run_inprocess
+from mavctl.run.runner import RunSpec, make_session
+from mavctl.run.vehicle_link import VehicleFlight, telemetry_ids
 from sitl_plant.scenario import load_scenario
 from sitl_plant.vehicle import Vehicle
 

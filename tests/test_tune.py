@@ -1,4 +1,4 @@
-"""The tuning protocol (mavctl.tune): deterministic for a seed, budgeted, inside the bounds."""
+"""The tuning protocol (mavctl.study.tune): deterministic for a seed, budgeted, in the bounds."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from typing import Any
 
 import pytest
 
-from mavctl import tune
+from mavctl.study import tune
 from sitl_plant.scenario import Scenario
 
 

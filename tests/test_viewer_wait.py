@@ -8,7 +8,7 @@ import asyncio
 import pytest
 
 from mavctl import cli
-from mavctl.runner import RunSpec
+from mavctl.run.runner import RunSpec
 from sitl_plant.scenario import load_scenario
 
 

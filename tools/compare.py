@@ -10,7 +10,7 @@ For one manoeuvre of a flight log (:func:`tools.manoeuvres.find_manoeuvres`):
    into a scenario TOML as one step per control period, each step half a period before its
    sample so that no sample falls on a step edge;
 4. each controller flies it (UDP lockstep against ``sitl-plant`` via
-   :func:`mavctl.sitl.run_sitl`, or in-process via :func:`mavctl.loop.run_inprocess`, which
+   :func:`mavctl.run.sitl.run_sitl`, or in-process via :func:`mavctl.run.loop.run_inprocess`, which
    gives the same trajectory);
 5. tracking is measured against the **logged** desired attitude on the **log's time axis**
    (simulated signals are interpolated onto the log's sample times), exactly like the
@@ -47,9 +47,9 @@ from mavctl.airframe import SOLO, Airframe, FrameLayout
 from mavctl.errors import UsageError
 from mavctl.exitcodes import ExitCode, for_verdict
 from mavctl.judge import worst
-from mavctl.loop import run_inprocess
-from mavctl.runner import RunSpec, judge_run, trace_arrays
-from mavctl.sitl import run_sitl
+from mavctl.run.loop import run_inprocess
+from mavctl.run.runner import RunSpec, judge_run, trace_arrays
+from mavctl.run.sitl import run_sitl
 from sitl_plant.scenario import (
     AIRFRAME_OVERRIDE_KEYS,
     PlantChanges,
@@ -1190,7 +1190,7 @@ def build_parser() -> Any:
 
 def main(argv: list[str] | None = None) -> int:
 
-    from mavctl.bridge import BridgeError
+    from mavctl.run.bridge import BridgeError
     from sitl_plant.scenario import ScenarioError
     from tools.logtypes import read_log
 

@@ -3,7 +3,7 @@
     python docs/figures/make_link_figures.py            # all figures + link_results.json
     python docs/figures/make_link_figures.py --udp      # also the real-socket runs
 
-Every run is the in-process loop through the simulated network (``mavctl.netloop``,
+Every run is the in-process loop through the simulated network (``mavctl.run.netloop``,
 deterministic, seeded) unless it says UDP. Writes PNGs and ``link_results.json`` next to
 this script.
 """
@@ -26,9 +26,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from mavctl.link.faults import TO_BRIDGE, TO_VEHICLE, DirectionFaults, LinkFaults
-from mavctl.netloop import NetLoopResult, SimulationStalled, run_simulated
-from mavctl.paper import SETTLE_TARGET_S as LIMIT_S
-from mavctl.runner import RunSpec, make_session, run_metrics, trace_arrays
+from mavctl.run.netloop import NetLoopResult, SimulationStalled, run_simulated
+from mavctl.run.runner import RunSpec, make_session, run_metrics, trace_arrays
+from mavctl.study.paper import SETTLE_TARGET_S as LIMIT_S
 from sitl_plant.scenario import load_scenario
 
 HERE = Path(__file__).resolve().parent
@@ -274,7 +274,7 @@ def jitter_only(compensation: str = "auto") -> list[dict[str, Any]]:
 
 
 def udp_runs() -> dict[str, Any]:
-    from mavctl.sitl import run_sitl
+    from mavctl.run.sitl import run_sitl
 
     out: dict[str, Any] = {}
     cases = {

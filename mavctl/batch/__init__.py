@@ -2,7 +2,7 @@
 
 ``simulate_batch(scenario, controller, params_list)`` flies one lockstep run per entry of
 ``params_list`` (or per scenario of a list) in one process, stepping all of them together,
-and returns the metrics record ``mavctl.loop.run_inprocess`` would give for each. The
+and returns the metrics record ``mavctl.run.loop.run_inprocess`` would give for each. The
 equations, and their order of floating-point operations, are the scalar path's (including
 the float32 rounding of every telemetry and command field on the link), so a batched run
 equals the scalar one (tests/test_batch.py; docs/performance.md). Runs that need the

@@ -1,6 +1,6 @@
 """The batched closed loop: N lockstep runs of the in-process loop, stepped together.
 
-One control period is what ``mavctl.loop.run_inprocess`` does between two telemetry
+One control period is what ``mavctl.run.loop.run_inprocess`` does between two telemetry
 samples, for every vehicle at once:
 
 1. the vehicle measures its state (``SensorModel``) and sends ATTITUDE + HIGHRES_IMU: the
@@ -36,7 +36,7 @@ from mavctl.control.base import AXES
 from mavctl.errors import UsageError
 from mavctl.judge import judge_arrays
 from mavctl.link import session as sessionmod
-from mavctl.runner import RunSpec, axes_metrics, judge_record, make_session
+from mavctl.run.runner import RunSpec, axes_metrics, judge_record, make_session
 from sitl_plant.scenario import Scenario
 from sitl_plant.vehicle import CONTROL_LIMIT, plant_params_for
 
@@ -446,7 +446,7 @@ def _shape_key(spec: RunSpec) -> Any:
 
 
 def _scalar(spec: RunSpec) -> VehicleResult:
-    from mavctl.loop import run_inprocess
+    from mavctl.run.loop import run_inprocess
 
     try:
         return VehicleResult(run_inprocess(spec).metrics, None, "scalar")

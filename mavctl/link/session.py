@@ -88,7 +88,7 @@ class SessionConfig:
     # attitude-target: the thrust field as the vehicle reads it (ArduCopter: a climb-rate
     # demand, 0.5 = hold); None: hover thrust over the motors' full thrust
     attitude_thrust: float | None = None
-    disarm_at_end: bool = True  # False: the caller ends the flight (mavctl.autopilot)
+    disarm_at_end: bool = True  # False: the caller ends the flight (mavctl.run.autopilot)
     # Realtime only: falling behind (docs/link.md, "When the bridge falls behind")
     realtime: bool = False
     behind_wait_s: float = 0.02  # samples older than this on average when handled: behind

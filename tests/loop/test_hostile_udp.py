@@ -12,8 +12,8 @@ import pytest
 
 from mavctl.link import codec
 from mavctl.link.signing import SigningConfig
-from mavctl.runner import RunSpec
-from mavctl.sitl import start_plant, stop_plant
+from mavctl.run.runner import RunSpec
+from mavctl.run.sitl import start_plant, stop_plant
 from sitl_plant.scenario import load_scenario
 from sitl_plant.server import MAX_PEERS, serve
 from sitl_plant.vehicle import Vehicle, VehicleConfig, plant_params_for
@@ -122,8 +122,8 @@ def test_a_killed_plant_ends_the_flight_at_once_with_its_own_words() -> None:
     """The bridge used to wait for its time-out (360 s for a 15 s scenario) and never
     showed the plant's error. Now the child's exit ends the flight: the time-out here is
     an hour, and the run still ends (bounded by the test's own timeout)."""
-    from mavctl.bridge import PeerExitedError
-    from mavctl.sitl import run_sitl
+    from mavctl.run.bridge import PeerExitedError
+    from mavctl.run.sitl import run_sitl
 
     spec = RunSpec(scenario=load_scenario("paper-nominal"))
 
@@ -137,7 +137,7 @@ def test_a_killed_plant_ends_the_flight_at_once_with_its_own_words() -> None:
 def test_the_plant_exit_reason_carries_its_last_error_line() -> None:
     import sys
 
-    from mavctl.sitl import _plant_exit
+    from mavctl.run.sitl import _plant_exit
 
     async def scenario() -> tuple[str, list[str]]:
         proc = await asyncio.create_subprocess_exec(
@@ -214,8 +214,8 @@ def test_an_attacker_on_the_host_cannot_fly_or_disarm_the_vehicle(tmp_path: Path
     """Another process on 127.0.0.1 with the bridge's own ids hears the telemetry (no
     signing here) and answers every sample with full-scale torque and a disarm. It used to
     flip the vehicle (179.9 deg) and disarm it; now all of it is refused and counted."""
-    from mavctl.bridge import run_bridge
-    from mavctl.runner import make_session, run_metrics
+    from mavctl.run.bridge import run_bridge
+    from mavctl.run.runner import make_session, run_metrics
 
     path = tmp_path / "short.toml"
     path.write_text(SHORT)
@@ -281,7 +281,7 @@ def test_mavctl_sitl_with_a_dying_plant_says_failed_everywhere(
     import json
 
     from mavctl import cli
-    from mavctl.sitl import run_sitl
+    from mavctl.run.sitl import run_sitl
 
     async def killing(*args: object, **kw: object) -> object:
         kw["on_plant"] = lambda p: p.kill()

@@ -16,10 +16,10 @@ from mavctl.control.aqcsm import AqcsmController
 from mavctl.control.base import ControllerContext, Measurement, Reference
 from mavctl.control.pid import PidController
 from mavctl.link.faults import TO_BRIDGE, TO_VEHICLE, DirectionFaults, LinkFaults
-from mavctl.loop import run_inprocess
-from mavctl.netloop import run_simulated
-from mavctl.runner import RunSpec, make_session
-from mavctl.sitl import run_sitl
+from mavctl.run.loop import run_inprocess
+from mavctl.run.netloop import run_simulated
+from mavctl.run.runner import RunSpec, make_session
+from mavctl.run.sitl import run_sitl
 from sitl_plant.scenario import load_scenario
 
 OUTAGE = (1.5, 3.5)  # link time = vehicle time; the vehicle arms within a few ms of 0

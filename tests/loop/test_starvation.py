@@ -1,6 +1,6 @@
 """A starved or stalled process, on the simulated clock (deterministic, load-independent).
 
-``mavctl.netloop.Processes`` makes the bridge's computation time per sample and a paused
+``mavctl.run.netloop.Processes`` makes the bridge's computation time per sample and a paused
 process (bridge or plant, 3 s) parameters of the simulation. What must hold: a slow bridge
 degrades in the documented way (docs/link.md, "When the bridge falls behind") and the
 vehicle stays upright; a 3 s stall of either process ends degraded or failed, never ok;
@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from mavctl.link.faults import LinkFaults
-from mavctl.netloop import NetLoopResult, Processes, run_simulated
-from mavctl.runner import RunSpec
+from mavctl.run.netloop import NetLoopResult, Processes, run_simulated
+from mavctl.run.runner import RunSpec
 from sitl_plant.scenario import load_scenario
 
 SLOW = Processes(bridge_compute_s=0.003, bridge_other_s=0.0003)  # 3 ms a sample at 1 kHz

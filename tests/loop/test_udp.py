@@ -13,9 +13,9 @@ from typing import Any
 import pytest
 
 from mavctl.link.session import BridgeSession
-from mavctl.loop import run_inprocess
-from mavctl.runner import RunSpec, make_session, run_metrics
-from mavctl.sitl import run_sitl
+from mavctl.run.loop import run_inprocess
+from mavctl.run.runner import RunSpec, make_session, run_metrics
+from mavctl.run.sitl import run_sitl
 from sitl_plant.scenario import load_scenario
 
 pytestmark = pytest.mark.udp
@@ -124,7 +124,7 @@ def test_a_stop_set_mid_flight_ends_the_run_interrupted(tmp_path: Path) -> None:
 
 
 def test_a_missing_vehicle_gives_a_clear_error() -> None:
-    from mavctl.bridge import BridgeError, run_bridge
+    from mavctl.run.bridge import BridgeError, run_bridge
 
     spec = RunSpec(load_scenario("paper-nominal"))
     with pytest.raises(BridgeError, match="no end within"):

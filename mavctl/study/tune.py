@@ -23,7 +23,7 @@ IAE is the integral of |reference − angle| (tracking), the chattering index th
 variation of the torque per second, the excursion the flight judge's largest deviation
 from the reference that is not the step being flown (``mavctl.judge``).
 
-The tuned parameters ship in ``mavctl/tuned.json`` (:func:`load_tuned`), with the command
+The tuned parameters ship in ``mavctl/study/tuned.json`` (:func:`load_tuned`), with the command
 that regenerates them (``mavctl tune --all --budget N --seed S --write``).
 """
 
@@ -267,8 +267,8 @@ def flight_cost(record: Mapping[str, Any]) -> float:
 
 def fly(controller: str, options: Mapping[str, Any], scenario: Scenario) -> dict[str, Any]:
     """One in-process lockstep flight; its metrics record."""
-    from mavctl.loop import run_inprocess
-    from mavctl.runner import RunSpec
+    from mavctl.run.loop import run_inprocess
+    from mavctl.run.runner import RunSpec
 
     spec = RunSpec(
         scenario,
@@ -411,7 +411,7 @@ TUNED_FILE = "tuned.json"
 
 def load_tuned() -> dict[str, Any]:
     """The shipped tuned parameters: ``{"command": ..., "controllers": {name: result}}``."""
-    text = resources.files("mavctl").joinpath(TUNED_FILE).read_text(encoding="utf-8")
+    text = resources.files("mavctl.study").joinpath(TUNED_FILE).read_text(encoding="utf-8")
     data: dict[str, Any] = json.loads(text)
     return data
 
@@ -429,7 +429,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="mavctl tune",
         description="Tune a controller's free parameters with the same flight budget as every "
-        "other, on training scenarios that are not the paper's (mavctl.tune).",
+        "other, on training scenarios that are not the paper's (mavctl.study.tune).",
     )
     p.add_argument("controllers", nargs="*", metavar="CONTROLLER", help=", ".join(SPACES))
     p.add_argument("--all", action="store_true", help="every tunable controller")
@@ -468,7 +468,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for n in names:
         results[n]["command"] = f"mavctl tune {n} --budget {args.budget} --seed {args.seed}"
     data: dict[str, Any] = {
-        "protocol": "mavctl.tune: differential evolution, same flight budget per controller",
+        "protocol": "mavctl.study.tune: differential evolution, same flight budget per controller",
         "training": [s.name for s in training_scenarios()],
         "controllers": results,
     }

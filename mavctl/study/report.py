@@ -19,9 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from mavctl import paper
 from mavctl.control.aqcsm import AqcsmParams
 from mavctl.control.base import AXES
+from mavctl.study import paper
 
 # Paper-style colours: the controllers keep theirs across figures.
 COLOURS = {
@@ -760,7 +760,7 @@ def comparison_tables(summary: paper.Summary) -> list[str]:
         "Each cell is roll / pitch / yaw. Envelope: the flight judge's largest excursion from "
         "the reference (°, the step being flown does not count); verdict: the flight "
         "judge's. Tuned rows: `mavctl tune` with the same flight budget for every "
-        "controller, on training scenarios that are not the paper's (mavctl/tune.py).",
+        "controller, on training scenarios that are not the paper's (mavctl/study/tune.py).",
         "",
     ]
 

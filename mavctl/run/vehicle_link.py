@@ -1,5 +1,5 @@
 """``mavctl run``: the bridge against a vehicle over any transport, with its profile's
-flight procedure around the flight (``mavctl.autopilot``).
+flight procedure around the flight (``mavctl.run.autopilot``).
 
 Order: open the link -> HEARTBEAT, profile -> stream rate negotiated -> the session is
 built for the granted rate (and the recording started; what came before is replayed into
@@ -19,14 +19,6 @@ from dataclasses import dataclass
 from typing import Any
 
 from mavctl.airframe import Airframe, FrameLayout
-from mavctl.autopilot import (
-    IGNORE_BODY_RATES,
-    Interrupted,
-    Procedure,
-    ProcedureConfig,
-    relative_reference,
-)
-from mavctl.bridge import TIMER_S, BridgeError, LinkRecorder
 from mavctl.control.base import Command
 from mavctl.errors import LinkError
 from mavctl.frames import Vec3, quat_from_euler_zyx
@@ -35,7 +27,15 @@ from mavctl.link.faults import DelayedSender, FaultInjector
 from mavctl.link.session import ATTITUDE_ID, FLYING, HIGHRES_IMU_ID, BridgeSession
 from mavctl.link.transport import Endpoint, Link, open_link
 from mavctl.realtime import quiet_gc
-from mavctl.runner import RunSpec
+from mavctl.run.autopilot import (
+    IGNORE_BODY_RATES,
+    Interrupted,
+    Procedure,
+    ProcedureConfig,
+    relative_reference,
+)
+from mavctl.run.bridge import TIMER_S, BridgeError, LinkRecorder
+from mavctl.run.runner import RunSpec
 
 # ArduPilot's SITL multicopter model ("--model quad", libraries/SITL/SIM_Frame): mass
 # 3.0 kg, diagonal 0.35 m, PLUS frame (FRAME_CLASS 1, FRAME_TYPE 0), hover throttle 0.39;

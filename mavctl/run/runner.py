@@ -1,6 +1,6 @@
 """Assembling a run: controller, session, vehicle, and the metrics of what happened.
 
-Shared by the UDP loop (``mavctl sitl``), the in-process loop (``mavctl.loop``) and the
+Shared by the UDP loop (``mavctl sitl``), the in-process loop (``mavctl.run.loop``) and the
 bridge against any vehicle (``mavctl run``), so that all of them build the same objects
 from the same specification.
 """

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
-from mavctl.campaign_spec import (
+from mavctl.campaign.spec import (
     LINK_COLUMNS,
     CampaignError,
     CampaignSpec,
@@ -146,11 +146,11 @@ def _lost_datagrams(faults: dict[str, dict[str, int]]) -> int:
 def run_controller(spec: CampaignSpec, sample: Sample, controller: str) -> Row:
     """Fly ``sample`` with ``controller`` in process; one result row.
 
-    Lockstep: ``mavctl.loop.run_inprocess``; realtime: ``mavctl.netloop.run_simulated``
+    Lockstep: ``mavctl.run.loop.run_inprocess``; realtime: ``mavctl.run.netloop.run_simulated``
     through the sample's link faults, on the simulated clock.
     """
-    from mavctl.loop import run_inprocess
-    from mavctl.netloop import SimulationStalled, run_simulated
+    from mavctl.run.loop import run_inprocess
+    from mavctl.run.netloop import SimulationStalled, run_simulated
 
     row = _blank_row(spec, sample, controller)
     if sample.invalid:
@@ -185,7 +185,7 @@ def run_controller(spec: CampaignSpec, sample: Sample, controller: str) -> Row:
 
 def run_spec(spec: CampaignSpec, sample: Sample, controller: str) -> Any:
     """The ``RunSpec`` of ``sample`` flown with ``controller``."""
-    from mavctl.runner import RunSpec
+    from mavctl.run.runner import RunSpec
 
     return RunSpec(
         sample.scenario,

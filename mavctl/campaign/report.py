@@ -25,7 +25,7 @@ import numpy as np
 from mavctl.control.base import AXES
 
 if TYPE_CHECKING:
-    from mavctl.campaign_spec import CampaignSpec, Row
+    from mavctl.campaign.spec import CampaignSpec, Row
 
 BINS = 5
 ENVELOPE_BINS = 6

@@ -11,7 +11,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import IO, Any
 
-from mavctl.campaign_spec import (
+from mavctl.campaign.spec import (
     LINK_COLUMNS,
     VERDICT_COLUMNS,
     CampaignError,

@@ -34,11 +34,11 @@ from typing import Any
 
 from mavctl.link.faults import TO_BRIDGE, TO_VEHICLE, FaultInjector, LinkFaults
 from mavctl.link.session import BridgeSession
-from mavctl.runner import RunSpec, make_session, run_metrics
+from mavctl.run.runner import RunSpec, make_session, run_metrics
 from sitl_plant.server import pack_datagrams
 from sitl_plant.vehicle import Vehicle, VehicleConfig, plant_params_for
 
-SESSION_TIMER_S = 0.05  # as mavctl.bridge
+SESSION_TIMER_S = 0.05  # as mavctl.run.bridge
 VEHICLE_TIMER_S = 0.01  # lockstep resend checks
 _TO_VEHICLE, _TO_BRIDGE, _TICK, _SESSION_TIMER, _VEHICLE_TIMER, _BRIDGE_RUN = range(6)
 

@@ -1,6 +1,6 @@
 """Recording a run: ``run.mcap`` (Foxglove), ``traffic.tlog`` (MAVLink tools), a manifest.
 
-``Recorder`` is what the bridge service calls (``mavctl.bridge.LinkRecorder``). On the hot
+``Recorder`` is what the bridge service calls (``mavctl.run.bridge.LinkRecorder``). On the hot
 path it only keeps references to the datagrams that pass (``on_rx``/``on_tx``: one list
 append each). On the service's timer (every ~50 ms) it slices the new rows of the
 session's ``Trace`` and a few session fields, and hands them with the datagrams to the
@@ -17,7 +17,7 @@ the same encoder runs in the bridge process on the timer instead.
 MCAP layout: schemas and channels are written once, outside chunks, before any message
 (by the bridge process, so that an unwritable folder fails before the loop); then chunks,
 each followed by its message indexes. A file cut anywhere keeps every whole chunk before
-the cut; ``mavctl.recover`` reads such a file record by record.
+the cut; ``mavctl.recording.recover`` reads such a file record by record.
 
 Log times are the wall clock at the sample (Unix ns): when the bridge received a frame or
 sent one; a controller step at its sample's vehicle time carried onto the wall clock by the
@@ -623,7 +623,7 @@ def _log(log_ns: int, severity: int, text: str) -> bytes:
 
 
 class LiveSink(Protocol):
-    """Somewhere the same messages go as they are recorded (``mavctl.live``)."""
+    """Somewhere the same messages go as they are recorded (``mavctl.recording.live``)."""
 
     def add_channel(self, topic: str, schema_name: str, json_schema: dict[str, Any]) -> int: ...
 
@@ -890,7 +890,7 @@ class _WriterProcess:
     """
 
     def __init__(self, config: dict[str, Any], fds: tuple[int, int]) -> None:
-        root = str(Path(__file__).resolve().parent.parent)
+        root = str(Path(__file__).resolve().parents[2])
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
         self.proc = subprocess.Popen(

@@ -13,10 +13,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from mavctl.bridge import BridgeError, LinkRecorder, run_bridge
 from mavctl.link.faults import FaultInjector
 from mavctl.link.session import BridgeSession
-from mavctl.runner import RunSpec, make_session
+from mavctl.run.bridge import BridgeError, LinkRecorder, run_bridge
+from mavctl.run.runner import RunSpec, make_session
 
 PLANT_START_TIMEOUT_S = 30.0
 

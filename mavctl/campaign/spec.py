@@ -25,7 +25,7 @@ from mavctl.control.registry import REGISTRY
 from mavctl.errors import ConfigError
 from mavctl.link.faults import FaultConfigError, with_overrides
 from mavctl.metrics import AXIS_METRIC_KEYS
-from mavctl.runner import check_timing
+from mavctl.run.runner import check_timing
 from mavctl.tomlfiles import bundled_names, read_named_toml
 from sitl_plant.scenario import (
     PAPER_DELTA_I,
@@ -278,7 +278,7 @@ class CampaignSpec:
 
 
 def bundled_campaigns() -> list[str]:
-    return bundled_names("mavctl", "campaigns")
+    return bundled_names("mavctl.campaign", "bundled")
 
 
 def _number(table: dict[str, Any], key: str, where: str) -> float:
@@ -405,7 +405,7 @@ def _check_support(p: Parameter, kind: ParameterKind, where: str) -> None:
 
 
 def _read_spec(name_or_path: str) -> tuple[dict[str, Any], str]:
-    return read_named_toml("mavctl", "campaigns", name_or_path, "campaign", CampaignError)
+    return read_named_toml("mavctl.campaign", "bundled", name_or_path, "campaign", CampaignError)
 
 
 def load_campaign(name_or_path: str) -> CampaignSpec:

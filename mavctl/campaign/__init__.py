@@ -1,11 +1,11 @@
 """Robustness campaigns: many in-process runs over sampled scenarios, on a pool or on Dask.
 
-A campaign spec (TOML, bundled under ``mavctl/campaigns/`` or any file) names a base
+A campaign spec (TOML, bundled under ``mavctl/campaign/bundled/`` or any file) names a base
 scenario, the controllers to compare and the parameters to vary, each with a distribution.
 Every sample is one scenario drawn from those distributions and flown by every controller
-in process: lockstep in ``mavctl.loop.run_inprocess`` (the same code and bytes as the UDP
+in process: lockstep in ``mavctl.run.loop.run_inprocess`` (the same code and bytes as the UDP
 loop, so the same trajectories), or realtime on a simulated clock through the sample's link
-faults in ``mavctl.netloop.run_simulated`` (the default when link loss, delay or jitter is
+faults in ``mavctl.run.netloop.run_simulated`` (the default when link loss, delay or jitter is
 varied).
 
 Reproducibility: sample ``i``'s value of parameter ``p`` comes from its own generator,
@@ -21,10 +21,10 @@ controllers are there, and rows are deduplicated by (sample, controller). A batc
 worker dies is sent again; a sample that kills its worker every time is recorded as
 "worker lost" instead of stopping the campaign. At the end the rows go to
 ``results.parquet`` (pyarrow) or ``results.csv``, with ``summary.json`` and figures
-(``mavctl.campaign_report``).
+(``mavctl.campaign.report``).
 
-The parts: ``mavctl.campaign_spec`` (parameters, specs, sampling), ``mavctl.campaign_exec``
-(running samples, batches, backends), ``mavctl.campaign_store`` (manifest, journal,
+The parts: ``mavctl.campaign.spec`` (parameters, specs, sampling), ``mavctl.campaign.execute``
+(running samples, batches, backends), ``mavctl.campaign.store`` (manifest, journal,
 tables); this module runs a campaign, draws its progress and is ``mavctl campaign``, and
 re-exports the public names of the others.
 """
@@ -43,7 +43,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from mavctl import accel
-from mavctl.campaign_exec import (
+from mavctl.campaign.execute import (
     BACKENDS,
     BATCH_ATTEMPTS,
     BLOW_UPS,
@@ -69,7 +69,7 @@ from mavctl.campaign_exec import (
     run_batch,
     run_controller,
 )
-from mavctl.campaign_spec import (
+from mavctl.campaign.spec import (
     DERIVED_COLUMNS,
     DISTRIBUTIONS,
     LINK_COLUMNS,
@@ -91,7 +91,7 @@ from mavctl.campaign_spec import (
     parse_campaign,
     sample_parameters,
 )
-from mavctl.campaign_store import (
+from mavctl.campaign.store import (
     JOURNAL,
     MANIFEST,
     Journal,
@@ -104,7 +104,7 @@ from mavctl.campaign_store import (
     write_table,
 )
 from mavctl.exitcodes import ExitCode
-from mavctl.runner import TIMINGS
+from mavctl.run.runner import TIMINGS
 
 __all__ = [
     "BACKENDS",
@@ -346,7 +346,7 @@ def run_campaign(
         "engine": "batch" if batched else "scalar",
         "batched_runs": batched_runs,
     }
-    from mavctl.campaign_report import summarise, write_figures
+    from mavctl.campaign.report import summarise, write_figures
 
     summary = summarise(spec, table_rows, n, run_info, complete)
     table_path: Path | None = None

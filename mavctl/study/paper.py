@@ -1,7 +1,7 @@
 """The paper's simulation study (Hoang et al. 2017, Sec. 4) on the UDP lockstep loop.
 
 ``run_study`` flies every scenario × controller entry against a fresh bundled plant over
-MAVLink/UDP (``mavctl.sitl.run_sitl``), a few at a time, and keeps each run's
+MAVLink/UDP (``mavctl.run.sitl.run_sitl``), a few at a time, and keeps each run's
 ``metrics.json`` record and trace. ``claim_verdicts`` and ``target_checks`` turn the
 summary (``{scenario: {label: record}}``) into a verdict per claim of the paper and a
 pass/fail per numeric target; they are pure functions of the summary.
@@ -41,7 +41,7 @@ from mavctl.control.base import (
 from mavctl.control.registry import REGISTRY
 from mavctl.judge import DEFAULT_THRESHOLDS
 from mavctl.outdir import prepare_out
-from mavctl.runner import (
+from mavctl.run.runner import (
     RunSpec,
     hover_thrust_n,
     make_session,
@@ -49,7 +49,7 @@ from mavctl.runner import (
     torque_limit_for,
     trace_arrays,
 )
-from mavctl.sitl import run_sitl
+from mavctl.run.sitl import run_sitl
 from mavctl.workers import start_worker
 from sitl_plant.scenario import PAPER_DELTA_I, Scenario, load_scenario
 
@@ -97,8 +97,8 @@ DEFAULT_ENTRIES = ENTRIES
 
 
 def _tuned_entries() -> tuple[Entry, ...]:
-    """One entry per controller tuned by ``mavctl tune`` (the shipped mavctl/tuned.json)."""
-    from mavctl.tune import load_tuned
+    """One entry per controller tuned by ``mavctl tune`` (the shipped mavctl/study/tuned.json)."""
+    from mavctl.study.tune import load_tuned
 
     out = []
     for name, res in load_tuned().get("controllers", {}).items():
@@ -1156,7 +1156,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     judge says some failed (0 with --allow-failed), 1 when a run could not complete, 2 on
     bad usage (mavctl.exitcodes)."""
     from mavctl.errors import MavctlError, UsageError
-    from mavctl.report import write_report
+    from mavctl.study.report import write_report
 
     args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
     try:

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from mavctl.link.session import BridgeSession
-from mavctl.runner import RunSpec, make_session, run_metrics
+from mavctl.run.runner import RunSpec, make_session, run_metrics
 from sitl_plant.vehicle import Vehicle, VehicleConfig, plant_params_for
 
 
@@ -48,8 +48,8 @@ def run_inprocess(
     fly prepared endpoints (signing keys, instrumented codecs).
     """
     if spec.scenario.link.active:
-        # link faults: the same loop through a simulated network (mavctl.netloop)
-        from mavctl.netloop import run_simulated
+        # link faults: the same loop through a simulated network (mavctl.run.netloop)
+        from mavctl.run.netloop import run_simulated
 
         r = run_simulated(spec, spec.scenario.link, session=session, vehicle=vehicle)
         return LoopResult(spec, r.session, r.vehicle, r.wall_s, r.metrics)
