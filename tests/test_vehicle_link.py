@@ -1,4 +1,4 @@
-"""The mappings of `mavctl run` towards a real autopilot (mavctl.vehicle_link), pure: the
+"""The mappings of `mavctl run` towards a real autopilot (mavctl.run.vehicle_link), pure: the
 AQCSM gain bound from the loop's delay, and the model of ArduCopter's onboard attitude
 target that a body-rate setpoint moves."""
 
@@ -19,8 +19,8 @@ from mavctl.frames import (
     quat_to_rotation_vector,
 )
 from mavctl.link import codec
-from mavctl.runner import RunSpec, make_session
-from mavctl.vehicle_link import (
+from mavctl.run.runner import RunSpec, make_session
+from mavctl.run.vehicle_link import (
     ARDUCOPTER_SITL_QUAD,
     OnboardTargetSession,
     delay_bounded_alpha_max,
