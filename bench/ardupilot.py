@@ -274,6 +274,14 @@ def main(argv: list[str] | None = None) -> int:
         help="fly also with these extra `mavctl run` arguments (space-separated), cells "
         "named 'controller @LABEL' (repeatable)",
     )
+    p.add_argument(
+        "--with",
+        dest="with_args",
+        default="",
+        metavar="ARGS",
+        help="extra `mavctl run` arguments (space-separated) for every flight, e.g. "
+        "'--delay-bound off'",
+    )
     p.add_argument("--out", type=Path, help=f"default {RESULTS}")
     args = p.parse_args(argv)
     reps = 1 if args.quick else args.reps
@@ -284,6 +292,9 @@ def main(argv: list[str] | None = None) -> int:
     for v in args.variant:
         name, _, extra = v.partition("=")
         variants[name] = tuple(extra.split())
+    if args.with_args:
+        extra = tuple(args.with_args.split())
+        variants = {k: (*v, *extra) for k, v in variants.items()}
     if args.controllers:
         controllers = tuple(c.strip() for c in args.controllers.split(",") if c.strip())
     axes = tuple(a.strip() for a in args.axes.split(",") if a.strip())
