@@ -35,7 +35,8 @@ from pathlib import Path
 from typing import Any
 
 from bench.common import machine
-from mavctl import accel, sitl
+from mavctl import accel
+from mavctl.run import sitl
 from mavctl.run.runner import RunSpec, make_session, run_metrics
 from sitl_plant.scenario import load_scenario
 
