@@ -172,15 +172,20 @@ def run_controller(spec: CampaignSpec, sample: Sample, controller: str) -> Row:
         row["failure"] = f"link failed: {exc}"
         return row  # not flown: no verdict
     except Exception as exc:  # a failure of this sample, not of the campaign
-        what = blow_up(exc)
-        if what is not None:
-            row["failure"] = f"diverged: {what} ({exc})"
-        else:
-            row["failure"] = f"exception: {type(exc).__name__}: {exc}"
-        row["verdict"] = "failed"
-        row["verdict_reasons"] = row["failure"]
-        return row
+        return raised_row(row, exc)
     return fill_row(spec, row, sample, metrics)
+
+
+def raised_row(row: Row, exc: Exception) -> Row:
+    """``row`` for a run that ended with ``exc``: a failure, judged failed."""
+    what = blow_up(exc)
+    if what is not None:
+        row["failure"] = f"diverged: {what} ({exc})"
+    else:
+        row["failure"] = f"exception: {type(exc).__name__}: {exc}"
+    row["verdict"] = "failed"
+    row["verdict_reasons"] = row["failure"]
+    return row
 
 
 def run_spec(spec: CampaignSpec, sample: Sample, controller: str) -> Any:
@@ -253,11 +258,14 @@ def run_samples_batched(spec: CampaignSpec, samples: Sequence[Sample]) -> tuple[
             groups.setdefault((run.control_rate_hz, run.physics_rate_hz), []).append((sample, run))
         for group in groups.values():
             flight = fly([run for _, run in group])
-            for (sample, _), record in zip(group, flight.metrics, strict=True):
-                if record is None:
-                    continue
+            for (sample, _), record, exc in zip(group, flight.metrics, flight.raised, strict=True):
                 row = _blank_row(spec, sample, controller)
-                rows[(sample.index, controller)] = fill_row(spec, row, sample, record)
+                if record is not None:
+                    rows[(sample.index, controller)] = fill_row(spec, row, sample, record)
+                elif exc is not None:  # what its scalar run raises, at the same step
+                    rows[(sample.index, controller)] = raised_row(row, exc)
+                else:
+                    continue  # flown alone on the message path below
                 batched += 1
     out = []
     for sample in samples:

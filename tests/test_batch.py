@@ -17,7 +17,7 @@ import pytest
 from mavctl.batch import simulate_batch
 from mavctl.batch.engine import OUTPUTS, BatchUnsupported, fly, supports
 from mavctl.campaign import build_sample, judge, load_campaign, run_controller
-from mavctl.campaign_exec import run_samples_batched
+from mavctl.campaign_exec import _blank_row, raised_row, run_samples_batched, run_spec
 from mavctl.loop import run_inprocess
 from mavctl.runner import RunSpec, trace_arrays
 from sitl_plant.scenario import Disturbance, SensorNoise, bundled_scenarios, load_scenario
@@ -129,3 +129,21 @@ def test_what_needs_the_message_path_is_refused() -> None:
         fly([RunSpec(sc, output="attitude-target")])
     with pytest.raises(ValueError, match="one of each"):
         simulate_batch([sc, sc], "aqcsm", [{}])
+
+
+def test_a_run_whose_attitude_blows_up_ends_as_its_scalar_run_does() -> None:
+    # Sample 59 of paper-robustness: AQCSM spins the vehicle up until the session refuses
+    # its telemetry (held on its last command), then the rates overflow float32 (sent as
+    # inf, still refused) and the attitude quaternion degenerates in RK4.
+    spec = load_campaign("paper-robustness")
+    sample = build_sample(spec, 59)
+    flight = fly([run_spec(spec, sample, "aqcsm")])
+    assert flight.metrics == [None]
+    exc = flight.raised[0]
+    assert exc is not None
+    rows, batched = run_samples_batched(dataclasses.replace(spec, controllers=("aqcsm",)), [sample])
+    assert batched == 1
+    want = run_controller(spec, sample, "aqcsm")
+    assert want["failure"].startswith("diverged: attitude blew up")
+    assert rows == [want]
+    assert want == raised_row(_blank_row(spec, sample, "aqcsm"), exc)

@@ -13,14 +13,21 @@ samples, for every vehicle at once:
    the period, and integrates one period (RK4, the physics rate).
 
 The run ends at the first sample at or after the scenario's duration, like the session.
-A vehicle the scalar path would treat specially (telemetry refused as implausible, a
-non-finite or overflowing value, pitch at ±90°) is taken off the batch and reported as
-``None``: ``simulate_batch`` then flies it on the message path, so what it says is the
-scalar path's, exception included.
+Telemetry the session refuses as implausible (a value beyond float32 is sent as ±inf and
+refused too) is answered with the last command (``session._hold``): the vehicle is *held*,
+its command repeated, while its telemetry stays refused. A held vehicle whose attitude
+quaternion then degenerates in RK4 is reported with the very exception the scalar path
+raises there (``Flight.raised``; the state up to that step is the scalar path's). A
+vehicle the batch cannot follow further (telemetry refused on the first sample, accepted
+again after a hold, still held at its end, a non-finite command, sensor noise on a
+non-finite attitude) is taken off the batch and reported as ``None``:
+``simulate_batch`` then flies it on the message path, so what it says is the scalar
+path's, exception included.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Mapping, Sequence
@@ -40,7 +47,6 @@ from mavctl.runner import RunSpec, axes_metrics, judge_record, make_session
 from sitl_plant.scenario import Scenario
 from sitl_plant.vehicle import CONTROL_LIMIT, plant_params_for
 
-FLOAT32_MAX = float(np.finfo(np.float32).max)
 OUTPUTS = ("torque", "motors")
 
 
@@ -77,11 +83,6 @@ class BatchTrace:
 def _f32(a: F64) -> F64:
     with np.errstate(over="ignore", invalid="ignore"):
         return a.astype(np.float32).astype(np.float64)
-
-
-def _representable(a: F64) -> np.ndarray:
-    """Finite and within float32 (``struct.pack('<f')`` refuses the rest)."""
-    return np.isfinite(a) & (np.abs(a) <= FLOAT32_MAX)
 
 
 class _Disturbances:
@@ -196,6 +197,9 @@ class Flight:
     active: np.ndarray  # True: the vehicle flew to the end in the batch
     wall_s: float  # the whole flight, metrics included
     loop_s: float  # the stepping alone
+    # per vehicle that left the batch: the exception its scalar run raises at the step it
+    # left, when the batch knows it for certain (the RK4 quaternion check), else None
+    raised: list[Exception | None] = dataclasses.field(default_factory=list)
 
 
 def fly(specs: Sequence[RunSpec], *, keep_rates: bool = False) -> Flight:
@@ -267,23 +271,44 @@ def fly(specs: Sequence[RunSpec], *, keep_rates: bool = False) -> Flight:
         saturated=np.zeros(shape, dtype=bool),
     )
     active = np.ones(n, dtype=bool)
+    raised: list[Exception | None] = [None] * n
+    held = np.zeros(n, dtype=bool)  # flying on a repeated command (refused telemetry)
     a_lim = sessionmod.ANGLE_LIMIT_RAD
     r_lim = sessionmod.RATE_LIMIT_RAD_S
     limits = np.array([a_lim, sessionmod.PITCH_LIMIT_RAD, a_lim, r_lim, r_lim, r_lim])[:, None]
     with np.errstate(all="ignore"):  # vehicles that left the batch may overflow
         for k, t in enumerate(times):
+            live = k <= last_k  # vehicles whose session has not ended
             if k > 0:
                 plant.step()
+                gone = (active | held) & live & plant.degenerated
+                if gone.any():
+                    # the scalar path's RK4 raises here, on the same state: say what it says
+                    for v in np.flatnonzero(gone).tolist():
+                        norm = float(plant.degenerate_norm[v])
+                        raised[v] = ValueError(
+                            f"attitude quaternion degenerated during integration (norm {norm!r})"
+                        )
+                    held &= ~gone
             if noise.active:
                 reading = noise.reading(plant, k)
             else:
                 reading = plant.true_reading()
             roll, pitch, yaw, p, q, r = reading
             raw = np.array((roll, pitch, wrap_pi(yaw), p, q, r))
-            # what the codec can pack, then the session's plausibility limits (NaN fails)
-            ok = _representable(raw).all(axis=0)
+            # the codec's float32 (a value beyond float32 goes out as +-inf), then the
+            # session's plausibility limits (NaN and inf fail)
             m6 = _f32(raw)
-            ok &= (np.abs(m6) <= limits).all(axis=0)
+            ok = (np.abs(m6) <= limits).all(axis=0)
+            if k > 0:
+                # Telemetry the session refuses is answered with the last command again and
+                # never reaches the controller (session._hold). Such a vehicle is held: its
+                # command stays, and it stays held while refused; telemetry accepted again
+                # (the controller resumes) or its session's end while held take it off the
+                # batch (the message path flies it).
+                refused = ~ok & ~plant.blown & live
+                held &= refused
+                held |= active & refused
             m = [m6[0], m6[1], m6[2], m6[3], m6[4], m6[5]]
             ref, ref_rate = refs.at(t)
             dist_now = dist.at(t)  # also what the period from this sample on is flown with
@@ -308,19 +333,24 @@ def fly(specs: Sequence[RunSpec], *, keep_rates: bool = False) -> Flight:
             if tr.sigma_dot is not None:
                 sd = getattr(ctl, "sigma_dot", None)
                 tr.sigma_dot[k] = sd if sd is not None else np.nan
-            if k == samples - 1 or not active.any():
+            held &= k < last_k  # held at its session's end: the message path flies it
+            if k == samples - 1 or not (active | held).any():
                 break  # the end, or every vehicle has left the batch
             # the command, through the link and the vehicle
             tq = np.where(active, torque_rows, 0.0)
             if use_motors:
                 thrusts = _mix(airframe, [tq[0], tq[1], tq[2]], hover_n)
                 outputs = _f32(np.minimum(np.maximum(thrusts * inv_fmax_nominal, 0.0), 1.0))
-                plant.motor_cmd = np.minimum(np.maximum(outputs, 0.0), 1.0) * plant.fmax
+                cmd = np.minimum(np.maximum(outputs, 0.0), 1.0) * plant.fmax
+                plant.motor_cmd = np.where(held, plant.motor_cmd, cmd) if held.any() else cmd
             else:
                 c = _f32(tq / fs)
                 active &= (np.abs(c) <= CONTROL_LIMIT).all(axis=0)
                 c = np.where(c > 1.0, 1.0, np.where(c < -1.0, -1.0, c))
-                plant.torque = c * fs
+                if held.any():
+                    plant.torque = np.where(held, plant.torque, c * fs)
+                else:
+                    plant.torque = c * fs
             plant.disturbance = dist_now
     wall = time.perf_counter() - wall0
     loop_s = wall
@@ -342,7 +372,7 @@ def fly(specs: Sequence[RunSpec], *, keep_rates: bool = False) -> Flight:
         }
         mask = disturbed[:end, :, v] if spec.scenario.disturbances else None
         metrics.append(_record(spec, arr, mask, wall / n))
-    return Flight(metrics, tr, active, time.perf_counter() - wall0, loop_s)
+    return Flight(metrics, tr, active, time.perf_counter() - wall0, loop_s, raised)
 
 
 def _record(
@@ -432,8 +462,13 @@ def simulate_batch(
     results: list[VehicleResult | None] = [None] * len(specs)
     for ix in groups.values():
         flight = fly([specs[v] for v in ix])
-        for v, rec in zip(ix, flight.metrics, strict=True):
-            results[v] = VehicleResult(rec, None, "batch") if rec is not None else _scalar(specs[v])
+        for j, (v, rec) in enumerate(zip(ix, flight.metrics, strict=True)):
+            if rec is not None:
+                results[v] = VehicleResult(rec, None, "batch")
+            elif (exc := flight.raised[j]) is not None:
+                results[v] = VehicleResult(None, f"{type(exc).__name__}: {exc}", "batch")
+            else:
+                results[v] = _scalar(specs[v])
     return [r for r in results if r is not None]
 
 

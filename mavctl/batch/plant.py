@@ -141,6 +141,10 @@ class BatchPlant:
             x[7:11] = motors
         self.x = x
         self.blown = np.zeros(n, dtype=bool)
+        # vehicles whose first trouble was the RK4 quaternion check, and the norm it saw:
+        # the scalar path raises there (sitl_plant.integrator), with that norm in its message
+        self.degenerated = np.zeros(n, dtype=bool)
+        self.degenerate_norm = np.zeros(n)
         # the held input of the period (set by the engine before each step)
         self.torque = np.zeros((3, n))
         self.motor_cmd = np.zeros((4, n))
@@ -239,6 +243,10 @@ class BatchPlant:
                 norm = np.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
             ok = (norm > 0.0) & np.isfinite(norm)
             if not ok.all():
+                new = ~ok & ~self.blown
+                if new.any():
+                    self.degenerated |= new
+                    self.degenerate_norm = np.where(new, norm, self.degenerate_norm)
                 self.blown |= ~ok
                 norm = np.where(ok, norm, 1.0)
             inv_n = 1.0 / norm
