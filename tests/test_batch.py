@@ -15,11 +15,13 @@ import numpy as np
 import pytest
 
 from mavctl.batch import simulate_batch
+from mavctl.batch.analysis import axes_metrics_batch, judge_batch
 from mavctl.batch.engine import OUTPUTS, BatchUnsupported, fly, supports
 from mavctl.campaign import build_sample, judge, load_campaign, run_controller
 from mavctl.campaign_exec import _blank_row, raised_row, run_samples_batched, run_spec
+from mavctl.judge import judge_arrays
 from mavctl.loop import run_inprocess
-from mavctl.runner import RunSpec, trace_arrays
+from mavctl.runner import RunSpec, _steps, axes_metrics, trace_arrays
 from sitl_plant.scenario import Disturbance, SensorNoise, bundled_scenarios, load_scenario
 
 TOLERANCE = 1e-9
@@ -147,3 +149,46 @@ def test_a_run_whose_attitude_blows_up_ends_as_its_scalar_run_does() -> None:
     assert want["failure"].startswith("diverged: attitude blew up")
     assert rows == [want]
     assert want == raised_row(_blank_row(spec, sample, "aqcsm"), exc)
+
+
+def test_the_analysis_across_vehicles_is_the_scalar_metrics_and_judge() -> None:
+    # Every bundled lockstep scenario (different timelines, steps and thresholds) in one
+    # batch, plus edited copies of its traces that reach the judge's other branches: a
+    # non-finite sample (judged before it), an inversion, a long saturation, a stricter
+    # threshold, a vehicle whose disturbance never acts.
+    names = _lockstep_scenarios()["torque"]
+    specs = [RunSpec(_short(n), controller="aqcsm") for n in names]
+    flight = fly(specs)
+    tr = flight.trace
+    base = len(specs)
+    cols = {
+        "angle_rad": tr.angle_rad,
+        "ref_rad": tr.ref_rad,
+        "rate_rad_s": tr.rate_rad_s,
+        "torque_nm": tr.torque_nm,
+        "sigma": tr.sigma,
+        "alpha": tr.alpha,
+        "saturated": tr.saturated,
+    }
+    arr: dict[str, Any] = {k: np.concatenate([v, v[:, :, :4]], axis=2) for k, v in cols.items()}
+    arr["time_s"] = tr.time_s
+    arr["angle_rad"][300:, 0, base] = np.nan
+    arr["angle_rad"][400:700, 0, base + 1] = 2.0
+    arr["saturated"][:, 1, base + 2] = True
+    dist = np.concatenate([tr.angle_rad != 0.0, np.zeros_like(tr.angle_rad[:, :, :4], bool)], 2)
+    thresholds = [specs[v % base].scenario.judge_thresholds() for v in range(base + 4)]
+    thresholds[base + 3] = dataclasses.replace(thresholds[base + 3], deviation_degraded_deg=0.1)
+    steps = [tuple(_steps(specs[v % base].scenario)) for v in range(base + 4)]
+    verdicts: set[str] = set()
+    for key in set(steps):
+        sel = [v for v in range(base + 4) if steps[v] == key]
+        got_axes = axes_metrics_batch(key, arr, sel)
+        got = judge_batch(arr, sel, disturbed=dist, thresholds=[thresholds[v] for v in sel])
+        for r, v in enumerate(sel):
+            one = {k: (a if k == "time_s" else a[:, :, v]) for k, a in arr.items()}
+            # repr: every float to its last bit, and a NaN equal to a NaN
+            assert repr(got_axes[r]) == repr(axes_metrics(specs[v % base].scenario, one))
+            want = judge_arrays(one, disturbed=dist[:, :, v], thresholds=thresholds[v])
+            assert repr(got[r].as_dict()) == repr(want.as_dict())
+            verdicts.add(want.verdict)
+    assert verdicts == {"ok", "degraded", "failed"}

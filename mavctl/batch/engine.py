@@ -37,13 +37,14 @@ from typing import Any
 import numpy as np
 
 from mavctl.airframe import _mixing
+from mavctl.batch.analysis import axes_metrics_batch, judge_batch
 from mavctl.batch.controllers import Blown, batch_controller
 from mavctl.batch.plant import F64, BatchPlant, SensorNoiseTable, wrap_pi
 from mavctl.control.base import AXES
 from mavctl.errors import UsageError
-from mavctl.judge import judge_arrays
+from mavctl.judge import Judgement
 from mavctl.link import session as sessionmod
-from mavctl.runner import RunSpec, axes_metrics, judge_record, make_session
+from mavctl.runner import RunSpec, _steps, judge_record, make_session
 from sitl_plant.scenario import Scenario
 from sitl_plant.vehicle import CONTROL_LIMIT, plant_params_for
 
@@ -352,38 +353,48 @@ def fly(specs: Sequence[RunSpec], *, keep_rates: bool = False) -> Flight:
                 else:
                     plant.torque = c * fs
             plant.disturbance = dist_now
-    wall = time.perf_counter() - wall0
-    loop_s = wall
-    metrics: list[dict[str, Any] | None] = []
-    for v, spec in enumerate(specs):
-        if not active[v]:
-            metrics.append(None)
-            continue
-        end = int(last_k[v]) + 1
+    loop_s = time.perf_counter() - wall0
+    metrics: list[dict[str, Any] | None] = [None] * n
+    # the analysis across vehicles, per group of one time base and one step per axis
+    groups: dict[Any, list[int]] = {}
+    for v in np.flatnonzero(active).tolist():
+        key = (int(last_k[v]) + 1, tuple(_steps(scenarios[v])))
+        groups.setdefault(key, []).append(v)
+    for (end, steps), ix in groups.items():
+        sel = np.array(ix, dtype=np.intp)
         arr = {
             "time_s": t_arr[:end],
-            "angle_rad": tr.angle_rad[:end, :, v],
-            "ref_rad": tr.ref_rad[:end, :, v],
-            "torque_nm": tr.torque_nm[:end, :, v],
-            "sigma": tr.sigma[:end, :, v],
-            "alpha": tr.alpha[:end, :, v],
-            "saturated": tr.saturated[:end, :, v],
-            "rate_rad_s": tr.rate_rad_s[:end, :, v],
+            "angle_rad": tr.angle_rad[:end],
+            "ref_rad": tr.ref_rad[:end],
+            "torque_nm": tr.torque_nm[:end],
+            "sigma": tr.sigma[:end],
+            "alpha": tr.alpha[:end],
+            "saturated": tr.saturated[:end],
+            "rate_rad_s": tr.rate_rad_s[:end],
         }
-        mask = disturbed[:end, :, v] if spec.scenario.disturbances else None
-        metrics.append(_record(spec, arr, mask, wall / n))
+        axes = axes_metrics_batch(steps, arr, sel)
+        # where no disturbance acts the mask is all False: the judge reads that as it
+        # reads no mask (no disturbance deviation)
+        judgements = judge_batch(
+            arr,
+            sel,
+            disturbed=disturbed[:end],
+            thresholds=[specs[v].scenario.judge_thresholds() for v in ix],
+        )
+        for row, v in enumerate(ix):
+            metrics[v] = _record(specs[v], t_arr[:end], axes[row], judgements[row], loop_s / n)
     return Flight(metrics, tr, active, time.perf_counter() - wall0, loop_s, raised)
 
 
 def _record(
-    spec: RunSpec, arr: Mapping[str, Any], disturbed: np.ndarray | None, wall_s: float
+    spec: RunSpec, t: F64, axes: dict[str, Any], judgement: Judgement, wall_s: float
 ) -> dict[str, Any]:
     """The metrics record ``run_metrics`` makes, for the parts a batched run has: the axes
     and the flight judge's verdict (``runner.judge_run`` with the disturbance mask computed
     in the batch, the same booleans as ``runner.disturbed_mask``; no link health in
     lockstep)."""
-    steps = len(arr["time_s"])
-    duration = float(arr["time_s"][-1]) if steps else 0.0
+    steps = len(t)
+    duration = float(t[-1]) if steps else 0.0
     record: dict[str, Any] = {
         "scenario": spec.scenario.name,
         "controller": spec.controller,
@@ -396,12 +407,9 @@ def _record(
         "wall_s": wall_s,
         "realtime_factor": (duration / wall_s) if wall_s > 0 else None,
         "engine": "batch",
-        "axes": axes_metrics(spec.scenario, arr),
+        "axes": axes,
         "link": {"rejected_values": 0},
     }
-    judgement = judge_arrays(
-        arr, disturbed=disturbed, health=None, thresholds=spec.scenario.judge_thresholds()
-    )
     judge_record(record, judgement)
     return record
 
