@@ -18,10 +18,10 @@ from mavctl.batch import simulate_batch
 from mavctl.batch.analysis import axes_metrics_batch, judge_batch
 from mavctl.batch.engine import OUTPUTS, BatchUnsupported, fly, supports
 from mavctl.campaign import build_sample, judge, load_campaign, run_controller
-from mavctl.campaign_exec import _blank_row, raised_row, run_samples_batched, run_spec
+from mavctl.campaign.execute import _blank_row, raised_row, run_samples_batched, run_spec
 from mavctl.judge import judge_arrays
-from mavctl.loop import run_inprocess
-from mavctl.runner import RunSpec, _steps, axes_metrics, trace_arrays
+from mavctl.run.loop import run_inprocess
+from mavctl.run.runner import RunSpec, _steps, axes_metrics, trace_arrays
 from sitl_plant.scenario import Disturbance, SensorNoise, bundled_scenarios, load_scenario
 
 TOLERANCE = 1e-9
