@@ -115,8 +115,25 @@ class _Disturbances:
                 phase[v] = d.phase_rad
             self.slots.append((kind, torque, start, end, has_end, freq, phase))
         self.n = n
+        # Without sines the sum is constant between two consecutive start/end times: it is
+        # computed once per such stretch (the same sum; every off/on test answers alike
+        # throughout the stretch).
+        self.steady = all(not (slot[0] == 3).any() for slot in self.slots)
+        times = [slot[2] for slot in self.slots] + [slot[3][slot[4]] for slot in self.slots]
+        self.breaks = np.unique(np.concatenate(times)) if times else np.zeros(0)
+        self._stretch = -1
+        self._value = np.zeros((3, n))
 
     def at(self, t_s: float) -> F64:
+        if self.steady:
+            stretch = int(np.searchsorted(self.breaks, t_s, side="right"))
+            if stretch != self._stretch:
+                self._stretch = stretch
+                self._value = self._sum(t_s)
+            return self._value
+        return self._sum(t_s)
+
+    def _sum(self, t_s: float) -> F64:
         x = np.zeros((3, self.n))
         for kind, torque, start, end, has_end, freq, phase in self.slots:
             off = (t_s < start) | (has_end & (t_s >= end))
@@ -140,13 +157,23 @@ class _References:
         self.groups = [(self.first[k], np.array(ix)) for k, ix in groups.items()]
         self.n = len(scenarios)
         self.single = len(self.groups) == 1
+        self._last_key: Any = None
+        self._last: tuple[F64, F64] = (np.zeros((3, 0)), np.zeros((3, 0)))
 
     def at(self, t_s: float) -> tuple[F64, F64]:
         if self.single:
             sc = self.groups[0][0]
-            ref = np.array(sc.reference_at(t_s), dtype=np.float64)[:, None]
-            rate = np.array(sc.reference_rate_at(t_s), dtype=np.float64)[:, None]
-            return np.broadcast_to(ref, (3, self.n)), np.broadcast_to(rate, (3, self.n))
+            both = np.array((sc.reference_at(t_s), sc.reference_rate_at(t_s)), dtype=np.float64)
+            key = both.tobytes()  # bit for bit (-0.0 is not 0.0)
+            if key != self._last_key:  # steps: the arrays change only at a step
+                self._last_key = key
+                ref = both[0][:, None]
+                rate = both[1][:, None]
+                self._last = (
+                    np.broadcast_to(ref, (3, self.n)),
+                    np.broadcast_to(rate, (3, self.n)),
+                )
+            return self._last
         ref = np.zeros((3, self.n))
         rate = np.zeros((3, self.n))
         for sc, ix in self.groups:
@@ -203,8 +230,69 @@ class Flight:
     raised: list[Exception | None] = dataclasses.field(default_factory=list)
 
 
+class _Mixed:
+    """Several batched controllers over consecutive runs of one batch (one plant for all):
+    each updates its own slice of the vehicles, views of the batch's arrays."""
+
+    def __init__(self, parts: list[tuple[slice, Any]], n: int) -> None:
+        self.parts = parts
+        self.n = n
+
+    def update(
+        self, now_s: float, m: Sequence[F64], ref: F64, ref_rate: F64, blown: np.ndarray
+    ) -> tuple[list[F64], list[F64]]:
+        torque = [np.empty(self.n) for _ in range(3)]
+        sigma = [np.empty(self.n) for _ in range(3)]
+        for sl, ctl in self.parts:
+            tq, sg = ctl.update(now_s, [x[sl] for x in m], ref[:, sl], ref_rate[:, sl], blown[sl])
+            for i in range(3):
+                torque[i][sl] = tq[i]
+                sigma[i][sl] = sg[i]
+        return torque, sigma
+
+    def columns(self) -> tuple[list[F64], list[np.ndarray]]:
+        alpha = [np.empty(self.n) for _ in range(3)]
+        sat = [np.empty(self.n, dtype=bool) for _ in range(3)]
+        for sl, ctl in self.parts:
+            a, s = ctl.columns()
+            for i in range(3):
+                alpha[i][sl] = a[i]
+                sat[i][sl] = s[i]
+        return alpha, sat
+
+    @property
+    def sigma_dot(self) -> list[F64]:
+        out = [np.full(self.n, np.nan) for _ in range(3)]
+        for sl, ctl in self.parts:
+            sd = getattr(ctl, "sigma_dot", None)
+            if sd is not None:
+                for i in range(3):
+                    out[i][sl] = sd[i]
+        return out
+
+
+def _controller_key(ctl: Any) -> Any:
+    """Controllers with the same key form one batched controller (one law and variant)."""
+    prm = getattr(ctl, "params", None)
+    fields = tuple(getattr(prm, f, None) for f in ("variant", "kinematics", "adapt"))
+    return (type(ctl).__name__, fields)
+
+
+def _batched_controllers(controllers: Sequence[Any]) -> Any:
+    """One batched controller, or a ``_Mixed`` one per run of consecutive equal keys."""
+    keys = [_controller_key(c) for c in controllers]
+    parts: list[tuple[slice, Any]] = []
+    start = 0
+    for v in range(1, len(keys) + 1):
+        if v == len(keys) or keys[v] != keys[start]:
+            parts.append((slice(start, v), batch_controller(controllers[start:v])))
+            start = v
+    return parts[0][1] if len(parts) == 1 else _Mixed(parts, len(keys))
+
+
 def fly(specs: Sequence[RunSpec], *, keep_rates: bool = False) -> Flight:
-    """Fly ``specs`` (one controller, output and rates for all) together; see the module."""
+    """Fly ``specs`` (one output and rate for all; any controllers, each law's runs best
+    consecutive) together, one plant for all; see the module."""
     for spec in specs:
         why = supports(spec)
         if why is not None:
@@ -212,22 +300,17 @@ def fly(specs: Sequence[RunSpec], *, keep_rates: bool = False) -> Flight:
     first = specs[0]
     for spec in specs:
         if (
-            (spec.controller, spec.output, spec.control_rate_hz, spec.physics_rate_hz)
-            != (
-                first.controller,
-                first.output,
-                first.control_rate_hz,
-                first.physics_rate_hz,
-            )
+            (spec.output, spec.control_rate_hz, spec.physics_rate_hz)
+            != (first.output, first.control_rate_hz, first.physics_rate_hz)
             or spec.torque_full_scale_nm != first.torque_full_scale_nm
             or spec.airframe != first.airframe
         ):
-            raise BatchUnsupported("a batch flies one controller, output and rate")
+            raise BatchUnsupported("a batch flies one output and rate")
     wall0 = time.perf_counter()
     n = len(specs)
     scenarios = [s.scenario for s in specs]
     sessions = [make_session(s) for s in specs]
-    ctl = batch_controller([s.controller for s in sessions])
+    ctl = _batched_controllers([s.controller for s in sessions])
     period_us = round(1e6 / first.control_rate_hz)
     period_s = period_us * 1e-6
     use_motors = first.output == "motors"
@@ -482,10 +565,7 @@ def simulate_batch(
 
 def _shape_key(spec: RunSpec) -> Any:
     """Runs with the same key share one batch (one variant, kinematics, ... of the law)."""
-    ctl = make_session(spec).controller
-    prm = getattr(ctl, "params", None)
-    fields = tuple(getattr(prm, f, None) for f in ("variant", "kinematics", "adapt"))
-    return (type(ctl).__name__, fields)
+    return _controller_key(make_session(spec).controller)
 
 
 def _scalar(spec: RunSpec) -> VehicleResult:

@@ -40,8 +40,9 @@ DIVERGED_ERROR_DEG = 30.0
 BATCH_ATTEMPTS = 2
 # Largest number of samples in a batch (bounds the work lost to a dying worker).
 MAX_BATCH = 8
-# Largest batch of samples the batched engine flies together (its traces take about 0.6 MB
-# per vehicle for 5 s at 1 kHz).
+# Largest batch of samples the batched engine flies together, every controller of a sample
+# in the same batch (its traces take about 0.75 MB per vehicle for 5 s at 1 kHz: 500
+# samples of three controllers about 1.1 GB).
 MAX_ENGINE_BATCH = 500
 ENGINES = ("auto", "batch", "scalar")
 
@@ -237,36 +238,37 @@ def batchable(spec: CampaignSpec) -> bool:
 
 
 def run_samples_batched(spec: CampaignSpec, samples: Sequence[Sample]) -> tuple[list[Row], int]:
-    """The rows of ``samples`` (every controller), each controller's runs flown together by
-    the batched engine; a run that leaves the batch (or cannot join it) is flown alone by
-    ``run_controller``, so its row is the message path's. Returns the rows and how many
-    runs the batch flew."""
+    """The rows of ``samples`` (every controller), flown together by the batched engine:
+    every controller's runs in one batch (one plant for all; each controller steps its own
+    consecutive vehicles), per control and physics rate. A run that leaves the batch (or
+    cannot join it) is flown alone by ``run_controller``, so its row is the message path's.
+    Returns the rows and how many runs the batch flew."""
     from mavctl.batch.engine import fly, supports
 
     rows: dict[tuple[int, str], Row] = {}
     batched = 0
+    groups: dict[Any, list[tuple[Sample, str, Any]]] = {}
     for controller in spec.controllers:
-        members = []
         for sample in samples:
             if sample.invalid:
                 continue
             run = run_spec(spec, sample, controller)
             if supports(run) is None:
-                members.append((sample, run))
-        groups: dict[Any, list[tuple[Sample, Any]]] = {}
-        for sample, run in members:
-            groups.setdefault((run.control_rate_hz, run.physics_rate_hz), []).append((sample, run))
-        for group in groups.values():
-            flight = fly([run for _, run in group])
-            for (sample, _), record, exc in zip(group, flight.metrics, flight.raised, strict=True):
-                row = _blank_row(spec, sample, controller)
-                if record is not None:
-                    rows[(sample.index, controller)] = fill_row(spec, row, sample, record)
-                elif exc is not None:  # what its scalar run raises, at the same step
-                    rows[(sample.index, controller)] = raised_row(row, exc)
-                else:
-                    continue  # flown alone on the message path below
-                batched += 1
+                key = (run.control_rate_hz, run.physics_rate_hz)
+                groups.setdefault(key, []).append((sample, controller, run))
+    for group in groups.values():
+        flight = fly([run for _, _, run in group])
+        for (sample, controller, _), record, exc in zip(
+            group, flight.metrics, flight.raised, strict=True
+        ):
+            row = _blank_row(spec, sample, controller)
+            if record is not None:
+                rows[(sample.index, controller)] = fill_row(spec, row, sample, record)
+            elif exc is not None:  # what its scalar run raises, at the same step
+                rows[(sample.index, controller)] = raised_row(row, exc)
+            else:
+                continue  # flown alone on the message path below
+            batched += 1
     out = []
     for sample in samples:
         for controller in spec.controllers:
