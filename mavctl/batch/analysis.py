@@ -253,10 +253,10 @@ def _all(arr: Mapping[str, Any]) -> npt.NDArray[np.intp]:
 def _rows(a: Any, i: int, sel: npt.NDArray[np.intp]) -> Any:
     """Axis ``i`` of a (samples, 3, vehicles) trace column, vehicles ``sel``, as a
     C-contiguous (N, samples) array."""
-    col = a[:, i, :]
-    if len(sel) != col.shape[1] or not np.array_equal(sel, np.arange(col.shape[1])):
-        col = col[:, sel]
-    return np.ascontiguousarray(col.T)
+    rows = a[:, i, :].T
+    if len(sel) != rows.shape[0] or not np.array_equal(sel, np.arange(rows.shape[0])):
+        return rows[sel]  # gathered into a new C-contiguous array
+    return np.ascontiguousarray(rows)
 
 
 def _argmax_rows(t: F64, v: F64, mask: B | None = None) -> list[tuple[Any, Any]]:

@@ -49,6 +49,10 @@ from sitl_plant.scenario import Scenario
 from sitl_plant.vehicle import CONTROL_LIMIT, plant_params_for
 
 OUTPUTS = ("torque", "motors")
+# Vehicles analysed together after the flight: the analysis holds about fifteen
+# (vehicles, samples) arrays at once, so this bounds its memory (5 MB per array for a
+# 5-s flight at 1 kHz) and keeps its temporaries small enough to be reused, not mapped anew.
+ANALYSIS_CHUNK = 128
 
 
 class BatchUnsupported(UsageError):
@@ -443,30 +447,47 @@ def fly(specs: Sequence[RunSpec], *, keep_rates: bool = False) -> Flight:
     for v in np.flatnonzero(active).tolist():
         key = (int(last_k[v]) + 1, tuple(_steps(scenarios[v])))
         groups.setdefault(key, []).append(v)
-    for (end, steps), ix in groups.items():
-        sel = np.array(ix, dtype=np.intp)
-        arr = {
-            "time_s": t_arr[:end],
-            "angle_rad": tr.angle_rad[:end],
-            "ref_rad": tr.ref_rad[:end],
-            "torque_nm": tr.torque_nm[:end],
-            "sigma": tr.sigma[:end],
-            "alpha": tr.alpha[:end],
-            "saturated": tr.saturated[:end],
-            "rate_rad_s": tr.rate_rad_s[:end],
-        }
-        axes = axes_metrics_batch(steps, arr, sel)
-        # where no disturbance acts the mask is all False: the judge reads that as it
-        # reads no mask (no disturbance deviation)
-        judgements = judge_batch(
-            arr,
-            sel,
-            disturbed=disturbed[:end],
-            thresholds=[specs[v].scenario.judge_thresholds() for v in ix],
-        )
-        for row, v in enumerate(ix):
-            metrics[v] = _record(specs[v], t_arr[:end], axes[row], judgements[row], loop_s / n)
+    for (end, steps), members in groups.items():
+        for c0 in range(0, len(members), ANALYSIS_CHUNK):
+            ix = members[c0 : c0 + ANALYSIS_CHUNK]
+            _analyse(specs, ix, end, steps, t_arr, tr, disturbed, loop_s / n, metrics)
     return Flight(metrics, tr, active, time.perf_counter() - wall0, loop_s, raised)
+
+
+def _analyse(
+    specs: Sequence[RunSpec],
+    ix: list[int],
+    end: int,
+    steps: Any,
+    t_arr: F64,
+    tr: BatchTrace,
+    disturbed: np.ndarray,
+    wall_s: float,
+    metrics: list[dict[str, Any] | None],
+) -> None:
+    """The records of vehicles ``ix`` (one time base, one step per axis), into ``metrics``."""
+    sel = np.array(ix, dtype=np.intp)
+    arr = {
+        "time_s": t_arr[:end],
+        "angle_rad": tr.angle_rad[:end],
+        "ref_rad": tr.ref_rad[:end],
+        "torque_nm": tr.torque_nm[:end],
+        "sigma": tr.sigma[:end],
+        "alpha": tr.alpha[:end],
+        "saturated": tr.saturated[:end],
+        "rate_rad_s": tr.rate_rad_s[:end],
+    }
+    axes = axes_metrics_batch(steps, arr, sel)
+    # where no disturbance acts the mask is all False: the judge reads that as it
+    # reads no mask (no disturbance deviation)
+    judgements = judge_batch(
+        arr,
+        sel,
+        disturbed=disturbed[:end],
+        thresholds=[specs[v].scenario.judge_thresholds() for v in ix],
+    )
+    for row, v in enumerate(ix):
+        metrics[v] = _record(specs[v], t_arr[:end], axes[row], judgements[row], wall_s)
 
 
 def _record(
