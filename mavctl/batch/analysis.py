@@ -54,6 +54,22 @@ def _trapezoid_rows(t: F64, v: F64) -> Any:
     return _row_sums(0.5 * (v[:, 1:] + v[:, :-1]) * np.diff(t))
 
 
+def _timelines(r: F64) -> list[list[int]]:
+    """The rows of ``r`` grouped by their bits (runs of one reference timeline)."""
+    groups: dict[bytes, list[int]] = {}
+    for v in range(r.shape[0]):
+        groups.setdefault(r[v].tobytes(), []).append(v)
+    return list(groups.values())
+
+
+def _unwrap_rows(r: F64, timelines: list[list[int]]) -> F64:
+    """``np.unwrap`` of every row, computed once per timeline (equal rows, equal result)."""
+    out = np.empty_like(r)
+    for ix in timelines:
+        out[ix] = np.unwrap(r[ix[0]])
+    return out
+
+
 def _first_true(mask: B) -> tuple[Any, Any]:
     """Per row: whether any is True, and the index of the first True (0 when none)."""
     return mask.any(axis=1), np.argmax(mask, axis=1)
@@ -119,7 +135,7 @@ def axis_metrics_rows(
     t = M._time(t)
     n = angle.shape[0]
     e = M.wrap_pi_array(ref - angle)
-    ref_path = np.unwrap(ref, axis=1)
+    ref_path = _unwrap_rows(ref, _timelines(ref))
     response = ref_path - e
     i0 = int(np.searchsorted(t, step_time_s, side="left")) - 1
     y0 = ref_path[:, max(i0, 0)]
@@ -296,8 +312,7 @@ def judge_batch(
     names = ("ref_rad", "angle_rad", "rate_rad_s", "torque_nm", "saturated", "alpha")
     finite = np.ones(n_veh, dtype=bool)
     for key in ("angle_rad", "ref_rad", "rate_rad_s", "torque_nm"):
-        for i in range(3):
-            finite &= np.isfinite(_rows(arr[key], i, sel)).all(axis=1)
+        finite &= np.isfinite(arr[key][:, :, sel]).all(axis=(0, 1))
     result: list[Judgement | None] = [None] * n_veh
     groups: dict[Any, list[int]] = {}
     if t.size >= 2:
@@ -360,7 +375,8 @@ def _judge_finite(
     for i, name in enumerate(AXES):
         r = _rows(arr["ref_rad"], i, sel)
         e = _wrap(r - _rows(arr["angle_rad"], i, sel))
-        ref_path = np.unwrap(r, axis=1)
+        timelines = _timelines(r)
+        ref_path = _unwrap_rows(r, timelines)
         response = ref_path - e
         abs_e = np.abs(e)
         dev = _argmax_rows(t, abs_e)
@@ -370,10 +386,7 @@ def _judge_finite(
         prev = np.empty_like(ref_path)
         held = np.empty(ref_path.shape, dtype=bool)
         span = np.zeros(n_veh)
-        timelines: dict[bytes, list[int]] = {}
-        for v in range(n_veh):
-            timelines.setdefault(ref_path[v].tobytes(), []).append(v)
-        for ix in timelines.values():
+        for ix in timelines:
             path = ref_path[ix[0]]
             band_lo, band_hi = _band(t, path, th.step_allowance_s)
             lo[ix] = band_lo
