@@ -223,7 +223,7 @@ def main(argv: list[str] | None = None) -> int:
     reps = 1 if args.quick else args.reps
     controllers = QUICK_CONTROLLERS if args.quick else CONTROLLERS
     started = time.time()
-    result = {"machine": machine(), "result": run(reps, controllers)}
+    result: dict[str, Any] = {"machine": machine(), "result": run(reps, controllers)}
     result["machine"]["load_after"] = os.getloadavg()
     result["elapsed_s"] = time.time() - started
     args.out.write_text(json.dumps(result, indent=1) + "\n", encoding="utf-8")

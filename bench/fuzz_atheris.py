@@ -132,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--target", choices=list(TARGETS), default="bridge")
     args, rest = p.parse_known_args(argv[1:])
     try:
-        import atheris  # type: ignore[import-not-found]
+        import atheris
     except ImportError:
         print("atheris is not installed: pip install 'mavctl[fuzz]'", file=sys.stderr)
         return 2

@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.common import machine
-from mavctl.link.faults import TO_VEHICLE, DirectionFaults, LinkFaults
+from mavctl.link.faults import TO_VEHICLE, link_faults_from_table
 from mavctl.link.options import FAULT_FLAGS
 from mavctl.paper import SETTLE_TARGET_S
 from mavctl.runner import RunSpec, make_session, run_metrics
@@ -134,7 +134,7 @@ def run_one(faults: dict[str, float], seed: int, compensation: str = "auto") -> 
     """One realtime run over UDP with ``faults`` in both directions."""
     spec = RunSpec(load_scenario(SCENARIO), timing="realtime", latency_compensation=compensation)
     session = make_session(spec)
-    link = LinkFaults.both(DirectionFaults(**faults), seed)
+    link = link_faults_from_table({**faults, "seed": seed}, "faults")
     injector = link.injector(TO_VEHICLE) if link.to_vehicle.active else None
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     busy0, ours0, t0 = _busy_s(), _ours_s(), time.perf_counter()

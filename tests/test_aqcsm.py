@@ -201,10 +201,9 @@ def test_paper_inertia_delta_is_applied_as_i0_minus_delta() -> None:
     sc = load_scenario("paper-parametric")
     inertia = np.array(sc.plant.inertia_delta_kgm2)
     assert inertia[0][1] == pytest.approx(-0.0044)
+    r0, r1, r2 = ((-a, -b, -c) for a, b, c in sc.plant.inertia_delta_kgm2)
     with pytest.raises(ValueError, match="positive definite"):
-        PlantParams(
-            inertia_delta_kgm2=tuple(tuple(-x for x in r) for r in sc.plant.inertia_delta_kgm2)
-        )  # type: ignore[arg-type]
+        PlantParams(inertia_delta_kgm2=(r0, r1, r2))
 
 
 # --- 8. reference steps -------------------------------------------------------------------

@@ -59,7 +59,7 @@ class FakeCopter(threading.Thread):
         self.armed = False
         self.arm_refusals = 2
         self.alt_m = 0.0
-        self.att = [0.0, 0.0, 0.0]
+        self.att = (0.0, 0.0, 0.0)
         self.interval_s = 0.0
         self.setpoints: list[tuple[float, int]] = []  # (time, type_mask)
         self.modes: list[tuple[float, int]] = []
@@ -209,7 +209,9 @@ def test_sigint_in_flight_ends_in_a_holding_mode(
     err = capsys.readouterr().err
     assert code == 130, err
     assert "BRAKE refused" in err and "LOITER refused" in err
-    assert record is not None and record["procedure"]["safe_end_mode"] == "ALT_HOLD"  # type: ignore[index]
+    assert record is not None
+    proc = record["procedure"]
+    assert isinstance(proc, dict) and proc["safe_end_mode"] == "ALT_HOLD"
     assert fake.modes[-1][1] == 2
     assert fake.last_command_before_hold_mode() == 7
 

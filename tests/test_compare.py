@@ -20,7 +20,7 @@ from tools.compare import (
     simulate,
 )
 from tools.fit import BOUNDS, fit_plant
-from tools.logtypes import read_log
+from tools.logtypes import FlightLog, read_log
 
 LOGS = Path(__file__).resolve().parents[1].parent / "shared" / "flightlogs"
 SOLO = LOGS / "solo_opensolo-4.0.1_guided_yaw_turns.BIN"
@@ -28,12 +28,12 @@ needs_solo = pytest.mark.skipif(not SOLO.is_file(), reason=f"shared log {SOLO} n
 
 
 @pytest.fixture(scope="module")
-def solo_log():  # type: ignore[no-untyped-def]
+def solo_log() -> FlightLog:
     return read_log(SOLO)
 
 
 @needs_solo
-def test_compare_two_controllers_inprocess(solo_log, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_compare_two_controllers_inprocess(solo_log: FlightLog, tmp_path: Path) -> None:
     res = run_compare(solo_log, 1, tmp_path, controllers=("pid", "aqcsm"), transport="inprocess")
     rec = json.loads((tmp_path / "compare.json").read_text())
     for name in ("tracking_errors.png", "angles.png", "report.md", "scenario-command.toml"):
@@ -59,7 +59,7 @@ def test_compare_two_controllers_inprocess(solo_log, tmp_path: Path) -> None:  #
 
 
 @needs_solo
-def test_udp_run_equals_inprocess_run(solo_log, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+def test_udp_run_equals_inprocess_run(solo_log: FlightLog, tmp_path: Path) -> None:
     window = load_window(solo_log, 1)
     consts = default_constants(solo_log)
     udp = simulate(
@@ -84,7 +84,7 @@ def test_udp_run_equals_inprocess_run(solo_log, tmp_path: Path) -> None:  # type
 
 
 @needs_solo
-def test_fit_is_bounded_and_does_not_worsen(solo_log) -> None:  # type: ignore[no-untyped-def]
+def test_fit_is_bounded_and_does_not_worsen(solo_log: FlightLog) -> None:
     window = load_window(solo_log, 1)
     res = fit_plant(
         window, default_constants(solo_log), rate_hz=400.0, output="motors", max_evaluations=6

@@ -26,9 +26,11 @@ from sitl_plant.scenario import ScenarioError, load_scenario
 N = 20_000
 
 
-def inject(faults: DirectionFaults, n: int = N, seed: int = 1) -> tuple[FaultInjector, list]:  # type: ignore[type-arg]
+def inject(
+    faults: DirectionFaults, n: int = N, seed: int = 1
+) -> tuple[FaultInjector, list[list[tuple[float, bytes]]]]:
     inj = FaultInjector(faults, random.Random(seed))
-    out = []
+    out: list[list[tuple[float, bytes]]] = []
     for k in range(n):
         out.append(inj.push(k.to_bytes(4, "little"), k * 1e-3))
     return inj, out

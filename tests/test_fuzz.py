@@ -17,13 +17,14 @@ import random
 import struct
 from collections.abc import Callable
 from dataclasses import fields
+from typing import Any
 
 import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mavctl.link import codec
-from mavctl.link.session import FLYING
+from mavctl.link.session import FLYING, BridgeSession
 from mavctl.runner import RunSpec, make_session
 from sitl_plant.scenario import load_scenario
 from sitl_plant.vehicle import Vehicle, VehicleConfig, plant_params_for
@@ -210,7 +211,7 @@ def _count(path: str, **kw: int) -> None:
 # The bridge session
 
 
-def flying_session():  # type: ignore[no-untyped-def]
+def flying_session() -> BridgeSession:
     s = make_session(RunSpec(load_scenario("paper-nominal")))
     s.on_datagram(VEHICLE.encode(codec.Heartbeat(codec.MAV_TYPE_QUADROTOR)), 0.0)
     ok = codec.MAV_RESULT_ACCEPTED
@@ -333,11 +334,11 @@ def test_vehicle_survives_hostile_datagrams(raw: tuple[list[bytes], int]) -> Non
 def _view() -> AttitudeView:
     t = np.linspace(0.0, 1000.0, 11)
     z = np.zeros_like(t)
-    values: dict[str, object] = {f.name: None for f in fields(AttitudeView)}
+    values: dict[str, Any] = {f.name: None for f in fields(AttitudeView)}
     values.update(kind="synthetic", t0_s=0.0, time_s=t)
     for name in ("roll", "pitch", "yaw", "roll_des", "pitch_des", "yaw_des"):
         values[f"{name}_rad"] = z
-    return AttitudeView(**values)  # type: ignore[arg-type]
+    return AttitudeView(**values)
 
 
 VIEW = _view()

@@ -14,10 +14,16 @@ import dataclasses
 import math
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import pytest
 from hypothesis import given
-from test_fuzz import (
+
+from mavctl.link import codec
+from mavctl.recording import Recorder
+from mavctl.runner import RunSpec, make_session
+from sitl_plant.scenario import load_scenario
+from tests.test_fuzz import (
     BRIDGE,
     FUZZ,
     MODELLED,
@@ -28,11 +34,6 @@ from test_fuzz import (
     hostile_batch,
     telemetry,
 )
-
-from mavctl.link import codec
-from mavctl.recording import Recorder
-from mavctl.runner import RunSpec, make_session
-from sitl_plant.scenario import load_scenario
 
 HUGE = (1e39, -1e300, math.inf, -math.inf, math.nan, 5e-324)
 
@@ -55,7 +56,8 @@ def test_each_encoder_takes_out_of_range_floats_and_refuses_bad_ints_cleanly(cls
     enc = codec.Encoder(1, 1)
     base = codec.Decoder().feed(extreme_frames(VEHICLE)[8 * MODELLED.index(cls)])[0].msg
     for huge in HUGE:
-        changes: dict[str, object] = {}
+        # a float field takes a float, a vector field a tuple: the value's type is the field's
+        changes: dict[str, Any] = {}
         for f in dataclasses.fields(base):
             v = getattr(base, f.name)
             if isinstance(v, float):
@@ -64,12 +66,13 @@ def test_each_encoder_takes_out_of_range_floats_and_refuses_bad_ints_cleanly(cls
                 changes[f.name] = (huge,) * len(v)
         if not changes:
             continue
-        frame = enc.encode(dataclasses.replace(base, **changes))  # type: ignore[type-var]
+        frame = enc.encode(dataclasses.replace(base, **changes))
         assert len(codec.Decoder().feed(frame)) == 1
     ints = [f.name for f in dataclasses.fields(base) if type(getattr(base, f.name)) is int]
     for name in ints:
         with pytest.raises(codec.CodecError):
-            enc.encode(dataclasses.replace(base, **{name: 2**70}))  # type: ignore[type-var]
+            too_wide: dict[str, Any] = {name: 2**70}
+            enc.encode(dataclasses.replace(base, **too_wide))
     # the per-step fast paths too
     for huge in HUGE:
         enc.encode_attitude(1, huge, huge, huge, huge, huge, huge)

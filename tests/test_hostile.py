@@ -8,6 +8,7 @@ are deterministic. They fail on a plant that decides from a frame's ids alone.
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +38,12 @@ DISARM = codec.CommandLong(codec.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,) + (0.0,) *
 def vehicle(timing: str = "realtime", **kw: object) -> Vehicle:
     sc = load_scenario("paper-nominal")
     return Vehicle(sc, plant_params_for(sc), VehicleConfig(timing=timing, **kw))  # type: ignore[arg-type]
+
+
+def armed(v: Vehicle) -> bool:
+    """Read afresh after a call that changes it (a type checker keeps an attribute narrowed by
+    an earlier assert across method calls)."""
+    return v.armed
 
 
 def acks(frames: list[bytes]) -> list[codec.CommandAck]:
@@ -105,7 +112,7 @@ def test_spoofed_disarm_is_denied_and_answered_to_the_sender_only() -> None:
     assert v.link.denied_commands == 1
     # the genuine commander still disarms, which releases the vehicle
     out = v.on_datagram(BRIDGE.encode(DISARM), v.time_s, BRIDGE_ADDR)
-    assert not v.armed and v.commander is None
+    assert not armed(v) and v.commander is None
     assert [a.result for a in acks(out)] == [codec.MAV_RESULT_ACCEPTED]
 
 
@@ -124,7 +131,7 @@ def test_ids_outside_the_accepted_set_are_denied_even_before_binding() -> None:
     assert not v.armed and v.commander is None and v.link.foreign_sender == 1
     assert [a.result for a in acks(v.direct)] == [codec.MAV_RESULT_DENIED]
     v.on_datagram(MAVSDK.encode(ARM), 0.0, BRIDGE_ADDR)  # 245 is accepted by default
-    assert v.armed and v.commander == (BRIDGE_ADDR, 245, 190)
+    assert armed(v) and v.commander == (BRIDGE_ADDR, 245, 190)
 
 
 def test_the_commander_is_bound_to_its_address_and_ids() -> None:
@@ -150,7 +157,7 @@ def test_message_intervals_have_floors_and_a_stream_budget() -> None:
     v = vehicle()
     enc = BRIDGE
 
-    def ask(msgid: int, interval_us: float) -> int:
+    def ask(msgid: float, interval_us: float) -> int:
         cmd = codec.CommandLong(
             codec.MAV_CMD_SET_MESSAGE_INTERVAL, (msgid, interval_us) + (0.0,) * 5
         )
@@ -338,7 +345,7 @@ class FakeTransport:
 def _protocol(monkeypatch: pytest.MonkeyPatch, clock: list[float]) -> Any:
     from sitl_plant import server
 
-    monkeypatch.setattr(server.time, "monotonic", lambda: clock[0])
+    monkeypatch.setattr(time, "monotonic", lambda: clock[0])
     proto = server.PlantProtocol(vehicle("lockstep"))
     proto.transport = FakeTransport()  # type: ignore[assignment]
     return proto

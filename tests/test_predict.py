@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import pytest
 from hypothesis import given, settings
@@ -110,7 +111,7 @@ def test_no_prediction_backwards_beyond_the_horizon_or_through_the_singularity()
         {"max_step_s": 1.0},
     ],
 )
-def test_config_is_checked(kwargs: dict[str, float]) -> None:
+def test_config_is_checked(kwargs: dict[str, Any]) -> None:
     with pytest.raises(ValueError):
         PredictorConfig(**kwargs)
 

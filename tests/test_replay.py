@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,7 @@ from mavctl.link import codec
 from tools.attitude_view import attitude_view
 from tools.logtypes import read_log
 from tools.replay import (
+    Datagram,
     OpenLoopRecorder,
     datagrams_for,
     main,
@@ -50,7 +52,7 @@ class _Collector(asyncio.DatagramProtocol):
             self.done.set()
 
 
-async def _receive_replay(chosen: list, *, listen: bool = False) -> list[bytes]:  # type: ignore[type-arg]
+async def _receive_replay(chosen: Sequence[Datagram], *, listen: bool = False) -> list[bytes]:
     loop = asyncio.get_running_loop()
     transport, proto = await loop.create_datagram_endpoint(
         lambda: _Collector(len(chosen)), local_addr=("127.0.0.1", 0)

@@ -14,6 +14,7 @@ from mavctl.link.session import (
     FLYING,
     HIGHRES_IMU_ID,
     WAIT_HEARTBEAT,
+    BridgeSession,
 )
 from mavctl.runner import RunSpec, make_session
 from sitl_plant.scenario import load_scenario
@@ -21,8 +22,14 @@ from sitl_plant.scenario import load_scenario
 VEH = codec.Encoder(1, 1)
 
 
-def session(output: str = "torque"):  # type: ignore[no-untyped-def]
+def session(output: str = "torque") -> BridgeSession:
     return make_session(RunSpec(load_scenario("paper-nominal"), output=output))
+
+
+def stale(s: BridgeSession) -> bool:
+    """Read afresh after a call that changes it (a type checker keeps an attribute narrowed by
+    an earlier assert across method calls)."""
+    return s.stale
 
 
 def decode(frames: list[bytes]) -> list[codec.Message]:
@@ -30,7 +37,7 @@ def decode(frames: list[bytes]) -> list[codec.Message]:
     return [rx.msg for f in frames for rx in d.feed(f)]
 
 
-def fly(s) -> None:  # type: ignore[no-untyped-def]
+def fly(s: BridgeSession) -> None:
     hb = codec.Heartbeat(codec.MAV_TYPE_QUADROTOR, codec.MAV_AUTOPILOT_GENERIC)
     s.on_datagram(VEH.encode(hb), 0.0)
     ok = codec.MAV_RESULT_ACCEPTED
@@ -40,8 +47,13 @@ def fly(s) -> None:  # type: ignore[no-untyped-def]
     assert s.state == FLYING
 
 
-def sample(  # type: ignore[no-untyped-def]
-    s, t_us: int, now: float = 0.0, roll: float = 0.0, queued: float = 0.0, newer: bool = False
+def sample(
+    s: BridgeSession,
+    t_us: int,
+    now: float = 0.0,
+    roll: float = 0.0,
+    queued: float = 0.0,
+    newer: bool = False,
 ) -> list[codec.Message]:
     """One sample as the vehicle sends it: ATTITUDE and HIGHRES_IMU in one datagram."""
     pair = VEH.encode(codec.Attitude(t_us // 1000, roll, 0.0, 0.0, 0.0, 0.0, 0.0))
@@ -135,7 +147,7 @@ def test_stale_telemetry_stops_commanding_and_is_reported() -> None:
     s.on_timer(0.1)
     assert not s.stale
     s.on_timer(0.3)  # stale timeout 0.25 s
-    assert s.stale and s.stats.stale_events == 1
+    assert stale(s) and s.stats.stale_events == 1
     s.on_timer(0.4)
     assert s.stats.stale_events == 1  # reported once per outage
     sample(s, 1000, now=0.5)
@@ -205,7 +217,7 @@ def test_a_refused_sample_is_answered_with_the_held_torque_so_lockstep_goes_on()
     assert s.stats.samples == 1  # the controller ran once only
 
 
-def realtime_session():  # type: ignore[no-untyped-def]
+def realtime_session() -> BridgeSession:
     s = make_session(
         RunSpec(load_scenario("paper-nominal"), timing="realtime", latency_compensation="off")
     )
@@ -247,7 +259,7 @@ def test_lockstep_never_drops_old_samples() -> None:
     assert s.health.dropped_stale_samples == 0 and s.health.events == []
 
 
-def _behind_for(s, seconds: float, t0: float = 0.0) -> list[bytes]:  # type: ignore[no-untyped-def]
+def _behind_for(s: BridgeSession, seconds: float, t0: float = 0.0) -> list[bytes]:
     """Feed samples at 1 kHz of which the bridge answers only every third (superseded)."""
     out: list[bytes] = []
     for k in range(int(seconds * 1000)):

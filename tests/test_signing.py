@@ -5,11 +5,13 @@ from __future__ import annotations
 import hashlib
 import struct
 from pathlib import Path
+from typing import TypeVar
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mavctl.link import codec
+from mavctl.link.session import BridgeSession
 from mavctl.link.signing import (
     EPOCH_2015_UNIX_S,
     NEW_STREAM_MAX_AGE_TICKS,
@@ -17,6 +19,7 @@ from mavctl.link.signing import (
     Signer,
     SigningConfig,
     SigningError,
+    SigningStats,
     TimestampFile,
     Verifier,
     key_from_passphrase,
@@ -24,13 +27,15 @@ from mavctl.link.signing import (
     signing_config,
     ticks_of,
 )
-from mavctl.loop import LoopStalled, run_inprocess
+from mavctl.loop import LoopResult, LoopStalled, run_inprocess
 from mavctl.runner import RunSpec
 from sitl_plant.scenario import load_scenario
+from sitl_plant.vehicle import Vehicle
 
 KEY = key_from_passphrase("correct horse battery staple")
 OTHER_KEY = key_from_passphrase("another one")
 NOW = EPOCH_2015_UNIX_S + 3.0e8  # some time in 2024
+Endpoint = TypeVar("Endpoint", BridgeSession, Vehicle)
 
 
 class FakeClock:
@@ -41,16 +46,23 @@ class FakeClock:
         return self.t
 
 
-def signed_encoder(key: bytes = KEY, clock: FakeClock | None = None, link_id: int = 0):  # type: ignore[no-untyped-def]
+def signed_encoder(
+    key: bytes = KEY, clock: FakeClock | None = None, link_id: int = 0
+) -> codec.Encoder:
     enc = codec.Encoder(1, 1)
     enc.signer = Signer(key, link_id, clock or FakeClock())
     return enc
 
 
-def verifying_decoder(key: bytes = KEY, allow: frozenset[int] = frozenset()):  # type: ignore[no-untyped-def]
+def verifying_decoder(key: bytes = KEY, allow: frozenset[int] = frozenset()) -> codec.Decoder:
     dec = codec.Decoder()
     dec.verifier = Verifier(key, FakeClock(), allow)
     return dec
+
+
+def verifier_stats(dec: codec.Decoder) -> SigningStats:
+    assert isinstance(dec.verifier, Verifier)
+    return dec.verifier.stats
 
 
 def pymavlink_accepts(mav: mavlink2.MAVLink, frame: bytes) -> bool:
@@ -97,7 +109,7 @@ def test_our_signed_frames_verify_in_pymavlink_and_pymavlink_frames_verify_here(
     dec = verifying_decoder()
     (rx,) = dec.feed(bytes(theirs))
     assert rx.signed and isinstance(rx.msg, codec.Heartbeat)
-    assert dec.verifier.stats.accepted == 1  # type: ignore[union-attr]
+    assert verifier_stats(dec).accepted == 1
 
 
 def test_forged_replayed_unsigned_and_wrong_key_frames_are_each_rejected_and_counted() -> None:
@@ -158,7 +170,7 @@ def test_new_stream_more_than_a_minute_old_is_refused() -> None:
     frame = signed_encoder(clock=old_clock).encode(ATT)
     dec = verifying_decoder()
     assert dec.feed(frame) == []
-    assert dec.verifier.stats.stale_stream == 1  # type: ignore[union-attr]
+    assert verifier_stats(dec).stale_stream == 1
 
 
 def test_allow_list_admits_only_heartbeat_and_radio_status_unsigned() -> None:
@@ -170,7 +182,7 @@ def test_allow_list_admits_only_heartbeat_and_radio_status_unsigned() -> None:
     radio = plain.encode(codec.RawMessage(109, bytes(9)))
     assert len(dec.feed(radio)) == 1
     assert dec.feed(plain.encode(ATT)) == []
-    st = dec.verifier.stats  # type: ignore[union-attr]
+    st = verifier_stats(dec)
     assert st.unsigned_allowed == 2 and st.unsigned_rejected == 1
 
 
@@ -195,7 +207,9 @@ def test_timestamps_strictly_increase_and_a_restart_never_reuses_one(tmp_path: P
     assert first - s3.last_timestamp < RESERVE_TICKS + 1
 
 
-def _run_signed(key_bridge: bytes, key_vehicle: bytes, max_exchanges: int | None = None):  # type: ignore[no-untyped-def]
+def _run_signed(
+    key_bridge: bytes, key_vehicle: bytes, max_exchanges: int | None = None
+) -> LoopResult:
     from mavctl.loop import make_vehicle
     from mavctl.runner import make_session
 
@@ -208,7 +222,7 @@ def _run_signed(key_bridge: bytes, key_vehicle: bytes, max_exchanges: int | None
     )
 
 
-def _signed(endpoint, key: bytes, link_id: int):  # type: ignore[no-untyped-def]
+def _signed(endpoint: Endpoint, key: bytes, link_id: int) -> Endpoint:
     endpoint.encoder.signer = Signer(key, link_id, FakeClock())
     endpoint.decoder.verifier = Verifier(key, FakeClock())
     return endpoint

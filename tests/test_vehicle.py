@@ -29,6 +29,20 @@ def command(v: Vehicle, cmd: int, *params: float) -> list[codec.Message]:
     return decode(v.on_datagram(GCS.encode(codec.CommandLong(cmd, p)), 0.0))  # type: ignore[arg-type]
 
 
+# The vehicle's state read afresh after a call that changes it: a type checker keeps an
+# attribute or property narrowed by an earlier assert across method calls.
+def armed(v: Vehicle) -> bool:
+    return v.armed
+
+
+def ready(v: Vehicle) -> bool:
+    return v.lockstep_ready
+
+
+def in_failsafe(v: Vehicle) -> bool:
+    return v.failsafe
+
+
 def arm(v: Vehicle) -> list[codec.Message]:
     return command(v, codec.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
 
@@ -50,7 +64,7 @@ def test_arming_is_acknowledged_and_announced() -> None:
     (hb,) = decode(v.greet())
     assert isinstance(hb, codec.Heartbeat) and hb.armed
     out = command(v, codec.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
-    assert not v.armed and "disarmed" in [m.text for m in out if isinstance(m, codec.Statustext)]
+    assert not armed(v) and "disarmed" in [m.text for m in out if isinstance(m, codec.Statustext)]
 
 
 def test_message_interval_is_honoured_and_bad_requests_refused() -> None:
@@ -106,9 +120,9 @@ def test_lockstep_time_moves_only_with_answers() -> None:
     assert not v.lockstep_ready and v.step_lockstep() == []
     # a command for some other sample does not release the step
     v.on_datagram(GCS.encode(codec.SetActuatorControlTarget(999, (0.0,) * 8)), 0.0)
-    assert not v.lockstep_ready
+    assert not ready(v)
     v.on_datagram(GCS.encode(codec.SetActuatorControlTarget(imu[0].time_usec, (0.0,) * 8)), 0.0)
-    assert v.lockstep_ready
+    assert ready(v)
     nxt = decode(v.step_lockstep())
     (a2,) = [m for m in nxt if isinstance(m, codec.Attitude)]
     assert a2.time_boot_ms == v.period_us // 1000 == 20  # default 50 Hz ATTITUDE
@@ -167,7 +181,7 @@ def test_realtime_failsafe_levels_the_vehicle_and_says_so() -> None:
     # a fresh command clears it
     fresh = codec.SetActuatorControlTarget(v.time_us, (0.0,) * 8)  # answers the latest sample
     out = decode(v.on_datagram(GCS.encode(fresh), 0.0))
-    assert not v.failsafe and any(
+    assert not in_failsafe(v) and any(
         isinstance(m, codec.Statustext) and "cleared" in m.text for m in out
     )
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+import numpy.typing as npt
 
 from mavctl.frames import Vec3
 
@@ -49,7 +50,7 @@ def smc_bl_ratios(gain_nm: Vec3, boundary_rad_s: Vec3, inertia_kgm2: Vec3, dt_s:
 
 
 def tde_eigenvalues(
-    inertia_true_kgm2: Sequence[Sequence[float]],
+    inertia_true_kgm2: Sequence[Sequence[float]] | npt.NDArray[np.float64],
     inertia_nominal_kgm2: Vec3,
     b_bar_scale: Vec3 = (1.0, 1.0, 1.0),
 ) -> Vec3:

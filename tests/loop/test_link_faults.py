@@ -17,7 +17,7 @@ from mavctl.control.base import ControllerContext, Measurement, Reference
 from mavctl.control.pid import PidController
 from mavctl.link.faults import TO_BRIDGE, TO_VEHICLE, DirectionFaults, LinkFaults
 from mavctl.loop import run_inprocess
-from mavctl.netloop import run_simulated
+from mavctl.netloop import NetLoopResult, run_simulated
 from mavctl.runner import RunSpec, make_session
 from mavctl.sitl import run_sitl
 from sitl_plant.scenario import load_scenario
@@ -25,7 +25,7 @@ from sitl_plant.scenario import load_scenario
 OUTAGE = (1.5, 3.5)  # link time = vehicle time; the vehicle arms within a few ms of 0
 
 
-def outage_run(controller: str):  # type: ignore[no-untyped-def]
+def outage_run(controller: str) -> NetLoopResult:
     faults = LinkFaults(to_bridge=DirectionFaults(outages=(OUTAGE,)))
     spec = RunSpec(load_scenario("paper-nominal"), controller=controller, timing="realtime")
     return run_simulated(spec, faults)

@@ -109,7 +109,12 @@ def test_mavsdk_discovers_streams_arms_and_flies_offboard_attitude_and_rates() -
                 with lock:
                     t = samples[-1][0] if samples else 0
                     rates.append(
-                        (t, *(math.degrees(x) for x in (w.roll_rad_s, w.pitch_rad_s, w.yaw_rad_s)))
+                        (
+                            t,
+                            math.degrees(w.roll_rad_s),
+                            math.degrees(w.pitch_rad_s),
+                            math.degrees(w.yaw_rad_s),
+                        )
                     )
 
             tel.subscribe_attitude_euler(on_attitude)
@@ -201,7 +206,12 @@ class Lines:
         self.seen: list[str] = []
         assert proc.stdout is not None
         out = proc.stdout
-        threading.Thread(target=lambda: [self.queue.put(x) for x in out], daemon=True).start()
+
+        def pump() -> None:
+            for line in out:
+                self.queue.put(line)
+
+        threading.Thread(target=pump, daemon=True).start()
 
     def expect(self, text: str, timeout_s: float = WAIT_S) -> str:
         deadline = time.monotonic() + timeout_s
