@@ -3,7 +3,7 @@
 :func:`dataflash_bytes` writes an ArduCopter-4-style DataFlash log (FMT, PARM, MODE, EV,
 MSG, ATT, RATE, RCOU, CTUN, IMU) from a :class:`Flight`; :func:`tlog_bytes` writes a
 MAVLink telemetry log (HEARTBEAT, ATTITUDE, NAV_CONTROLLER_OUTPUT, VFR_HUD,
-GLOBAL_POSITION_INT, SERVO_OUTPUT_RAW) with pymavlink's encoder. The scenario builders
+GLOBAL_POSITION_INT, SERVO_OUTPUT_RAW) with the project's codec. The scenario builders
 give flights whose expected analysis is known:
 
 * :func:`step_flight` -- instantaneous yaw demand steps (AUTO waypoint yaw changes) with a
@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+
+from mavctl.link import codec
 
 FloatArray = npt.NDArray[np.float64]
 HEADER = b"\xa3\x95"
@@ -143,10 +145,7 @@ def dataflash_bytes(f: Flight) -> bytes:
 
 def tlog_bytes(f: Flight, *, attitude_hz: float, unix_t0_s: float = 1.7e9) -> bytes:
     """The flight as a tlog, ATTITUDE (and the rest) at ``attitude_hz``."""
-    from pymavlink.dialects.v20 import ardupilotmega as mav
-
-    link = mav.MAVLink(None, srcSystem=1, srcComponent=1)
-    link.robust_parsing = True
+    enc = codec.Encoder(1, 1)
     out: list[bytes] = []
     t = f.time_s
     step = max(1, round((t.size - 1) / max((t[-1] - t[0]) * attitude_hz, 1.0)))
@@ -166,35 +165,35 @@ def tlog_bytes(f: Flight, *, attitude_hz: float, unix_t0_s: float = 1.7e9) -> by
                 mode = m
         stamp = struct.pack(">Q", int((unix_t0_s + x) * 1e6))
         base = 1 | (128 if armed_at(x) else 0)
-        msgs = [
-            mav.MAVLink_heartbeat_message(2, 3, base, mode, 4, 3),
-            mav.MAVLink_attitude_message(
+        roll_rate, pitch_rate, yaw_rate = np.radians(f.rate_deg_s[i]).tolist()
+        des_yaw = round(f.des_yaw_deg[i] % 360.0) - (360 if f.des_yaw_deg[i] % 360 > 180 else 0)
+        msgs: list[codec.Message] = [
+            codec.Heartbeat(2, codec.MAV_AUTOPILOT_ARDUPILOTMEGA, base, mode, 4),
+            codec.Attitude(
                 int(x * 1000),
-                np.radians(f.roll_deg[i]),
-                np.radians(f.pitch_deg[i]),
-                np.radians(((f.yaw_deg[i] + 180.0) % 360.0) - 180.0),
-                *np.radians(f.rate_deg_s[i]).tolist(),
+                float(np.radians(f.roll_deg[i])),
+                float(np.radians(f.pitch_deg[i])),
+                float(np.radians(((f.yaw_deg[i] + 180.0) % 360.0) - 180.0)),
+                roll_rate,
+                pitch_rate,
+                yaw_rate,
             ),
-            mav.MAVLink_nav_controller_output_message(
-                float(f.des_roll_deg[i]),
-                float(f.des_pitch_deg[i]),
-                round(f.des_yaw_deg[i] % 360.0) - (360 if f.des_yaw_deg[i] % 360 > 180 else 0),
-                0,
-                0,
-                0.0,
-                0.0,
-                0.0,
+            codec.raw_message(
+                "NAV_CONTROLLER_OUTPUT",
+                nav_roll=float(f.des_roll_deg[i]),
+                nav_pitch=float(f.des_pitch_deg[i]),
+                nav_bearing=des_yaw,
             ),
-            mav.MAVLink_vfr_hud_message(0.0, 0.0, 0, int(f.throttle[i] * 100), f.alt_m[i], 0.0),
-            mav.MAVLink_global_position_int_message(
-                int(x * 1000), 0, 0, 0, int(f.alt_m[i] * 1000), 0, 0, 0, 0
-            ),
-            mav.MAVLink_servo_output_raw_message(
-                int(x * 1e6) & 0xFFFFFFFF, 0, *[int(v) for v in f.motors_us[i]], 0, 0, 0, 0
+            codec.raw_message("VFR_HUD", throttle=int(f.throttle[i] * 100), alt=float(f.alt_m[i])),
+            codec.GlobalPositionInt(int(x * 1000), int(f.alt_m[i] * 1000), 0),
+            codec.raw_message(
+                "SERVO_OUTPUT_RAW",
+                time_usec=int(x * 1e6) & 0xFFFFFFFF,
+                **{f"servo{k + 1}_raw": int(v) for k, v in enumerate(f.motors_us[i])},
             ),
         ]
-        for m in msgs:
-            out.append(stamp + m.pack(link))
+        for msg in msgs:
+            out.append(stamp + enc.encode(msg))
     return b"".join(out)
 
 
