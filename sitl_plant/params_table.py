@@ -18,7 +18,6 @@ from mavctl.link import codec
 if TYPE_CHECKING:
     from sitl_plant.vehicle import Vehicle
 
-MAV_PARAM_TYPE_REAL32 = 9
 AXIS_SUFFIX = ("R", "P", "Y")
 
 Getter = Callable[["Vehicle"], float]
@@ -151,12 +150,7 @@ class ParamTable:
         self.sets += 1
         return i
 
-    def param_value(self, i: int) -> codec.RawMessage:
-        return codec.raw_message(
-            "PARAM_VALUE",
-            param_id=self.specs[i].name,
-            param_value=self.value(i),
-            param_type=MAV_PARAM_TYPE_REAL32,
-            param_count=len(self.specs),
-            param_index=i,
+    def param_value(self, i: int) -> codec.ParamValue:
+        return codec.ParamValue(
+            self.specs[i].name, self.value(i), param_count=len(self.specs), param_index=i
         )

@@ -148,53 +148,41 @@ class GroundServices:
         """Frames sent with every HEARTBEAT (SYS_STATUS)."""
         return [self._encode(self._sys_status())]
 
-    @staticmethod
-    def _raw(msg: codec.Message) -> codec.Message:
-        """The codec models PARAM_SET and PARAM_REQUEST_READ for the bridge's side (reading
-        an autopilot's parameters); this module reads every request by its wire fields."""
-        if isinstance(msg, codec.ParamSet):
-            return codec.raw_message(
-                "PARAM_SET",
-                target_system=msg.target_system,
-                target_component=msg.target_component,
-                param_id=msg.param_id,
-                param_value=msg.value,
-                param_type=msg.param_type,
-            )
-        if isinstance(msg, codec.ParamRequestRead):
-            return codec.raw_message(
-                "PARAM_REQUEST_READ",
-                target_system=msg.target_system,
-                target_component=msg.target_component,
-                param_id=msg.param_id,
-                param_index=msg.param_index,
-            )
-        return msg
-
     def commands(self, msg: codec.Message) -> bool:
         """True for a message of this module that commands (PARAM_SET, COMMAND_INT,
         SET_MODE, REQUEST_DATA_STREAM, mission uploads): it goes through the vehicle's
         command gate, then to ``on_message``."""
-        msg = self._raw(msg)
+        if isinstance(msg, codec.ParamSet):
+            return True
         return isinstance(msg, codec.RawMessage) and msg.msgid in COMMAND_IDS
 
     def on_public(self, rx: codec.Received) -> bool:
         """Handle a read-only request from any sender; False when ``rx`` is not one."""
-        msg = self._raw(rx.msg)
-        if not isinstance(msg, codec.RawMessage) or msg.msgid not in PUBLIC_IDS:
+        msg = rx.msg
+        # the codec models PARAM_REQUEST_READ (the bridge reads an autopilot's parameters
+        # with it); the other requests are read by their wire fields
+        if isinstance(msg, codec.ParamRequestRead):
+            name = "PARAM_REQUEST_READ"
+            f: dict[str, Any] = {
+                "target_system": msg.target_system,
+                "target_component": msg.target_component,
+            }
+        elif isinstance(msg, codec.RawMessage) and msg.msgid in PUBLIC_IDS:
+            name = codec.message_name(msg.msgid)
+            f = codec.raw_fields(name, msg)
+        else:
             return False
-        f = codec.raw_fields(codec.message_name(msg.msgid), msg)
         if not self._for_me(f):
             self.vehicle.link.wrong_target += 1
             return True
-        self._count(codec.message_name(msg.msgid))
-        if msg.msgid == _ID["PARAM_REQUEST_LIST"]:
-            for i in range(len(self.params)):
-                self._send(self.params.param_value(i))
-        elif msg.msgid == _ID["PARAM_REQUEST_READ"]:
-            j = self._param_index(f["param_id"], f["param_index"])
+        self._count(name)
+        if isinstance(msg, codec.ParamRequestRead):
+            j = self._param_index(msg.param_id, msg.param_index)
             if j is not None:
                 self._send(self.params.param_value(j))
+        elif msg.msgid == _ID["PARAM_REQUEST_LIST"]:
+            for i in range(len(self.params)):
+                self._send(self.params.param_value(i))
         elif msg.msgid == _ID["MISSION_REQUEST_LIST"]:
             self._send(
                 codec.raw_message(
@@ -211,15 +199,17 @@ class GroundServices:
 
     def on_message(self, rx: codec.Received) -> None:
         """A message from an accepted commander that the vehicle does not handle itself."""
-        msg = self._raw(rx.msg)
+        msg = rx.msg
+        if isinstance(msg, codec.ParamSet):
+            if self._for_me(
+                {"target_system": msg.target_system, "target_component": msg.target_component}
+            ):
+                self._param_set(msg.param_id, float(msg.value))
+            return
         if not isinstance(msg, codec.RawMessage):
             return
         mid = msg.msgid
-        if mid == _ID["PARAM_SET"]:
-            f = codec.raw_fields("PARAM_SET", msg)
-            if self._for_me(f):
-                self._param_set(f["param_id"], float(f["param_value"]))
-        elif mid == _ID["COMMAND_INT"]:
+        if mid == _ID["COMMAND_INT"]:
             f = codec.raw_fields("COMMAND_INT", msg)
             if self._for_me(f):
                 self._count("COMMAND_INT")
