@@ -121,21 +121,8 @@ def _clean(log: FlightLog, name: str) -> MessageTable:
     idx = np.flatnonzero(ok)
     idx = idx[np.argsort(t[idx], kind="stable")]
     keep = np.r_[True, np.diff(t[idx]) > 0] if idx.size else np.zeros(0, dtype=bool)
-    mask = np.zeros(t.size, dtype=bool)
-    mask[idx[keep]] = True
-    sel = table.select(mask)
-    order = np.argsort(sel.time_s, kind="stable")
-    if bool(np.all(order == np.arange(order.size))):
-        return sel
-    return MessageTable(
-        name=sel.name,
-        time_s=sel.time_s[order],
-        offsets=sel.offsets[order],
-        segment=sel.segment[order],
-        columns={k: v[order] for k, v in sel.columns.items()},
-        units=sel.units,
-        source_system=None if sel.source_system is None else sel.source_system[order],
-    )
+    # idx is in time order (stable: the first of equal times kept), the times now distinct
+    return table.select(idx[keep])
 
 
 def _attitude_table(log: FlightLog, name: str) -> MessageTable:

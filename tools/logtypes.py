@@ -121,16 +121,17 @@ class MessageTable:
     def column_names(self) -> tuple[str, ...]:
         return tuple(self.columns)
 
-    def select(self, mask: npt.NDArray[np.bool_]) -> MessageTable:
-        """The records where ``mask`` is true."""
+    def select(self, which: npt.NDArray[np.bool_] | npt.NDArray[np.intp]) -> MessageTable:
+        """The records where the mask ``which`` is true, or at the indices ``which`` (in
+        that order)."""
         return MessageTable(
             name=self.name,
-            time_s=self.time_s[mask],
-            offsets=self.offsets[mask],
-            segment=self.segment[mask],
-            columns={k: v[mask] for k, v in self.columns.items()},
+            time_s=self.time_s[which],
+            offsets=self.offsets[which],
+            segment=self.segment[which],
+            columns={k: v[which] for k, v in self.columns.items()},
             units=self.units,
-            source_system=None if self.source_system is None else self.source_system[mask],
+            source_system=None if self.source_system is None else self.source_system[which],
         )
 
     def rows(self) -> Iterator[dict[str, Any]]:

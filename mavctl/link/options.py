@@ -220,15 +220,7 @@ def forward_fault_arguments(args: argparse.Namespace) -> list[str]:
 def forward_arguments(args: argparse.Namespace) -> list[str]:
     """The same link and signing flags, for a plant started by hand (the key file path or
     the passphrase on its command line: ``mavctl sitl`` does not use this)."""
-    out: list[str] = []
-    for flag, name in FAULT_FLAGS.items():
-        value = getattr(args, f"link_{name}", None)
-        if value is not None:
-            out += [flag, repr(float(value))]
-    for w in args.outage:
-        out += ["--outage", w]
-    if args.link_seed is not None:
-        out += ["--link-seed", str(args.link_seed)]
+    out = forward_fault_arguments(args)
     if args.signing_key is not None:
         out += ["--signing-key", str(args.signing_key)]
     if args.signing_passphrase is not None:
