@@ -21,7 +21,7 @@ from hypothesis import given
 
 from mavctl.link import codec
 from mavctl.recording import Recorder
-from mavctl.runner import RunSpec, make_session
+from mavctl.run.runner import RunSpec, make_session
 from sitl_plant.scenario import load_scenario
 from tests.test_fuzz import (
     BRIDGE,

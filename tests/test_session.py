@@ -16,7 +16,7 @@ from mavctl.link.session import (
     WAIT_HEARTBEAT,
     BridgeSession,
 )
-from mavctl.runner import RunSpec, make_session
+from mavctl.run.runner import RunSpec, make_session
 from sitl_plant.scenario import load_scenario
 
 VEH = codec.Encoder(1, 1)
