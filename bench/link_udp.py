@@ -36,8 +36,8 @@ from pathlib import Path
 from typing import Any
 
 from bench.common import machine
+from mavctl.flags import FAULT_FLAGS
 from mavctl.link.faults import TO_VEHICLE, link_faults_from_table
-from mavctl.link.options import FAULT_FLAGS
 from mavctl.run.runner import RunSpec, make_session, run_metrics
 from mavctl.run.sitl import run_sitl
 from mavctl.study.paper import SETTLE_TARGET_S

@@ -37,11 +37,11 @@ from mavctl import accel as _accel
 _accel.install()
 
 from mavctl import __version__
+from mavctl import flags as link_flags
 from mavctl.atomic import write_json_atomic
 from mavctl.control.registry import REGISTRY
 from mavctl.errors import MavctlError, PeerError, UsageError
 from mavctl.exitcodes import ExitCode, for_verdict
-from mavctl.link import options as link_options
 from mavctl.link.faults import TO_VEHICLE, FaultInjector
 from mavctl.link.session import OUTPUTS, BridgeSession
 from mavctl.link.transport import Endpoint, TransportError, parse_endpoint
@@ -210,7 +210,7 @@ def _add_run_options(p: argparse.ArgumentParser, *, sitl: bool) -> None:
             help="do not sign the link (by default the bridge and the plant sign with a "
             "fresh random key of this run, handed to the plant through a pipe)",
         )
-    link_options.add_link_arguments(p)
+    link_flags.add_link_arguments(p)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -474,7 +474,7 @@ def _recording(
         )
     manifest = build_manifest(
         command=command,
-        argv=link_options.redact_argv(sys.argv),
+        argv=link_flags.redact_argv(sys.argv),
         spec=spec,
         session_config=session.config,
         extra=extra,
@@ -582,10 +582,8 @@ def _failed_flight(spec: RunSpec, session: BridgeSession, folder: Path, why: str
 
 def _link(args: argparse.Namespace, spec: RunSpec, session: BridgeSession) -> FaultInjector | None:
     """Signing for the session's own encoder/decoder; the injector of the command way."""
-    link_options.attach_signing(
-        link_options.signing(args, "bridge"), session.encoder, session.decoder
-    )
-    faults = link_options.link_faults(args, spec.scenario.link)
+    link_flags.attach_signing(link_flags.signing(args, "bridge"), session.encoder, session.decoder)
+    faults = link_flags.link_faults(args, spec.scenario.link)
     return faults.injector(TO_VEHICLE) if faults.to_vehicle.active else None
 
 
@@ -627,11 +625,11 @@ async def _sitl(args: argparse.Namespace, stop: asyncio.Event) -> int:
     spec = _spec(args, args.timing)
     session = _session(spec)
     try:
-        signing = link_options.sitl_signing(args)
+        signing = link_flags.sitl_signing(args)
     except ValueError as exc:
         raise CliError(str(exc)) from None
-    link_options.attach_signing(signing.config, session.encoder, session.decoder)
-    faults = link_options.link_faults(args, spec.scenario.link)
+    link_flags.attach_signing(signing.config, session.encoder, session.decoder)
+    faults = link_flags.link_faults(args, spec.scenario.link)
     injector = faults.injector(TO_VEHICLE) if faults.to_vehicle.active else None
 
     async def fly(recorder: Recorder | None) -> tuple[float, bool]:
@@ -641,7 +639,7 @@ async def _sitl(args: argparse.Namespace, stop: asyncio.Event) -> int:
             timeout_s=_timeout(args, spec),
             recorder=recorder,
             truth_hz=TRUTH_RATE_HZ if recorder is not None else 0.0,
-            plant_args=[*link_options.forward_fault_arguments(args), *signing.plant_args],
+            plant_args=[*link_flags.forward_fault_arguments(args), *signing.plant_args],
             faults=injector,
             stop=stop,
             signing_key=signing.config.key if signing.config is not None else None,

@@ -3,7 +3,9 @@
 ``DeadlineTimer`` wakes an asyncio loop at an absolute ``time.monotonic()`` deadline to
 within microseconds (a Linux timerfd; ``loop.call_at`` elsewhere, which a selector's
 millisecond timeout makes up to 1 ms late). It drives the faulty link's delivery
-(``mavctl.link.faults.DelayedSender``) and the plant's realtime period loop.
+(``DelayedSender``, below: a ``mavctl.link.faults.DelayLine`` behind one such timer, so a
+jittered copy leaves at its own deadline, not up to a millisecond later) and the plant's
+realtime period loop.
 ``quiet_gc`` keeps the garbage collector's pauses short while a loop flies.
 Used by the bridge (``mavctl.run.bridge``) and the plant (``sitl_plant.server``).
 """
@@ -18,7 +20,9 @@ import os
 import sys
 import time
 from collections.abc import Callable, Iterator
-from typing import Any
+from typing import Any, Protocol
+
+from mavctl.link.faults import DelayLine, FaultInjector
 
 _gc_depth = 0  # flights inside quiet_gc (several bridges may fly in one process)
 _gc_frozen_here = False  # whether the outermost quiet_gc froze (and must unfreeze)
@@ -167,3 +171,81 @@ class DeadlineTimer:
             self._handle.cancel()
             self._handle = None
         self._close_fd()
+
+
+# ---------------------------------------------------------------------------------------
+# The faulty link's delivery on a real socket
+
+
+class Timer(Protocol):
+    """What ``DelayedSender`` needs from a timer (``DeadlineTimer``, or a fake in tests)."""
+
+    def arm(self, deadline_s: float) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class DelayedSender:
+    """One direction of a faulty link on a real socket: ``submit`` each datagram, and
+    ``send`` gets every copy at the absolute deadline the injector drew for it.
+
+    All copies in flight wait in one ``DelayLine`` behind one timer, armed at the earliest
+    deadline. A wake-up sends every copy then due, earliest first, and re-arms at the next
+    copy's own deadline: a late wake never delays the copies after it (lateness does not
+    add up), and two copies leave in the order of their deadlines whatever the order of
+    their timers. Copies without delay leave at once, in order. Link time is
+    ``clock() - t0_s`` (``t0_s`` in ``clock``'s time).
+    """
+
+    def __init__(
+        self,
+        injector: FaultInjector,
+        send: Callable[[bytes], None],
+        *,
+        t0_s: float,
+        clock: Callable[[], float] = time.monotonic,
+        timer: Callable[[Callable[[], None]], Timer] | None = None,
+    ) -> None:
+        self.injector = injector
+        self.line = DelayLine(injector.delivery)
+        self._send = send
+        self._t0 = t0_s
+        self._clock = clock
+        if timer is None:
+            self._timer: Timer = DeadlineTimer(asyncio.get_running_loop(), self._wake)
+        else:
+            self._timer = timer(self._wake)
+        self._armed_s: float | None = None
+        self.closed = False
+
+    def submit(self, datagram: bytes) -> None:
+        if self.closed:
+            return
+        now = self._clock()
+        t0 = self._t0
+        line = self.line
+        for at, data in self.injector.push(datagram, now - t0):
+            line.put(t0 + at, data)
+        self._service(now)
+
+    def _wake(self) -> None:
+        self._armed_s = None
+        if not self.closed:
+            self._service(self._clock())
+
+    def _service(self, now: float) -> None:
+        line = self.line
+        due = line.next_due_s()
+        if due is not None and due <= now:
+            for data in line.pop_due(now):
+                self._send(data)
+            due = line.next_due_s()
+        if due is not None and due != self._armed_s:
+            self._armed_s = due
+            self._timer.arm(due)
+
+    def close(self) -> None:
+        """Stop: copies still in flight are dropped (as by a link that goes down)."""
+        self.closed = True
+        self.line.clear()
+        self._timer.close()

@@ -10,7 +10,7 @@ import sys
 from typing import Any
 
 from mavctl import cli
-from mavctl.link import options as link_options
+from mavctl import flags as link_flags
 from mavctl.link.faults import TO_VEHICLE
 from mavctl.link.session import BridgeSession
 from mavctl.run.autopilot import Interrupted, ProcedureConfig
@@ -52,7 +52,7 @@ def health_record(flight: VehicleFlight) -> dict[str, Any]:
 
 async def run_vehicle(args: argparse.Namespace, stop: asyncio.Event) -> int:
     spec = cli._spec(args, "realtime")
-    faults = link_options.link_faults(args, spec.scenario.link)
+    faults = link_flags.link_faults(args, spec.scenario.link)
     injector = faults.injector(TO_VEHICLE) if faults.to_vehicle.active else None
     pconfig = ProcedureConfig(
         profile=args.profile,
@@ -63,9 +63,7 @@ async def run_vehicle(args: argparse.Namespace, stop: asyncio.Event) -> int:
     )
     folder = cli._run_folder(args, spec)  # refused before the vehicle is touched
     flight = VehicleFlight(args.connect, pconfig, stop)
-    link_options.attach_signing(
-        link_options.signing(args, "bridge"), flight.encoder, flight.decoder
-    )
+    link_flags.attach_signing(link_flags.signing(args, "bridge"), flight.encoder, flight.decoder)
     await flight.open(injector)
     proc = flight.procedure
     run = None

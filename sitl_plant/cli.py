@@ -16,7 +16,7 @@ from mavctl import accel as _accel
 # before the first hot module is imported below
 _accel.install()
 
-from mavctl.link import options as link_options
+from mavctl import flags as link_flags
 from mavctl.link.faults import TO_BRIDGE, FaultConfigError
 from mavctl.link.signing import KEY_LEN, SigningConfig, SigningError
 from sitl_plant.scenario import ScenarioError, bundled_scenarios, load_scenario
@@ -111,7 +111,7 @@ def build_parser() -> argparse.ArgumentParser:
         "stabilized holds it level (ground stations switch with DO_SET_MODE, PX4 numbering; "
         "default offboard)",
     )
-    link_options.add_link_arguments(p)
+    link_flags.add_link_arguments(p)
     p.add_argument(
         "--signing-key-fd",
         type=int,
@@ -164,10 +164,10 @@ async def _main(args: argparse.Namespace) -> int:
             boot_mode=MODE_BY_NAME[args.mode],
         ),
     )
-    faults = link_options.link_faults(args, scenario.link)
+    faults = link_flags.link_faults(args, scenario.link)
     injector = faults.injector(TO_BRIDGE) if faults.to_bridge.active else None
     signing = _signing(args)
-    link_options.attach_signing(signing, vehicle.encoder, vehicle.decoder)
+    link_flags.attach_signing(signing, vehicle.encoder, vehicle.decoder)
     host = args.listen[0]
     if host not in ("127.0.0.1", "localhost", "::1"):
         print(f"sitl-plant: warning: serving on {host}, not only this machine", file=sys.stderr)
@@ -206,7 +206,7 @@ async def _main(args: argparse.Namespace) -> int:
 def _signing(args: argparse.Namespace) -> SigningConfig | None:
     fd = args.signing_key_fd
     if fd is None:
-        return link_options.signing(args, "plant")
+        return link_flags.signing(args, "plant")
     if args.signing_key is not None or args.signing_passphrase is not None:
         raise SigningError("give one of --signing-key-fd, --signing-key, --signing-passphrase")
     try:

@@ -21,8 +21,8 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import cast
 
-from mavctl.link.faults import DelayedSender, FaultInjector
-from mavctl.realtime import DeadlineTimer, quiet_gc
+from mavctl.link.faults import FaultInjector
+from mavctl.realtime import DeadlineTimer, DelayedSender, quiet_gc
 from sitl_plant.vehicle import LOCKSTEP, Vehicle
 
 Address = tuple[str, int]

@@ -229,7 +229,7 @@ def test_a_far_future_signed_timestamp_is_refused_and_does_not_lock_the_stream()
 
 
 def test_manifest_argv_hides_the_passphrase() -> None:
-    from mavctl.link.options import redact_argv
+    from mavctl.flags import redact_argv
 
     argv = ["mavctl", "sitl", "--signing-passphrase", "hunter2", "--signing-passphrase=x2"]
     shown = redact_argv(argv)

@@ -31,9 +31,11 @@ BASE = {
     "mavctl.calibration",  # the Solo's constants identified from its log (numbers only)
     "mavctl",  # the package itself: its version, nothing else
 }
-# The asyncio helpers of the adapters (timerfd wake-ups, a quiet GC): I/O, so not base, but
-# used by both ends' adapters.
+# The asyncio helpers of the adapters (timerfd wake-ups, a quiet GC, the faulty link's
+# delivery on a socket): I/O, so not base, but used by both ends' adapters.
 IO = {"mavctl.realtime"}
+# The command-line flags both programs share (link faults, signing): argparse over the wire.
+FLAGS = {"mavctl.flags"}
 # The command-line layer: the entry point and the command modules built on its helpers.
 COMMANDS = {"mavctl.cli", "mavctl.vehicle_run"}
 # The loader of the compiled hot path, which every entry point calls first.
@@ -64,6 +66,8 @@ def _layer(module: str) -> str:
         return "loader"
     if module in WIRE:
         return "wire"
+    if module in FLAGS:
+        return "flags"
     if module in COMMANDS:
         return "cli"
     for package, part in PARTS.items():
@@ -79,18 +83,19 @@ _CORE = _EVERYWHERE | {"io", "wire", "control", "link"}
 ALLOWED = {
     "base": {"base"},
     "loader": {"base", "loader"},
-    "io": {"base", "io"},
+    "io": {"base", "io", "wire"},
+    "flags": _EVERYWHERE | {"wire", "flags"},
     "wire": _EVERYWHERE | {"wire"},
     "control": _EVERYWHERE | {"control"},
     "link": _EVERYWHERE | {"wire", "control", "link"},
-    "plant": _EVERYWHERE | {"io", "wire", "plant"},
+    "plant": _EVERYWHERE | {"io", "wire", "flags", "plant"},
     "run": _CORE | {"plant", "run"},
     "recording": _CORE | {"recording"},
     "batch": _CORE | {"plant", "run", "batch"},
     "campaign": _CORE | {"plant", "run", "batch", "campaign"},
     "tools": _CORE | {"plant", "run", "tools"},
     "study": _CORE | {"plant", "run", "tools", "study"},
-    "cli": set(PARTS.values()) | _CORE | {"cli"},
+    "cli": set(PARTS.values()) | _CORE | {"flags", "cli"},
 }
 
 
@@ -104,14 +109,6 @@ KNOWN: dict[tuple[str, str], str] = {
     ("mavctl.accel", "mavctl.run.loop"): _FINGERPRINT,
     ("mavctl.accel", "mavctl.run.runner"): _FINGERPRINT,
     ("mavctl.accel", "sitl_plant.scenario"): _FINGERPRINT,
-    ("mavctl.link.faults", "mavctl.realtime"): (
-        "the link-fault injector's asyncio delivery (DelayedSender) lives beside the pure "
-        "fault model; it belongs with the adapters"
-    ),
-    ("sitl_plant.cli", "mavctl.link.options"): (
-        "the link-fault and signing flags both command lines share are argparse code in "
-        "link/; they belong in a small module of the wire"
-    ),
 }
 
 

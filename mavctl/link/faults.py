@@ -15,26 +15,19 @@ Draws come from the ``random.Random`` given to the injector, in a fixed order pe
 datagram, so the same seed and the same traffic give the same faults.
 
 Over real sockets a copy must leave at the time the injector drew for it, and not later:
-``DelayLine`` (sans I/O) keeps the copies in flight in deadline order, and
-``DelayedSender`` drives one on an asyncio event loop with a single
-``mavctl.realtime.DeadlineTimer`` armed at the earliest absolute deadline (a timerfd:
-``loop.call_at`` fires 0 to 1 ms late, half a control period at 1 kHz added to every
-jittered datagram). Everything but ``DelayedSender`` is sans I/O.
+``DelayLine`` keeps the copies in flight in deadline order; the adapters' asyncio side
+(``mavctl.realtime.DelayedSender``) drives one on an event loop. Everything here is sans
+I/O.
 """
 
 from __future__ import annotations
 
-import asyncio
 import heapq
 import math
 import random
-import time
-from collections.abc import Callable
 from dataclasses import dataclass, field, fields
-from typing import Protocol
 
 from mavctl.errors import ConfigError
-from mavctl.realtime import DeadlineTimer
 
 TO_VEHICLE = "to_vehicle"
 TO_BRIDGE = "to_bridge"
@@ -277,80 +270,6 @@ class DelayLine:
 
     def clear(self) -> None:
         self._heap.clear()
-
-
-class Timer(Protocol):
-    """What ``DelayedSender`` needs from a timer (``DeadlineTimer``, or a fake in tests)."""
-
-    def arm(self, deadline_s: float) -> None: ...
-
-    def close(self) -> None: ...
-
-
-class DelayedSender:
-    """One direction of a faulty link on a real socket: ``submit`` each datagram, and
-    ``send`` gets every copy at the absolute deadline the injector drew for it.
-
-    All copies in flight wait in one ``DelayLine`` behind one timer, armed at the earliest
-    deadline. A wake-up sends every copy then due, earliest first, and re-arms at the next
-    copy's own deadline: a late wake never delays the copies after it (lateness does not
-    add up), and two copies leave in the order of their deadlines whatever the order of
-    their timers. Copies without delay leave at once, in order. Link time is
-    ``clock() - t0_s`` (``t0_s`` in ``clock``'s time).
-    """
-
-    def __init__(
-        self,
-        injector: FaultInjector,
-        send: Callable[[bytes], None],
-        *,
-        t0_s: float,
-        clock: Callable[[], float] = time.monotonic,
-        timer: Callable[[Callable[[], None]], Timer] | None = None,
-    ) -> None:
-        self.injector = injector
-        self.line = DelayLine(injector.delivery)
-        self._send = send
-        self._t0 = t0_s
-        self._clock = clock
-        if timer is None:
-            self._timer: Timer = DeadlineTimer(asyncio.get_running_loop(), self._wake)
-        else:
-            self._timer = timer(self._wake)
-        self._armed_s: float | None = None
-        self.closed = False
-
-    def submit(self, datagram: bytes) -> None:
-        if self.closed:
-            return
-        now = self._clock()
-        t0 = self._t0
-        line = self.line
-        for at, data in self.injector.push(datagram, now - t0):
-            line.put(t0 + at, data)
-        self._service(now)
-
-    def _wake(self) -> None:
-        self._armed_s = None
-        if not self.closed:
-            self._service(self._clock())
-
-    def _service(self, now: float) -> None:
-        line = self.line
-        due = line.next_due_s()
-        if due is not None and due <= now:
-            for data in line.pop_due(now):
-                self._send(data)
-            due = line.next_due_s()
-        if due is not None and due != self._armed_s:
-            self._armed_s = due
-            self._timer.arm(due)
-
-    def close(self) -> None:
-        """Stop: copies still in flight are dropped (as by a link that goes down)."""
-        self.closed = True
-        self.line.clear()
-        self._timer.close()
 
 
 # ---------------------------------------------------------------------------------------

@@ -24,9 +24,9 @@ from dataclasses import dataclass
 from typing import Any, Protocol, cast
 
 from mavctl.errors import LinkError, PeerError
-from mavctl.link.faults import DelayedSender, FaultInjector
+from mavctl.link.faults import FaultInjector
 from mavctl.link.session import BridgeSession
-from mavctl.realtime import quiet_gc
+from mavctl.realtime import DelayedSender, quiet_gc
 from mavctl.trace import Spill
 
 Address = tuple[str, int]

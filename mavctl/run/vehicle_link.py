@@ -23,10 +23,10 @@ from mavctl.control.base import Command
 from mavctl.errors import LinkError
 from mavctl.frames import Vec3, quat_from_euler_zyx
 from mavctl.link import codec
-from mavctl.link.faults import DelayedSender, FaultInjector
+from mavctl.link.faults import FaultInjector
 from mavctl.link.session import ATTITUDE_ID, FLYING, HIGHRES_IMU_ID, BridgeSession
 from mavctl.link.transport import Endpoint, Link, open_link
-from mavctl.realtime import quiet_gc
+from mavctl.realtime import DelayedSender, quiet_gc
 from mavctl.run.autopilot import (
     IGNORE_BODY_RATES,
     Interrupted,

@@ -215,7 +215,7 @@ class Study:
     results: list[RunResult]
     wall_s: float
     interrupted: bool = False
-    # Sec. 4.4 on the real Solo's yaw turns (tools.solo_yaw), when its log is at hand
+    # Sec. 4.4 on the real Solo's yaw turns (mavctl.study.solo_yaw), when its log is at hand
     real_solo: dict[str, Any] | None = None
 
     def summary(self) -> dict[str, dict[str, dict[str, Any]]]:
@@ -1002,10 +1002,10 @@ SOLO_LOG = Path("../shared/flightlogs/solo_opensolo-4.0.1_guided_yaw_turns.BIN")
 
 
 def real_solo(path: Path) -> dict[str, Any] | None:
-    """Sec. 4.4: the Solo log's yaw turns flown by aqcsm, smc and pid (tools.solo_yaw)."""
+    """Sec. 4.4: the Solo log's yaw turns flown by aqcsm, smc and pid (mavctl.study.solo_yaw)."""
     if not path.exists():
         return None
-    from tools.solo_yaw import solo_yaw_study
+    from mavctl.study.solo_yaw import solo_yaw_study
 
     return solo_yaw_study(path)
 

@@ -712,7 +712,7 @@ def _pid_section(summary: paper.Summary) -> list[str]:
 
 
 def real_solo_section(real: dict[str, Any] | None) -> list[str]:
-    """Sec. 4.4: the real Solo's yaw turns (tools.solo_yaw), with the smoothness verdict."""
+    """Sec. 4.4: the real Solo's yaw turns (mavctl.study.solo_yaw), with the smoothness verdict."""
     lines = ["## Sec. 4.4: the real Solo's yaw turns", ""]
     if real is None:
         return [*lines, "Not evaluated: the Solo log was not found (`--solo-log`).", ""]

@@ -16,13 +16,8 @@ from typing import Any, TypeVar
 
 import pytest
 
-from mavctl.link.faults import (
-    DelayedSender,
-    DelayLine,
-    DirectionFaults,
-    FaultInjector,
-)
-from mavctl.realtime import DeadlineTimer
+from mavctl.link.faults import DelayLine, DirectionFaults, FaultInjector
+from mavctl.realtime import DeadlineTimer, DelayedSender
 from sitl_plant.server import realtime_step
 
 T = TypeVar("T")

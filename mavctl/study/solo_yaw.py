@@ -1,5 +1,6 @@
 """The paper's Sec. 4.4 on the real Solo's yaw turns: simulated AQCSM and SMC, the emulated
-PID, and the logged ArduCopter PID, on the log's own time axis.
+PID, and the logged ArduCopter PID, on the log's own time axis (the study's own numbers and
+verdict; the log reading and the flights are the log toolkit's, ``tools.compare``).
 
 For each yaw turn of the Solo log (``tools.manoeuvres``), every controller flies the turn
 on the calibrated plant (``mavctl compare``'s machinery: the logged initial attitude, the

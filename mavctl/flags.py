@@ -1,8 +1,11 @@
-"""Command-line options for link faults and signing, shared by ``mavctl`` and ``sitl-plant``.
+"""The command-line flags for link faults and signing, shared by ``mavctl`` and ``sitl-plant``.
 
 Both programs take the same flags, so ``mavctl sitl`` hands its own to the plant it
-starts (``forward_arguments``): the plant then injects the faults of the telemetry
-direction and signs with the same key, the bridge the command direction.
+starts (``forward_fault_arguments``): the plant then injects the faults of the telemetry
+direction and signs with the same key, the bridge the command direction. The fault model
+and the signing they configure are the wire's (``mavctl.link.faults``,
+``mavctl.link.signing``); this module is the argparse side of them, beside the two
+command lines and below both.
 """
 
 from __future__ import annotations
