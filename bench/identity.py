@@ -26,6 +26,7 @@ from typing import Any
 
 from mavctl.link.session import BridgeSession
 from mavctl.run import loop as loop_module
+from mavctl.run.fingerprint import noisy_scenario, strip_wall, trajectory
 from mavctl.run.runner import RunSpec
 from mavctl.run.runner import make_session as runner_make_session
 from sitl_plant.scenario import bundled_scenarios, load_scenario
@@ -33,50 +34,6 @@ from sitl_plant.vehicle import Vehicle
 
 CONTROLLERS = ("aqcsm", "aqcsm-tde", "aqcsm-direct", "smc", "smc-bl", "pid")
 OUTPUTS = ("torque", "motors", "attitude-target")
-# Fields that depend on the wall clock, not on the trajectory.
-WALL_KEYS = {"wall_s", "realtime_factor", "achieved_rate_hz"}
-WALL_PREFIX = "latency_ms"
-
-NOISY_TOML = """
-name = "identity-noisy"
-description = "paper-nominal references with sensor noise, a disturbance and a payload"
-duration_s = 2.0
-
-[[reference]]
-time_s = 0.3
-roll_deg = -10.0
-pitch_deg = 10.0
-
-[[reference]]
-time_s = 1.0
-yaw_deg = 170.0
-
-[[disturbance]]
-kind = "step"
-start_s = 0.5
-torque_nm = [0.2, -0.1, 0.05]
-
-[plant]
-payload_kg = 0.4
-
-[sensors]
-attitude_noise_deg = 0.2
-gyro_noise_deg_s = 0.5
-gyro_bias_deg_s = [0.1, -0.2, 0.05]
-seed = 7
-"""
-
-
-def _strip_wall(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {
-            k: _strip_wall(v)
-            for k, v in obj.items()
-            if k not in WALL_KEYS and not k.startswith(WALL_PREFIX)
-        }
-    if isinstance(obj, list):
-        return [_strip_wall(v) for v in obj]
-    return obj
 
 
 def _hashing(fn: Callable[..., list[bytes]], h: Any) -> Callable[..., list[bytes]]:
@@ -116,42 +73,14 @@ def fingerprint(spec: RunSpec) -> dict[str, str]:
     finally:
         setattr(loop_module, "make_session", make_session)  # noqa: B010
         setattr(loop_module, "make_vehicle", make_vehicle)  # noqa: B010
-    tr = result.session.trace
-    trace_h = hashlib.sha256()
-    for name in (
-        "time_s",
-        "angle_rad",
-        "rate_rad_s",
-        "ref_rad",
-        "torque_nm",
-        "sigma",
-        "sigma_dot",
-        "alpha",
-        "saturated",
-    ):
-        trace_h.update(name.encode())
-        trace_h.update(repr(getattr(tr, name)).encode())
-    v = result.vehicle
-    vehicle_h = hashlib.sha256(
-        repr((tuple(v.state), v.time_us, v.stats, v.armed, v.failsafe)).encode()
-    )
-    # the judge's verdict is derived from the trace; the fingerprint is of the trajectory
-    # and of the metrics the trajectory gives, so a record made before the judge holds
-    judged = {k: v for k, v in result.metrics.items() if k != "judgement"}
-    metrics = json.dumps(_strip_wall(judged), sort_keys=True)
     return {
         "to_vehicle": to_vehicle.hexdigest(),
         "to_bridge": to_bridge.hexdigest(),
-        "trace": trace_h.hexdigest(),
-        "vehicle": vehicle_h.hexdigest(),
-        "metrics": hashlib.sha256(metrics.encode()).hexdigest(),
-        "steps": str(len(tr.time_s)),
+        **trajectory(result),
     }
 
 
 def grid(tmp: Path) -> Iterator[tuple[str, RunSpec]]:
-    noisy = tmp / "identity-noisy.toml"
-    noisy.write_text(NOISY_TOML, encoding="utf-8")
     for name in bundled_scenarios():
         scenario = load_scenario(name)
         controllers = CONTROLLERS if name in ("paper-nominal", "paper-disturbance") else ("aqcsm",)
@@ -161,7 +90,7 @@ def grid(tmp: Path) -> Iterator[tuple[str, RunSpec]]:
                     f"{name}/{controller}/{output}",
                     RunSpec(scenario=scenario, controller=controller, output=output),
                 )
-    scenario = load_scenario(str(noisy))
+    scenario = noisy_scenario(tmp)
     for controller in CONTROLLERS:
         for output in OUTPUTS:
             yield (
@@ -189,8 +118,8 @@ def compare_metrics(dir_a: Path, dir_b: Path) -> list[str]:
         if not b.exists():
             problems.append(f"{a.name}: missing in {dir_b}")
             continue
-        ra = _strip_wall(json.loads(a.read_text()))
-        rb = _strip_wall(json.loads(b.read_text()))
+        ra = strip_wall(json.loads(a.read_text()))
+        rb = strip_wall(json.loads(b.read_text()))
         if ra != rb:
             problems.append(f"{a.name}: differs")
     return problems

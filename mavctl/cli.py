@@ -756,7 +756,7 @@ def _main(argv: list[str]) -> int:
 
         return plot_main(argv[1:])
     if argv and argv[0] == "accel":
-        from mavctl.accel import main as accel_main
+        from mavctl.accel_build import main as accel_main
 
         return accel_main(argv[1:])
     args = parser.parse_args(argv)

@@ -10,7 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from mavctl import accel
+from mavctl import accel, accel_build
+from mavctl.run.fingerprint import BUILD_CHECK_GRID, build_check
 
 
 def _state_in_child(cache: Path, **env: str) -> dict[str, object]:
@@ -84,8 +85,8 @@ def test_every_hot_module_has_a_source() -> None:
 
 def test_fingerprint_is_repeatable() -> None:
     # the check a build must pass: equal fingerprints for equal code
-    a, b = accel.fingerprint(), accel.fingerprint()
-    assert a == b and len(a) == 8
+    a, b = build_check(), build_check()
+    assert a == b and len(a) == len(BUILD_CHECK_GRID) == 8
 
 
 def test_accel_cli_status(tmp_path: Path) -> None:
@@ -105,12 +106,12 @@ def test_clear_removes_only_this_checkouts_builds(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setenv(accel.DIR_ENV, str(tmp_path))
-    for name, tree in (("mine", str(accel._ROOT)), ("theirs", "/elsewhere/mavctl")):
+    for name, tree in (("mine", str(accel.ROOT)), ("theirs", "/elsewhere/mavctl")):
         (tmp_path / name).mkdir()
         (tmp_path / name / accel.MANIFEST).write_text(json.dumps({"tree": tree}))
-    assert accel.clear() == (1, 1)
+    assert accel_build.clear() == (1, 1)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["theirs"]
-    assert accel.clear(every_tree=True) == (1, 0)
+    assert accel_build.clear(every_tree=True) == (1, 0)
     assert list(tmp_path.iterdir()) == []
 
 

@@ -37,7 +37,7 @@ IO = {"mavctl.realtime"}
 # The command-line flags both programs share (link faults, signing): argparse over the wire.
 FLAGS = {"mavctl.flags"}
 # The command-line layer: the entry point and the command modules built on its helpers.
-COMMANDS = {"mavctl.cli", "mavctl.vehicle_run"}
+COMMANDS = {"mavctl.cli", "mavctl.vehicle_run", "mavctl.accel_build"}
 # The loader of the compiled hot path, which every entry point calls first.
 LOADER = {"mavctl.accel", "mavctl.workers"}
 # The wire: the codec (the one pymavlink import), signing and link faults, which both the
@@ -101,15 +101,7 @@ ALLOWED = {
 
 # Arrows that break the layering today, each with what removing it takes. An arrow listed
 # here that no longer exists fails the test too, so the list only shrinks.
-_FINGERPRINT = (
-    "the build's fingerprint runs (deferred imports in accel.fingerprint) fly the loop; they "
-    "belong in a run module shared with bench.identity, which has its own copy"
-)
-KNOWN: dict[tuple[str, str], str] = {
-    ("mavctl.accel", "mavctl.run.loop"): _FINGERPRINT,
-    ("mavctl.accel", "mavctl.run.runner"): _FINGERPRINT,
-    ("mavctl.accel", "sitl_plant.scenario"): _FINGERPRINT,
-}
+KNOWN: dict[tuple[str, str], str] = {}
 
 
 def _module_name(path: Path) -> str:
