@@ -36,7 +36,7 @@ from mavctl.control.base import AXES
 from mavctl.errors import UsageError
 from mavctl.judge import judge_arrays
 from mavctl.link import session as sessionmod
-from mavctl.run.runner import RunSpec, axes_metrics, judge_record, make_session
+from mavctl.run.runner import RunSpec, axes_metrics, judge_record, make_session, record_head
 from sitl_plant.scenario import Scenario
 from sitl_plant.vehicle import CONTROL_LIMIT, plant_params_for
 
@@ -355,16 +355,7 @@ def _record(
     steps = len(arr["time_s"])
     duration = float(arr["time_s"][-1]) if steps else 0.0
     record: dict[str, Any] = {
-        "scenario": spec.scenario.name,
-        "controller": spec.controller,
-        "output": spec.output,
-        "timing": spec.timing,
-        "control_rate_hz": spec.control_rate_hz,
-        "duration_s": duration,
-        "scenario_duration_s": spec.scenario.duration_s,
-        "steps": steps,
-        "wall_s": wall_s,
-        "realtime_factor": (duration / wall_s) if wall_s > 0 else None,
+        **record_head(spec, duration, steps, wall_s),
         "engine": "batch",
         "axes": axes_metrics(spec.scenario, arr),
         "link": {"rejected_values": 0},

@@ -219,6 +219,23 @@ def axes_metrics(scenario: Scenario, arr: Mapping[str, np.ndarray]) -> dict[str,
     return axes
 
 
+def record_head(spec: RunSpec, duration_s: float, steps: int, wall_s: float) -> dict[str, Any]:
+    """The fields a metrics record starts with, whichever engine flew the run: what was
+    flown, for how long, and how fast."""
+    return {
+        "scenario": spec.scenario.name,
+        "controller": spec.controller,
+        "output": spec.output,
+        "timing": spec.timing,
+        "control_rate_hz": spec.control_rate_hz,
+        "duration_s": duration_s,
+        "scenario_duration_s": spec.scenario.duration_s,
+        "steps": steps,
+        "wall_s": wall_s,
+        "realtime_factor": (duration_s / wall_s) if wall_s > 0 else None,
+    }
+
+
 def run_metrics(spec: RunSpec, session: BridgeSession, wall_s: float) -> dict[str, Any]:
     """The metrics.json record of a finished run."""
     trace = session.trace
@@ -235,16 +252,7 @@ def run_metrics(spec: RunSpec, session: BridgeSession, wall_s: float) -> dict[st
         "latency_ms_max": _clean(float(lat.max())) if lat.size else None,
     }
     record: dict[str, Any] = {
-        "scenario": spec.scenario.name,
-        "controller": spec.controller,
-        "output": spec.output,
-        "timing": spec.timing,
-        "control_rate_hz": spec.control_rate_hz,
-        "duration_s": duration,
-        "scenario_duration_s": spec.scenario.duration_s,
-        "steps": n,
-        "wall_s": wall_s,
-        "realtime_factor": (duration / wall_s) if wall_s > 0 else None,
+        **record_head(spec, duration, n, wall_s),
         "loop": loop,
         "axes": axes,
         "link": {
