@@ -22,8 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -33,12 +31,9 @@ from pathlib import Path
 from typing import Any
 
 from bench.common import machine
+from mavctl.run.arducopter import ArduCopterSitl, available, sitl_dir
 
-SITL_DIR = Path(
-    os.environ.get(
-        "MAVCTL_ARDUPILOT_DIR", Path(__file__).resolve().parents[1] / ".." / "shared" / "ardupilot"
-    )
-)
+SITL_DIR = sitl_dir()
 RESULTS = Path(__file__).with_name("results_ardupilot.json")
 YARDSTICK = "vehicle-attitude"
 CONTROLLERS = (
@@ -55,17 +50,6 @@ QUICK_CONTROLLERS = (YARDSTICK, "aqcsm", "pid")
 STEPS = {"roll": "ardupilot-roll", "yaw": "ardupilot-yaw"}
 KEYS = ("rise_time_s", "settling_time_s", "overshoot_pct", "steady_state_error_deg")
 GOAL_FACTOR = 1.5  # AQCSM within 1.5x the yardstick's settling and residual
-
-
-def _free_instance() -> int:
-    for instance in range(30, 90):
-        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-            try:
-                s.bind(("0.0.0.0", 5760 + 10 * instance))
-            except OSError:
-                continue
-            return instance
-    raise RuntimeError("no free port for an ArduCopter SITL instance")
 
 
 def _fly(port: int, controller: str, scenario: str, out: Path) -> dict[str, Any]:
@@ -121,20 +105,14 @@ def _median(values: list[Any]) -> float | None:
 
 
 def run(reps: int, controllers: tuple[str, ...]) -> dict[str, Any]:
-    start = SITL_DIR / "start-sitl"
-    if not start.exists():
+    if not available(SITL_DIR):
         return {"skipped": f"ArduCopter SITL not found in {SITL_DIR}"}
-    instance = _free_instance()
-    port = 5760 + 10 * instance
     work = Path(tempfile.mkdtemp(prefix="bench-ardupilot-"))
-    env = dict(os.environ, SITL_TCP="1", SITL_INSTANCE=str(instance), SITL_WORKDIR=str(work))
-    with (work / "sitl.log").open("wb") as log:
-        sitl = subprocess.Popen(
-            [str(start)], env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
-        )
+    sitl = ArduCopterSitl(work, home=SITL_DIR)
+    port = sitl.tcp_port
     flights: list[dict[str, Any]] = []
     t0 = time.perf_counter()
-    try:
+    with sitl:
         for rep in range(reps):
             for axis, scenario in STEPS.items():
                 for controller in controllers:
@@ -148,10 +126,6 @@ def run(reps: int, controllers: tuple[str, ...]) -> dict[str, Any]:
                         file=sys.stderr,
                         flush=True,
                     )
-    finally:
-        if sitl.poll() is None:
-            os.killpg(sitl.pid, signal.SIGKILL)
-        sitl.wait(timeout=10)
     summary: dict[str, dict[str, Any]] = {}
     for axis in STEPS:
         for controller in controllers:

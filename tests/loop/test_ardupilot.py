@@ -12,10 +12,7 @@ Every wait is bounded; the SITL process group is killed at the end.
 from __future__ import annotations
 
 import json
-import os
-import signal
 import socket
-import subprocess
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -23,29 +20,13 @@ from typing import Any
 import pytest
 
 from mavctl.cli import main as cli_main
+from mavctl.run.arducopter import ArduCopterSitl, NoFreeInstance, available, sitl_dir
 
-SITL_DIR = Path(
-    os.environ.get(
-        "MAVCTL_ARDUPILOT_DIR", Path(__file__).resolve().parents[2] / ".." / "shared" / "ardupilot"
-    )
-)
-START = SITL_DIR / "start-sitl"
+SITL_DIR = sitl_dir()
 pytestmark = pytest.mark.skipif(
-    not (START.exists() and (SITL_DIR / "arducopter").exists()),
+    not available(SITL_DIR),
     reason=f"ArduCopter SITL not found in {SITL_DIR} (start-sitl and arducopter)",
 )
-
-
-def _free_tcp_instance() -> int:
-    """An instance number whose SERIAL0 port (5760 + 10 * instance) is free."""
-    for instance in range(30, 90):
-        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-            try:
-                s.bind(("0.0.0.0", 5760 + 10 * instance))
-            except OSError:
-                continue
-            return instance
-    pytest.skip("no free port for an ArduCopter SITL instance")
 
 
 def _free_udp_port() -> int:
@@ -54,40 +35,22 @@ def _free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
-class Sitl:
-    def __init__(self, folder: Path) -> None:
-        self.instance = _free_tcp_instance()
-        self.tcp_port = 5760 + 10 * self.instance
-        self.udp_port = _free_udp_port()
-        self.log = folder / "sitl.log"
-        env = dict(
-            os.environ,
-            SITL_TCP="1",
-            SITL_INSTANCE=str(self.instance),
-            SITL_WORKDIR=str(folder / "sitl"),
-        )
-        with self.log.open("wb") as log:
-            self.proc = subprocess.Popen(
-                [str(START), "--serial1", f"udpclient:127.0.0.1:{self.udp_port}"],
-                env=env,
-                stdout=log,
-                stderr=subprocess.STDOUT,
-                start_new_session=True,
-            )
+class Sitl(ArduCopterSitl):
+    """The module's instance: SERIAL1 a UDP client of ``udp_port`` on this machine."""
 
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGKILL)
-        self.proc.wait(timeout=10)
+    def __init__(self, folder: Path) -> None:
+        self.udp_port = _free_udp_port()
+        super().__init__(folder, serial1=f"udpclient:127.0.0.1:{self.udp_port}", home=SITL_DIR)
 
 
 @pytest.fixture(scope="module")
 def sitl(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Sitl]:
-    s = Sitl(tmp_path_factory.mktemp("arducopter"))
     try:
+        s = Sitl(tmp_path_factory.mktemp("arducopter"))
+    except NoFreeInstance as exc:
+        pytest.skip(str(exc))
+    with s:
         yield s
-    finally:
-        s.stop()
 
 
 def _fly(link: str, controller: str, out: Path, *extra: str) -> dict[str, Any]:
