@@ -26,6 +26,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from mavctl.cli import realtime_sitl_command
+
 LIMIT_MB = 300.0
 
 
@@ -114,21 +116,9 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="mavctl-soak-") as tmp:
         scenario = Path(tmp) / "soak.toml"
         scenario.write_text(scenario_toml(duration_s), encoding="utf-8")
-        cmd = [
-            sys.executable,
-            "-m",
-            "mavctl.cli",
-            "sitl",
-            "--timing",
-            "realtime",
-            "--scenario",
-            str(scenario),
-            "--controller",
-            args.controller,
-            "--out",
-            str(Path(tmp) / "run"),
-            "--json",
-        ]
+        cmd = realtime_sitl_command(
+            scenario, Path(tmp) / "run", "--controller", args.controller, "--json"
+        )
         if args.no_record:
             cmd.append("--no-record")
         load_before = os.getloadavg()

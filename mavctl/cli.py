@@ -723,6 +723,24 @@ def _scenarios(show: str | None) -> int:
     return EXIT_OK
 
 
+def realtime_sitl_command(scenario: Path, out: Path, *extra: str) -> list[str]:
+    """The command line of a realtime ``mavctl sitl`` run of ``scenario`` recording into
+    ``out``, as a child of this interpreter (soak runs, the recording's kill tests)."""
+    return [
+        sys.executable,
+        "-m",
+        "mavctl.cli",
+        "sitl",
+        "--timing",
+        "realtime",
+        "--scenario",
+        str(scenario),
+        "--out",
+        str(out),
+        *extra,
+    ]
+
+
 def main(argv: list[str] | None = None) -> int:
     """The ``mavctl`` entry point: every subcommand, one error policy, one exit status."""
     args = list(sys.argv[1:] if argv is None else argv)

@@ -27,6 +27,7 @@ from mcap.records import Message
 from mcap.stream_reader import StreamReader
 
 from mavctl.cli import main as cli_main
+from mavctl.cli import realtime_sitl_command
 from mavctl.link import codec
 from mavctl.link.session import BridgeSession
 from mavctl.recording import (
@@ -399,18 +400,7 @@ def _wait_for_growth(
 def _realtime_sitl(scenario: Path, folder: Path) -> subprocess.Popen[bytes]:
     """A realtime `mavctl sitl` run in a child process, recording into ``folder``."""
     return subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "mavctl.cli",
-            "sitl",
-            "--timing",
-            "realtime",
-            "--scenario",
-            str(scenario),
-            "--out",
-            str(folder),
-        ],
+        realtime_sitl_command(scenario, folder),
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
