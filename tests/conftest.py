@@ -15,11 +15,16 @@ from __future__ import annotations
 import faulthandler
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pytest
 from hypothesis import HealthCheck, settings
 
 from mavctl import accel
+from tests.shared_logs import SOLO, need
+
+if TYPE_CHECKING:
+    from tools.logtypes import FlightLog
 
 # the tests import the project as a program would: the compiled hot path (the second pass of
 # .ci/run) is installed here, before any test module imports a hot module
@@ -65,3 +70,12 @@ def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
     for child in multiprocessing.active_children():
         child.terminate()
         child.join(timeout=10.0)
+
+
+@pytest.fixture(scope="session")
+def solo_log() -> FlightLog:
+    """The real Solo's log (../shared/flightlogs), read once for the session; skipped
+    without it."""
+    from tools.logtypes import read_log
+
+    return read_log(need(SOLO))

@@ -10,6 +10,7 @@ import pytest
 
 from sitl_plant.scenario import load_scenario
 from sitl_plant.vehicle import plant_params_for
+from tests.shared_logs import SOLO, needs
 from tools.compare import (
     PlantConstants,
     constants_from_json,
@@ -20,16 +21,9 @@ from tools.compare import (
     simulate,
 )
 from tools.fit import BOUNDS, fit_plant
-from tools.logtypes import FlightLog, read_log
+from tools.logtypes import FlightLog
 
-LOGS = Path(__file__).resolve().parents[1].parent / "shared" / "flightlogs"
-SOLO = LOGS / "solo_opensolo-4.0.1_guided_yaw_turns.BIN"
-needs_solo = pytest.mark.skipif(not SOLO.is_file(), reason=f"shared log {SOLO} not present")
-
-
-@pytest.fixture(scope="module")
-def solo_log() -> FlightLog:
-    return read_log(SOLO)
+needs_solo = needs(SOLO)
 
 
 @needs_solo

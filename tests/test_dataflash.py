@@ -2,49 +2,17 @@
 
 from __future__ import annotations
 
-import contextlib
 import functools
-import math
-import os
-from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
+from tests.shared_logs import AC32, FLIGHTLOGS, SOLO, need, quiet_fd2, same
 from tools.dataflash import parse_dataflash, read_dataflash
 from tools.logtypes import FlightLog, LogError, LogTooLargeError, NotALogError
-
-LOG_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "flightlogs"
-SOLO = LOG_DIR / "solo_opensolo-4.0.1_guided_yaw_turns.BIN"
-AC32 = LOG_DIR / "arducopter-3.2.1_quad_multimode.BIN"
-
-
-def _need(path: Path) -> Path:
-    if not path.is_file():
-        pytest.skip(f"shared flight log {path.name} not found in {LOG_DIR}")
-    return path
-
-
-@contextlib.contextmanager
-def _quiet_fd2() -> Iterator[None]:
-    saved, devnull = os.dup(2), os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(devnull, 2)
-        yield
-    finally:
-        os.dup2(saved, 2)
-        os.close(saved)
-        os.close(devnull)
-
-
-def _same(a: Any, b: Any) -> bool:
-    if isinstance(a, float) and isinstance(b, float):
-        return a == b or (math.isnan(a) and math.isnan(b))
-    return type(a) is type(b) and a == b
 
 
 @pytest.mark.slow
@@ -52,11 +20,11 @@ def _same(a: Any, b: Any) -> bool:
 def test_every_field_equals_pymavlink(name: str) -> None:
     from pymavlink import DFReader
 
-    path = _need(LOG_DIR / name)
+    path = need(FLIGHTLOGS / name)
     log = read_dataflash(path)
     lists = {k: {c: v.tolist() for c, v in t.columns.items()} for k, t in log.messages.items()}
     pos = dict.fromkeys(log.messages, 0)
-    with _quiet_fd2():
+    with quiet_fd2():
         ref = DFReader.DFReader_binary(str(path))
         mismatches: list[str] = []
         while (m := ref.recv_msg()) is not None:
@@ -67,7 +35,7 @@ def test_every_field_equals_pymavlink(name: str) -> None:
                 want = getattr(m, col)
                 want = want.tolist() if hasattr(want, "tolist") else want
                 got = lists[t][col][i]
-                if not _same(want, got) and len(mismatches) < 5:
+                if not same(want, got) and len(mismatches) < 5:
                     mismatches.append(f"{t}[{i}].{col}: pymavlink {want!r}, ours {got!r}")
         ref.close()
     assert mismatches == []
@@ -75,7 +43,7 @@ def test_every_field_equals_pymavlink(name: str) -> None:
 
 
 def test_solo_summary() -> None:
-    log = read_dataflash(_need(SOLO))
+    log = read_dataflash(need(SOLO))
     assert log.message_count == 26499
     assert len(log.messages) == 61
     assert log.firmware == "ArduCopter V4.0.1 (61f191de)"
@@ -95,7 +63,7 @@ def test_solo_summary() -> None:
 
 
 def test_scaled_types_on_32_log() -> None:
-    log = read_dataflash(_need(AC32))
+    log = read_dataflash(need(AC32))
     gps = log.messages["GPS"]
     assert gps["Lat"].dtype == np.float64  # 'L' scaled by 1e-7
     assert 1.0 < abs(float(np.nanmedian(gps["Lat"][gps["Lat"] != 0]))) <= 90.0
@@ -137,20 +105,20 @@ def _solo_log() -> FlightLog:
 
 @pytest.fixture
 def solo_bytes() -> bytes:
-    _need(SOLO)
+    need(SOLO)
     return _solo_bytes()
 
 
 @pytest.fixture
 def solo_log() -> FlightLog:
-    _need(SOLO)
+    need(SOLO)
     return _solo_log()
 
 
 @settings(max_examples=25, deadline=None)
 @given(cut=st.integers(min_value=0, max_value=1_205_799))
 def test_truncation_keeps_prefix(cut: int) -> None:
-    _need(SOLO)
+    need(SOLO)
     solo_bytes, solo_log = _solo_bytes(), _solo_log()
     try:
         log = parse_dataflash(solo_bytes[:cut])
@@ -174,7 +142,7 @@ def test_truncation_keeps_prefix(cut: int) -> None:
 )
 @example(where=[95777], seed=0)  # a type byte turned into FMT's (see the test below)
 def test_flipped_bytes_lose_little(where: list[int], seed: int) -> None:
-    _need(SOLO)
+    need(SOLO)
     solo_bytes, solo_log = _solo_bytes(), _solo_log()
     data = bytearray(solo_bytes)
     rng = np.random.default_rng(seed)
@@ -214,7 +182,7 @@ def test_zeroed_block_is_reported(solo_bytes: bytes, solo_log: FlightLog) -> Non
 
 
 def test_spliced_logs_start_a_segment(solo_bytes: bytes) -> None:
-    ac32 = _need(AC32).read_bytes()
+    ac32 = need(AC32).read_bytes()
     log = parse_dataflash(ac32[:300_000] + solo_bytes[:400_000])
     assert "ATT" in log.messages and len(log.messages["ATT"]) > 0
     # the second log's formats replace the first's; both parts are decoded

@@ -18,6 +18,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from tests.shared_logs import AC32, SOLO, TLOG, need
 from tools import compare, logcli, replay, synthlog
 from tools.anomalies import find_anomalies
 from tools.attitude_view import attitude_view
@@ -25,17 +26,6 @@ from tools.dataflash import parse_dataflash
 from tools.logtypes import FlightLog, LogError, read_log
 from tools.manoeuvres import LowRateError, airborne_evidence, airborne_mask, find_manoeuvres
 from tools.tlog import parse_tlog
-
-LOG_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "flightlogs"
-SOLO = LOG_DIR / "solo_opensolo-4.0.1_guided_yaw_turns.BIN"
-AC32 = LOG_DIR / "arducopter-3.2.1_quad_multimode.BIN"
-TLOG = LOG_DIR / "arducopter-3.3dev_quad_flight.tlog"
-
-
-def _need(path: Path) -> Path:
-    if not path.is_file():
-        pytest.skip(f"shared flight log {path.name} not found in {LOG_DIR}")
-    return path
 
 
 @functools.cache
@@ -182,7 +172,7 @@ def test_flipped_timestamp_bit_is_repaired_not_discarded() -> None:
 
 
 def test_flipped_timestamp_on_the_shared_logs() -> None:
-    for path, field_ofs in ((_need(SOLO), 3 + 6), (_need(AC32), 3 + 3)):
+    for path, field_ofs in ((need(SOLO), 3 + 6), (need(AC32), 3 + 3)):
         data = bytearray(_bytes(path))
         clean = read_log(path)
         n_clean = len(find_manoeuvres(attitude_view(clean)))
@@ -299,7 +289,7 @@ def test_damaged_synthesised_logs_never_raise(
 def test_damaged_shared_logs_never_raise(
     tmp_path_factory: pytest.TempPathFactory, which: int, flips: list[tuple[float, int]]
 ) -> None:
-    path = _need((SOLO, AC32, TLOG)[which])
+    path = need((SOLO, AC32, TLOG)[which])
     tmp = tmp_path_factory.mktemp("flip")
     data = _flip(_bytes(path), flips)
     p = _write(tmp, path.name, data)

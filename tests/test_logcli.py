@@ -8,21 +8,12 @@ from pathlib import Path
 
 import pytest
 
+from tests.shared_logs import SOLO, TLOG, need
 from tools.logcli import main
-
-LOG_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "flightlogs"
-SOLO = LOG_DIR / "solo_opensolo-4.0.1_guided_yaw_turns.BIN"
-TLOG = LOG_DIR / "arducopter-3.3dev_quad_flight.tlog"
-
-
-def _need(path: Path) -> str:
-    if not path.is_file():
-        pytest.skip(f"shared flight log {path.name} not found in {LOG_DIR}")
-    return str(path)
 
 
 def test_info_solo(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["info", _need(SOLO)]) == 0
+    assert main(["info", str(need(SOLO))]) == 0
     out = capsys.readouterr().out
     assert "ArduCopter V4.0.1 (61f191de)" in out
     assert "QUAD X" in out
@@ -33,20 +24,20 @@ def test_info_solo(capsys: pytest.CaptureFixture[str]) -> None:
 
 
 def test_info_tlog(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["info", _need(TLOG)]) == 0
+    assert main(["info", str(need(TLOG))]) == 0
     out = capsys.readouterr().out
     assert "tlog" in out and "ATTITUDE" in out and "crc" in out
 
 
 def test_manoeuvres_json(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["manoeuvres", _need(SOLO), "--axis", "yaw", "--json"]) == 0
+    assert main(["manoeuvres", str(need(SOLO)), "--axis", "yaw", "--json"]) == 0
     found = json.loads(capsys.readouterr().out)
     assert [round(m["magnitude_deg"] / 10) for m in found] == [8, 10, 14]
     assert {m["mode"] for m in found} == {"GUIDED"}
 
 
 def test_manoeuvres_table(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["manoeuvres", _need(SOLO), "--min-deg", "100"]) == 0
+    assert main(["manoeuvres", str(need(SOLO)), "--min-deg", "100"]) == 0
     out = capsys.readouterr().out
     assert "2 manoeuvres" in out
 
@@ -78,7 +69,7 @@ def test_missing_file_and_usage(tmp_path: Path, capsys: pytest.CaptureFixture[st
 
 
 def test_export_csv(tmp_path: Path) -> None:
-    assert main(["export", _need(SOLO), "--to", "csv", "--out", str(tmp_path)]) == 0
+    assert main(["export", str(need(SOLO)), "--to", "csv", "--out", str(tmp_path)]) == 0
     with (tmp_path / "ATT.csv").open() as fh:
         rows = list(csv.reader(fh))
     assert rows[0][:3] == ["time_s", "TimeUS", "DesRoll"]
@@ -106,7 +97,7 @@ def test_csv_cells_are_shortest_float32_and_tlog_units_come_from_mavlink(tmp_pat
 
 def test_export_mcap(tmp_path: Path) -> None:
     reader = pytest.importorskip("mcap.reader")
-    assert main(["export", _need(SOLO), "--to", "mcap", "--out", str(tmp_path)]) == 0
+    assert main(["export", str(need(SOLO)), "--to", "mcap", "--out", str(tmp_path)]) == 0
     path = next(tmp_path.glob("*.mcap"))
     with path.open("rb") as fh:
         summary = reader.make_reader(fh).get_summary()

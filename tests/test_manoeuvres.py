@@ -8,20 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.shared_logs import AC32, SOLO, TLOG, need
 from tools.attitude_view import AttitudeView, attitude_view
 from tools.logtypes import read_log
 from tools.manoeuvres import LowRateError, find_manoeuvres
-
-LOG_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "flightlogs"
-SOLO = LOG_DIR / "solo_opensolo-4.0.1_guided_yaw_turns.BIN"
-AC32 = LOG_DIR / "arducopter-3.2.1_quad_multimode.BIN"
-TLOG = LOG_DIR / "arducopter-3.3dev_quad_flight.tlog"
-
-
-def _need(path: Path) -> Path:
-    if not path.is_file():
-        pytest.skip(f"shared flight log {path.name} not found in {LOG_DIR}")
-    return path
 
 
 @functools.cache
@@ -30,7 +20,7 @@ def _view(path: Path) -> AttitudeView:
 
 
 def test_solo_finds_exactly_the_three_guided_yaw_turns() -> None:
-    view = _view(_need(SOLO))
+    view = _view(need(SOLO))
     found = find_manoeuvres(view)
     assert [m.axis for m in found] == ["yaw", "yaw", "yaw"]
     expected = [(16.7, 19.2, 82.0), (26.1, 28.9, 105.0), (37.2, 40.6, 139.0)]
@@ -46,7 +36,7 @@ def test_solo_finds_exactly_the_three_guided_yaw_turns() -> None:
 
 
 def test_solo_disarmed_change_is_excluded_only_by_the_airborne_rule() -> None:
-    view = _view(_need(SOLO))
+    view = _view(need(SOLO))
     everything = find_manoeuvres(view, axes=("yaw",), airborne_only=False)
     late = [m for m in everything if 60.0 < m.start_rel_s < 74.0]
     assert late and abs(late[0].magnitude_deg) > 40.0  # the +50 deg change near 69 s
@@ -55,13 +45,13 @@ def test_solo_disarmed_change_is_excluded_only_by_the_airborne_rule() -> None:
 
 
 def test_min_deg_and_axis_options() -> None:
-    view = _view(_need(SOLO))
+    view = _view(need(SOLO))
     assert find_manoeuvres(view, axes=("roll", "pitch")) == []
     assert len(find_manoeuvres(view, axes=("yaw",), min_deg=100.0)) == 2
 
 
 def test_view_units_and_yaw_branch() -> None:
-    view = _view(_need(SOLO))
+    view = _view(need(SOLO))
     assert float(np.max(np.abs(view.roll_rad))) < 0.5  # hovering: radians, not degrees
     err = view.yaw_des_rad - view.yaw_rad
     assert float(np.max(np.abs(err))) <= np.pi + 1e-9
@@ -72,11 +62,11 @@ def test_view_units_and_yaw_branch() -> None:
 
 
 def test_32_and_tlog_views() -> None:
-    v32 = _view(_need(AC32))
+    v32 = _view(need(AC32))
     assert v32.rate_time_s is None  # 3.2 logs have no RATE
     assert len(v32.armed) == 8
     assert find_manoeuvres(v32, axes=("yaw",))  # many pilot yaw manoeuvres
-    vt = _view(_need(TLOG))
+    vt = _view(need(TLOG))
     assert vt.kind == "tlog"
     assert vt.armed and vt.armed[0].start_s - vt.time_s[0] > 400.0  # armed from about 460 s
     # ATTITUDE at about 2.8 Hz: too slow for response metrics, refused in one line

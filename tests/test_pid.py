@@ -37,6 +37,7 @@ from mavctl.control.pid import (
     sqrt_controller,
 )
 from mavctl.frames import Vec3, euler_rates_from_body_rates, wrap_pi
+from tests.shared_logs import SOLO, needs
 
 INERTIA_KGM2: Vec3 = (8.85e-3, 15.5e-3, 23.09e-3)  # paper Table 1
 # Torque authority used for the tests: about l*m*g/2 on roll and pitch (PAPER_NOTES, open
@@ -47,7 +48,6 @@ CONTEXT = ControllerContext(inertia_kgm2=INERTIA_KGM2, torque_limit_nm=TORQUE_LI
 RATE_HZ = 400.0  # the Solo's loop rate (SCHED_LOOP_RATE)
 PLANT_SUBSTEPS = 4
 SLEW_YAW_RAD_S = math.radians(60.0)  # ATC_SLEW_YAW 6000 cdeg/s
-SOLO_LOG = Path("/work/shared/flightlogs/solo_opensolo-4.0.1_guided_yaw_turns.BIN")
 
 
 @dataclass
@@ -145,9 +145,9 @@ def read_log_params(path: Path) -> dict[str, float]:
     return params
 
 
-@pytest.mark.skipif(not SOLO_LOG.exists(), reason="the Solo flight log is not available")
+@needs(SOLO)
 def test_default_gains_are_the_solo_log_parameters() -> None:
-    params = read_log_params(SOLO_LOG)
+    params = read_log_params(SOLO)
     gains = PidGains.from_params(params, require_all=True)
     for name, path in PidGains.param_names().items():
         obj: object = SOLO_GAINS

@@ -9,15 +9,11 @@ through the angle loop and input shaping yaw does not agree (r = -0.22, gain -2.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
+from tests.shared_logs import SOLO, needs
 from tools.pid_check import compare_outputs
-
-LOG = Path(__file__).resolve().parents[1] / ".." / "shared" / "flightlogs"
-SOLO = LOG / "solo_opensolo-4.0.1_guided_yaw_turns.BIN"
 
 
 def test_compare_outputs_reports_correlation_and_gain() -> None:
@@ -30,7 +26,7 @@ def test_compare_outputs_reports_correlation_and_gain() -> None:
     assert compare_outputs(np.zeros(2), np.zeros(2))["correlation"] is None
 
 
-@pytest.mark.skipif(not SOLO.exists(), reason="the shared Solo log is not present")
+@needs(SOLO)
 def test_rate_loop_matches_the_logged_outputs_on_a_yaw_turn() -> None:
     from mavctl.control.pid import PidGains
     from tools.compare import load_window

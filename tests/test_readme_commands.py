@@ -22,8 +22,9 @@ from pathlib import Path
 
 import pytest
 
+from tests.shared_logs import SOLO
+
 ROOT = Path(__file__).resolve().parents[1]
-SOLO = ROOT.parent / "shared" / "flightlogs" / "solo_opensolo-4.0.1_guided_yaw_turns.BIN"
 
 pytestmark = [
     pytest.mark.slow,

@@ -13,6 +13,7 @@ from pymavlink.dialects.v20 import ardupilotmega
 from mavctl.control.base import Measurement, Reference
 from mavctl.frames import wrap_pi
 from mavctl.link import codec
+from tests.shared_logs import SOLO, TLOG, needs
 from tools.attitude_view import attitude_view
 from tools.logtypes import read_log
 from tools.replay import (
@@ -25,11 +26,8 @@ from tools.replay import (
     select,
 )
 
-LOGS = Path(__file__).resolve().parents[1].parent / "shared" / "flightlogs"
-SOLO = LOGS / "solo_opensolo-4.0.1_guided_yaw_turns.BIN"
-TLOG = LOGS / "arducopter-3.3dev_quad_flight.tlog"
-needs_solo = pytest.mark.skipif(not SOLO.is_file(), reason=f"shared log {SOLO} not present")
-needs_tlog = pytest.mark.skipif(not TLOG.is_file(), reason=f"shared log {TLOG} not present")
+needs_solo = needs(SOLO)
+needs_tlog = needs(TLOG)
 SLICE_START_S = 15.0
 SLICE_S = 5.0
 RECEIVE_TIMEOUT_S = 10.0  # a bound on a failure, never a wait for success

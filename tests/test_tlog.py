@@ -3,26 +3,16 @@
 from __future__ import annotations
 
 import functools
-import math
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from tests.shared_logs import TLOG, need, same
 from tools.logtypes import FlightLog, LogError, NotALogError, read_log
 from tools.tlog import _crc_scalar, parse_tlog, read_tlog
-
-LOG_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "flightlogs"
-TLOG = LOG_DIR / "arducopter-3.3dev_quad_flight.tlog"
-
-
-def _need() -> Path:
-    if not TLOG.is_file():
-        pytest.skip(f"shared flight log {TLOG.name} not found in {LOG_DIR}")
-    return TLOG
 
 
 @functools.cache
@@ -35,17 +25,11 @@ def _log() -> FlightLog:
     return parse_tlog(_bytes())
 
 
-def _same(a: Any, b: Any) -> bool:
-    if isinstance(a, float) and isinstance(b, float):
-        return a == b or (math.isnan(a) and math.isnan(b))
-    return type(a) is type(b) and a == b
-
-
 @pytest.mark.slow
 def test_every_field_and_time_equals_pymavlink() -> None:
     from pymavlink import mavutil
 
-    path = _need()
+    path = need(TLOG)
     log = read_tlog(path)
     lists = {k: {c: v.tolist() for c, v in t.columns.items()} for k, t in log.messages.items()}
     times = {k: t.time_s.tolist() for k, t in log.messages.items()}
@@ -63,7 +47,7 @@ def test_every_field_and_time_equals_pymavlink() -> None:
         if times[t][i] != m._timestamp and len(mismatches) < 5:
             mismatches.append(f"{t}[{i}] time {m._timestamp} vs {times[t][i]}")
         for col, want in m.to_dict().items():
-            ok = col == "mavpackettype" or _same(want, lists[t][col][i])
+            ok = col == "mavpackettype" or same(want, lists[t][col][i])
             if not ok and len(mismatches) < 5:
                 mismatches.append(f"{t}[{i}].{col}: {want!r} vs {lists[t][col][i]!r}")
     conn.close()
@@ -75,7 +59,7 @@ def test_every_field_and_time_equals_pymavlink() -> None:
 
 
 def test_summary() -> None:
-    _need()
+    need(TLOG)
     log = _log()
     assert log.message_count == 75477
     assert len(log.messages["ATTITUDE"]) == 2829
@@ -105,7 +89,7 @@ def test_not_a_log(tmp_path: Path) -> None:
 @settings(max_examples=15, deadline=None)
 @given(cut=st.integers(min_value=0, max_value=2_723_839))
 def test_truncation_keeps_prefix(cut: int) -> None:
-    _need()
+    need(TLOG)
     full = _log()
     try:
         log = parse_tlog(_bytes()[:cut])
@@ -126,7 +110,7 @@ def test_truncation_keeps_prefix(cut: int) -> None:
     seed=st.integers(0, 2**32 - 1),
 )
 def test_flipped_bytes_lose_little(where: list[int], seed: int) -> None:
-    _need()
+    need(TLOG)
     data = bytearray(_bytes())
     rng = np.random.default_rng(seed)
     for w in where:
@@ -138,7 +122,7 @@ def test_flipped_bytes_lose_little(where: list[int], seed: int) -> None:
 
 
 def test_zero_block_and_splice() -> None:
-    _need()
+    need(TLOG)
     data = bytearray(_bytes())
     data[1_000_000:1_004_000] = bytes(4000)
     log = parse_tlog(bytes(data))
