@@ -44,7 +44,7 @@ from mavctl.control.base import AXES
 from mavctl.errors import UsageError
 from mavctl.judge import Judgement
 from mavctl.link import session as sessionmod
-from mavctl.run.runner import RunSpec, _steps, judge_record, make_session
+from mavctl.run.runner import RunSpec, _steps, judge_record, make_session, record_head
 from sitl_plant.scenario import Scenario
 from sitl_plant.vehicle import CONTROL_LIMIT, plant_params_for
 
@@ -500,16 +500,7 @@ def _record(
     steps = len(t)
     duration = float(t[-1]) if steps else 0.0
     record: dict[str, Any] = {
-        "scenario": spec.scenario.name,
-        "controller": spec.controller,
-        "output": spec.output,
-        "timing": spec.timing,
-        "control_rate_hz": spec.control_rate_hz,
-        "duration_s": duration,
-        "scenario_duration_s": spec.scenario.duration_s,
-        "steps": steps,
-        "wall_s": wall_s,
-        "realtime_factor": (duration / wall_s) if wall_s > 0 else None,
+        **record_head(spec, duration, steps, wall_s),
         "engine": "batch",
         "axes": axes,
         "link": {"rejected_values": 0},
