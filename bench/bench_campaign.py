@@ -130,8 +130,8 @@ def main(argv: list[str] | None = None) -> int:
         print("| figure | value |\n|---|---|")
         for name, value in rows:
             print(f"| {name} | {value} |")
-        record = {"machine": machine(), "result": r}
-        RESULTS_FULL.write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
+        full_record: dict[str, Any] = {"machine": machine(), "result": r}
+        RESULTS_FULL.write_text(json.dumps(full_record, indent=2) + "\n", encoding="utf-8")
         print(f"written: {RESULTS_FULL}")
         return 0 if r["complete"] else 1
     samples = args.samples or 24
