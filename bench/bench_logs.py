@@ -105,6 +105,10 @@ def rss_child(kind: str, path: Path) -> dict[str, int]:
     ``path`` with ``kind`` ('mavctl' or 'pymavlink'); kB from /proc/self/status."""
     import gc
 
+    if kind == "mavctl":  # the dialect's metadata: built once per process, like an import
+        from tools.tlog import _message_specs
+
+        _message_specs()
     gc.collect()
     base = _status_kb("VmRSS")
     count = _ours(path) if kind == "mavctl" else _pymavlink(path)

@@ -21,7 +21,7 @@ kept, marked with their segment number and reported as damage.
 
 from __future__ import annotations
 
-from array import array
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,18 +32,23 @@ import numpy.typing as npt
 from tools import timebase
 from tools.logtypes import (
     DEFAULT_MAX_BYTES,
+    RELEASE_BYTES,
     ArmingEvent,
     Damage,
     DamageKind,
     EmptyLogError,
     FlightLog,
+    LazyColumns,
+    LogBytes,
     LogError,
     LogTooLargeError,
     MessageTable,
     ModeChange,
     NotALogError,
+    Release,
     copter_mode_name,
     frame_description,
+    mapped_file,
 )
 
 HEADER = b"\xa3\x95"
@@ -172,155 +177,233 @@ _BOOTSTRAP_FMT = _Format(
 
 @dataclass(slots=True)
 class _Walk:
-    offsets: array[int]
-    format_ids: array[int]
+    windows: list[tuple[npt.NDArray[np.int64], npt.NDArray[np.uint8]]]  # offsets, type ids
+    changes: list[tuple[int, int, int]]  # (first record, type id, format index) in order
     formats: list[_Format]
     damage: list[Damage]
+    count: int
 
 
-def _skip_kind(data: bytes, start: int, stop: int) -> DamageKind:
-    zeros = data.count(0, start, stop)
-    return "padding" if zeros >= PADDING_ZERO_FRACTION * (stop - start) else "garbage"
+def _skip_kind(zeros: int, length: int) -> DamageKind:
+    return "padding" if zeros >= PADDING_ZERO_FRACTION * length else "garbage"
 
 
-def _walk(data: bytes, max_records: int) -> _Walk:
-    """Find every record: one pass, FMT records parsed as they come."""
+def _zeros(data: LogBytes, start: int, stop: int) -> int:
+    """Zero bytes in ``data[start:stop]`` (a mapped file has no ``count``)."""
+    if isinstance(data, bytes):
+        return data.count(0, start, stop)
+    chunk = np.frombuffer(data, dtype=np.uint8, count=stop - start, offset=start)
+    return int(chunk.size - np.count_nonzero(chunk))
+
+
+def _walk(data: LogBytes, max_records: int, release: Release | None) -> _Walk:
+    """Find every record: one pass, FMT records parsed as they come, one window of the
+    file at a time (copied out as ``bytes``: indexing a mapped file byte by byte is slower;
+    with ``release``, each window is handed back once the walk has passed it)."""
     n = len(data)
     lengths = [0] * 256
     current = [-1] * 256  # type id -> index into formats
     formats: list[_Format] = [_BOOTSTRAP_FMT]
     lengths[FMT_TYPE] = FMT_LENGTH
     current[FMT_TYPE] = 0
-    offsets = array("q")
-    format_ids = array("i")
+    windows: list[tuple[npt.NDArray[np.int64], npt.NDArray[np.uint8]]] = []
+    changes: list[tuple[int, int, int]] = [(0, FMT_TYPE, 0)]
     damage: list[Damage] = []
     seen: dict[bytes, _Format] = {}  # FMT body -> its parsed definition (repeats are common)
-    add_offset = offsets.append
-    add_format = format_ids.append
-    find = data.find
+    count = 0
     ofs = 0
-    while ofs + 3 <= n:
-        if data[ofs] == 0xA3 and data[ofs + 1] == 0x95:
-            t = data[ofs + 2]
-            length = lengths[t]
-            if length:
-                end = ofs + length
-                if end > n:
-                    damage.append(
-                        Damage(ofs, n - ofs, "truncated", f"file ends inside a record of type {t}")
-                    )
-                    return _Walk(offsets, format_ids, formats, damage)
-                add_offset(ofs)
-                add_format(current[t])
-                if t == FMT_TYPE:
-                    fmt = None
-                    if length == FMT_LENGTH:
-                        body = data[ofs + 3 : ofs + 89]
-                        fmt = seen.get(body)
-                        if fmt is None:
-                            if len(seen) >= MAX_DISTINCT_FORMATS:
-                                raise LogError(
-                                    f"more than {MAX_DISTINCT_FORMATS} distinct FMT records"
-                                )
-                            fmt = seen[body] = _make_format(body)
-                    if fmt is None or fmt.length < 3:
-                        offsets.pop()
-                        format_ids.pop()
-                        damage.append(Damage(ofs, length, "bad_format", "FMT record unusable"))
-                    elif (
-                        fmt.problem
-                        and current[fmt.type_id] >= 0
-                        and formats[current[fmt.type_id]].dtype is not None
-                    ):
-                        # an unusable FMT (a corrupted record, or a byte flipped into a
-                        # FMT header) never replaces a usable definition of its type
-                        offsets.pop()
-                        format_ids.pop()
+    done = False
+    while ofs + 3 <= n and not done:
+        base = ofs
+        limit = min(n, base + RELEASE_BYTES) - base
+        chunk = bytes(data[base : min(n, base + RELEASE_BYTES + 256)])
+        size = len(chunk)
+        offsets: list[int] = []
+        types: list[int] = []
+        add_offset, add_type = offsets.append, types.append
+        o = 0
+        while o < limit and o + 3 <= size:
+            if chunk[o] == 0xA3 and chunk[o + 1] == 0x95:
+                t = chunk[o + 2]
+                length = lengths[t]
+                if length:
+                    end = o + length
+                    if base + end > n:
                         damage.append(
                             Damage(
-                                ofs,
-                                length,
-                                "bad_format",
-                                f"FMT of {fmt.name!r}: {fmt.problem}; the earlier "
-                                f"definition of type {fmt.type_id} is kept",
+                                base + o,
+                                n - base - o,
+                                "truncated",
+                                f"file ends inside a record of type {t}",
                             )
                         )
-                    elif current[fmt.type_id] < 0 or formats[current[fmt.type_id]] is not fmt:
-                        if fmt.warning:
-                            damage.append(
-                                Damage(
-                                    ofs,
-                                    0,
-                                    "bad_format",
-                                    f"FMT of {fmt.name!r}: {fmt.warning}; decoded with "
-                                    f"columns {','.join(fmt.columns)}",
-                                )
-                            )
-                        if fmt.problem:
-                            damage.append(
-                                Damage(ofs, 0, "bad_format", f"FMT of {fmt.name!r}: {fmt.problem}")
-                            )
-                        formats.append(fmt)
-                        current[fmt.type_id] = len(formats) - 1
-                        lengths[fmt.type_id] = fmt.length
-                if len(offsets) > max_records:
-                    raise LogError(f"more than {max_records} records (max_records)")
-                ofs = end
-                continue
-        # not a record of a known type: skip to the next header of a known type
-        start = ofs
-        nxt = find(HEADER, ofs + 1)
-        while nxt >= 0 and (nxt + 2 >= n or not lengths[data[nxt + 2]]):
-            nxt = find(HEADER, nxt + 1)
-        stop = n if nxt < 0 else nxt
-        kind = _skip_kind(data, start, stop)
-        zeros = data.count(0, start, stop)
-        detail = f"no record of a known type ({zeros} of {stop - start} bytes are zero)"
-        damage.append(Damage(start, stop - start, kind, detail))
-        ofs = stop
-    if ofs < n:
-        kind = "padding" if data.count(0, ofs, n) == n - ofs else "truncated"
+                        done = True
+                        break
+                    if t == FMT_TYPE:
+                        record = count + len(offsets)
+                        keep = _fmt_record(
+                            chunk[o + 3 : o + 89] if length == FMT_LENGTH else None,
+                            base + o,
+                            length,
+                            record,
+                            seen,
+                            formats,
+                            current,
+                            lengths,
+                            changes,
+                            damage,
+                        )
+                        if keep:
+                            add_offset(base + o)
+                            add_type(t)
+                    else:
+                        add_offset(base + o)
+                        add_type(t)
+                    o = end
+                    continue
+            # not a record of a known type: skip to the next header of a known type
+            start = base + o
+            nxt = data.find(HEADER, start + 1)
+            while nxt >= 0 and (nxt + 2 >= n or not lengths[data[nxt + 2]]):
+                nxt = data.find(HEADER, nxt + 1)
+            stop = n if nxt < 0 else nxt
+            zeros = _zeros(data, start, stop)
+            kind = _skip_kind(zeros, stop - start)
+            detail = f"no record of a known type ({zeros} of {stop - start} bytes are zero)"
+            damage.append(Damage(start, stop - start, kind, detail))
+            o = stop - base
+            break  # a new window from the next record
+        if offsets:
+            windows.append((np.array(offsets, dtype=np.int64), np.array(types, dtype=np.uint8)))
+            count += len(offsets)
+        del offsets, types
+        ofs = base + o
+        if count > max_records:
+            raise LogError(f"more than {max_records} records (max_records)")
+        if release is not None:
+            release(base, ofs)
+    if ofs < n and not done:
+        kind = "padding" if _zeros(data, ofs, n) == n - ofs else "truncated"
         damage.append(Damage(ofs, n - ofs, kind, "trailing bytes shorter than a header"))
-    return _Walk(offsets, format_ids, formats, damage)
+    return _Walk(windows, changes, formats, damage, count)
 
 
-def _gather(buf: npt.NDArray[np.uint8], starts: npt.NDArray[np.int64], width: int) -> Any:
-    """The ``width`` bytes at each start, as one (n, width) block, gathered in chunks so the
+def _fmt_record(
+    body: bytes | None,
+    ofs: int,
+    length: int,
+    record: int,
+    seen: dict[bytes, _Format],
+    formats: list[_Format],
+    current: list[int],
+    lengths: list[int],
+    changes: list[tuple[int, int, int]],
+    damage: list[Damage],
+) -> bool:
+    """Take in one FMT record; false when the record itself is not kept (unusable)."""
+    fmt = None
+    if body is not None:
+        fmt = seen.get(body)
+        if fmt is None:
+            if len(seen) >= MAX_DISTINCT_FORMATS:
+                raise LogError(f"more than {MAX_DISTINCT_FORMATS} distinct FMT records")
+            fmt = seen[body] = _make_format(body)
+    if fmt is None or fmt.length < 3:
+        damage.append(Damage(ofs, length, "bad_format", "FMT record unusable"))
+        return False
+    if (
+        fmt.problem
+        and current[fmt.type_id] >= 0
+        and formats[current[fmt.type_id]].dtype is not None
+    ):
+        # an unusable FMT (a corrupted record, or a byte flipped into a FMT header) never
+        # replaces a usable definition of its type
+        damage.append(
+            Damage(
+                ofs,
+                length,
+                "bad_format",
+                f"FMT of {fmt.name!r}: {fmt.problem}; the earlier "
+                f"definition of type {fmt.type_id} is kept",
+            )
+        )
+        return False
+    if current[fmt.type_id] < 0 or formats[current[fmt.type_id]] is not fmt:
+        if fmt.warning:
+            damage.append(
+                Damage(
+                    ofs,
+                    0,
+                    "bad_format",
+                    f"FMT of {fmt.name!r}: {fmt.warning}; decoded with "
+                    f"columns {','.join(fmt.columns)}",
+                )
+            )
+        if fmt.problem:
+            damage.append(Damage(ofs, 0, "bad_format", f"FMT of {fmt.name!r}: {fmt.problem}"))
+        formats.append(fmt)
+        current[fmt.type_id] = len(formats) - 1
+        lengths[fmt.type_id] = fmt.length
+        changes.append((record + 1, fmt.type_id, len(formats) - 1))
+    return True
+
+
+def _gather(
+    buf: npt.NDArray[np.uint8], starts: npt.NDArray[np.int64], width: int, out: Any
+) -> None:
+    """The ``width`` bytes at each start into ``out`` (n, width), gathered in chunks so the
     index arrays stay small (an index is 8 bytes per payload byte)."""
-    block = np.empty((starts.size, width), dtype=np.uint8)
     cols = np.arange(width, dtype=np.int64)
     step = max(1, GATHER_BYTES // (8 * max(width, 1)))
     for i in range(0, starts.size, step):
-        block[i : i + step] = buf[starts[i : i + step, None] + cols]
-    return block
+        out[i : i + step] = buf[starts[i : i + step, None] + cols]
 
 
-def _convert(fmt: _Format, raw: npt.NDArray[np.void]) -> dict[str, npt.NDArray[Any]]:
-    """Raw structured records -> columns with pymavlink's values."""
-    out: dict[str, npt.NDArray[Any]] = {}
-    for i, (char, col) in enumerate(zip(fmt.format, fmt.columns, strict=True)):
-        values = raw[f"f{i}"]
-        divisor = _FORMAT_DTYPES[char][1]
-        if divisor is not None:
-            out[col] = values.astype(np.float64) / divisor
-        elif char in _STRING_CHARS:
-            uniq, inverse = np.unique(values, return_inverse=True)
+def _columns(fmt: _Format, raw: npt.NDArray[np.void]) -> LazyColumns:
+    """Columns with pymavlink's values, made from the structured block on first use:
+    scaled types ('c', 'C', 'e', 'E', 'L') as float64, strings decoded; the other numeric
+    columns are views of the block."""
+
+    def scaled(field: str, divisor: float) -> Callable[[], npt.NDArray[Any]]:
+        def make() -> npt.NDArray[Any]:
+            out: npt.NDArray[Any] = raw[field].astype(np.float64) / divisor
+            return out
+
+        return make
+
+    def text(field: str) -> Callable[[], npt.NDArray[Any]]:
+        def make() -> npt.NDArray[Any]:
+            uniq, inverse = np.unique(raw[field], return_inverse=True)
             # object array of shared str: 8 bytes a row, not 4 per character of the widest
             decoded = np.empty(uniq.size, dtype=object)
             decoded[:] = [_c_string(bytes(u)) for u in uniq.tolist()]
-            out[col] = decoded[inverse.reshape(-1)] if uniq.size else decoded
+            out: npt.NDArray[Any] = decoded[inverse.reshape(-1)] if uniq.size else decoded
+            return out
+
+        return make
+
+    done: dict[str, npt.NDArray[Any]] = {}
+    makers: dict[str, Callable[[], npt.NDArray[Any]]] = {}
+    for i, (char, col) in enumerate(zip(fmt.format, fmt.columns, strict=True)):
+        divisor = _FORMAT_DTYPES[char][1]
+        if divisor is not None:
+            makers[col] = scaled(f"f{i}", divisor)
+        elif char in _STRING_CHARS:
+            makers[col] = text(f"f{i}")
         else:
-            out[col] = np.ascontiguousarray(values)
-    return out
+            done[col] = raw[f"f{i}"]
+    return LazyColumns(makers, done, names=fmt.columns)
 
 
-def _time_column(name: str, columns: dict[str, npt.NDArray[Any]]) -> npt.NDArray[np.float64] | None:
-    if "TimeUS" in columns:
-        return columns["TimeUS"].astype(np.float64) * 1e-6
-    if name.startswith("GPS") and "T" in columns:
-        return columns["T"].astype(np.float64) * 1e-3  # TimeMS is GPS time of week there
-    if "TimeMS" in columns and not name.startswith("GPS"):
-        return columns["TimeMS"].astype(np.float64) * 1e-3
+def _time_field(name: str, fmt: _Format) -> tuple[str, float] | None:
+    """The structured field holding a record's time, and its scale to seconds."""
+    cols = fmt.columns
+    if "TimeUS" in cols:
+        return f"f{cols.index('TimeUS')}", 1e-6
+    if name.startswith("GPS") and "T" in cols:
+        return f"f{cols.index('T')}", 1e-3  # TimeMS is GPS time of week there
+    if "TimeMS" in cols and not name.startswith("GPS"):
+        return f"f{cols.index('TimeMS')}", 1e-3
     return None
 
 
@@ -332,137 +415,243 @@ def read_dataflash(
 ) -> FlightLog:
     """Read a DataFlash ``.BIN`` log.
 
+    The file is mapped, not read into memory, and worked through in windows whose pages
+    are handed back as the reader moves on (see :data:`tools.logtypes.RELEASE_BYTES`).
+
     Raises :class:`NotALogError` if no DataFlash record is found, :class:`LogTooLargeError`
     above ``max_bytes``; damage inside a log is reported in ``FlightLog.damage``.
     """
     p = Path(path)
     try:
         size = p.stat().st_size
-        if size > max_bytes:
-            raise LogTooLargeError(f"{p}: {size} bytes is more than the limit of {max_bytes}")
-        data = p.read_bytes()
     except OSError as exc:
         raise LogError(f"{p}: cannot read: {exc.strerror or exc}") from exc
-    return parse_dataflash(data, path=str(p), max_records=max_records)
+    if size > max_bytes:
+        raise LogTooLargeError(f"{p}: {size} bytes is more than the limit of {max_bytes}")
+    with mapped_file(p) as (data, release):
+        return _parse(data, str(p), max_records, release)
 
 
 def parse_dataflash(
     data: bytes, *, path: str = "<bytes>", max_records: int = 50_000_000
 ) -> FlightLog:
     """Decode DataFlash log bytes (see :func:`read_dataflash`)."""
-    walk = _walk(data, max_records)
-    if not walk.offsets or len(walk.formats) == 1:
+    return _parse(data, path, max_records, None)
+
+
+@dataclass(slots=True)
+class _Table:
+    name: str
+    fmt: _Format
+    raw: npt.NDArray[np.void]
+    offsets: npt.NDArray[np.int64]
+    time: tuple[str, float] | None
+    filled: int = 0
+
+
+def _parse(data: LogBytes, path: str, max_records: int, release: Release | None) -> FlightLog:
+    walk = _walk(data, max_records, release)
+    if not walk.count or len(walk.formats) == 1:
         raise NotALogError(f"{path}: not a DataFlash log (no FMT and data records found)")
     buf = np.frombuffer(data, dtype=np.uint8)
-    offsets = np.frombuffer(walk.offsets, dtype=np.int64) if walk.offsets else np.zeros(0, np.int64)
-    fids = (
-        np.frombuffer(walk.format_ids, dtype=np.int32) if walk.format_ids else np.zeros(0, np.int32)
-    )
+    try:
+        return _tables(buf, walk, path, len(data), release)
+    finally:
+        del buf
+
+
+def _tables(
+    buf: npt.NDArray[np.uint8], walk: _Walk, path: str, size: int, release: Release | None
+) -> FlightLog:
     damage = list(walk.damage)
+    formats = walk.formats
+    n_rec = walk.count
 
-    # group by format definition; identical re-definitions of a name share one table
-    order = np.argsort(fids, kind="stable")
-    bounds = np.flatnonzero(np.diff(fids[order])) + 1
-    groups = np.split(order, bounds)
-    by_name: dict[str, list[tuple[_Format, npt.NDArray[np.intp]]]] = {}
-    for idx in groups:
-        fmt = walk.formats[int(fids[idx[0]])]
+    # the format of each record: the last definition of its type before it
+    epochs: dict[int, list[tuple[int, int]]] = {}  # type id -> [(first record, format)]
+    for first, type_id, fid in walk.changes:
+        epochs.setdefault(type_id, []).append((first, fid))
+    # tables: identical layouts of a name share one table (in the order formats appear)
+    table_of: dict[int, int] = {}  # format index -> table number (-1: undecodable)
+    layouts: dict[tuple[str, str, tuple[str, ...]], int] = {}
+    names: list[str] = []
+    fmts: list[_Format] = []
+    used = sorted({fid for spans in epochs.values() for _, fid in spans})
+    for fid in used:
+        fmt = formats[fid]
         if fmt.dtype is None:
-            lost = int(idx.size) * fmt.length
-            damage.append(
-                Damage(
-                    int(offsets[idx[0]]),
-                    lost,
-                    "undecodable",
-                    f"{idx.size} records of {fmt.name!r} dropped: {fmt.problem}",
-                )
-            )
+            table_of[fid] = -1
             continue
-        by_name.setdefault(fmt.name, []).append((fmt, idx))
+        key = (fmt.name, fmt.format, fmt.columns)
+        if key not in layouts:
+            layouts[key] = len(names)
+            names.append(fmt.name)
+            fmts.append(fmt)
+        table_of[fid] = layouts[key]
+    wide = len(names) >= np.iinfo(np.int16).max
+    rt = np.empty(n_rec, dtype=np.int32 if wide else np.int16)  # table of each record
+    first_type = np.full(256, -1, dtype=rt.dtype)
+    multi: list[tuple[int, int, int, int]] = []  # (type, first, end, table) of later epochs
+    for type_id, spans in epochs.items():
+        first_type[type_id] = table_of[spans[0][1]]
+        ends = [s for s, _ in spans[1:]] + [n_rec]
+        for (lo, fid), hi in zip(spans, ends, strict=True):
+            if len(spans) > 1:
+                multi.append((type_id, lo, hi, table_of[fid]))
+    dropped: dict[int, list[int]] = {}  # format index -> [records, first offset]
+    g0 = 0
+    for ofs_w, types_w in walk.windows:
+        g1 = g0 + ofs_w.size
+        rt_w = first_type[types_w]
+        for type_id, lo, hi, k in multi:
+            a, b = max(lo, g0) - g0, min(hi, g1) - g0
+            if a < b:
+                part = rt_w[a:b]
+                part[types_w[a:b] == type_id] = k
+        rt[g0:g1] = rt_w
+        if bool((rt_w < 0).any()):
+            for type_id, spans in epochs.items():
+                ends = [s for s, _ in spans[1:]] + [n_rec]
+                for (lo, fid), hi in zip(spans, ends, strict=True):
+                    a, b = max(lo, g0) - g0, min(hi, g1) - g0
+                    if table_of[fid] >= 0 or a >= b:
+                        continue
+                    hit = np.flatnonzero(types_w[a:b] == type_id)
+                    if hit.size:
+                        rec = dropped.setdefault(fid, [0, int(ofs_w[a + hit[0]])])
+                        rec[0] += int(hit.size)
+        g0 = g1
+    for fid, (count, first_ofs) in dropped.items():
+        fmt = formats[fid]
+        damage.append(
+            Damage(
+                first_ofs,
+                count * fmt.length,
+                "undecodable",
+                f"{count} records of {fmt.name!r} dropped: {fmt.problem}",
+            )
+        )
+    counts = np.zeros(len(names) + 1, dtype=np.int64)
+    for i in range(0, n_rec, 1 << 20):
+        counts += np.bincount(rt[i : i + (1 << 20)].astype(np.int64) + 1, minlength=len(names) + 1)
+    per_name: dict[str, int] = {}  # a name's layouts with records: NAME, NAME#1, ...
+    for k in range(len(names)):
+        if counts[k + 1]:
+            j = per_name.get(names[k], 0)
+            per_name[names[k]] = j + 1
+            names[k] = names[k] if j == 0 else f"{names[k]}#{j}"
+    tables = []
+    for k, fmt in enumerate(fmts):
+        assert fmt.dtype is not None  # undecodable formats have no table
+        c = int(counts[k + 1])
+        tables.append(
+            _Table(
+                names[k],
+                fmt,
+                np.empty(c, dtype=fmt.dtype),
+                np.empty(c, dtype=np.int64),
+                _time_field(names[k].split("#")[0], fmt),
+            )
+        )
 
-    n_rec = offsets.size
+    # payloads into one structured block per table, a window of the file at a time; the
+    # time of each timestamped record into one array in record order
     rec_time = np.full(n_rec, np.nan)
-    decoded: list[tuple[str, npt.NDArray[np.intp], dict[str, npt.NDArray[Any]]]] = []
-    for name, parts in by_name.items():
-        layouts: dict[tuple[str, tuple[str, ...]], list[tuple[_Format, npt.NDArray[np.intp]]]] = {}
-        for fmt, idx in parts:
-            layouts.setdefault((fmt.format, fmt.columns), []).append((fmt, idx))
-        for k, same in enumerate(layouts.values()):
-            fmt = same[0][0]
-            idx = np.sort(np.concatenate([i for _, i in same]))
-            block = _gather(buf, offsets[idx] + 3, fmt.length - 3)
-            assert fmt.dtype is not None  # undecodable formats were set aside above
-            cols = _convert(fmt, block.view(fmt.dtype).reshape(-1)) if fmt.format else {}
-            table_name = name if k == 0 else f"{name}#{k}"
-            if k:
-                damage.append(
-                    Damage(
-                        int(offsets[idx[0]]),
-                        0,
-                        "bad_format",
-                        f"{name!r} redefined with another layout; kept as {table_name!r}",
-                    )
-                )
-            t = _time_column(name, cols)
-            if t is not None:
-                rec_time[idx] = t
-            decoded.append((table_name, idx, cols))
+    g0 = 0
+    windows = walk.windows
+    while windows:
+        ofs_w, _ = windows.pop(0)  # each window's arrays are dropped once used
+        g1 = g0 + ofs_w.size
+        rt_w = rt[g0:g1]
+        order = np.argsort(rt_w, kind="stable")
+        bounds = np.flatnonzero(np.diff(rt_w[order])) + 1
+        for idx in np.split(order, bounds):
+            k = int(rt_w[idx[0]]) if idx.size else -1
+            if k < 0:
+                continue
+            tab = tables[k]
+            width = tab.fmt.length - 3
+            f = tab.filled
+            if width:
+                dest = tab.raw.view(np.uint8).reshape(-1, width)[f : f + idx.size]
+                _gather(buf, ofs_w[idx] + 3, width, dest)
+                if tab.time is not None:
+                    field, scale = tab.time
+                    rec_time[g0 + idx] = tab.raw[field][f : f + idx.size] * scale
+            tab.offsets[f : f + idx.size] = ofs_w[idx]
+            tab.filled += idx.size
+        if release is not None and ofs_w.size:
+            release(int(ofs_w[0]), int(ofs_w[-1]))
+        g0 = g1
+        del ofs_w, rt_w, order
+
+    def offset_of(i: int) -> int:
+        """File offset of record ``i`` (record order), from its table."""
+        k = int(rt[i])
+        return int(tables[k].offsets[int(np.count_nonzero(rt[:i] == k))])
 
     # repair damaged timestamps from their neighbours in record order (tools.timebase)
     have = np.isfinite(rec_time)
-    stamped = np.flatnonzero(have)
-    if stamped.size:
-        fixed, runs = timebase.repair_times(rec_time[stamped])
+    if bool(have.any()):
+        fixed, runs = timebase.repair_times(rec_time[have])
         if runs:
+            stamped = np.flatnonzero(have)
             rec_time[stamped] = fixed
-            damage.extend(_repair_damage(runs, stamped, offsets, decoded, n_rec))
+            damage.extend(_repair_damage(runs, stamped, offset_of, rt, names))
+            del stamped
+        del fixed
 
     # records without a time field take the time of the last timestamped record before them
-    # (int32 positions and in-place steps: these arrays are per record, the largest
-    # temporaries of a read)
-    last = np.where(have, np.arange(n_rec, dtype=np.int32), np.int32(-1))
-    np.maximum.accumulate(last, out=last)
-    first_time = rec_time[stamped[0]] if stamped.size else np.nan
-    filled = rec_time[np.maximum(last, 0)]
-    filled[last < 0] = first_time
-    del last
+    untimed = np.flatnonzero(~have)
+    if untimed.size:
+        last = np.where(have, np.arange(n_rec, dtype=np.int32), np.int32(-1))
+        np.maximum.accumulate(last, out=last)
+        src = last[untimed]
+        del last
+        first_time = rec_time[int(np.argmax(have))] if bool(have.any()) else np.nan
+        rec_time[untimed] = np.where(src >= 0, rec_time[np.maximum(src, 0)], first_time)
+        del src
+    del have, untimed
 
-    segment = np.zeros(n_rec, dtype=np.int16)
-    if stamped.size > 1:
-        t_stamped = rec_time[stamped]
-        seg_of_stamped, jumps = timebase.segments(t_stamped, back_s=BACKWARD_JUMP_S)
-        for j, pos in enumerate(jumps, start=1):
-            rec = int(stamped[pos])
-            damage.append(
-                Damage(
-                    int(offsets[rec]),
-                    0,
-                    "stale_block",
-                    f"time goes back from {t_stamped[pos - 1]:.3f} s to "
-                    f"{t_stamped[pos]:.3f} s; later records kept as segment {j}",
-                )
+    segment, jumps = timebase.segments(rec_time, back_s=BACKWARD_JUMP_S)
+    for j, pos in enumerate(jumps, start=1):
+        damage.append(
+            Damage(
+                offset_of(pos),
+                0,
+                "stale_block",
+                f"time goes back from {rec_time[pos - 1]:.3f} s to "
+                f"{rec_time[pos]:.3f} s; later records kept as segment {j}",
             )
-        if jumps:
-            seg_idx = np.where(have, np.arange(n_rec, dtype=np.int32), np.int32(0))
-            np.maximum.accumulate(seg_idx, out=seg_idx)
-            lookup = np.zeros(n_rec, dtype=np.int16)
-            lookup[stamped] = seg_of_stamped
-            segment = lookup[seg_idx]
-            del seg_idx, lookup
+        )
 
     messages: dict[str, MessageTable] = {}
-    for table_name, idx, cols in decoded:
-        messages[table_name] = MessageTable(
-            name=table_name,
-            time_s=filled[idx],
-            offsets=offsets[idx],
-            segment=segment[idx],
-            columns=cols,
+    for k, tab in enumerate(tables):
+        if not tab.offsets.size:
+            continue  # a format no record uses
+        idx = np.flatnonzero(rt == k)
+        messages[tab.name] = MessageTable(
+            name=tab.name,
+            time_s=rec_time[idx],
+            offsets=tab.offsets,
+            segment=segment[idx] if jumps else np.zeros(idx.size, dtype=np.int16),
+            columns=_columns(tab.fmt, tab.raw) if tab.fmt.format else LazyColumns({}),
         )
+    for k in range(len(names)):
+        if "#" in names[k] and tables[k].offsets.size:
+            damage.append(
+                Damage(
+                    int(tables[k].offsets[0]) if tables[k].offsets.size else 0,
+                    0,
+                    "bad_format",
+                    f"{names[k].split('#')[0]!r} redefined with another layout; kept as "
+                    f"{names[k]!r}",
+                )
+            )
     if not messages:
         raise EmptyLogError(f"{path}: no decodable DataFlash messages")
     damage.sort(key=lambda d: d.offset)
-    return _summarise(messages, damage, path, len(data))
+    return _summarise(messages, damage, path, size)
 
 
 MAX_REPAIR_ENTRIES = 20
@@ -472,23 +661,19 @@ MAX_REPAIR_ENTRIES = 20
 def _repair_damage(
     runs: list[timebase.Repair],
     stamped: npt.NDArray[np.intp],
-    offsets: npt.NDArray[np.int64],
-    decoded: list[tuple[str, npt.NDArray[np.intp], dict[str, npt.NDArray[Any]]]],
-    n_rec: int,
+    offset_of: Callable[[int], int],
+    rt: npt.NDArray[Any],
+    names: list[str],
 ) -> list[Damage]:
     """One ``time_repaired`` entry per run of repaired record times (the first
     :data:`MAX_REPAIR_ENTRIES`), with the record types, count and largest correction."""
-    name_of = np.zeros(n_rec, dtype=np.int32)
-    names = [n for n, _, _ in decoded]
-    for k, (_, idx, _) in enumerate(decoded):
-        name_of[idx] = k
     out: list[Damage] = []
     for r in runs[:MAX_REPAIR_ENTRIES]:
         recs = stamped[r.first : r.last + 1]
-        types = sorted({names[int(k)] for k in name_of[recs].tolist()})
+        types = sorted({names[int(k)] for k in rt[recs].tolist()})
         out.append(
             Damage(
-                int(offsets[recs[0]]),
+                offset_of(int(recs[0])),
                 0,
                 "time_repaired",
                 f"{r.count} record time(s) of {', '.join(types)} replaced from their "
@@ -499,7 +684,7 @@ def _repair_damage(
     if rest:
         out.append(
             Damage(
-                int(offsets[stamped[rest[0].first]]),
+                offset_of(int(stamped[rest[0].first])),
                 0,
                 "time_repaired",
                 f"{sum(r.count for r in rest)} more record times in {len(rest)} more runs "

@@ -8,10 +8,13 @@ every part of the file that could not be decoded.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping
+import contextlib
+import mmap
+import os
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, TypeAlias
 
 import numpy as np
 import numpy.typing as npt
@@ -86,6 +89,81 @@ class ArmingEvent:
 
 FloatArray = npt.NDArray[np.float64]
 AnyArray = npt.NDArray[Any]
+LogBytes: TypeAlias = bytes | mmap.mmap
+"""The bytes of a log: in memory, or the file mapped (see :func:`mapped_file`)."""
+Release: TypeAlias = Callable[[int, int], None]
+"""``release(start, stop)``: the reader is done with these bytes of a mapped file."""
+
+RELEASE_BYTES = 1 << 20
+"""The readers work through a mapped file in windows of about this size and hand each one
+back to the kernel when they are done with it, so the file's pages never all stay
+resident at once."""
+
+
+class LazyColumns(Mapping[str, AnyArray]):
+    """Columns made on first access and then kept: a column is converted (scaled to
+    float64, strings decoded, a selection applied) only when something reads it."""
+
+    __slots__ = ("_done", "_makers", "_names")
+
+    def __init__(
+        self,
+        makers: Mapping[str, Callable[[], AnyArray]],
+        done: Mapping[str, AnyArray] | None = None,
+        names: tuple[str, ...] | None = None,
+    ) -> None:
+        self._names = names if names is not None else tuple(dict.fromkeys([*(done or {}), *makers]))
+        self._makers = dict(makers)
+        self._done: dict[str, AnyArray] = dict(done or {})
+
+    def __getitem__(self, key: str) -> AnyArray:
+        value = self._done.get(key)
+        if value is None:
+            make = self._makers.pop(key)  # KeyError for a column that does not exist
+            value = self._done[key] = make()
+        return value
+
+    def __contains__(self, key: object) -> bool:
+        return key in self._done or key in self._makers
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._names)
+
+    def __len__(self) -> int:
+        return len(self._names)
+
+
+@contextlib.contextmanager
+def mapped_file(path: Path) -> Iterator[tuple[LogBytes, Release | None]]:
+    """The file mapped read-only, with a ``release`` that drops a byte range's pages from
+    this process's resident set (they stay in the page cache; reading them again maps them
+    back). An empty file gives ``b""``."""
+    try:
+        with path.open("rb") as fh:
+            size = os.fstat(fh.fileno()).st_size
+            if size == 0:
+                mm = None
+            else:
+                mm = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
+    except (OSError, ValueError) as exc:
+        raise LogError(f"{path}: cannot read: {getattr(exc, 'strerror', None) or exc}") from exc
+    if mm is None:
+        yield b"", None
+        return
+    page = mmap.PAGESIZE
+    mapped = mm
+
+    def release(start: int, stop: int) -> None:
+        lo = -(-max(start, 0) // page) * page  # whole pages inside [start, stop) only
+        hi = min(stop, size) // page * page
+        if hi > lo:
+            mapped.madvise(mmap.MADV_DONTNEED, lo, hi - lo)
+
+    try:
+        yield mm, release
+    finally:
+        with contextlib.suppress(BufferError):  # a view still open: closed when collected
+            mm.close()
 
 
 @dataclass(frozen=True, slots=True)
@@ -128,7 +206,7 @@ class MessageTable:
             time_s=self.time_s[mask],
             offsets=self.offsets[mask],
             segment=self.segment[mask],
-            columns={k: v[mask] for k, v in self.columns.items()},
+            columns=_selected(self.columns, mask),
             units=self.units,
             source_system=None if self.source_system is None else self.source_system[mask],
         )
@@ -138,6 +216,13 @@ class MessageTable:
         lists = {k: v.tolist() for k, v in self.columns.items()}
         for i in range(len(self)):
             yield {k: col[i] for k, col in lists.items()}
+
+
+def _selected(columns: Mapping[str, AnyArray], mask: npt.NDArray[np.bool_]) -> LazyColumns:
+    def pick(name: str) -> Callable[[], AnyArray]:
+        return lambda: columns[name][mask]
+
+    return LazyColumns({name: pick(name) for name in columns})
 
 
 LogKind = Literal["dataflash", "tlog"]

@@ -18,31 +18,37 @@ the dialect does not know. Bytes between frames are reported with offset and len
 
 from __future__ import annotations
 
+import itertools
 import struct
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from pymavlink.dialects.v20 import ardupilotmega as _dialect
 
+from mavctl.link import codec
 from tools import timebase
 from tools.logtypes import (
     DEFAULT_MAX_BYTES,
+    RELEASE_BYTES,
     ArmingEvent,
     Damage,
     EmptyLogError,
     FlightLog,
+    LazyColumns,
+    LogBytes,
     LogError,
     LogTooLargeError,
     MessageTable,
     ModeChange,
     NotALogError,
+    Release,
     copter_mode_name,
     frame_description,
+    mapped_file,
 )
 
 MAGIC_V1 = 0xFE
@@ -55,9 +61,8 @@ MAX_CLOCK_JUMP_S = 3 * 24 * 3600.0
 BACKWARD_JUMP_S = 1.0
 """A backward jump of the reception clock larger than this starts a new segment (a spliced
 log); isolated damaged timestamps are repaired first (tools.timebase)."""
-BOOT_TIME_AGREEMENT_S = 5.0
-"""A boot-time estimate of a damaged timestamp is used when it is this close to the
-interpolated one (else the two clocks disagree, and interpolation is kept)."""
+GATHER_BYTES = 1 << 20
+"""Payload bytes gathered per numpy step (the index array is 8 bytes a payload byte)."""
 MAX_REPAIR_ENTRIES = 20
 PLAUSIBLE_UNIX_S = (946684800.0, 4102444800.0)  # 2000-01-01 .. 2100-01-01
 MAV_AUTOPILOT_INVALID = 8
@@ -85,30 +90,49 @@ class _MessageSpec:
     dtype: np.dtype[Any]
     fieldnames: tuple[str, ...]  # in pymavlink's (declaration) order
     char_fields: frozenset[str]
+    clock: str | None = None  # the sender's own time field: time_boot_ms, else time_usec
+    clock_scale: float = 0.0  # seconds per unit of ``clock``
+
+
+_SPECS: dict[int, _MessageSpec] = {}
 
 
 def _message_specs() -> dict[int, _MessageSpec]:
+    if _SPECS:
+        return _SPECS
     specs: dict[int, _MessageSpec] = {}
-    for msg_id, cls in _dialect.mavlink_map.items():
-        types = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
+    for layout in codec.dialect_layouts("ardupilotmega").values():
         fields: list[tuple[Any, ...]] = []
         chars: set[str] = set()
-        for name, length in zip(cls.ordered_fieldnames, cls.array_lengths, strict=True):
-            ftype = types[name]
-            if ftype == "char":
-                fields.append((name, f"S{max(length, 1)}"))
-                chars.add(name)
-            elif length:
-                fields.append((name, _NUMPY_TYPES[ftype], (length,)))
+        types: dict[str, str] = {}
+        for f in layout.wire_fields:
+            types[f.name] = f.ctype
+            if f.ctype == "char":
+                fields.append((f.name, f"S{max(f.array_length, 1)}"))
+                chars.add(f.name)
+            elif f.array_length:
+                fields.append((f.name, _NUMPY_TYPES[f.ctype], (f.array_length,)))
             else:
-                fields.append((name, _NUMPY_TYPES[ftype]))
+                fields.append((f.name, _NUMPY_TYPES[f.ctype]))
         dtype = np.dtype(fields)
-        if dtype.itemsize != cls.unpacker.size:
+        if dtype.itemsize != layout.wire_size:
             continue  # metadata this reader does not understand; such frames count as unknown
-        specs[int(msg_id)] = _MessageSpec(
-            cls.msgname, int(cls.crc_extra), dtype, tuple(cls.fieldnames), frozenset(chars)
+        clock, scale = None, 0.0
+        if types.get("time_boot_ms") == "uint32_t":
+            clock, scale = "time_boot_ms", 1e-3
+        elif types.get("time_usec") == "uint64_t":  # a 32-bit time_usec wraps in 71 min
+            clock, scale = "time_usec", 1e-6
+        specs[layout.msgid] = _MessageSpec(
+            layout.name,
+            layout.crc_extra,
+            dtype,
+            layout.fieldnames,
+            frozenset(chars),
+            clock,
+            scale,
         )
-    return specs
+    _SPECS.update(specs)
+    return _SPECS
 
 
 def _crc_table() -> npt.NDArray[np.uint16]:
@@ -143,12 +167,15 @@ def _crc_columns(
 
 @dataclass(slots=True)
 class _Frames:
-    offsets: list[int]  # offset of the timestamp
-    lengths: list[int]  # frame length (without timestamp)
+    offsets: npt.NDArray[np.int64]  # offset of each frame's timestamp
     damage: list[Damage]
 
 
-def _frame_length(data: bytes, at: int) -> int:
+MIN_FRAME_BYTES = TIMESTAMP_BYTES + 8
+MAX_FRAME_BYTES = TIMESTAMP_BYTES + 255 + 12 + SIGNATURE_BYTES
+
+
+def _frame_length(data: LogBytes, at: int) -> int:
     """Length of the MAVLink frame starting at ``at`` (0 if there is no frame start)."""
     magic = data[at]
     if magic == MAGIC_V1:
@@ -159,7 +186,7 @@ def _frame_length(data: bytes, at: int) -> int:
     return 0
 
 
-def _frame_is_valid(data: bytes, ofs: int, specs: Mapping[int, _MessageSpec]) -> bool:
+def _frame_is_valid(data: LogBytes, ofs: int, specs: Mapping[int, _MessageSpec]) -> bool:
     """Full check of one candidate (timestamp + frame) during resynchronisation."""
     frame = ofs + TIMESTAMP_BYTES
     if frame + 8 > len(data):
@@ -182,7 +209,7 @@ def _frame_is_valid(data: bytes, ofs: int, specs: Mapping[int, _MessageSpec]) ->
     return _crc_scalar(data[frame + 1 : frame + 1 + covered], spec.crc_extra) == crc
 
 
-def _resync(data: bytes, start: int, specs: Mapping[int, _MessageSpec]) -> int:
+def _resync(data: LogBytes, start: int, specs: Mapping[int, _MessageSpec]) -> int:
     """Offset of the next valid (timestamp, frame) at or after ``start``; len(data) if none."""
     n = len(data)
     pos = start + TIMESTAMP_BYTES
@@ -199,35 +226,67 @@ def _resync(data: bytes, start: int, specs: Mapping[int, _MessageSpec]) -> int:
 
 
 def _walk(
-    data: bytes, specs: Mapping[int, _MessageSpec], start: int, stop: int, max_frames: int
+    data: LogBytes,
+    specs: Mapping[int, _MessageSpec],
+    start: int,
+    stop: int,
+    max_frames: int,
+    release: Release | None,
 ) -> _Frames:
-    offsets: list[int] = []
-    lengths: list[int] = []
+    """Offsets of the frames, one window of the file at a time: each window is copied out
+    as ``bytes`` (indexing a mapped file byte by byte is slower) and, with ``release``,
+    handed back when the walk has passed it."""
+    # room for the most frames the file can hold: only the pages written become resident,
+    # and there is no growing array to copy (and fragment the heap) as it grows
+    offsets = np.empty((stop - start) // MIN_FRAME_BYTES + 1, dtype=np.int64)
+    count = 0
     damage: list[Damage] = []
     ofs = start
-    while ofs + TIMESTAMP_BYTES + 8 <= stop:
-        at = ofs + TIMESTAMP_BYTES
-        magic = data[at]
-        if magic == MAGIC_V1:
-            flen = data[at + 1] + 8
-        elif magic == MAGIC_V2:
-            flen = data[at + 1] + (25 if data[at + 2] & 1 else 12)
-        else:
-            nxt = min(_resync(data, ofs, specs), stop)
-            damage.append(Damage(ofs, nxt - ofs, "garbage", "no MAVLink frame here"))
-            ofs = nxt
-            continue
-        end = at + flen
-        if end > stop:
-            break
-        offsets.append(ofs)
-        lengths.append(flen)
-        if len(offsets) > max_frames:
+    truncated = False
+    while ofs + TIMESTAMP_BYTES + 8 <= stop and not truncated:
+        found: list[int] = []
+        add = found.append
+        base = ofs
+        limit = min(stop, base + RELEASE_BYTES) - base
+        chunk = bytes(data[base : min(stop, base + RELEASE_BYTES + MAX_FRAME_BYTES)])
+        room = len(chunk) - TIMESTAMP_BYTES - 8
+        o = 0
+        while o < limit and o <= room:
+            at = o + TIMESTAMP_BYTES
+            magic = chunk[at]
+            if magic == MAGIC_V1:
+                end = at + chunk[at + 1] + 8
+            elif magic == MAGIC_V2:
+                end = at + chunk[at + 1] + (25 if chunk[at + 2] & 1 else 12)
+            else:
+                nxt = min(_resync(data, base + o, specs), stop)
+                damage.append(Damage(base + o, nxt - base - o, "garbage", "no MAVLink frame here"))
+                o = nxt - base
+                break  # a new window from the next valid frame
+            if base + end > stop:
+                truncated = True
+                break
+            add(base + o)
+            o = end
+        ofs = base + o
+        offsets[count : count + len(found)] = found
+        count += len(found)
+        del found
+        if count > max_frames:
             raise LogError(f"more than {max_frames} frames (max_frames)")
-        ofs = end
+        if release is not None:
+            release(base, ofs)
     if ofs < stop:
         damage.append(Damage(ofs, stop - ofs, "truncated", "file ends inside a frame"))
-    return _Frames(offsets, lengths, damage)
+    return _Frames(offsets[:count], damage)
+
+
+def _frame_lengths(buf: npt.NDArray[np.uint8], offsets: npt.NDArray[np.int64]) -> Any:
+    """Length of each frame (without its timestamp), from its header."""
+    at = offsets + TIMESTAMP_BYTES
+    v2 = buf[at] == MAGIC_V2
+    signed = v2 & ((buf[at + 2] & 1) == 1)
+    return buf[at + 1].astype(np.int64) + np.where(v2, 12, 8) + signed * SIGNATURE_BYTES
 
 
 def read_tlog(
@@ -235,22 +294,29 @@ def read_tlog(
 ) -> FlightLog:
     """Read a MAVLink telemetry log.
 
+    The file is mapped, not read into memory, and worked through in windows whose pages
+    are handed back as the reader moves on (see :data:`tools.logtypes.RELEASE_BYTES`).
+
     Raises :class:`NotALogError` if no valid frame is found, :class:`LogTooLargeError` above
     ``max_bytes``; damage inside the log is reported in ``FlightLog.damage``.
     """
     p = Path(path)
     try:
         size = p.stat().st_size
-        if size > max_bytes:
-            raise LogTooLargeError(f"{p}: {size} bytes is more than the limit of {max_bytes}")
-        data = p.read_bytes()
     except OSError as exc:
         raise LogError(f"{p}: cannot read: {exc.strerror or exc}") from exc
-    return parse_tlog(data, path=str(p), max_frames=max_frames)
+    if size > max_bytes:
+        raise LogTooLargeError(f"{p}: {size} bytes is more than the limit of {max_bytes}")
+    with mapped_file(p) as (data, release):
+        return _parse(data, str(p), max_frames, release)
 
 
 def parse_tlog(data: bytes, *, path: str = "<bytes>", max_frames: int = 50_000_000) -> FlightLog:
     """Decode tlog bytes (see :func:`read_tlog`)."""
+    return _parse(data, path, max_frames, None)
+
+
+def _parse(data: LogBytes, path: str, max_frames: int, release: Release | None) -> FlightLog:
     specs = _message_specs()
     table = _crc_table()
     n = len(data)
@@ -260,38 +326,41 @@ def parse_tlog(data: bytes, *, path: str = "<bytes>", max_frames: int = 50_000_0
     damage: list[Damage] = []
     if first:
         damage.append(Damage(0, first, "garbage", "bytes before the first valid frame"))
-    frames = _walk(data, specs, first, n, max_frames)
+    frames = _walk(data, specs, first, n, max_frames, release)
     damage.extend(frames.damage)
     buf = np.frombuffer(data, dtype=np.uint8)
-    offsets = np.asarray(frames.offsets, dtype=np.int64)
-    flen = np.asarray(frames.lengths, dtype=np.int64)
-    good, bad = _check(buf, offsets, flen, specs, table, damage)
+    try:
+        offsets = frames.offsets
+        ok, bad = _check(buf, offsets, specs, table, damage, release)
 
-    # frames with a bad checksum may hide good ones (a damaged length byte): scan again
-    if bad.size:
-        good_offsets = offsets[good]
+        # frames with a bad checksum may hide good ones (a damaged length byte): scan again
         extra_offsets: list[int] = []
-        extra_lengths: list[int] = []
-        scanned_to = 0
-        for i in bad.tolist():
-            nxt = int(np.searchsorted(good_offsets, offsets[i], side="right"))
-            stop = int(good_offsets[nxt]) if nxt < good_offsets.size else n
-            pos = max(int(offsets[i]) + 1, scanned_to)
-            while pos < stop:
-                pos = _resync(data, pos, specs)
-                length = _frame_length(data, pos + TIMESTAMP_BYTES) if pos < stop else 0
-                if not length or pos + TIMESTAMP_BYTES + length > stop:
-                    break
-                extra_offsets.append(pos)
-                extra_lengths.append(length)
-                pos += TIMESTAMP_BYTES + length
-            scanned_to = stop
-        offsets, flen = offsets[good], flen[good]
+        if bad.size:
+            good_offsets = offsets[ok]
+            scanned_to = released = 0
+            for i in bad.tolist():
+                if release is not None and scanned_to - released > RELEASE_BYTES:
+                    release(released, scanned_to)
+                    released = scanned_to
+                nxt = int(np.searchsorted(good_offsets, offsets[i], side="right"))
+                stop = int(good_offsets[nxt]) if nxt < good_offsets.size else n
+                pos = max(int(offsets[i]) + 1, scanned_to)
+                while pos < stop:
+                    pos = _resync(data, pos, specs)
+                    length = _frame_length(data, pos + TIMESTAMP_BYTES) if pos < stop else 0
+                    if not length or pos + TIMESTAMP_BYTES + length > stop:
+                        break
+                    extra_offsets.append(pos)
+                    pos += TIMESTAMP_BYTES + length
+                scanned_to = stop
+            del good_offsets
+            if release is not None:
+                release(0, n)
+        if not bool(ok.all()):
+            offsets = offsets[ok]
         if extra_offsets:
             offsets = np.concatenate([offsets, np.asarray(extra_offsets, dtype=np.int64)])
-            flen = np.concatenate([flen, np.asarray(extra_lengths, dtype=np.int64)])
-            order = np.argsort(offsets, kind="stable")
-            offsets, flen = offsets[order], flen[order]
+            offsets.sort(kind="stable")
             damage.append(
                 Damage(
                     extra_offsets[0],
@@ -301,13 +370,43 @@ def parse_tlog(data: bytes, *, path: str = "<bytes>", max_frames: int = 50_000_0
                     "checksum",
                 )
             )
-    else:
-        offsets, flen = offsets[good], flen[good]
-    if offsets.size == 0:
-        raise EmptyLogError(f"{path}: no MAVLink frame with a valid checksum")
-    messages = _decode(buf, offsets, flen, specs, damage)
+        del frames, ok, bad
+        if offsets.size == 0:
+            raise EmptyLogError(f"{path}: no MAVLink frame with a valid checksum")
+        held = [offsets]
+        del offsets  # _decode drops them as soon as it can
+        messages = _decode(buf, held, specs, damage, release)
+    finally:
+        del buf
     damage.sort(key=lambda d: d.offset)
     return _summarise(messages, damage, path, n)
+
+
+def _windows(offsets: npt.NDArray[np.int64]) -> list[tuple[int, int]]:
+    """Frame index ranges covering about :data:`RELEASE_BYTES` of the file each."""
+    if offsets.size == 0:
+        return []
+    marks = np.arange(int(offsets[0]), int(offsets[-1]) + 1, RELEASE_BYTES, dtype=np.int64)
+    cuts = np.unique(np.searchsorted(offsets, marks)).tolist()
+    cuts = [c for c in cuts if 0 < c < offsets.size]
+    edges = [0, *cuts, int(offsets.size)]
+    return list(itertools.pairwise(edges))
+
+
+def _rows(buf: npt.NDArray[np.uint8], starts: npt.NDArray[np.int64], width: int) -> Any:
+    """The ``width`` bytes at each start (clipped to the buffer), as one (n, width) block,
+    gathered in steps so the index arrays stay small."""
+    block = np.empty((starts.size, width), dtype=np.uint8)
+    cols = np.arange(width, dtype=np.int64)
+    last = buf.size - 1
+    clip = starts.size > 0 and int(starts.max()) + width > buf.size
+    step = max(1, GATHER_BYTES // (8 * max(width, 1)))
+    for i in range(0, starts.size, step):
+        index = starts[i : i + step, None] + cols
+        if clip:
+            np.minimum(index, last, out=index)
+        block[i : i + step] = buf[index]
+    return block
 
 
 def _msg_ids(
@@ -329,158 +428,317 @@ def _msg_ids(
 def _check(
     buf: npt.NDArray[np.uint8],
     offsets: npt.NDArray[np.int64],
-    flen: npt.NDArray[np.int64],
     specs: Mapping[int, _MessageSpec],
     table: npt.NDArray[np.uint16],
     damage: list[Damage],
-) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp]]:
-    """Indices of frames with a valid checksum, and of frames with a bad one."""
-    ids, v2 = _msg_ids(buf, offsets)
-    at = offsets + TIMESTAMP_BYTES
-    payload_len = buf[at + 1].astype(np.int64)
-    header = np.where(v2, 10, 6)
+    release: Release | None,
+) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.intp]]:
+    """Which frames have a valid checksum (a mask), and the indices of those with a bad
+    one (checked a window of the file at a time, all frames of one id and length at once)."""
     ok = np.zeros(offsets.size, dtype=bool)
     crc_bad = np.zeros(offsets.size, dtype=bool)
-    key = (ids * 2 + v2) * 256 + payload_len
-    order = np.argsort(key, kind="stable")
-    bounds = np.flatnonzero(np.diff(key[order])) + 1
-    for idx in np.split(order, bounds):
-        if idx.size == 0:
-            continue
-        msg_id = int(ids[idx[0]])
-        spec = specs.get(msg_id)
-        if spec is None:
-            damage.append(
-                Damage(
-                    int(offsets[idx[0]]),
-                    int((flen[idx] + TIMESTAMP_BYTES).sum()),
-                    "unknown_message",
-                    f"{idx.size} frames of message id {msg_id}, not in the dialect",
-                )
+    unknown: dict[int, list[int]] = {}  # key -> [frames, bytes, first offset]
+    failed: dict[int, list[int]] = {}
+    for lo, hi in _windows(offsets):
+        ofs = offsets[lo:hi]
+        ids, v2 = _msg_ids(buf, ofs)
+        at = ofs + TIMESTAMP_BYTES
+        payload_len = buf[at + 1].astype(np.int64)
+        size = _frame_lengths(buf, ofs) + TIMESTAMP_BYTES
+        key = (ids * 2 + v2) * 256 + payload_len
+        order = np.argsort(key, kind="stable")
+        bounds = np.flatnonzero(np.diff(key[order])) + 1
+        for idx in np.split(order, bounds):
+            if idx.size == 0:
+                continue
+            k = int(key[idx[0]])
+            spec = specs.get(int(ids[idx[0]]))
+            if spec is None:
+                rec = unknown.setdefault(k, [0, 0, int(ofs[idx[0]])])
+                rec[0] += int(idx.size)
+                rec[1] += int(size[idx].sum())
+                continue
+            covered = int((10 if v2[idx[0]] else 6) - 1 + payload_len[idx[0]])
+            rows = _rows(buf, at[idx] + 1, covered + 2)
+            crc = _crc_columns(rows[:, :covered], spec.crc_extra, table)
+            stored = (
+                rows[:, covered].astype(np.uint16) | rows[:, covered + 1].astype(np.uint16) << 8
             )
-            continue
-        covered = int(header[idx[0]] - 1 + payload_len[idx[0]])
-        rows = buf[(at[idx] + 1)[:, None] + np.arange(covered + 2, dtype=np.int64)]
-        crc = _crc_columns(rows[:, :covered], spec.crc_extra, table)
-        stored = rows[:, covered].astype(np.uint16) | rows[:, covered + 1].astype(np.uint16) << 8
-        match = crc == stored
-        ok[idx[match]] = True
-        if not bool(match.all()):
-            bad = idx[~match]
-            crc_bad[bad] = True
-            damage.append(
-                Damage(
-                    int(offsets[bad].min()),
-                    int((flen[bad] + TIMESTAMP_BYTES).sum()),
-                    "crc",
-                    f"{bad.size} frames of {spec.name} (id {msg_id}) failed the checksum",
-                )
+            match = crc == stored
+            ok[lo + idx[match]] = True
+            if not bool(match.all()):
+                bad = idx[~match]
+                crc_bad[lo + bad] = True
+                rec = failed.setdefault(k, [0, 0, int(ofs[bad].min())])
+                rec[0] += int(bad.size)
+                rec[1] += int(size[bad].sum())
+                rec[2] = min(rec[2], int(ofs[bad].min()))
+        if release is not None:
+            release(int(ofs[0]), int(ofs[-1]))
+    for k, (count, nbytes, first) in unknown.items():
+        msg_id = k // 512
+        damage.append(
+            Damage(
+                first,
+                nbytes,
+                "unknown_message",
+                f"{count} frames of message id {msg_id}, not in the dialect",
             )
-    return np.flatnonzero(ok), np.flatnonzero(crc_bad)
+        )
+    for k, (count, nbytes, first) in failed.items():
+        msg_id = k // 512
+        damage.append(
+            Damage(
+                first,
+                nbytes,
+                "crc",
+                f"{count} frames of {specs[msg_id].name} (id {msg_id}) failed the checksum",
+            )
+        )
+    return ok, np.flatnonzero(crc_bad)
+
+
+@dataclass(slots=True)
+class _Table:
+    spec: _MessageSpec
+    raw: npt.NDArray[np.void]
+    offsets: npt.NDArray[np.int64]
+    source_system: npt.NDArray[np.uint8]
+    filled: int = 0
 
 
 def _decode(
     buf: npt.NDArray[np.uint8],
-    offsets: npt.NDArray[np.int64],
-    flen: npt.NDArray[np.int64],
+    held: list[npt.NDArray[np.int64]],
     specs: Mapping[int, _MessageSpec],
     damage: list[Damage],
+    release: Release | None,
 ) -> dict[str, MessageTable]:
-    ids, v2 = _msg_ids(buf, offsets)
-    at = offsets + TIMESTAMP_BYTES
-    payload_start = at + np.where(v2, 10, 6)
-    payload_len = buf[at + 1].astype(np.int64)
-    src = buf[at + np.where(v2, 5, 3)]
-    stamp = np.zeros(offsets.size, dtype=">u8")
-    for k in range(TIMESTAMP_BYTES):  # no (n, 8) int64 index array: 8 small gathers
-        stamp = (stamp << np.uint64(8)) | buf[offsets + k].astype(np.uint64)
-    time_s = stamp.astype(np.float64) * 1e-6
+    """Payloads of every frame into one structured block per message id (MAVLink 2's
+    truncated payloads zero-extended), a window of the file at a time; the reception time,
+    link header and the sender's clock of each frame; the time base repaired.
+
+    ``held`` holds the frame offsets; they are taken out of it and dropped once each table
+    has its own (the per-frame arrays are the largest of a read)."""
+    offsets = held.pop()
+    n = offsets.size
+    ids: npt.NDArray[np.unsignedinteger[Any]] = np.empty(n, dtype=np.uint32)
+    time_s = np.empty(n, dtype=np.float64)
+    stream = np.empty(n, dtype=np.uint16)  # sysid << 8 | compid
+    seq = np.empty(n, dtype=np.uint8)
+    for lo, hi in _windows(offsets):
+        ofs = offsets[lo:hi]
+        found, v2 = _msg_ids(buf, ofs)
+        ids[lo:hi] = found
+        at = ofs + TIMESTAMP_BYTES
+        seq_at = at + np.where(v2, 4, 2)
+        seq[lo:hi] = buf[seq_at]
+        stream[lo:hi] = buf[seq_at + 1].astype(np.uint16) << 8 | buf[seq_at + 2]
+        stamp = np.zeros(hi - lo, dtype=np.uint64)
+        for k in range(TIMESTAMP_BYTES):  # no (n, 8) int64 index array: 8 small gathers
+            stamp = (stamp << np.uint64(8)) | buf[ofs + k].astype(np.uint64)
+        time_s[lo:hi] = stamp.astype(np.float64) * 1e-6
+    del stamp
+    seen: dict[int, int] = {}
+    for lo, hi in _windows(offsets):
+        w_uniq, w_counts = np.unique(ids[lo:hi], return_counts=True)
+        for i, c in zip(w_uniq.tolist(), w_counts.tolist(), strict=True):
+            seen[i] = seen.get(i, 0) + c
+    uniq = np.array(sorted(seen), dtype=np.int64)
+    counts = np.array([seen[i] for i in uniq.tolist()], dtype=np.int64)
+    # the frames' message ids as table numbers (2 bytes a frame)
+    number: npt.NDArray[np.unsignedinteger[Any]] = np.empty(
+        n, dtype=np.uint16 if uniq.size < 65536 else np.uint32
+    )
+    for lo, hi in _windows(offsets):
+        number[lo:hi] = np.searchsorted(uniq, ids[lo:hi])
+    ids = number
+    del number
+    msg_ids = uniq
+    tables = {
+        k: _Table(
+            specs[int(i)],
+            np.zeros(int(c), dtype=specs[int(i)].dtype),
+            np.empty(int(c), dtype=np.int64),
+            np.empty(int(c), dtype=np.uint8),
+        )
+        for k, (i, c) in enumerate(zip(uniq.tolist(), counts.tolist(), strict=True))
+    }
+    for lo, hi in _windows(offsets):
+        ofs = offsets[lo:hi]
+        w_ids = ids[lo:hi]
+        v2 = buf[ofs + TIMESTAMP_BYTES] == MAGIC_V2
+        start = ofs + TIMESTAMP_BYTES + np.where(v2, 10, 6)
+        length = buf[ofs + TIMESTAMP_BYTES + 1].astype(np.int64)
+        order = np.argsort(w_ids, kind="stable")
+        bounds = np.flatnonzero(np.diff(w_ids[order])) + 1
+        for idx in np.split(order, bounds):
+            if idx.size == 0:
+                continue
+            tab = tables[int(w_ids[idx[0]])]
+            size = tab.spec.dtype.itemsize
+            rows = _rows(buf, start[idx], size)
+            rows[np.arange(size) >= length[idx][:, None]] = 0  # MAVLink 2 truncation
+            dest = tab.raw.view(np.uint8).reshape(-1, size)
+            f = tab.filled
+            dest[f : f + idx.size] = rows
+            tab.offsets[f : f + idx.size] = ofs[idx]
+            tab.source_system[f : f + idx.size] = stream[lo + idx] >> 8
+            tab.filled += idx.size
+        if release is not None:
+            release(int(ofs[0]), int(ofs[-1]))
+    del offsets, ofs
+
+    def offset_of(i: int) -> int:
+        """File offset of frame ``i`` (file order), from its table."""
+        tab = tables[int(ids[i])]
+        return int(tab.offsets[int(np.count_nonzero(ids[:i] == ids[i]))])
+
+    def clocks(
+        stream: npt.NDArray[np.uint16],
+    ) -> Iterator[tuple[npt.NDArray[np.intp], npt.NDArray[np.float64]]]:
+        for k, tab in tables.items():
+            if tab.spec.clock is None:
+                continue
+            at = np.flatnonzero(ids == k)
+            own = tab.raw[tab.spec.clock].astype(np.float64) * tab.spec.clock_scale
+            senders = stream[at]
+            for s in np.unique(senders).tolist():
+                mine = senders == s
+                yield at[mine], own[mine]
+
+    time_s, rebuilt = timebase.rebuild_from_sender_clock(time_s, clocks(stream), stream, seq)
     time_s, repaired = timebase.repair_times(time_s)
-    boot_fix: dict[int, npt.NDArray[np.intp]] = {}
-    if repaired:
-        bad = np.concatenate([np.arange(r.first, r.last + 1) for r in repaired])
-        for msg_id in np.unique(ids[bad]).tolist():
-            spec = specs.get(int(msg_id))
-            if spec is not None and "time_boot_ms" in spec.fieldnames:
-                boot_fix[int(msg_id)] = bad[ids[bad] == msg_id]
     segment, jumps = timebase.segments(time_s, back_s=BACKWARD_JUMP_S, forward_s=MAX_CLOCK_JUMP_S)
     for j, pos in enumerate(jumps, start=1):
         step = time_s[pos] - time_s[pos - 1]
         damage.append(
             Damage(
-                int(offsets[pos]),
+                offset_of(pos),
                 0,
                 "stale_block" if step < 0 else "time_jump",
                 f"the clock jumps by {step:+.3f} s (to "
                 f"{time.strftime('%Y-%m-%d %H:%M:%S', time.gmtime(max(time_s[pos], 0.0)))} "
-                f"UTC); later frames kept as segment {j}",
+                f"UTC){_continuity(pos, stream, seq)}; later frames kept as "
+                f"segment {j}",
             )
         )
-    zero_at = buf.size  # index of the padding zero appended below
-    padded = np.concatenate([buf, np.zeros(1, dtype=np.uint8)])
-    order = np.argsort(ids, kind="stable")
-    bounds = np.flatnonzero(np.diff(ids[order])) + 1
-    messages: dict[str, MessageTable] = {}
-    for idx in np.split(order, bounds):
-        spec = specs[int(ids[idx[0]])]
-        size = spec.dtype.itemsize
-        cols = np.arange(size, dtype=np.int64)
-        gather = payload_start[idx][:, None] + cols
-        gather = np.where(cols < payload_len[idx][:, None], gather, zero_at)
-        raw = np.ascontiguousarray(padded[gather]).view(spec.dtype).reshape(-1)
-        columns: dict[str, npt.NDArray[Any]] = {}
-        for name in spec.fieldnames:
-            values = raw[name]
-            if name in spec.char_fields:
-                uniq, inverse = np.unique(values, return_inverse=True)
-                text = [bytes(u).decode(errors="backslashreplace") for u in uniq.tolist()]
-                shared = np.empty(len(text), dtype=object)  # 8 bytes a row, str shared
-                shared[:] = text
-                columns[name] = shared[inverse.reshape(-1)]
-            else:
-                columns[name] = np.ascontiguousarray(values)
-        fix = boot_fix.get(int(ids[idx[0]]))
-        if fix is not None:
-            _from_boot_time(time_s, idx, fix, columns["time_boot_ms"])
-        messages[spec.name] = MessageTable(
-            name=spec.name,
-            time_s=time_s[idx],
-            offsets=offsets[idx],
-            segment=segment[idx],
-            columns=columns,
-            source_system=src[idx],
-        )
+    if rebuilt:
+        damage.extend(_rebuild_damage(rebuilt, offset_of, msg_ids, ids, specs))
     if repaired:
-        damage.extend(_time_damage(repaired, offsets, ids, specs))
+        damage.extend(_time_damage(repaired, offset_of, msg_ids, ids, specs))
+    del seq, stream
+    messages: dict[str, MessageTable] = {}
+    for k, tab in tables.items():
+        idx = np.flatnonzero(ids == k)
+        messages[tab.spec.name] = MessageTable(
+            name=tab.spec.name,
+            time_s=time_s[idx],
+            offsets=tab.offsets,
+            segment=segment[idx],
+            columns=_columns(tab.spec, tab.raw),
+            source_system=tab.source_system,
+        )
     return messages
 
 
-def _time_damage(
+def _columns(spec: _MessageSpec, raw: npt.NDArray[np.void]) -> LazyColumns:
+    """Numeric fields as views of the block; ``char`` fields decoded to str on first use,
+    the way pymavlink's ``to_dict`` gives them."""
+
+    def text(name: str) -> Callable[[], npt.NDArray[Any]]:
+        def make() -> npt.NDArray[Any]:
+            uniq, inverse = np.unique(raw[name], return_inverse=True)
+            decoded = [bytes(u).decode(errors="backslashreplace") for u in uniq.tolist()]
+            shared = np.empty(len(decoded), dtype=object)  # 8 bytes a row, str shared
+            shared[:] = decoded
+            out: npt.NDArray[Any] = shared[inverse.reshape(-1)]
+            return out
+
+        return make
+
+    done = {f: raw[f] for f in spec.fieldnames if f not in spec.char_fields}
+    makers = {f: text(f) for f in spec.fieldnames if f in spec.char_fields}
+    return LazyColumns(makers, done, names=spec.fieldnames)
+
+
+def _continuity(pos: int, stream: npt.NDArray[np.uint16], seq: npt.NDArray[np.uint8]) -> str:
+    """What the frames' sequence numbers say about a jump of the reception clock."""
+    s = int(stream[pos])
+    before = np.flatnonzero(stream[:pos] == s)
+    if before.size == 0:
+        return ""
+    same = int(np.count_nonzero(stream[before[-1] + 1 : pos + 1] == s))
+    lost = (int(seq[pos]) - int(seq[before[-1]]) - same) % 256
+    if lost <= timebase.MAX_LOST_FRAMES:
+        return (
+            f"; system {s >> 8} component {s & 0xFF}'s sequence numbers run on across it "
+            f"({lost} frames missing), but its own clock does not"
+        )
+    return f"; system {s >> 8} component {s & 0xFF}'s sequence numbers restart there too"
+
+
+def _rebuild_damage(
     runs: list[timebase.Repair],
-    offsets: npt.NDArray[np.int64],
-    ids: npt.NDArray[np.int64],
+    offset_of: Callable[[int], int],
+    msg_ids: npt.NDArray[np.int64],
+    ids: npt.NDArray[np.unsignedinteger[Any]],
     specs: Mapping[int, _MessageSpec],
 ) -> list[Damage]:
     out: list[Damage] = []
     for r in runs[:MAX_REPAIR_ENTRIES]:
-        names = sorted(
-            {specs[i].name if i in specs else str(i) for i in ids[r.first : r.last + 1].tolist()}
-        )
+        names = sorted({specs[i].name for i in msg_ids[ids[r.first : r.last + 1]].tolist()})
+        span = offset_of(r.last) - offset_of(r.first)
         out.append(
             Damage(
-                int(offsets[r.first]),
+                offset_of(r.first),
                 0,
                 "time_repaired",
-                f"{r.count} frame timestamp(s) of {', '.join(names)} replaced (off by up to "
-                f"{r.largest_error_s:.6g} s): from the frame's time_boot_ms where it has one, "
-                "else interpolated between its neighbours",
+                f"{r.count} frame timestamp(s) of {', '.join(names[:8])}"
+                f"{' ...' if len(names) > 8 else ''} in {span + 1} bytes (frames "
+                f"{r.first}-{r.last}) rebuilt, off by up to {r.largest_error_s:.6g} s: the "
+                "frames' sequence numbers and their own time_boot_ms / time_usec run on "
+                "across them, so the reception clock was damaged",
             )
         )
     rest = runs[MAX_REPAIR_ENTRIES:]
     if rest:
         out.append(
             Damage(
-                int(offsets[rest[0].first]),
+                offset_of(rest[0].first),
+                0,
+                "time_repaired",
+                f"{sum(r.count for r in rest)} more frame timestamps in {len(rest)} more runs "
+                "rebuilt from the frames' own clocks",
+            )
+        )
+    return out
+
+
+def _time_damage(
+    runs: list[timebase.Repair],
+    offset_of: Callable[[int], int],
+    msg_ids: npt.NDArray[np.int64],
+    ids: npt.NDArray[np.unsignedinteger[Any]],
+    specs: Mapping[int, _MessageSpec],
+) -> list[Damage]:
+    out: list[Damage] = []
+    for r in runs[:MAX_REPAIR_ENTRIES]:
+        names = sorted({specs[i].name for i in msg_ids[ids[r.first : r.last + 1]].tolist()})
+        out.append(
+            Damage(
+                offset_of(r.first),
+                0,
+                "time_repaired",
+                f"{r.count} frame timestamp(s) of {', '.join(names)} replaced (off by up to "
+                f"{r.largest_error_s:.6g} s), interpolated between their neighbours",
+            )
+        )
+    rest = runs[MAX_REPAIR_ENTRIES:]
+    if rest:
+        out.append(
+            Damage(
+                offset_of(rest[0].first),
                 0,
                 "time_repaired",
                 f"{sum(r.count for r in rest)} more frame timestamps in {len(rest)} more runs "
@@ -488,26 +746,6 @@ def _time_damage(
             )
         )
     return out
-
-
-def _from_boot_time(
-    time_s: npt.NDArray[np.float64],
-    idx: npt.NDArray[np.intp],
-    fix: npt.NDArray[np.intp],
-    boot_ms: npt.NDArray[Any],
-) -> None:
-    """Repaired times of frames carrying ``time_boot_ms``: the nearest good frame of the same
-    message, moved by the difference of the two frames' own (checksummed) boot times."""
-    bad = np.isin(idx, fix)
-    good = np.flatnonzero(~bad)
-    if good.size == 0:
-        return
-    boot = boot_ms.astype(np.float64) * 1e-3
-    for k in np.flatnonzero(bad).tolist():
-        j = good[np.argmin(np.abs(good - k))]
-        est = time_s[idx[j]] + (boot[k] - boot[j])
-        if abs(est - time_s[idx[k]]) <= BOOT_TIME_AGREEMENT_S:
-            time_s[idx[k]] = est
 
 
 def vehicle_heartbeats(messages: Mapping[str, MessageTable]) -> MessageTable | None:

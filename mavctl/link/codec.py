@@ -1089,3 +1089,66 @@ class StreamFramer:
             self.garbage_bytes += len(buf)
             buf.clear()
         return bytes(out)
+
+
+# ---------------------------------------------------------------------------------------
+# Message metadata of a whole dialect, for the flight-log readers (tools/tlog.py): they
+# decode frames in bulk with numpy and need only the wire layout, never pymavlink objects.
+
+
+@dataclass(frozen=True, slots=True)
+class FieldLayout:
+    """One field of a message on the wire: its C type ("float", "uint8_t", "char", ...)
+    and array length (0 for a scalar)."""
+
+    name: str
+    ctype: str
+    array_length: int
+
+
+@dataclass(frozen=True, slots=True)
+class MessageLayout:
+    """The wire layout of one message of a dialect."""
+
+    msgid: int
+    name: str
+    crc_extra: int
+    wire_size: int  # bytes of the full (untruncated) payload
+    wire_fields: tuple[FieldLayout, ...]  # in wire order (sorted by type size)
+    fieldnames: tuple[str, ...]  # in declaration order (the order of a message's fields)
+
+
+_DIALECT_LAYOUTS: dict[str, dict[int, MessageLayout]] = {}
+
+
+def dialect_layouts(dialect: str = "ardupilotmega") -> dict[int, MessageLayout]:
+    """Every message of a MAVLink 2 dialect ("ardupilotmega" or "common") by id."""
+    cached = _DIALECT_LAYOUTS.get(dialect)
+    if cached is not None:
+        return cached
+    mod: Any
+    if dialect == "common":
+        mod = _dialect
+    elif dialect == "ardupilotmega":
+        from pymavlink.dialects.v20 import ardupilotmega
+
+        mod = ardupilotmega
+    else:
+        raise CodecError(f"unknown dialect {dialect!r}")
+    out: dict[int, MessageLayout] = {}
+    for msgid, cls in mod.mavlink_map.items():
+        types = dict(zip(cls.fieldnames, cls.fieldtypes, strict=True))
+        wire = tuple(
+            FieldLayout(f, types[f], int(n))
+            for f, n in zip(cls.ordered_fieldnames, cls.array_lengths, strict=True)
+        )
+        out[int(msgid)] = MessageLayout(
+            int(msgid),
+            str(cls.msgname),
+            int(cls.crc_extra),
+            int(cls.unpacker.size),
+            wire,
+            tuple(cls.fieldnames),
+        )
+    _DIALECT_LAYOUTS[dialect] = out
+    return out
