@@ -49,6 +49,7 @@ from tools.logtypes import (
     copter_mode_name,
     frame_description,
     mapped_file,
+    offset_type,
 )
 
 HEADER = b"\xa3\x95"
@@ -177,7 +178,7 @@ _BOOTSTRAP_FMT = _Format(
 
 @dataclass(slots=True)
 class _Walk:
-    windows: list[tuple[npt.NDArray[np.int64], npt.NDArray[np.uint8]]]  # offsets, type ids
+    windows: list[tuple[npt.NDArray[np.integer[Any]], npt.NDArray[np.uint8]]]  # offsets, types
     changes: list[tuple[int, int, int]]  # (first record, type id, format index) in order
     formats: list[_Format]
     damage: list[Damage]
@@ -198,15 +199,15 @@ def _zeros(data: LogBytes, start: int, stop: int) -> int:
 
 def _walk(data: LogBytes, max_records: int, release: Release | None) -> _Walk:
     """Find every record: one pass, FMT records parsed as they come, one window of the
-    file at a time (copied out as ``bytes``: indexing a mapped file byte by byte is slower;
-    with ``release``, each window is handed back once the walk has passed it)."""
+    file at a time (with ``release``, each window is handed back once the walk has passed
+    it)."""
     n = len(data)
     lengths = [0] * 256
     current = [-1] * 256  # type id -> index into formats
     formats: list[_Format] = [_BOOTSTRAP_FMT]
     lengths[FMT_TYPE] = FMT_LENGTH
     current[FMT_TYPE] = 0
-    windows: list[tuple[npt.NDArray[np.int64], npt.NDArray[np.uint8]]] = []
+    windows: list[tuple[npt.NDArray[np.integer[Any]], npt.NDArray[np.uint8]]] = []
     changes: list[tuple[int, int, int]] = [(0, FMT_TYPE, 0)]
     damage: list[Damage] = []
     seen: dict[bytes, _Format] = {}  # FMT body -> its parsed definition (repeats are common)
@@ -215,35 +216,28 @@ def _walk(data: LogBytes, max_records: int, release: Release | None) -> _Walk:
     done = False
     while ofs + 3 <= n and not done:
         base = ofs
-        limit = min(n, base + RELEASE_BYTES) - base
-        chunk = bytes(data[base : min(n, base + RELEASE_BYTES + 256)])
-        size = len(chunk)
+        limit = min(n, base + RELEASE_BYTES)
         offsets: list[int] = []
         types: list[int] = []
         add_offset, add_type = offsets.append, types.append
-        o = 0
-        while o < limit and o + 3 <= size:
-            if chunk[o] == 0xA3 and chunk[o + 1] == 0x95:
-                t = chunk[o + 2]
+        o = base
+        while o < limit and o + 3 <= n:
+            if data[o] == 0xA3 and data[o + 1] == 0x95:
+                t = data[o + 2]
                 length = lengths[t]
                 if length:
                     end = o + length
-                    if base + end > n:
+                    if end > n:
                         damage.append(
-                            Damage(
-                                base + o,
-                                n - base - o,
-                                "truncated",
-                                f"file ends inside a record of type {t}",
-                            )
+                            Damage(o, n - o, "truncated", f"file ends inside a record of type {t}")
                         )
                         done = True
                         break
                     if t == FMT_TYPE:
                         record = count + len(offsets)
                         keep = _fmt_record(
-                            chunk[o + 3 : o + 89] if length == FMT_LENGTH else None,
-                            base + o,
+                            data[o + 3 : o + 89] if length == FMT_LENGTH else None,
+                            o,
                             length,
                             record,
                             seen,
@@ -254,15 +248,15 @@ def _walk(data: LogBytes, max_records: int, release: Release | None) -> _Walk:
                             damage,
                         )
                         if keep:
-                            add_offset(base + o)
+                            add_offset(o)
                             add_type(t)
                     else:
-                        add_offset(base + o)
+                        add_offset(o)
                         add_type(t)
                     o = end
                     continue
             # not a record of a known type: skip to the next header of a known type
-            start = base + o
+            start = o
             nxt = data.find(HEADER, start + 1)
             while nxt >= 0 and (nxt + 2 >= n or not lengths[data[nxt + 2]]):
                 nxt = data.find(HEADER, nxt + 1)
@@ -271,13 +265,13 @@ def _walk(data: LogBytes, max_records: int, release: Release | None) -> _Walk:
             kind = _skip_kind(zeros, stop - start)
             detail = f"no record of a known type ({zeros} of {stop - start} bytes are zero)"
             damage.append(Damage(start, stop - start, kind, detail))
-            o = stop - base
+            o = stop
             break  # a new window from the next record
         if offsets:
             windows.append((np.array(offsets, dtype=np.int64), np.array(types, dtype=np.uint8)))
             count += len(offsets)
         del offsets, types
-        ofs = base + o
+        ofs = o
         if count > max_records:
             raise LogError(f"more than {max_records} records (max_records)")
         if release is not None:
@@ -349,7 +343,7 @@ def _fmt_record(
 
 
 def _gather(
-    buf: npt.NDArray[np.uint8], starts: npt.NDArray[np.int64], width: int, out: Any
+    buf: npt.NDArray[np.uint8], starts: npt.NDArray[np.integer[Any]], width: int, out: Any
 ) -> None:
     """The ``width`` bytes at each start into ``out`` (n, width), gathered in chunks so the
     index arrays stay small (an index is 8 bytes per payload byte)."""
@@ -444,7 +438,7 @@ class _Table:
     name: str
     fmt: _Format
     raw: npt.NDArray[np.void]
-    offsets: npt.NDArray[np.int64]
+    offsets: npt.NDArray[np.integer[Any]]
     time: tuple[str, float] | None
     filled: int = 0
 
@@ -549,20 +543,25 @@ def _tables(
                 names[k],
                 fmt,
                 np.empty(c, dtype=fmt.dtype),
-                np.empty(c, dtype=np.int64),
+                np.empty(c, dtype=offset_type(size)),
                 _time_field(names[k].split("#")[0], fmt),
             )
         )
 
     # payloads into one structured block per table, a window of the file at a time; the
-    # time of each timestamped record into one array in record order
-    rec_time = np.full(n_rec, np.nan)
-    g0 = 0
+    # times of the timestamped records into one array, in record order
+    timed = np.array([False] + [tab.time is not None for tab in tables])
+    have = np.empty(n_rec, dtype=bool)
+    for i in range(0, n_rec, 1 << 20):
+        have[i : i + (1 << 20)] = timed[rt[i : i + (1 << 20)].astype(np.int64) + 1]
+    stamped = np.empty(int(np.count_nonzero(have)), dtype=np.float64)
+    g0 = s0 = 0
     windows = walk.windows
     while windows:
         ofs_w, _ = windows.pop(0)  # each window's arrays are dropped once used
         g1 = g0 + ofs_w.size
         rt_w = rt[g0:g1]
+        spos = np.cumsum(have[g0:g1]) - 1 + s0  # position among the timestamped records
         order = np.argsort(rt_w, kind="stable")
         bounds = np.flatnonzero(np.diff(rt_w[order])) + 1
         for idx in np.split(order, bounds):
@@ -577,64 +576,87 @@ def _tables(
                 _gather(buf, ofs_w[idx] + 3, width, dest)
                 if tab.time is not None:
                     field, scale = tab.time
-                    rec_time[g0 + idx] = tab.raw[field][f : f + idx.size] * scale
+                    stamped[spos[idx]] = tab.raw[field][f : f + idx.size].astype(np.float64) * scale
             tab.offsets[f : f + idx.size] = ofs_w[idx]
             tab.filled += idx.size
         if release is not None and ofs_w.size:
             release(int(ofs_w[0]), int(ofs_w[-1]))
+        s0 += int(np.count_nonzero(have[g0:g1]))
         g0 = g1
-        del ofs_w, rt_w, order
+        del ofs_w, rt_w, order, spos
 
     def offset_of(i: int) -> int:
         """File offset of record ``i`` (record order), from its table."""
         k = int(rt[i])
         return int(tables[k].offsets[int(np.count_nonzero(rt[:i] == k))])
 
+    def record_of(pos: int, have: npt.NDArray[np.bool_] = have) -> int:
+        """Record index of the ``pos``-th timestamped record."""
+        return _nth_true(have, pos)
+
     # repair damaged timestamps from their neighbours in record order (tools.timebase)
-    have = np.isfinite(rec_time)
-    if bool(have.any()):
-        fixed, runs = timebase.repair_times(rec_time[have])
+    changed = np.zeros(0, dtype=np.intp)
+    if stamped.size:
+        fixed, runs = timebase.repair_times(stamped)
         if runs:
-            stamped = np.flatnonzero(have)
-            rec_time[stamped] = fixed
-            damage.extend(_repair_damage(runs, stamped, offset_of, rt, names))
-            del stamped
+            changed = np.flatnonzero(fixed != stamped)
+            stamped = fixed
+            damage.extend(_repair_damage(runs, record_of, have, offset_of, rt, names))
         del fixed
 
-    # records without a time field take the time of the last timestamped record before them
-    untimed = np.flatnonzero(~have)
-    if untimed.size:
-        last = np.where(have, np.arange(n_rec, dtype=np.int32), np.int32(-1))
-        np.maximum.accumulate(last, out=last)
-        src = last[untimed]
-        del last
-        first_time = rec_time[int(np.argmax(have))] if bool(have.any()) else np.nan
-        rec_time[untimed] = np.where(src >= 0, rec_time[np.maximum(src, 0)], first_time)
-        del src
-    del have, untimed
-
-    segment, jumps = timebase.segments(rec_time, back_s=BACKWARD_JUMP_S)
+    _, jumps = timebase.segments(stamped, back_s=BACKWARD_JUMP_S)
+    jump_records = np.array([record_of(pos) for pos in jumps], dtype=np.int64)
     for j, pos in enumerate(jumps, start=1):
         damage.append(
             Damage(
-                offset_of(pos),
+                offset_of(int(jump_records[j - 1])),
                 0,
                 "stale_block",
-                f"time goes back from {rec_time[pos - 1]:.3f} s to "
-                f"{rec_time[pos]:.3f} s; later records kept as segment {j}",
+                f"time goes back from {stamped[pos - 1]:.3f} s to "
+                f"{stamped[pos]:.3f} s; later records kept as segment {j}",
             )
         )
+
+    # a record without a time field takes the time of the last timestamped record before
+    # it (the first one's if there is none); the repaired times, by record
+    times: dict[int, npt.NDArray[np.float64]] = {}
+    untimed = [k for k, tab in enumerate(tables) if tab.time is None and tab.offsets.size]
+    if untimed:
+        before = np.cumsum(have, dtype=np.int32 if n_rec < 2**31 else np.int64)
+        for k in untimed:
+            prev = before[np.flatnonzero(rt == k)].astype(np.int64) - 1
+            if stamped.size:
+                times[k] = stamped[np.maximum(prev, 0)]
+            else:
+                times[k] = np.full(prev.size, np.nan)
+        del before
+    fixes_at = np.flatnonzero(have)[changed] if changed.size else changed
+    fixes = stamped[changed]
+    del stamped, have
 
     messages: dict[str, MessageTable] = {}
     for k, tab in enumerate(tables):
         if not tab.offsets.size:
             continue  # a format no record uses
         idx = np.flatnonzero(rt == k)
+        if tab.time is not None:
+            field, scale = tab.time
+            t = tab.raw[field].astype(np.float64) * scale
+            mine = rt[fixes_at] == k
+            if bool(mine.any()):
+                t[np.searchsorted(idx, fixes_at[mine])] = fixes[mine]
+        else:
+            t = times.pop(k)
+        segment = (
+            np.searchsorted(jump_records, idx, side="right").astype(np.int16)
+            if jump_records.size
+            else np.zeros(idx.size, dtype=np.int16)
+        )
         messages[tab.name] = MessageTable(
             name=tab.name,
-            time_s=rec_time[idx],
+            time_s=t,
             offsets=tab.offsets,
-            segment=segment[idx] if jumps else np.zeros(idx.size, dtype=np.int16),
+            segment=segment,
             columns=_columns(tab.fmt, tab.raw) if tab.fmt.format else LazyColumns({}),
         )
     for k in range(len(names)):
@@ -658,9 +680,22 @@ MAX_REPAIR_ENTRIES = 20
 """Runs of repaired times reported one by one; the rest are summed in one more entry."""
 
 
+def _nth_true(mask: npt.NDArray[np.bool_], k: int) -> int:
+    """Index of the ``k``-th (from 0) true element of ``mask``."""
+    step = 1 << 20
+    for i in range(0, mask.size, step):
+        part = mask[i : i + step]
+        c = int(np.count_nonzero(part))
+        if k < c:
+            return i + int(np.flatnonzero(part)[k])
+        k -= c
+    raise IndexError(k)
+
+
 def _repair_damage(
     runs: list[timebase.Repair],
-    stamped: npt.NDArray[np.intp],
+    record_of: Callable[[int], int],
+    have: npt.NDArray[np.bool_],
     offset_of: Callable[[int], int],
     rt: npt.NDArray[Any],
     names: list[str],
@@ -669,11 +704,12 @@ def _repair_damage(
     :data:`MAX_REPAIR_ENTRIES`), with the record types, count and largest correction."""
     out: list[Damage] = []
     for r in runs[:MAX_REPAIR_ENTRIES]:
-        recs = stamped[r.first : r.last + 1]
+        first, last = record_of(r.first), record_of(r.last)
+        recs = np.flatnonzero(have[first : last + 1]) + first
         types = sorted({names[int(k)] for k in rt[recs].tolist()})
         out.append(
             Damage(
-                offset_of(int(recs[0])),
+                offset_of(first),
                 0,
                 "time_repaired",
                 f"{r.count} record time(s) of {', '.join(types)} replaced from their "
@@ -684,7 +720,7 @@ def _repair_damage(
     if rest:
         out.append(
             Damage(
-                offset_of(int(stamped[rest[0].first])),
+                offset_of(record_of(rest[0].first)),
                 0,
                 "time_repaired",
                 f"{sum(r.count for r in rest)} more record times in {len(rest)} more runs "

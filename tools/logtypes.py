@@ -133,6 +133,12 @@ class LazyColumns(Mapping[str, AnyArray]):
         return len(self._names)
 
 
+def offset_type(size: int) -> type[np.unsignedinteger[Any]] | type[np.signedinteger[Any]]:
+    """The dtype of record offsets in a file of ``size`` bytes: uint32 below 4 GiB (4 bytes
+    a record instead of 8), else int64."""
+    return np.uint32 if size < 1 << 32 else np.int64
+
+
 @contextlib.contextmanager
 def mapped_file(path: Path) -> Iterator[tuple[LogBytes, Release | None]]:
     """The file mapped read-only, with a ``release`` that drops a byte range's pages from
@@ -171,15 +177,16 @@ class MessageTable:
     """All records of one message type, as columns.
 
     ``time_s`` is the log time of each record in seconds (DataFlash: time since boot; tlog:
-    Unix time of reception). ``offsets`` are the byte offsets of the records in the file and
-    ``segment`` numbers the time-continuous segment each record belongs to (0 is the main
-    log; a later segment starts where time goes backwards). ``columns`` hold the values with
-    the same meaning and scaling as pymavlink gives them, in file order.
+    Unix time of reception). ``offsets`` are the byte offsets of the records in the file
+    (uint32 below 4 GiB) and ``segment`` numbers the time-continuous segment each record
+    belongs to (0 is the main log; a later segment starts where time goes backwards).
+    ``columns`` hold the values with the same meaning and scaling as pymavlink gives them,
+    in file order; a column is converted (scaled, decoded) the first time it is read.
     """
 
     name: str
     time_s: FloatArray
-    offsets: npt.NDArray[np.int64]
+    offsets: npt.NDArray[np.integer[Any]]
     segment: npt.NDArray[np.int16]
     columns: Mapping[str, AnyArray]
     units: Mapping[str, str] = field(default_factory=dict)

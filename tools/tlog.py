@@ -49,6 +49,7 @@ from tools.logtypes import (
     copter_mode_name,
     frame_description,
     mapped_file,
+    offset_type,
 )
 
 MAGIC_V1 = 0xFE
@@ -233,9 +234,8 @@ def _walk(
     max_frames: int,
     release: Release | None,
 ) -> _Frames:
-    """Offsets of the frames, one window of the file at a time: each window is copied out
-    as ``bytes`` (indexing a mapped file byte by byte is slower) and, with ``release``,
-    handed back when the walk has passed it."""
+    """Offsets of the frames, one window of the file at a time (with ``release``, each
+    window is handed back when the walk has passed it)."""
     # room for the most frames the file can hold: only the pages written become resident,
     # and there is no growing array to copy (and fragment the heap) as it grows
     offsets = np.empty((stop - start) // MIN_FRAME_BYTES + 1, dtype=np.int64)
@@ -247,28 +247,27 @@ def _walk(
         found: list[int] = []
         add = found.append
         base = ofs
-        limit = min(stop, base + RELEASE_BYTES) - base
-        chunk = bytes(data[base : min(stop, base + RELEASE_BYTES + MAX_FRAME_BYTES)])
-        room = len(chunk) - TIMESTAMP_BYTES - 8
-        o = 0
-        while o < limit and o <= room:
+        limit = min(stop, base + RELEASE_BYTES)
+        last = stop - TIMESTAMP_BYTES - 8
+        o = base
+        while o < limit and o <= last:
             at = o + TIMESTAMP_BYTES
-            magic = chunk[at]
+            magic = data[at]
             if magic == MAGIC_V1:
-                end = at + chunk[at + 1] + 8
+                end = at + data[at + 1] + 8
             elif magic == MAGIC_V2:
-                end = at + chunk[at + 1] + (25 if chunk[at + 2] & 1 else 12)
+                end = at + data[at + 1] + (25 if data[at + 2] & 1 else 12)
             else:
-                nxt = min(_resync(data, base + o, specs), stop)
-                damage.append(Damage(base + o, nxt - base - o, "garbage", "no MAVLink frame here"))
-                o = nxt - base
+                nxt = min(_resync(data, o, specs), stop)
+                damage.append(Damage(o, nxt - o, "garbage", "no MAVLink frame here"))
+                o = nxt
                 break  # a new window from the next valid frame
-            if base + end > stop:
+            if end > stop:
                 truncated = True
                 break
-            add(base + o)
+            add(o)
             o = end
-        ofs = base + o
+        ofs = o
         offsets[count : count + len(found)] = found
         count += len(found)
         del found
@@ -502,7 +501,7 @@ def _check(
 class _Table:
     spec: _MessageSpec
     raw: npt.NDArray[np.void]
-    offsets: npt.NDArray[np.int64]
+    offsets: npt.NDArray[np.integer[Any]]
     source_system: npt.NDArray[np.uint8]
     filled: int = 0
 
@@ -559,7 +558,7 @@ def _decode(
         k: _Table(
             specs[int(i)],
             np.zeros(int(c), dtype=specs[int(i)].dtype),
-            np.empty(int(c), dtype=np.int64),
+            np.empty(int(c), dtype=offset_type(buf.size)),
             np.empty(int(c), dtype=np.uint8),
         )
         for k, (i, c) in enumerate(zip(uniq.tolist(), counts.tolist(), strict=True))
