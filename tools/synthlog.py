@@ -3,7 +3,7 @@
 :func:`dataflash_bytes` writes an ArduCopter-4-style DataFlash log (FMT, PARM, MODE, EV,
 MSG, ATT, RATE, RCOU, CTUN, IMU) from a :class:`Flight`; :func:`tlog_bytes` writes a
 MAVLink telemetry log (HEARTBEAT, ATTITUDE, NAV_CONTROLLER_OUTPUT, VFR_HUD,
-GLOBAL_POSITION_INT, SERVO_OUTPUT_RAW) with pymavlink's encoder. The scenario builders
+GLOBAL_POSITION_INT, SERVO_OUTPUT_RAW) with the project's codec. The scenario builders
 give flights whose expected analysis is known:
 
 * :func:`step_flight` -- instantaneous yaw demand steps (AUTO waypoint yaw changes) with a
@@ -142,11 +142,11 @@ def dataflash_bytes(f: Flight) -> bytes:
 
 
 def tlog_bytes(f: Flight, *, attitude_hz: float, unix_t0_s: float = 1.7e9) -> bytes:
-    """The flight as a tlog, ATTITUDE (and the rest) at ``attitude_hz``."""
-    from pymavlink.dialects.v20 import ardupilotmega as mav
+    """The flight as a tlog, ATTITUDE (and the rest) at ``attitude_hz``: MAVLink 2 frames
+    from system 1, component 1 (one sequence), each behind its 8-byte reception time."""
+    from mavctl.link import codec
 
-    link = mav.MAVLink(None, srcSystem=1, srcComponent=1)
-    link.robust_parsing = True
+    link = codec.Encoder(1, 1)
     out: list[bytes] = []
     t = f.time_s
     step = max(1, round((t.size - 1) / max((t[-1] - t[0]) * attitude_hz, 1.0)))
@@ -158,6 +158,9 @@ def tlog_bytes(f: Flight, *, attitude_hz: float, unix_t0_s: float = 1.7e9) -> by
                 state = ev == EV_ARMED or (state and ev != EV_DISARMED)
         return state
 
+    def frame(name: str, **values: Any) -> bytes:
+        return link.encode(codec.raw_message(name, **values))
+
     mode = f.modes[0][1] if f.modes else 0
     for i in range(0, t.size, step):
         x = float(t[i])
@@ -166,35 +169,48 @@ def tlog_bytes(f: Flight, *, attitude_hz: float, unix_t0_s: float = 1.7e9) -> by
                 mode = m
         stamp = struct.pack(">Q", int((unix_t0_s + x) * 1e6))
         base = 1 | (128 if armed_at(x) else 0)
-        msgs = [
-            mav.MAVLink_heartbeat_message(2, 3, base, mode, 4, 3),
-            mav.MAVLink_attitude_message(
-                int(x * 1000),
-                np.radians(f.roll_deg[i]),
-                np.radians(f.pitch_deg[i]),
-                np.radians(((f.yaw_deg[i] + 180.0) % 360.0) - 180.0),
-                *np.radians(f.rate_deg_s[i]).tolist(),
+        rates = np.radians(f.rate_deg_s[i]).tolist()
+        des_yaw = f.des_yaw_deg[i] % 360.0
+        frames = [
+            frame(
+                "HEARTBEAT",
+                type=2,
+                autopilot=3,
+                base_mode=base,
+                custom_mode=mode,
+                system_status=4,
+                mavlink_version=3,
             ),
-            mav.MAVLink_nav_controller_output_message(
-                float(f.des_roll_deg[i]),
-                float(f.des_pitch_deg[i]),
-                round(f.des_yaw_deg[i] % 360.0) - (360 if f.des_yaw_deg[i] % 360 > 180 else 0),
-                0,
-                0,
-                0.0,
-                0.0,
-                0.0,
+            frame(
+                "ATTITUDE",
+                time_boot_ms=int(x * 1000),
+                roll=float(np.radians(f.roll_deg[i])),
+                pitch=float(np.radians(f.pitch_deg[i])),
+                yaw=float(np.radians(((f.yaw_deg[i] + 180.0) % 360.0) - 180.0)),
+                rollspeed=rates[0],
+                pitchspeed=rates[1],
+                yawspeed=rates[2],
             ),
-            mav.MAVLink_vfr_hud_message(0.0, 0.0, 0, int(f.throttle[i] * 100), f.alt_m[i], 0.0),
-            mav.MAVLink_global_position_int_message(
-                int(x * 1000), 0, 0, 0, int(f.alt_m[i] * 1000), 0, 0, 0, 0
+            frame(
+                "NAV_CONTROLLER_OUTPUT",
+                nav_roll=float(f.des_roll_deg[i]),
+                nav_pitch=float(f.des_pitch_deg[i]),
+                nav_bearing=round(des_yaw) - (360 if des_yaw > 180 else 0),
             ),
-            mav.MAVLink_servo_output_raw_message(
-                int(x * 1e6) & 0xFFFFFFFF, 0, *[int(v) for v in f.motors_us[i]], 0, 0, 0, 0
+            frame("VFR_HUD", throttle=int(f.throttle[i] * 100), alt=float(f.alt_m[i])),
+            frame(
+                "GLOBAL_POSITION_INT",
+                time_boot_ms=int(x * 1000),
+                relative_alt=int(f.alt_m[i] * 1000),
+            ),
+            frame(
+                "SERVO_OUTPUT_RAW",
+                time_usec=int(x * 1e6) & 0xFFFFFFFF,
+                **{f"servo{k + 1}_raw": int(v) for k, v in enumerate(f.motors_us[i])},
             ),
         ]
-        for m in msgs:
-            out.append(stamp + m.pack(link))
+        for m in frames:
+            out.append(stamp + m)
     return b"".join(out)
 
 
