@@ -209,8 +209,7 @@ def tlog_bytes(f: Flight, *, attitude_hz: float, unix_t0_s: float = 1.7e9) -> by
                 **{f"servo{k + 1}_raw": int(v) for k, v in enumerate(f.motors_us[i])},
             ),
         ]
-        for m in frames:
-            out.append(stamp + m)
+        out += [stamp + one for one in frames]
     return b"".join(out)
 
 
