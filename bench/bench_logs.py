@@ -2,7 +2,13 @@
 
 Run as ``python -m bench.bench_logs``; writes ``bench/results_logs.json`` and prints a table.
 Each reader decodes every message of every type (pymavlink: ``recv_msg``/``recv_match`` plus
-``to_dict`` of each message; ours: the whole columnar read). Median of several runs.
+``to_dict`` of each message; ours: the whole columnar read, then every column of every table
+made, since columns are converted on first use). Median of several runs, wall and CPU time
+(user + system of this process: on a loaded machine the CPU time is the steadier figure).
+
+Memory: peak resident set (VmHWM) of one read in a fresh interpreter, above its baseline
+after the imports (and, for ours, the dialect's metadata), for our read alone, our read with
+every column made, and pymavlink.
 """
 
 from __future__ import annotations
@@ -62,8 +68,12 @@ def _pymavlink(path: Path) -> int:
     return count
 
 
-def _ours(path: Path) -> int:
+def _ours(path: Path, *, every_column: bool = True) -> int:
     log = read_dataflash(path) if path.suffix == ".BIN" else read_tlog(path)
+    if every_column:
+        for table in log.messages.values():
+            for name in table.columns:
+                table.columns[name]
     return log.message_count
 
 
@@ -77,18 +87,23 @@ def _cpu_model() -> str:
 
 def _time(fn: Callable[[Path], int], path: Path, runs: int) -> dict[str, Any]:
     seconds: list[float] = []
+    cpu: list[float] = []
     count = 0
     for _ in range(runs):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         count = fn(path)
+        cpu.append(time.process_time() - c0)
         seconds.append(time.perf_counter() - t0)
     med = statistics.median(seconds)
+    cpu_med = statistics.median(cpu)
     return {
         "messages": count,
         "median_s": med,
         "min_s": min(seconds),
         "max_s": max(seconds),
+        "cpu_median_s": cpu_med,
         "messages_per_s": count / med,
+        "messages_per_cpu_s": count / cpu_med,
         "runs": runs,
     }
 
@@ -102,16 +117,20 @@ def _status_kb(field: str) -> int:
 
 def rss_child(kind: str, path: Path) -> dict[str, int]:
     """In this (fresh) process: resident memory after imports, then the peak while reading
-    ``path`` with ``kind`` ('mavctl' or 'pymavlink'); kB from /proc/self/status."""
+    ``path`` with ``kind`` ('mavctl', 'mavctl-all': every column made, or 'pymavlink'); kB
+    from /proc/self/status."""
     import gc
 
-    if kind == "mavctl":  # the dialect's metadata: built once per process, like an import
+    if kind.startswith("mavctl"):  # the dialect's metadata: built once, like an import
         from tools.tlog import _message_specs
 
         _message_specs()
     gc.collect()
     base = _status_kb("VmRSS")
-    count = _ours(path) if kind == "mavctl" else _pymavlink(path)
+    if kind.startswith("mavctl"):
+        count = _ours(path, every_column=kind == "mavctl-all")
+    else:
+        count = _pymavlink(path)
     return {"baseline_kb": base, "peak_kb": _status_kb("VmHWM"), "messages": count}
 
 
@@ -173,11 +192,13 @@ def main(argv: list[str] | None = None) -> int:
                 "pymavlink": ref,
                 "mavctl": ours,
                 "speedup": ours["messages_per_s"] / ref["messages_per_s"],
+                "cpu_speedup": ref["cpu_median_s"] / ours["cpu_median_s"],
             }
         )
     header = (
         f"| {'log':<42} | {'msgs':>7} | {'pymavlink msg/s':>15} | {'mavctl msg/s':>12} | "
-        f"{'mavctl median (min-max) ms':>26} | {'speedup':>7} |"
+        f"{'mavctl median (min-max) ms':>26} | {'speedup':>7} | {'pymavlink CPU s':>15} | "
+        f"{'mavctl CPU ms':>13} | {'CPU speedup':>11} |"
     )
     print(header)
     print("|" + "|".join("-" * (len(c)) for c in header.split("|")[1:-1]) + "|")
@@ -189,7 +210,8 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"| {r['log']:<42} | {ours['messages']:>7} | "
             f"{r['pymavlink']['messages_per_s']:>15,.0f} | {ours['messages_per_s']:>12,.0f} | "
-            f"{spread:>26} | {r['speedup']:>6.1f}x |"
+            f"{spread:>26} | {r['speedup']:>6.1f}x | {r['pymavlink']['cpu_median_s']:>15.2f} | "
+            f"{ours['cpu_median_s'] * 1e3:>13.1f} | {r['cpu_speedup']:>10.1f}x |"
         )
     memory: list[dict[str, Any]] = []
     if not args.no_rss:
@@ -198,14 +220,21 @@ def main(argv: list[str] | None = None) -> int:
         paths = [LOG_DIR / n for n in LOGS]
         paths += big_logs(Path(tempfile.gettempdir()) / "mavctl-bench-logs")
         print()
-        print("| log | MB | mavctl peak above baseline MB (x file) | pymavlink MB (x file) |")
-        print("|---|---|---|---|")
+        print(
+            "| log | MB | mavctl read MB (x file) | mavctl, every column made MB (x file) "
+            "| pymavlink MB (x file) |"
+        )
+        print("|---|---|---|---|---|")
         for path in paths:
-            ours_m, ref_m = peak_rss("mavctl", path), peak_rss("pymavlink", path)
-            memory.append({"log": path.name, "mavctl": ours_m, "pymavlink": ref_m})
+            ours_m, all_m = peak_rss("mavctl", path), peak_rss("mavctl-all", path)
+            ref_m = peak_rss("pymavlink", path)
+            memory.append(
+                {"log": path.name, "mavctl": ours_m, "mavctl_all": all_m, "pymavlink": ref_m}
+            )
             print(
                 f"| {path.name} | {ours_m['file_mb']:.1f} | {ours_m['read_mb']:.1f} "
-                f"({ours_m['ratio_to_file']:.2f}x) | {ref_m['read_mb']:.1f} "
+                f"({ours_m['ratio_to_file']:.2f}x) | {all_m['read_mb']:.1f} "
+                f"({all_m['ratio_to_file']:.2f}x) | {ref_m['read_mb']:.1f} "
                 f"({ref_m['ratio_to_file']:.2f}x) |"
             )
     meta = {

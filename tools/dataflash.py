@@ -33,6 +33,8 @@ from tools import timebase
 from tools.logtypes import (
     DEFAULT_MAX_BYTES,
     RELEASE_BYTES,
+    TEMP_BYTES,
+    TEMP_ITEMS,
     ArmingEvent,
     Damage,
     DamageKind,
@@ -59,7 +61,7 @@ BACKWARD_JUMP_S = 1.0
 """A drop in boot time larger than this starts a new segment."""
 MAX_DISTINCT_FORMATS = 65_536
 """More distinct FMT definitions than this is not a log (repeated identical FMTs are one)."""
-GATHER_BYTES = 1 << 20
+GATHER_BYTES = TEMP_BYTES
 """Index memory per gathering step: payloads are copied out in chunks of about this size."""
 PADDING_ZERO_FRACTION = 0.95
 """Skipped bytes count as padding when at least this fraction of them are zero."""
@@ -526,8 +528,8 @@ def _tables(
             )
         )
     counts = np.zeros(len(names) + 1, dtype=np.int64)
-    for i in range(0, n_rec, 1 << 20):
-        counts += np.bincount(rt[i : i + (1 << 20)].astype(np.int64) + 1, minlength=len(names) + 1)
+    for i in range(0, n_rec, TEMP_ITEMS):
+        counts += np.bincount(rt[i : i + TEMP_ITEMS].astype(np.int64) + 1, minlength=len(names) + 1)
     per_name: dict[str, int] = {}  # a name's layouts with records: NAME, NAME#1, ...
     for k in range(len(names)):
         if counts[k + 1]:
@@ -552,8 +554,8 @@ def _tables(
     # times of the timestamped records into one array, in record order
     timed = np.array([False] + [tab.time is not None for tab in tables])
     have = np.empty(n_rec, dtype=bool)
-    for i in range(0, n_rec, 1 << 20):
-        have[i : i + (1 << 20)] = timed[rt[i : i + (1 << 20)].astype(np.int64) + 1]
+    for i in range(0, n_rec, TEMP_ITEMS):
+        have[i : i + TEMP_ITEMS] = timed[rt[i : i + TEMP_ITEMS].astype(np.int64) + 1]
     stamped = np.empty(int(np.count_nonzero(have)), dtype=np.float64)
     g0 = s0 = 0
     windows = walk.windows
@@ -597,12 +599,10 @@ def _tables(
     # repair damaged timestamps from their neighbours in record order (tools.timebase)
     changed = np.zeros(0, dtype=np.intp)
     if stamped.size:
-        fixed, runs = timebase.repair_times(stamped)
+        _, runs = timebase.repair_times(stamped, in_place=True)
         if runs:
-            changed = np.flatnonzero(fixed != stamped)
-            stamped = fixed
+            changed = np.concatenate([np.arange(r.first, r.last + 1) for r in runs])
             damage.extend(_repair_damage(runs, record_of, have, offset_of, rt, names))
-        del fixed
 
     _, jumps = timebase.segments(stamped, back_s=BACKWARD_JUMP_S)
     jump_records = np.array([record_of(pos) for pos in jumps], dtype=np.int64)

@@ -94,6 +94,11 @@ LogBytes: TypeAlias = bytes | mmap.mmap
 Release: TypeAlias = Callable[[int, int], None]
 """``release(start, stop)``: the reader is done with these bytes of a mapped file."""
 
+TEMP_BYTES = 1 << 17
+"""The readers' temporaries stay under this (128 KiB, glibc's default mmap threshold): once
+malloc frees a mapped block it serves blocks up to that size from the heap, where freed
+memory stays resident; small steps keep the large arrays mapped and returned when freed."""
+TEMP_ITEMS = TEMP_BYTES // 8
 RELEASE_BYTES = 1 << 20
 """The readers work through a mapped file in windows of about this size and hand each one
 back to the kernel when they are done with it, so the file's pages never all stay

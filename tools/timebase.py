@@ -56,7 +56,7 @@ class Repair:
     largest_error_s: float  # largest |original - repaired|
 
 
-STEP_CHUNK = 1 << 18
+STEP_CHUNK = 1 << 14  # 128 KiB of float64 differences a step
 
 
 def _steps(t: FloatArray, test: Callable[[FloatArray], npt.NDArray[np.bool_]]) -> Any:
@@ -91,12 +91,14 @@ def repair_times(
     *,
     tolerance_s: float = DEFAULT_TOLERANCE_S,
     estimate: FloatArray | None = None,
+    in_place: bool = False,
 ) -> tuple[FloatArray, list[Repair]]:
     """Times with isolated damaged values replaced; the runs that were replaced.
 
     ``t`` is in file order. ``estimate`` (same shape, NaN where unknown) is a per-record
     estimate of the true time used instead of interpolation where it is finite and itself
-    agrees with the running median.
+    agrees with the running median. With ``in_place`` the repaired values are written into
+    ``t`` itself (a float64 array), which is returned (no copy of a long array).
     """
     t = np.asarray(t, dtype=np.float64)
     n = t.size
@@ -121,8 +123,9 @@ def repair_times(
     med = np.full(n, np.nan)
     med[cand] = med_c
     good = np.flatnonzero(~bad)
-    out = t.copy()
     idx = np.flatnonzero(bad)
+    original = t[idx]
+    out = t if in_place else t.copy()
     if good.size == 0:
         out[idx] = np.where(np.isfinite(med[idx]), med[idx], 0.0)
     else:
@@ -136,7 +139,7 @@ def repair_times(
     starts = np.flatnonzero(np.r_[True, np.diff(idx) > 1])
     ends = np.r_[starts[1:], idx.size] - 1
     with np.errstate(invalid="ignore"):
-        err = np.abs(t[idx] - out[idx])
+        err = np.abs(original - out[idx])
     err = np.where(np.isfinite(err), err, np.inf)
     for s, e in zip(starts.tolist(), ends.tolist(), strict=True):
         runs.append(Repair(int(idx[s]), int(idx[e]), e - s + 1, float(err[s : e + 1].max())))

@@ -34,6 +34,7 @@ from tools import timebase
 from tools.logtypes import (
     DEFAULT_MAX_BYTES,
     RELEASE_BYTES,
+    TEMP_BYTES,
     ArmingEvent,
     Damage,
     EmptyLogError,
@@ -62,7 +63,7 @@ MAX_CLOCK_JUMP_S = 3 * 24 * 3600.0
 BACKWARD_JUMP_S = 1.0
 """A backward jump of the reception clock larger than this starts a new segment (a spliced
 log); isolated damaged timestamps are repaired first (tools.timebase)."""
-GATHER_BYTES = 1 << 20
+GATHER_BYTES = TEMP_BYTES
 """Payload bytes gathered per numpy step (the index array is 8 bytes a payload byte)."""
 MAX_REPAIR_ENTRIES = 20
 PLAUSIBLE_UNIX_S = (946684800.0, 4102444800.0)  # 2000-01-01 .. 2100-01-01
