@@ -622,36 +622,46 @@ def _tables(
     times: dict[int, npt.NDArray[np.float64]] = {}
     untimed = [k for k, tab in enumerate(tables) if tab.time is None and tab.offsets.size]
     if untimed:
-        before = np.cumsum(have, dtype=np.int32 if n_rec < 2**31 else np.int64)
+        wanted = np.zeros(len(tables), dtype=bool)
+        wanted[untimed] = True
+        prev: dict[int, list[npt.NDArray[np.int64]]] = {k: [] for k in untimed}
+        seen = 0  # timestamped records before the chunk
+        for i in range(0, n_rec, TEMP_ITEMS):
+            part = rt[i : i + TEMP_ITEMS].astype(np.int64)
+            hit = np.flatnonzero(wanted[np.maximum(part, 0)] & (part >= 0))
+            if hit.size:
+                before = np.cumsum(have[i : i + TEMP_ITEMS])[hit] + seen - 1
+                for k in untimed:
+                    prev[k].append(before[part[hit] == k])
+            seen += int(np.count_nonzero(have[i : i + TEMP_ITEMS]))
         for k in untimed:
-            prev = before[np.flatnonzero(rt == k)].astype(np.int64) - 1
+            at = np.concatenate(prev.pop(k))
             if stamped.size:
-                times[k] = stamped[np.maximum(prev, 0)]
+                times[k] = stamped[np.maximum(at, 0)]
             else:
-                times[k] = np.full(prev.size, np.nan)
-        del before
+                times[k] = np.full(at.size, np.nan)
     fixes_at = np.flatnonzero(have)[changed] if changed.size else changed
     fixes = stamped[changed]
     del stamped, have
 
+    # rows of each table before each jump: where its segments start
+    starts = _rows_before(rt, jump_records, len(tables))
     messages: dict[str, MessageTable] = {}
     for k, tab in enumerate(tables):
         if not tab.offsets.size:
             continue  # a format no record uses
-        idx = np.flatnonzero(rt == k)
         if tab.time is not None:
             field, scale = tab.time
-            t = tab.raw[field].astype(np.float64) * scale
+            t = tab.raw[field].astype(np.float64)
+            t *= scale
             mine = rt[fixes_at] == k
             if bool(mine.any()):
-                t[np.searchsorted(idx, fixes_at[mine])] = fixes[mine]
+                t[np.searchsorted(np.flatnonzero(rt == k), fixes_at[mine])] = fixes[mine]
         else:
             t = times.pop(k)
-        segment = (
-            np.searchsorted(jump_records, idx, side="right").astype(np.int16)
-            if jump_records.size
-            else np.zeros(idx.size, dtype=np.int16)
-        )
+        segment = np.zeros(t.size, dtype=np.int16)
+        for j, row in enumerate(starts[:, k + 1].tolist(), start=1):
+            segment[row:] = j
         messages[tab.name] = MessageTable(
             name=tab.name,
             time_s=t,
@@ -680,9 +690,28 @@ MAX_REPAIR_ENTRIES = 20
 """Runs of repaired times reported one by one; the rest are summed in one more entry."""
 
 
+def _rows_before(
+    rt: npt.NDArray[Any], positions: npt.NDArray[np.int64], n_tables: int
+) -> npt.NDArray[np.int64]:
+    """For each (ascending) record position, how many records of each table come before it
+    (column ``k + 1`` is table ``k``; column 0 counts the dropped records); one pass."""
+    out = np.zeros((positions.size, n_tables + 1), dtype=np.int64)
+    if not positions.size:
+        return out
+    running = np.zeros(n_tables + 1, dtype=np.int64)
+    j = 0
+    for i in range(0, rt.size, TEMP_ITEMS):
+        chunk = rt[i : i + TEMP_ITEMS].astype(np.int64) + 1
+        while j < positions.size and positions[j] < i + chunk.size:
+            out[j] = running + np.bincount(chunk[: positions[j] - i], minlength=n_tables + 1)
+            j += 1
+        running += np.bincount(chunk, minlength=n_tables + 1)
+    return out
+
+
 def _nth_true(mask: npt.NDArray[np.bool_], k: int) -> int:
     """Index of the ``k``-th (from 0) true element of ``mask``."""
-    step = 1 << 20
+    step = TEMP_ITEMS
     for i in range(0, mask.size, step):
         part = mask[i : i + step]
         c = int(np.count_nonzero(part))
