@@ -22,9 +22,7 @@ SHIPPED = ("mavctl", "sitl_plant", "tools")
 CODEC = "mavctl/link/codec.py"
 # pymavlink imports outside the codec that remain, each with what removing it takes; an
 # entry that no longer imports it fails the test, so the list only shrinks.
-KNOWN_PYMAVLINK = {
-    "tools/tlog.py": "message names and units from pymavlink's ardupilotmega metadata",
-}
+KNOWN_PYMAVLINK: dict[str, str] = {}
 
 
 def _top_level_imports(path: Path) -> set[str]:
