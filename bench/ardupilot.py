@@ -22,8 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -33,12 +31,9 @@ from pathlib import Path
 from typing import Any
 
 from bench.common import machine
+from mavctl.run.arducopter import ArduCopterSitl, available, sitl_dir
 
-SITL_DIR = Path(
-    os.environ.get(
-        "MAVCTL_ARDUPILOT_DIR", Path(__file__).resolve().parents[1] / ".." / "shared" / "ardupilot"
-    )
-)
+SITL_DIR = sitl_dir()
 RESULTS = Path(__file__).with_name("results_ardupilot.json")
 LIMITS_RESULTS = Path(__file__).with_name("results_ardupilot_limits.json")
 # What limits a controller through body rates (--limits): the same steps at the stream
@@ -66,17 +61,6 @@ QUICK_CONTROLLERS = (YARDSTICK, "aqcsm", "pid")
 STEPS = {"roll": "ardupilot-roll", "yaw": "ardupilot-yaw"}
 KEYS = ("rise_time_s", "settling_time_s", "overshoot_pct", "steady_state_error_deg")
 GOAL_FACTOR = 1.5  # AQCSM within 1.5x the yardstick's settling and residual
-
-
-def _free_instance() -> int:
-    for instance in range(30, 90):
-        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-            try:
-                s.bind(("0.0.0.0", 5760 + 10 * instance))
-            except OSError:
-                continue
-            return instance
-    raise RuntimeError("no free port for an ArduCopter SITL instance")
 
 
 def _fly(
@@ -142,24 +126,18 @@ def run(
     a label and the extra ``mavctl run`` arguments it flies with (default: none, 200 Hz);
     its cells are named ``controller @label``."""
     variants = variants or {"": ()}
-    start = SITL_DIR / "start-sitl"
-    if not start.exists():
+    if not available(SITL_DIR):
         return {"skipped": f"ArduCopter SITL not found in {SITL_DIR}"}
-    instance = _free_instance()
-    port = 5760 + 10 * instance
     work = Path(tempfile.mkdtemp(prefix="bench-ardupilot-"))
-    env = dict(os.environ, SITL_TCP="1", SITL_INSTANCE=str(instance), SITL_WORKDIR=str(work))
-    with (work / "sitl.log").open("wb") as log:
-        sitl = subprocess.Popen(
-            [str(start)], env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
-        )
+    sitl = ArduCopterSitl(work, home=SITL_DIR)
+    port = sitl.tcp_port
     flights: list[dict[str, Any]] = []
     t0 = time.perf_counter()
 
     def label(controller: str, variant: str) -> str:
         return f"{controller} @{variant}" if variant else controller
 
-    try:
+    with sitl:
         for rep in range(reps):
             for axis in axes:
                 scenario = STEPS[axis]
@@ -179,10 +157,6 @@ def run(
                             file=sys.stderr,
                             flush=True,
                         )
-    finally:
-        if sitl.poll() is None:
-            os.killpg(sitl.pid, signal.SIGKILL)
-        sitl.wait(timeout=10)
     summary: dict[str, dict[str, Any]] = {}
     for axis in axes:
         for variant in variants:
@@ -285,7 +259,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, help=f"default {RESULTS}")
     args = p.parse_args(argv)
     reps = 1 if args.quick else args.reps
-    controllers = QUICK_CONTROLLERS if args.quick else CONTROLLERS
+    controllers: tuple[str, ...] = QUICK_CONTROLLERS if args.quick else CONTROLLERS
     variants: dict[str, tuple[str, ...]] = {"": ()}
     if args.limits:
         controllers, variants = (YARDSTICK, "aqcsm"), dict(LIMITS_VARIANTS)
@@ -300,7 +274,10 @@ def main(argv: list[str] | None = None) -> int:
     axes = tuple(a.strip() for a in args.axes.split(",") if a.strip())
     out = args.out or (LIMITS_RESULTS if args.limits else RESULTS)
     started = time.time()
-    result = {"machine": machine(), "result": run(reps, controllers, variants, axes)}
+    result: dict[str, Any] = {
+        "machine": machine(),
+        "result": run(reps, controllers, variants, axes),
+    }
     result["machine"]["load_after"] = os.getloadavg()
     result["elapsed_s"] = time.time() - started
     out.write_text(json.dumps(result, indent=1) + "\n", encoding="utf-8")
