@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from mavctl.link.session import BridgeSession
+from mavctl.control_loop import BridgeSession
 from mavctl.recording import TRUTH_RATE_HZ, Recorder
 from mavctl.runner import RunSpec, make_session
 from mavctl.sitl import run_sitl

@@ -18,8 +18,9 @@ import math
 import sys
 from collections.abc import Callable
 
+from mavctl.control_loop import BridgeSession
 from mavctl.link import codec
-from mavctl.link.session import FLYING, BridgeSession
+from mavctl.link.session import FLYING
 from mavctl.runner import RunSpec, make_session
 from sitl_plant.scenario import load_scenario
 from sitl_plant.vehicle import Vehicle, VehicleConfig, plant_params_for

@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from mavctl import loop as loop_module
-from mavctl.link.session import BridgeSession
+from mavctl.control_loop import BridgeSession
 from mavctl.runner import RunSpec
 from mavctl.runner import make_session as runner_make_session
 from sitl_plant.scenario import bundled_scenarios, load_scenario
@@ -99,7 +99,7 @@ def fingerprint(spec: RunSpec) -> dict[str, str]:
 
     def session_factory(s: RunSpec) -> BridgeSession:
         session = make_session(s)
-        for name in ("start", "on_timer", "on_datagram"):
+        for name in ("start", "handle_timer", "on_datagram"):
             setattr(session, name, _hashing(getattr(session, name), to_vehicle))
         return session
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 from bench import placement
 from mavctl.bridge import run_bridge
-from mavctl.link.session import BridgeSession
+from mavctl.control_loop import BridgeSession
 from mavctl.loop import make_vehicle
 from mavctl.runner import RunSpec, make_session
 from mavctl.sitl import default_timeout_s, start_plant, stop_plant

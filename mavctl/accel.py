@@ -1,14 +1,14 @@
 """The optional compiled hot path: the same modules, built with mypyc.
 
 The control step runs through a dozen small, fully typed, plain-float modules: the codec,
-the bridge session, the controllers, the frames and mixers, and the plant (vehicle,
-sensors, dynamics, integrator). ``mavctl accel build`` compiles exactly those source files
-with mypyc (which ships with mypy) into a cache folder, checks that the compiled build
-flies bit-for-bit the same trajectories as the interpreter, and from then on the entry
-points (``mavctl``, ``sitl-plant``, ``python -m bench``, their worker processes) load the
-compiled modules instead of the sources: each calls :func:`install` before it imports a hot
-module (importing mavctl alone installs nothing). Nothing else changes: same code, same
-results, about twice as fast.
+the link session and the control loop, the controllers, the frames and mixers, and the
+plant (vehicle, sensors, dynamics, integrator). ``mavctl accel build`` compiles exactly
+those source files with mypyc (which ships with mypy) into a cache folder, checks that the
+compiled build flies bit-for-bit the same trajectories as the interpreter, and from then
+on the entry points (``mavctl``, ``sitl-plant``, ``python -m bench``, their worker
+processes) load the compiled modules instead of the sources: each calls :func:`install`
+before it imports a hot module (importing mavctl alone installs nothing). Nothing else
+changes: same code, same results, about twice as fast.
 
 Safety rules:
 
@@ -55,6 +55,7 @@ HOT_MODULES: tuple[str, ...] = (
     "mavctl.link.codec",
     "mavctl.link.predict",
     "mavctl.link.session",
+    "mavctl.control_loop",
     "mavctl.loop",
     "sitl_plant.dynamics",
     "sitl_plant.integrator",

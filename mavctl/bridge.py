@@ -1,8 +1,8 @@
 """The thin asyncio UDP service around ``BridgeSession``.
 
-It sends what the session returns to the vehicle's address, feeds it what arrives, runs
-its timer, and measures telemetry-to-command latency (the time from a datagram's arrival
-to the command it caused leaving the socket).
+It sends what the session returns to the vehicle's address, feeds it what arrives, calls
+its timer when it is due (``next_timer``), and measures telemetry-to-command latency (the
+time from a datagram's arrival to the command it caused leaving the socket).
 
 It also tells the session how long each datagram waited in the socket's receive queue
 (the kernel's receive time, ``SIOCGSTAMPNS``, against the clock when the datagram is
@@ -23,14 +23,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol, cast
 
+from mavctl.control_loop import BridgeSession
 from mavctl.errors import LinkError, PeerError
 from mavctl.link.faults import DelayedSender, FaultInjector
-from mavctl.link.session import BridgeSession
 from mavctl.realtime import quiet_gc
 from mavctl.trace import Spill
 
 Address = tuple[str, int]
-TIMER_S = 0.05
 # Linux ioctls: the receive time of the last datagram read (struct timespec, realtime
 # clock), and the size of the next datagram waiting (0: none)
 SIOCGSTAMPNS = 0x8907
@@ -146,10 +145,9 @@ class BridgeProtocol(asyncio.DatagramProtocol):
         if self.recorder is not None:
             self.recorder.on_rx(data, t_rx)
         session = self.session
-        before = session.stats.commands_sent
         out = session.on_datagram(data, time.monotonic(), queued_s, newer)
         self.send(out)
-        if session.stats.commands_sent != before:
+        if session.answered:
             t_tx = time.perf_counter()
             session.record_latency(t_tx - t_rx)
             if self.first_step_s is None:
@@ -226,8 +224,8 @@ async def run_bridge(
 
         async def timer() -> None:
             while not done.done():
-                await asyncio.sleep(TIMER_S)
-                proto.send(session.on_timer(time.monotonic()))
+                await asyncio.sleep(max(0.0, session.next_timer() - time.monotonic()))
+                proto.send(session.handle_timer(time.monotonic()))
                 if recorder is not None:
                     recorder.on_timer(session)
 
@@ -258,6 +256,8 @@ async def run_bridge(
                     if handler is not None:
                         signal.signal(sig, handler)
             transport.close()
+    if session.failure is not None:
+        raise session.failure  # e.g. contract.FullScaleMismatch: the vehicle's full scale
     if session.error:
         raise BridgeError(session.error)
     wall = 0.0

@@ -40,11 +40,12 @@ from mavctl import __version__
 from mavctl.atomic import write_json_atomic
 from mavctl.autopilot import PROFILES
 from mavctl.control.registry import REGISTRY
+from mavctl.control_loop import BridgeSession
 from mavctl.errors import MavctlError, PeerError, UsageError
 from mavctl.exitcodes import ExitCode, for_verdict
 from mavctl.link import options as link_options
 from mavctl.link.faults import TO_VEHICLE, FaultInjector
-from mavctl.link.session import OUTPUTS, BridgeSession
+from mavctl.link.session import OUTPUTS
 from mavctl.link.transport import Endpoint, TransportError, parse_endpoint
 from mavctl.recording import TRUTH_RATE_HZ, Recorder, RecordingError, RunRecording, build_manifest
 from mavctl.runner import (
@@ -382,7 +383,8 @@ def _spec(args: argparse.Namespace, timing: str) -> RunSpec:
 
 def _session(spec: RunSpec) -> BridgeSession:
     try:
-        return make_session(spec)
+        # the plant is another process: the handshake checks its wire contract
+        return make_session(spec, check_full_scale=True)
     except MavctlError:
         raise  # an OptionError names the controller and the option itself
     except ValueError as exc:  # another check of the arguments

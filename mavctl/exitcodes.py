@@ -8,6 +8,8 @@ code   name                 meaning
 1      ``ERROR``            a runtime failure: link lost, I/O error, a peer misbehaved
 2      ``USAGE``            bad arguments, configuration, scenario or input file
 3      ``FLIGHT_FAILED``    the flight ran and the judge (``mavctl.judge``) said ``failed``
+4      ``CONTRACT``         the vehicle's wire contract (``mavctl.link.contract``) is not
+                            the bridge's (its torque full scale): the bridge did not fly
 70     ``INTERNAL``         a bug in mavctl: the traceback is shown
 130    ``INTERRUPTED``      interrupted (Ctrl-C / SIGINT)
 =====  ===================  ==============================================================
@@ -23,6 +25,7 @@ class ExitCode(IntEnum):
     ERROR = 1
     USAGE = 2
     FLIGHT_FAILED = 3
+    CONTRACT = 4
     INTERNAL = 70
     INTERRUPTED = 130
 

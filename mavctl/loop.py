@@ -12,7 +12,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-from mavctl.link.session import BridgeSession
+from mavctl.control_loop import BridgeSession
 from mavctl.runner import RunSpec, make_session, run_metrics
 from sitl_plant.vehicle import Vehicle, VehicleConfig, plant_params_for
 
@@ -73,21 +73,23 @@ def run_inprocess(
         if vehicle.lockstep_ready:
             to_bridge.extend(vehicle.step_lockstep())
         if not to_bridge:
-            # nothing in flight: let the session's timers resend what is unanswered
-            clock += 0.05
-            to_vehicle = session.on_timer(clock)
+            # nothing in flight: the clock jumps to the session's next timer, which resends
+            # what is unanswered
+            clock = session.next_timer()
+            to_vehicle = session.handle_timer(clock)
             if not to_vehicle:
                 raise LoopStalled(f"deadlock in state {session.state}")
             continue
         for d in to_bridge:
             t_rx = time.perf_counter()
-            before = session.stats.commands_sent
             out = session.on_datagram(d, clock)
-            if session.stats.commands_sent != before:
+            if session.answered:
                 session.record_latency(time.perf_counter() - t_rx)
             to_vehicle.extend(out)
         to_bridge = []
     for d in to_vehicle:  # deliver the final disarm
         vehicle.on_datagram(d, clock)
+    if session.failure is not None:
+        raise session.failure  # the handshake refused the vehicle (its wire contract)
     wall = time.perf_counter() - wall0
     return LoopResult(spec, session, vehicle, wall, run_metrics(spec, session, wall))

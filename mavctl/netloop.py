@@ -32,13 +32,12 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
+from mavctl.control_loop import BridgeSession
 from mavctl.link.faults import TO_BRIDGE, TO_VEHICLE, FaultInjector, LinkFaults
-from mavctl.link.session import BridgeSession
 from mavctl.runner import RunSpec, make_session, run_metrics
 from sitl_plant.server import pack_datagrams
 from sitl_plant.vehicle import Vehicle, VehicleConfig, plant_params_for
 
-SESSION_TIMER_S = 0.05  # as mavctl.bridge
 VEHICLE_TIMER_S = 0.01  # lockstep resend checks
 _TO_VEHICLE, _TO_BRIDGE, _TICK, _SESSION_TIMER, _VEHICLE_TIMER, _BRIDGE_RUN = range(6)
 
@@ -168,7 +167,7 @@ def run_simulated(
     wall0 = time.perf_counter()
     to_vehicle(session.start(0.0), 0.0)
     to_bridge(vehicle.greet(), 0.0)
-    at(SESSION_TIMER_S, _SESSION_TIMER)
+    at(session.next_timer(), _SESSION_TIMER)
     if lockstep:
         at(VEHICLE_TIMER_S, _VEHICLE_TIMER)
     else:
@@ -199,12 +198,11 @@ def run_simulated(
                 continue
             if kind == _BRIDGE_RUN:
                 arrival, datagram = bridge_queue.popleft()
-                before = session.stats.commands_sent
                 if procs.bridge_sees_queue:
                     out = session.on_datagram(datagram, t, t - arrival, bool(bridge_queue))
                 else:
                     out = session.on_datagram(datagram, t)
-                answered = session.stats.commands_sent != before
+                answered = session.answered
                 cost = procs.bridge_compute_s if answered else procs.bridge_other_s
                 if answered:
                     session.record_latency(t - arrival + cost)
@@ -221,17 +219,16 @@ def run_simulated(
                 out += vehicle.step_lockstep()
             to_bridge(out, t)
         elif kind == _TO_BRIDGE:
-            before = session.stats.commands_sent
             out = session.on_datagram(data, t)
-            if session.stats.commands_sent != before:
+            if session.answered:
                 session.record_latency(0.0)
             to_vehicle(out, t)
         elif kind == _TICK:
             to_bridge(vehicle.advance_to(t), t)
             at(vehicle.time_s + vehicle.period_us * 1e-6, _TICK)
         elif kind == _SESSION_TIMER:
-            to_vehicle(session.on_timer(t), t)
-            at(t + SESSION_TIMER_S, _SESSION_TIMER)
+            to_vehicle(session.handle_timer(t), t)
+            at(session.next_timer(), _SESSION_TIMER)
         else:
             out = vehicle.on_timer(t)
             if not vehicle.armed and int(t / VEHICLE_TIMER_S) % 100 == 0:
@@ -243,6 +240,8 @@ def run_simulated(
         t_rx, _, kind, data = heapq.heappop(heap)
         if kind == _TO_VEHICLE and t_rx <= t + 1.0:
             vehicle.on_datagram(data, t_rx)
+    if session.failure is not None:
+        raise session.failure  # the handshake refused the vehicle (its wire contract)
     wall = time.perf_counter() - wall0
     # the vehicle's own failsafe time (its clock) is better than its STATUSTEXT's timing
     session.vehicle_failsafe_s = vehicle.link.failsafe_seconds

@@ -37,6 +37,7 @@ from mavctl.control.base import (
     Diagnostics,
     Measurement,
     Reference,
+    TraceRow,
 )
 from mavctl.control.registry import REGISTRY
 from mavctl.judge import DEFAULT_THRESHOLDS
@@ -177,9 +178,18 @@ class PrintedSignController:
     def __init__(self, inner: Controller) -> None:
         self.inner = inner
         self.name = f"{inner.name}[printed-sign]"
+        self.smooth_torque = False
 
     def reset(self) -> None:
         self.inner.reset()
+
+    def resume(self) -> None:
+        """A fresh start after a gap: the printed sign diverges, nothing is worth keeping."""
+        self.inner.reset()
+
+    def trace_row(self) -> TraceRow:
+        """The inner controller's (σ, σ̇, α and saturation do not change with the sign)."""
+        return self.inner.trace_row()
 
     def update(self, now_s: float, measurement: Measurement, reference: Reference) -> Command:
         tq = self.inner.update(now_s, measurement, reference).torque_frd_nm

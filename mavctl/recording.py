@@ -74,11 +74,11 @@ from mcap.records import (
 from mavctl import __version__
 from mavctl.atomic import write_json_atomic
 from mavctl.control.base import AXES
+from mavctl.control_loop import BridgeSession
 from mavctl.errors import MavctlError
 from mavctl.frames import euler_zyx_from_quat, quat_from_euler_zyx, quat_multiply
 from mavctl.link import codec
 from mavctl.link.codec import frame_crc_ok
-from mavctl.link.session import BridgeSession
 
 MCAP_NAME = "run.mcap"
 TLOG_NAME = "traffic.tlog"

@@ -19,10 +19,12 @@ from mavctl import metrics
 from mavctl.airframe import SOLO, Airframe, normalised_full_scale_nm, torque_authority_nm
 from mavctl.control.base import AXES, ControllerContext
 from mavctl.control.registry import make_controller
+from mavctl.control_loop import BridgeSession, Trace
 from mavctl.frames import Vec3
 from mavctl.judge import Judgement, judge_arrays, verdict_line
+from mavctl.link import contract
 from mavctl.link.predict import PredictorConfig
-from mavctl.link.session import BridgeSession, SessionConfig, Trace
+from mavctl.link.session import SessionConfig
 from sitl_plant.scenario import Scenario
 
 TIMINGS = ("lockstep", "realtime")
@@ -40,10 +42,10 @@ class RunSpec:
     controller: str = "aqcsm"
     output: str = "torque"
     timing: str = "lockstep"
-    control_rate_hz: float = 1000.0
+    control_rate_hz: float = contract.CONTROL_RATE_HZ
     physics_rate_hz: float = 1000.0
     controller_options: dict[str, Any] = field(default_factory=dict)
-    torque_full_scale_nm: Vec3 = (5.0, 5.0, 5.0)
+    torque_full_scale_nm: Vec3 = contract.TORQUE_FULL_SCALE_NM
     airframe: Airframe = SOLO
     latency_compensation: str = "auto"
 
@@ -135,9 +137,7 @@ def make_session(
         realtime=spec.timing == "realtime",
         latency_compensation=(
             PredictorConfig()
-            if compensates_latency(
-                spec, smooth_torque=bool(getattr(controller, "smooth_torque", False))
-            )
+            if compensates_latency(spec, smooth_torque=controller.smooth_torque)
             else None
         ),
         **fields,

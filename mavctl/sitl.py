@@ -14,8 +14,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mavctl.bridge import BridgeError, LinkRecorder, run_bridge
+from mavctl.control_loop import BridgeSession
 from mavctl.link.faults import FaultInjector
-from mavctl.link.session import BridgeSession
 from mavctl.runner import RunSpec, make_session
 
 PLANT_START_TIMEOUT_S = 30.0
@@ -174,7 +174,8 @@ async def run_sitl(
     ``signing_key``: the plant signs with it (handed over by pipe); the session's own
     encoder and decoder must already sign with the same key.
     """
-    session = session if session is not None else make_session(spec)
+    # the plant is another process, configured apart: the handshake checks its full scale
+    session = session if session is not None else make_session(spec, check_full_scale=True)
     args = [
         "--accept-from",
         f"255,245,{session.config.system_id}:{session.config.component_id}",

@@ -26,13 +26,14 @@ from mavctl.autopilot import (
     ProcedureConfig,
     relative_reference,
 )
-from mavctl.bridge import TIMER_S, BridgeError, LinkRecorder
-from mavctl.control.base import Command
+from mavctl.bridge import BridgeError, LinkRecorder
+from mavctl.control.base import Command, Controller
+from mavctl.control_loop import BridgeSession, ControlLoop
 from mavctl.errors import LinkError
 from mavctl.frames import Vec3, quat_from_euler_zyx
 from mavctl.link import codec
 from mavctl.link.faults import DelayedSender, FaultInjector
-from mavctl.link.session import ATTITUDE_ID, FLYING, HIGHRES_IMU_ID, BridgeSession
+from mavctl.link.session import ATTITUDE_ID, FLYING, HIGHRES_IMU_ID, TIMER_S, SessionConfig
 from mavctl.link.transport import Endpoint, Link, open_link
 from mavctl.realtime import quiet_gc
 from mavctl.runner import RunSpec
@@ -88,15 +89,13 @@ def ardupilot_rate_bandwidth(params: dict[str, float], airframe: Airframe) -> tu
     return tuple(gains[i] * per_unit[i] / inertia[i] for i in range(3))
 
 
-class AttitudeSetpointSession(BridgeSession):
+class AttitudeSetpointLoop(ControlLoop):
     """The yardstick: the vehicle's own attitude controller flies the references. Each
     sample is answered with the reference attitude as a quaternion SET_ATTITUDE_TARGET
     (body rates ignored); the controller's torque is recorded but not sent."""
 
-    def _encode_command(self, stamp_us: int, cmd: Command, rates: Vec3) -> bytes:
-        t0 = self.first_sample_us
-        t = 0.0 if t0 is None else (stamp_us - t0) * 1e-6
-        ref = self.reference_at(t)
+    def encode_command(self, stamp_us: int, time_s: float, cmd: Command, rates: Vec3) -> bytes:
+        ref = self.reference_at(time_s)
         cfg = self.config
         thrust = 0.5 if cfg.attitude_thrust is None else cfg.attitude_thrust
         return self.encoder.encode(
@@ -109,6 +108,24 @@ class AttitudeSetpointSession(BridgeSession):
                 cfg.target_system,
                 cfg.target_component,
             )
+        )
+
+
+class AttitudeSetpointSession(BridgeSession):
+    """The bridge session of the yardstick (``AttitudeSetpointLoop``)."""
+
+    def _make_control(
+        self,
+        config: SessionConfig,
+        controller: Controller,
+        reference_at: Callable[[float], Vec3],
+        airframe: Airframe,
+        torque_limit_nm: Vec3,
+        encoder: codec.Encoder,
+        reference_rate_at: Callable[[float], Vec3] | None,
+    ) -> ControlLoop:
+        return AttitudeSetpointLoop(
+            config, controller, reference_at, airframe, torque_limit_nm, encoder, reference_rate_at
         )
 
 
@@ -192,10 +209,9 @@ class VehicleFlight:
         for rx in self._quiet.feed(chunk):
             if (rx.sysid, rx.compid) == proc.target:
                 proc._message(rx.msg)
-        before = session.stats.commands_sent
         out = session.on_datagram(chunk, time.monotonic())
         self._send_all(out)
-        if session.stats.commands_sent != before:
+        if session.answered:
             t_tx = time.perf_counter()
             session.record_latency(t_tx - t_rx)
             if self.first_step_s is None:
@@ -233,12 +249,16 @@ class VehicleFlight:
 
     async def _tick(self) -> None:
         while True:
-            await asyncio.sleep(TIMER_S)
+            session = self.session
+            wait = TIMER_S  # the recorder's tick at least
+            if session is not None and self._session_flying and not session.done:
+                wait = min(wait, session.next_timer() - time.monotonic())
+            await asyncio.sleep(max(0.0, wait))
             session = self.session
             if session is None:
                 continue
             if self._session_flying and not session.done:
-                self._send_all(session.on_timer(time.monotonic()))
+                self._send_all(session.handle_timer(time.monotonic()))
             if self.recorder is not None:
                 self.recorder.on_timer(session)
 

@@ -11,9 +11,9 @@ from typing import Any
 
 from mavctl import cli
 from mavctl.autopilot import Interrupted, ProcedureConfig
+from mavctl.control_loop import BridgeSession
 from mavctl.link import options as link_options
 from mavctl.link.faults import TO_VEHICLE
-from mavctl.link.session import BridgeSession
 from mavctl.runner import judge_record, judge_run, make_session, run_metrics, trace_arrays
 from mavctl.vehicle_link import (
     AttitudeSetpointSession,

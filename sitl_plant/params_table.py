@@ -13,7 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
-from mavctl.link import codec
+from mavctl.link import codec, contract
 
 if TYPE_CHECKING:
     from sitl_plant.vehicle import Vehicle
@@ -92,9 +92,9 @@ def build_specs() -> list[ParamSpec]:
     for i, ax in enumerate(AXIS_SUFFIX):
         g, s = _config_axis("angle_loop_gain_1_s", i)
         specs.append(ParamSpec(f"ANG_P_{ax}", g, s, 0.1, 50.0, "angle loop gain (1/s)"))
-    for i, ax in enumerate(AXIS_SUFFIX):
+    for i, name in enumerate(contract.FULL_SCALE_PARAMS):  # the bridge reads these
         g, s = _config_axis("torque_full_scale_nm", i)
-        specs.append(ParamSpec(f"TQ_FS_{ax}_NM", g, s, 0.01, 100.0, "torque at control 1 (N·m)"))
+        specs.append(ParamSpec(name, g, s, 0.01, 100.0, "torque at control 1 (N·m)"))
     for name, msgid in (
         ("SR_ATT_HZ", ATTITUDE_ID),
         ("SR_IMU_HZ", HIGHRES_IMU_ID),

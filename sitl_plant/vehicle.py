@@ -47,7 +47,7 @@ from mavctl.frames import (
     quat_to_rotation_vector,
     wrap_pi,
 )
-from mavctl.link import codec
+from mavctl.link import codec, contract
 from sitl_plant.dynamics import PlantInput, PlantState, initial_state
 from sitl_plant.integrator import integrate
 from sitl_plant.params import PlantParams
@@ -78,7 +78,7 @@ MAX_RATE_HZ = 10_000.0
 # Received setpoints beyond these are corrupted or hostile: rejected and counted, never
 # flown. (Controls slightly beyond +-1 are clipped and reported as saturation.)
 CONTROL_LIMIT = 10.0
-BODY_RATE_LIMIT_RAD_S = 1000.0  # as mavctl.link.session.RATE_LIMIT_RAD_S
+BODY_RATE_LIMIT_RAD_S = contract.BODY_RATE_LIMIT_RAD_S  # both ends refuse beyond it
 # Ground-station system ids that may command by default: 255 (the usual GCS id, also the
 # bridge's), 245 (MAVSDK's default). Entries are (system id, component id or None = any).
 DEFAULT_ACCEPT_FROM: frozenset[tuple[int, int | None]] = frozenset({(255, None), (245, None)})
@@ -107,9 +107,10 @@ class VehicleConfig:
     timing: str = LOCKSTEP
     system_id: int = 1
     component_id: int = 1
-    torque_full_scale_nm: Vec3 = (5.0, 5.0, 5.0)  # ideal torque at |control| = 1
+    # the wire contract (mavctl.link.contract); the parameters TQ_FS_* state the full scale
+    torque_full_scale_nm: Vec3 = contract.TORQUE_FULL_SCALE_NM  # ideal torque at |control| = 1
     failsafe_timeout_s: float = 0.5  # realtime: no command for this long -> level
-    rate_loop_bandwidth_rad_s: Vec3 = (40.0, 40.0, 20.0)  # SET_ATTITUDE_TARGET inner loop
+    rate_loop_bandwidth_rad_s: Vec3 = contract.RATE_LOOP_BANDWIDTH_RAD_S  # SET_ATTITUDE_TARGET
     angle_loop_gain_1_s: Vec3 = (6.0, 6.0, 4.0)  # attitude quaternion / failsafe levelling
     saturation_report_interval_s: float = 1.0
     rates_hz: dict[int, float] = field(default_factory=lambda: dict(DEFAULT_RATES_HZ))

@@ -173,43 +173,6 @@ def test_trace_row_is_diagnostics_in_columns(name: str) -> None:
     assert saturated or name == "pid"  # PID saturates on its normalised output only
 
 
-class _DiagnosticsOnly:
-    """A controller without ``trace_row``: the session falls back to ``diagnostics``."""
-
-    def __init__(self, inner: Any) -> None:
-        self.inner = inner
-        self.name = inner.name
-
-    def reset(self) -> None:
-        self.inner.reset()
-
-    def update(self, now_s: float, measurement: Measurement, reference: Reference) -> Any:
-        return self.inner.update(now_s, measurement, reference)
-
-    @property
-    def diagnostics(self) -> Diagnostics:
-        d: Diagnostics = self.inner.diagnostics
-        return d
-
-
-def test_session_trace_is_the_same_with_and_without_trace_row(
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
-    from mavctl import runner
-    from mavctl.control.registry import make_controller as make
-
-    scenario = dataclasses.replace(load_scenario("paper-nominal"), duration_s=0.8)
-    spec = RunSpec(scenario=scenario)
-    fast = run_inprocess(spec).session.trace
-    monkeypatch.setattr(runner, "make_controller", lambda *a: _DiagnosticsOnly(make(*a)))
-    slow_session = run_inprocess(spec).session
-    assert not hasattr(slow_session.controller, "trace_row")
-    slow = slow_session.trace
-    for name in ("time_s", "angle_rad", "torque_nm", "sigma", "sigma_dot", "saturated"):
-        assert getattr(fast, name) == getattr(slow, name)
-    assert all(_same(a, b) for a, b in zip(fast.alpha, slow.alpha, strict=True))
-
-
 def _readable_integrate_inputs(x: PlantState, u: PlantInput, params: PlantParams) -> PlantState:
     cmds, _ = clamp_motor_commands(params.airframe, u.motor_thrust_cmd_n)
     u = u._replace(motor_thrust_cmd_n=cmds)

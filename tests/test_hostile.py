@@ -290,7 +290,8 @@ def test_huge_campaign_counts_are_refused_in_one_line(tmp_path: Path, capsys: An
 def test_one_far_future_sample_neither_ends_the_flight_nor_blocks_genuine_ones() -> None:
     """A forged ATTITUDE + HIGHRES_IMU stamped far ahead used to end the scenario and
     disarm (6 s of 15); now it is refused and the genuine samples go on being answered."""
-    from mavctl.link.session import FLYING, BridgeSession
+    from mavctl.control_loop import BridgeSession
+    from mavctl.link.session import FLYING
     from mavctl.runner import RunSpec, make_session
 
     vehicle_enc = codec.Encoder(1, 1)

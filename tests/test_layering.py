@@ -37,9 +37,9 @@ IO = {"mavctl.realtime"}
 COMMANDS = {"mavctl.cli", "mavctl.vehicle_run"}
 # The loader of the compiled hot path, which every entry point calls first.
 LOADER = {"mavctl.accel", "mavctl.workers"}
-# The wire: the codec (the one pymavlink import), signing and link faults, which both the
-# bridge and the vehicle speak.
-WIRE = {"mavctl.link.codec", "mavctl.link.signing", "mavctl.link.faults"}
+# The wire: the codec (the one pymavlink import), signing, link faults and the wire contract
+# (full scale, bandwidth, limits, rates), which both the bridge and the vehicle speak.
+WIRE = {"mavctl.link.codec", "mavctl.link.signing", "mavctl.link.faults", "mavctl.link.contract"}
 
 
 def _layer(module: str) -> str:
@@ -51,9 +51,9 @@ def _layer(module: str) -> str:
         return "loader"
     if module in WIRE:
         return "wire"
-    if module.startswith("mavctl.control"):
-        return "control"
-    if module.startswith("mavctl.link"):
+    if module == "mavctl.control" or module.startswith("mavctl.control."):
+        return "control"  # the package, not a module whose name begins so (control_loop)
+    if module == "mavctl.link" or module.startswith("mavctl.link."):
         return "link"
     if module.startswith("sitl_plant"):
         return "plant"

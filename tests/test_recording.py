@@ -27,8 +27,8 @@ from mcap.records import Message
 from mcap.stream_reader import StreamReader
 
 from mavctl.cli import main as cli_main
+from mavctl.control_loop import BridgeSession
 from mavctl.link import codec
-from mavctl.link.session import BridgeSession
 from mavctl.recording import (
     CHANNELS,
     MCAP_NAME,

@@ -61,7 +61,7 @@ def test_handshake_requests_intervals_then_arms() -> None:
     ]
     assert s.state == CONFIGURING
     # unanswered requests are resent by the timer
-    again = [m for m in decode(s.on_timer(0.3)) if isinstance(m, codec.CommandLong)]
+    again = [m for m in decode(s.handle_timer(0.3)) if isinstance(m, codec.CommandLong)]
     assert len(again) == 2
     ok = codec.MAV_RESULT_ACCEPTED
     ack = codec.CommandAck(codec.MAV_CMD_SET_MESSAGE_INTERVAL, ok)
@@ -132,11 +132,11 @@ def test_stale_telemetry_stops_commanding_and_is_reported() -> None:
     s = session()
     fly(s)
     sample(s, 0, now=0.0)
-    s.on_timer(0.1)
+    s.handle_timer(0.1)
     assert not s.stale
-    s.on_timer(0.3)  # stale timeout 0.25 s
+    s.handle_timer(0.3)  # stale timeout 0.25 s
     assert s.stale and s.stats.stale_events == 1
-    s.on_timer(0.4)
+    s.handle_timer(0.4)
     assert s.stats.stale_events == 1  # reported once per outage
     sample(s, 1000, now=0.5)
     assert not s.stale
@@ -283,6 +283,6 @@ def test_a_refused_lower_rate_is_said_and_not_asked_again() -> None:
     s.on_datagram(VEH.encode(codec.CommandAck(codec.MAV_CMD_SET_MESSAGE_INTERVAL, denied)), 1.2)
     assert s.health.granted_rate_hz == 1000.0
     assert [e["kind"] for e in s.health.events][-1] == "rate-refused"
-    later = decode(_behind_for(s, 1.5, t0=1.2) + s.on_timer(2.8))
+    later = decode(_behind_for(s, 1.5, t0=1.2) + s.handle_timer(2.8))
     assert not any(isinstance(m, codec.CommandLong) for m in later)
     assert s.state == FLYING  # a refused lower rate does not end the flight

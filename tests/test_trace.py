@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mavctl.link.session import Trace
+from mavctl.control_loop import Trace
 from mavctl.trace import CHUNK_ROWS, Column, Spill
 
 
@@ -51,7 +51,7 @@ def test_when_the_spill_file_cannot_be_written_the_rows_stay_in_memory() -> None
 
 
 def test_columns_names_every_column_of_the_trace() -> None:
-    from mavctl.link.session import Trace
+    from mavctl.control_loop import Trace
 
     slots = getattr(Trace, "__slots__", None)
     if slots is None:

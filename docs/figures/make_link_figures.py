@@ -130,6 +130,31 @@ def fig_sweep(
     plt.close(fig)
 
 
+class _NoResume:
+    """A controller with its resume rule switched off (the counterfactual)."""
+
+    def __init__(self, inner: Any) -> None:
+        self.inner = inner
+        self.name = inner.name
+        self.smooth_torque = inner.smooth_torque
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def resume(self) -> None:
+        pass
+
+    def update(self, *args: Any) -> Any:
+        return self.inner.update(*args)
+
+    def trace_row(self) -> Any:
+        return self.inner.trace_row()
+
+    @property
+    def diagnostics(self) -> Any:
+        return self.inner.diagnostics
+
+
 def outage_runs() -> dict[str, Any]:
     faults = LinkFaults(to_bridge=DirectionFaults(outages=(OUTAGE,)))
     out: dict[str, Any] = {}
@@ -142,10 +167,10 @@ def outage_runs() -> dict[str, Any]:
         if controller == "aqcsm":
             sp = replace(sp, controller_options={"max_step_periods": math.inf})
         s = make_session(sp)
-        s._resume = lambda: None
+        s.control.controller = _NoResume(s.control.controller)
         bare = run_simulated(sp, faults, session=s)
         s2 = make_session(spec(controller=controller))
-        s2._resume = lambda: None
+        s2.control.controller = _NoResume(s2.control.controller)
         rule_off = run_simulated(spec(controller=controller), faults, session=s2)
         for res, style, text in ((r, "-", "resume rule"), (bare, ":", "without it")):
             a = _with_gaps(trace_arrays(res.session.trace))

@@ -112,7 +112,7 @@ class BatchAqcsm:
         self.omega_bar = _cols([p.omega_bar for p in prms])
         self.epsilon = _cols([p.epsilon for p in prms])
         self.eta = _cols([p.eta for p in prms])
-        self.b = _cols([c._b for c in controllers])  # the controller's own b̄ (b_bar_scale / I)
+        self.b = _cols([c.b_bar for c in controllers])  # the controller's own b̄ (b_bar_scale / I)
         self.max_step_s = np.array(
             [
                 p.max_step_periods / c.context.control_rate_hz
@@ -204,7 +204,7 @@ class BatchSmc:
         self.lam = _cols([p.lambda_ for p in prms])
         self.gain = _cols([p.gain_nm for p in prms])
         self.phi = _cols([p.boundary_layer for p in prms])
-        self.limit = _cols([c._limit for c in controllers])
+        self.limit = _cols([c.torque_limit_nm for c in controllers])
         n = len(controllers)
         self.nan = [np.full(n, NAN) for _ in range(3)]
         self.sat = [np.zeros(n, dtype=bool) for _ in range(3)]
@@ -290,19 +290,19 @@ class BatchPid:
         n = len(controllers)
         self.n = n
         self.ff_enabled = np.array([g.rate_ff_enabled for g in gains])
-        self.accel_max = _cols([c._accel_max_rad_s2 for c in controllers])
+        self.accel_max = _cols([c.accel_max_rad_s2 for c in controllers])
         self.accel_ok = (
             (self.accel_max[0] > 0.0) & (self.accel_max[1] > 0.0) & (self.accel_max[2] > 0.0)
         )
-        self.angle_accel = _cols([c._angle_accel_rad_s2 for c in controllers])
-        self.rate_max = _cols([c._rate_max_rad_s for c in controllers])
-        self.rate_limited = np.array([c._rate_limited for c in controllers])
+        self.angle_accel = _cols([c.angle_accel_rad_s2 for c in controllers])
+        self.rate_max = _cols([c.rate_max_rad_s for c in controllers])
+        self.rate_limited = np.array([c.rate_limited for c in controllers])
         self.any_rate_limited = bool(self.rate_limited.any())
-        self.slew = np.array([c._slew_yaw_rad_s for c in controllers])
+        self.slew = np.array([c.slew_yaw_rad_s for c in controllers])
         self.input_p = np.array([1.0 / max(g.input_tc_s, pidmod.INPUT_TC_MIN_S) for g in gains])
         self.angle_p = _cols([(g.angle_roll_p, g.angle_pitch_p, g.angle_yaw_p) for g in gains])
-        self.full_scale = _cols([c._full_scale_nm for c in controllers])
-        self.torque_limit = _cols([c._torque_limit_nm for c in controllers])
+        self.full_scale = _cols([c.full_scale_nm for c in controllers])
+        self.torque_limit = _cols([c.torque_limit_nm for c in controllers])
         axes = [[g.rate_roll, g.rate_pitch, g.rate_yaw] for g in gains]
         self.rate_gains = [[a[i] for a in axes] for i in range(3)]
 

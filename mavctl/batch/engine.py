@@ -251,7 +251,7 @@ def fly(specs: Sequence[RunSpec], *, keep_rates: bool = False) -> Flight:
     refs = _References(scenarios)
     fs = np.array(first.torque_full_scale_nm)[:, None]
     airframe = first.airframe
-    hover_n = np.array([s._hover_thrust_n for s in sessions])
+    hover_n = np.array([s.control.hover_thrust_n for s in sessions])
     inv_fmax_nominal = 1.0 / airframe.motor_max_thrust_n
     shape = (samples, 3, n)
     disturbed = np.zeros(shape, dtype=bool)

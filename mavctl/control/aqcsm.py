@@ -186,6 +186,15 @@ class AqcsmController:
         self._sigma_dot = [0.0, 0.0, 0.0]
         self._sat = [False, False, False]
 
+    def resume(self) -> None:
+        """Telemetry back after a gap: keep the control U and the adaptive gains α;
+        restart the σ̇ finite-difference history, so the first sample after the gap
+        neither integrates U̇ over the whole gap (``integral``: U would jump by gap × α)
+        nor adapts α over it. The first torque after the gap is the held U
+        (``integral``)."""
+        self._sigma_prev = None
+        self._t_prev = None
+
     def update(self, now_s: float, measurement: Measurement, reference: Reference) -> Command:
         prm = self.params
         m = measurement
@@ -270,6 +279,12 @@ class AqcsmController:
         self._sigma_prev = sigmas
         self._t_prev = now_s
         return Command((self._u[0], self._u[1], self._u[2]))
+
+    @property
+    def b_bar(self) -> Vec3:
+        """The control gain b̄ per axis (b_bar_scale / inertia), read-only."""
+        b = self._b
+        return (b[0], b[1], b[2])
 
     @property
     def alpha(self) -> Vec3:

@@ -96,18 +96,33 @@ class ControllerContext:
     options: dict[str, float | str | bool] = field(default_factory=dict)
 
 
+TraceRow = tuple[Vec3, Vec3, Vec3, tuple[bool, bool, bool]]
+
+
 class Controller(Protocol):
-    """A controller may also have ``smooth_torque: bool``: True when its torque is
-    continuous in time (``integral`` AQCSM, PID), which makes the bridge's latency
-    compensation its default in realtime (docs/link.md); absent means False."""
+    """What every attitude controller offers the control loop (``mavctl.control_loop``)."""
 
     name: str
+    # True when the torque is continuous in time (``integral`` AQCSM, PID), which makes the
+    # bridge's latency compensation its default in realtime (docs/link.md)
+    smooth_torque: bool
 
     def reset(self) -> None:
         """Forget all internal state (integrators, adaptive gains, filters)."""
 
+    def resume(self) -> None:
+        """Telemetry is back after a gap (docs/link.md, "Resuming after an outage"): keep
+        what was *learnt*, forget what is differentiated or integrated over time, so the
+        first command after the gap is computed as if the gap had not happened."""
+
     def update(self, now_s: float, measurement: Measurement, reference: Reference) -> Command:
         """Compute the torque for one sample; ``now_s`` is the sample's vehicle time."""
+        ...
+
+    def trace_row(self) -> TraceRow:
+        """(σ, σ̇, α, saturated) per axis after the latest update: the trace's columns,
+        the same numbers as ``diagnostics`` (NaN where the controller has no such
+        thing), without building a record per step."""
         ...
 
     @property

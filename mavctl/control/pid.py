@@ -385,6 +385,11 @@ class RatePid:
         self.integrator = 0.0
         self.primed = False
 
+    def restart(self) -> None:
+        """Keep the integrator; start the filters again at the next input (no derivative)."""
+        self.primed = False
+        self.derivative = 0.0
+
     def update(self, target: float, measurement: float, dt_s: float, limited: bool) -> float:
         """Normalised output for one sample. ``limited``: the output was saturated last time,
         so the integrator may only move towards zero."""
@@ -492,7 +497,50 @@ class PidController:
         self._command = Command((0.0, 0.0, 0.0))
         self._diagnostics: Diagnostics | None = None
 
-    # Read-only views of the internal state (for tests, plots and comparisons).
+    def resume(self) -> None:
+        """Telemetry back after a gap: keep the rate integrators; restart the derivative
+        filters and the input shaping from the measured attitude (as on the first sample
+        of a flight)."""
+        self._last_time_s = None
+        for axis in self._pids:
+            axis.restart()
+
+    # Read-only views of the constants and the internal state (for tests, plots,
+    # comparisons and the batched engine).
+    @property
+    def full_scale_nm(self) -> Vec3:
+        """The torque a normalised output of 1 asks for, per axis."""
+        return self._full_scale_nm
+
+    @property
+    def torque_limit_nm(self) -> Vec3:
+        return self._torque_limit_nm
+
+    @property
+    def accel_max_rad_s2(self) -> Vec3:
+        """ATC_ACCEL_{R,P,Y}_MAX in rad/s² (0: no shaping)."""
+        return self._accel_max_rad_s2
+
+    @property
+    def angle_accel_rad_s2(self) -> Vec3:
+        """The angle loop's acceleration limits (half the above, bounded)."""
+        return self._angle_accel_rad_s2
+
+    @property
+    def rate_max_rad_s(self) -> Vec3:
+        """ATC_RATE_{R,P,Y}_MAX in rad/s (0: none)."""
+        return self._rate_max_rad_s
+
+    @property
+    def rate_limited(self) -> bool:
+        """Any axis has a rate limit."""
+        return self._rate_limited
+
+    @property
+    def slew_yaw_rad_s(self) -> float:
+        """ATC_SLEW_YAW in rad/s."""
+        return self._slew_yaw_rad_s
+
     @property
     def attitude_target_rad(self) -> Vec3:
         """The shaped Euler attitude target (roll, pitch, yaw) the angle loop tracks."""

@@ -57,6 +57,11 @@ class SmcController:
         self._u = [0.0, 0.0, 0.0]
         self._sat = [False, False, False]
 
+    def resume(self) -> None:
+        """Telemetry back after a gap: a switching law keeps nothing worth keeping, so a
+        fresh start (no torque kick)."""
+        self.reset()
+
     def update(self, now_s: float, measurement: Measurement, reference: Reference) -> Command:
         m = measurement
         prm = self.params
@@ -81,6 +86,11 @@ class SmcController:
                 u = limit if u > 0 else -limit
             self._e[i], self._sigma[i], self._u[i], self._sat[i] = e[i], sigma, u, sat
         return Command((self._u[0], self._u[1], self._u[2]))
+
+    @property
+    def torque_limit_nm(self) -> Vec3:
+        """The torque limit per axis the law clamps to, read-only."""
+        return self._limit
 
     def trace_row(self) -> tuple[Vec3, Vec3, Vec3, tuple[bool, bool, bool]]:
         """(σ, σ̇, α, saturated) per axis after the latest update: ``diagnostics`` in columns."""

@@ -1,15 +1,23 @@
-"""The bridge's side of the link, sans I/O.
+"""The bridge's side of the MAVLink link, sans I/O: the protocol, not the control.
 
-``BridgeSession`` takes datagrams and times, runs the controller on each fresh telemetry
-sample, and returns the datagrams to send. It never touches sockets or clocks: ``now_s``
-is the adapter's monotonic clock (used for link timeouts and latency only); controller
-time is the vehicle's own sample time.
+``LinkSession`` takes datagrams and times and returns *events*: the messages to send
+(``Send``) and what the control loop has to do (``SampleReady``: a fresh sample to answer;
+``SampleHeld``: a refused sample, answered with the last command; ``SampleRepeated``: the
+latest sample again, answered with the same datagram; ``TelemetryResumed``: fresh
+telemetry after a gap). It never touches sockets, clocks or controllers: ``now_s`` is the
+adapter's monotonic clock (used for link timeouts and latency only); controller time is
+the vehicle's own sample time. The control loop (``mavctl.control_loop``) answers the
+events; ``mavctl.control_loop.BridgeSession`` puts the two together for the adapters.
 
-Sequence: wait for the vehicle's HEARTBEAT -> request ATTITUDE and HIGHRES_IMU at the
-control rate (MAV_CMD_SET_MESSAGE_INTERVAL, resent until acknowledged) -> arm
-(MAV_CMD_COMPONENT_ARM_DISARM) -> fly: on each ATTITUDE + HIGHRES_IMU pair with matching
-timestamps, compute the torque and send one command stamped with that sample's time ->
-after the scenario's duration, disarm and finish.
+Timers: ``next_timer()`` is when the session wants ``handle_timer(now)`` called next (its
+time-outs are checked on a ``TIMER_S`` tick): heartbeats, retries, stale telemetry.
+
+Sequence: wait for the vehicle's HEARTBEAT -> (``check_full_scale``: read the vehicle's
+torque full scale, ``mavctl.link.contract``, and refuse a mismatch) -> request ATTITUDE and
+HIGHRES_IMU at the control rate (MAV_CMD_SET_MESSAGE_INTERVAL, resent until acknowledged)
+-> arm (MAV_CMD_COMPONENT_ARM_DISARM) -> fly: each ATTITUDE + HIGHRES_IMU pair with
+matching timestamps is one ``SampleReady`` -> after the scenario's duration, disarm and
+finish.
 
 Realtime (``SessionConfig.realtime``): the vehicle's clock runs on without the bridge, so
 the session also watches itself. A sample older than the stale time-out when the bridge
@@ -27,23 +35,14 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
-from mavctl.airframe import (
-    Airframe,
-    mix_with_limits,
-    motor_outputs_from_thrusts,
-)
-from mavctl.control.base import Command, Controller, Measurement, Reference
 from mavctl.errors import PeerError
 from mavctl.frames import Vec3
-from mavctl.link import codec
-from mavctl.link.predict import LatencyPredictor, PredictorConfig
-from mavctl.trace import Column, Spill, column
+from mavctl.link import codec, contract
+from mavctl.link.predict import PredictorConfig
 
 OUTPUTS = ("torque", "motors", "attitude-target")
-TraceRow = tuple[Vec3, Vec3, Vec3, tuple[bool, bool, bool]]
 ATTITUDE_ID = codec.message_id(codec.Attitude)
 HIGHRES_IMU_ID = codec.message_id(codec.HighresImu)
 # A sample may lead the latest one by the time that passed plus this much (realtime), or by
@@ -55,13 +54,15 @@ COMMAND_ACK_ID = codec.message_id(codec.CommandAck)
 # controller. Comparisons are written so that NaN fails them too.
 ANGLE_LIMIT_RAD = math.pi + 1e-3
 PITCH_LIMIT_RAD = 0.5 * math.pi + 1e-3
-RATE_LIMIT_RAD_S = 1000.0  # 10x the fastest spin of a diverging run in the bundled scenarios
+RATE_LIMIT_RAD_S = contract.BODY_RATE_LIMIT_RAD_S
 
 WAIT_HEARTBEAT = "wait-heartbeat"
+CHECKING = "checking"  # reading the vehicle's wire contract (check_full_scale)
 CONFIGURING = "configuring"
 ARMING = "arming"
 FLYING = "flying"
 DONE = "done"
+TIMER_S = 0.05  # the tick on which the session's time-outs are checked (next_timer)
 
 
 class SessionError(PeerError):
@@ -71,7 +72,7 @@ class SessionError(PeerError):
 @dataclass(frozen=True, slots=True)
 class SessionConfig:
     output: str = "torque"
-    control_rate_hz: float = 1000.0
+    control_rate_hz: float = contract.CONTROL_RATE_HZ
     duration_s: float = 5.0  # stop after this much scenario time
     system_id: int = 255
     component_id: int = 191  # MAV_COMP_ID_ONBOARD_COMPUTER... a companion computer
@@ -80,8 +81,12 @@ class SessionConfig:
     stale_timeout_s: float = 0.25  # no fresh sample for this long: stop commanding
     request_retry_s: float = 0.2  # resend unacknowledged commands this often
     use_highres_imu: bool = True
-    torque_full_scale_nm: Vec3 = (5.0, 5.0, 5.0)  # must match the vehicle's (torque output)
-    rate_loop_bandwidth_rad_s: Vec3 = (40.0, 40.0, 20.0)  # the vehicle's (attitude-target)
+    # the wire contract (mavctl.link.contract): must match the vehicle's
+    torque_full_scale_nm: Vec3 = contract.TORQUE_FULL_SCALE_NM  # torque output
+    rate_loop_bandwidth_rad_s: Vec3 = contract.RATE_LOOP_BANDWIDTH_RAD_S  # attitude-target
+    # torque output: read the vehicle's full scale (its TQ_FS_* parameters) before
+    # configuring, and refuse to fly on a mismatch (contract.FullScaleMismatch)
+    check_full_scale: bool = False
     hover_thrust_n: float | None = None  # default: nominal mass x g
     # Predict the state at the time the command acts (mavctl.link.predict); None: off
     latency_compensation: PredictorConfig | None = None
@@ -116,76 +121,6 @@ class SessionConfig:
             raise ValueError("rate window, recovery and rate-reduction times must be positive")
         if self.min_rate_hz <= 0.0:
             raise ValueError("min_rate_hz must be positive")
-
-
-class Trace:
-    """What the bridge saw and did, columnar (one entry per control step): compact
-    ``mavctl.trace.Column`` arrays, not lists of tuples; ``spill_to`` moves full chunks to
-    a file so a long run's memory stays bounded."""
-
-    __slots__ = (
-        "alpha",
-        "angle_rad",
-        "latency_s",
-        "rate_rad_s",
-        "ref_rad",
-        "saturated",
-        "sigma",
-        "sigma_dot",
-        "time_s",
-        "torque_nm",
-        "wall_s",
-    )
-
-    def __init__(
-        self,
-        time_s: Sequence[float] | Column | None = None,  # scenario time of the sample
-        angle_rad: Sequence[Vec3] | Column | None = None,
-        rate_rad_s: Sequence[Vec3] | Column | None = None,
-        ref_rad: Sequence[Vec3] | Column | None = None,
-        torque_nm: Sequence[Vec3] | Column | None = None,
-        sigma: Sequence[Vec3] | Column | None = None,
-        sigma_dot: Sequence[Vec3] | Column | None = None,
-        alpha: Sequence[Vec3] | Column | None = None,
-        saturated: Sequence[tuple[bool, bool, bool]] | Column | None = None,
-        latency_s: Sequence[float] | Column | None = None,
-        wall_s: Sequence[float] | Column | None = None,
-    ) -> None:
-        self.time_s = column(time_s, 1)
-        self.angle_rad = column(angle_rad, 3)
-        self.rate_rad_s = column(rate_rad_s, 3)
-        self.ref_rad = column(ref_rad, 3)
-        self.torque_nm = column(torque_nm, 3)
-        self.sigma = column(sigma, 3)
-        self.sigma_dot = column(sigma_dot, 3)
-        self.alpha = column(alpha, 3)
-        self.saturated = column(saturated, 3, "b")
-        self.latency_s = column(latency_s, 1)
-        self.wall_s = column(wall_s, 1)
-
-    def columns(self) -> list[Column]:
-        # named one by one: a class compiled by mypyc (mavctl accel) has no __slots__ to read
-        return [
-            self.alpha,
-            self.angle_rad,
-            self.latency_s,
-            self.rate_rad_s,
-            self.ref_rad,
-            self.saturated,
-            self.sigma,
-            self.sigma_dot,
-            self.time_s,
-            self.torque_nm,
-            self.wall_s,
-        ]
-
-    def spill_to(self, spill: Spill) -> None:
-        """From now on full chunks go to ``spill`` (the adapter's file)."""
-        for c in self.columns():
-            c.spill = spill
-
-    def memory_bytes(self) -> int:
-        return sum(c.memory_bytes() for c in self.columns())
 
 
 MAX_HEALTH_EVENTS = 200  # later events are counted, not kept
@@ -249,34 +184,74 @@ class SessionStats:
     statustexts: list[str] = field(default_factory=list)
 
 
-class BridgeSession:
-    def __init__(
-        self,
-        config: SessionConfig,
-        controller: Controller,
-        reference_at: Callable[[float], Vec3],
-        airframe: Airframe,
-        torque_limit_nm: Vec3,
-        reference_rate_at: Callable[[float], Vec3] | None = None,
-    ) -> None:
+# ---------------------------------------------------------------------------------------
+# Events: what the session asks of the control loop and of the adapter, in order
+
+
+@dataclass(slots=True)
+class Send:
+    """A message of the protocol to send (encoded by the caller, in the order of events,
+    with the session's ``encoder``: the sequence numbers follow the order on the wire)."""
+
+    message: codec.Message
+
+
+@dataclass(slots=True)
+class SampleReady:
+    """A fresh, plausible sample: answer it with one command stamped ``stamp_us``."""
+
+    stamp_us: int  # vehicle time of the sample
+    time_s: float  # scenario time (since the first control step)
+    attitude: codec.Attitude
+    rates_frd_rad_s: Vec3
+    now_s: float  # bridge time when handled
+    arrival_s: float  # bridge time when the link delivered it (now_s minus our queue wait)
+    predict: bool  # latency compensation allowed (off while the bridge is behind)
+
+
+@dataclass(slots=True)
+class SampleHeld:
+    """A sample whose values were refused: answer with the last command, stamped
+    ``stamp_us``, so that lockstep never stalls on it; the controller never sees it."""
+
+    stamp_us: int
+    time_s: float
+
+
+@dataclass(slots=True)
+class SampleRepeated:
+    """The vehicle sent the latest sample again (lockstep: our answer was lost): send the
+    same answer again."""
+
+
+@dataclass(slots=True)
+class TelemetryResumed:
+    """Fresh telemetry after a gap longer than the stale time-out: the control loop
+    restarts its sample-to-sample history (``Controller.resume``) before the next
+    sample."""
+
+    gap_s: float
+
+
+LinkEvent = Send | SampleReady | SampleHeld | SampleRepeated | TelemetryResumed
+_REPEATED = SampleRepeated()
+
+
+class LinkSession:
+    """The MAVLink protocol of the bridge: handshake, pairing, stale telemetry, falling
+    behind; events out (see the module's docstring)."""
+
+    def __init__(self, config: SessionConfig) -> None:
         self.config = config
-        # The reference's own Euler-angle rate (trajectories); None for step references.
-        self.reference_rate_at = reference_rate_at
-        self.controller = controller
-        # Optional: (sigma, sigma_dot, alpha, saturated) of the last update as 3-tuples, the
-        # same numbers as ``controller.diagnostics`` (see _record).
-        self._trace_row: Callable[[], TraceRow] | None = getattr(controller, "trace_row", None)
-        self.reference_at = reference_at
-        self.airframe = airframe
-        self.torque_limit_nm = torque_limit_nm
         self.encoder = codec.Encoder(config.system_id, config.component_id)
         self.decoder = codec.Decoder()
         self.state = WAIT_HEARTBEAT
         self.stats = SessionStats()
-        self.trace = Trace()
         self.vehicle_armed = False
         self.stale = False
         self.error: str | None = None
+        # the failure behind ``error`` as an exception the adapters raise (None: theirs)
+        self.failure: PeerError | None = None
         self._interval_us = round(1e6 / config.control_rate_hz)
         self._pending: dict[int, tuple[codec.CommandLong, float]] = {}  # command -> last sent
         self._intervals_needed = [ATTITUDE_ID] + (
@@ -287,9 +262,8 @@ class BridgeSession:
         self._t0_us: int | None = None
         self._last_fresh_s: float | None = None
         self._last_heartbeat_sent_s: float | None = None
-        self._last_command: bytes | None = None  # the answer to the latest sample
-        self._last_torque: Command = Command((0.0, 0.0, 0.0))  # what a held answer repeats
-        self._last_rates: Vec3 = (0.0, 0.0, 0.0)
+        self._timer_at = TIMER_S  # when handle_timer is due next (bridge time)
+        self._answered = False  # the latest sample has an answer (resent if it comes again)
         self._rejected_att_ms: int | None = None  # ATTITUDE refused; its IMU pair is held
         # Configuration rounds: an ACK does not say which message interval it is for, so a
         # round in which a request had to be resent is ambiguous and is repeated.
@@ -298,9 +272,10 @@ class BridgeSession:
         self._queued_s = 0.0  # the queue wait of the datagram being handled
         self._newer_queued = False  # another datagram waits behind it
         self._stale_timeout_us = config.stale_timeout_s * 1e6
-        self._resume: Callable[[], None] = resume_hook(controller)
-        lc = config.latency_compensation
-        self.predictor = None if lc is None else LatencyPredictor(airframe.inertia_diag(), lc)
+        self._predicting = config.latency_compensation is not None
+        # the vehicle's torque full scale as it states it (check_full_scale), per axis
+        self._stated_full_scale: list[float | None] = [None, None, None]
+        self._param_requests: dict[str, tuple[codec.ParamRequestRead, float]] = {}
         self._health = LinkHealth(
             requested_rate_hz=config.control_rate_hz, granted_rate_hz=config.control_rate_hz
         )
@@ -325,10 +300,6 @@ class BridgeSession:
         self._rate_acks = 0
         self._rate_refused = False
         self._last_rate_change_s: float | None = None
-        hover = config.hover_thrust_n
-        self._hover_thrust_n = (
-            hover if hover is not None else airframe.mass_kg * airframe.gravity_m_s2
-        )
 
     # ----------------------------------------------------------------------------------
 
@@ -385,27 +356,37 @@ class BridgeSession:
         t = self._now_s - self._start_s if self._start_s is not None else self._now_s
         h.events.append({"t_s": t, "kind": kind, "detail": detail})
 
-    def start(self, now_s: float) -> list[bytes]:
-        """The first datagrams: our HEARTBEAT, so that the vehicle learns our address."""
+    def start(self, now_s: float) -> list[LinkEvent]:
+        """The first message: our HEARTBEAT, so that the vehicle learns our address."""
         self._last_heartbeat_sent_s = now_s
         self._start_s = now_s
         self._now_s = now_s
-        return [self.encoder.encode(self._heartbeat())]
+        self._timer_at = now_s + TIMER_S
+        return [Send(self._heartbeat())]
 
-    def on_timer(self, now_s: float) -> list[bytes]:
-        """Periodic work (call every ~50 ms): heartbeats, retries, stale-telemetry check."""
-        out: list[bytes] = []
+    def next_timer(self) -> float:
+        """The bridge time at which ``handle_timer`` is due next."""
+        return self._timer_at
+
+    def handle_timer(self, now_s: float) -> list[LinkEvent]:
+        """The timed work: heartbeats, retries, the stale-telemetry check."""
+        out: list[LinkEvent] = []
+        self._timer_at = now_s + TIMER_S
         if now_s > self._now_s:
             self._now_s = now_s
         if self._last_heartbeat_sent_s is None or now_s - self._last_heartbeat_sent_s >= 1.0:
             self._last_heartbeat_sent_s = now_s
-            out.append(self.encoder.encode(self._heartbeat()))
+            out.append(Send(self._heartbeat()))
         for cmd, (msg, sent) in list(self._pending.items()):
             if now_s - sent >= self.config.request_retry_s:
                 self._pending[cmd] = (msg, now_s)
                 if cmd < 0:
                     self._config_round_clean = False
-                out.append(self.encoder.encode(msg))
+                out.append(Send(msg))
+        for name, (req, sent) in list(self._param_requests.items()):
+            if now_s - sent >= self.config.request_retry_s:
+                self._param_requests[name] = (req, now_s)
+                out.append(Send(req))
         if (
             self.state == FLYING
             and not self.stale
@@ -426,11 +407,11 @@ class BridgeSession:
 
     def on_datagram(
         self, data: bytes, now_s: float, queued_s: float = 0.0, newer_queued: bool = False
-    ) -> list[bytes]:
+    ) -> list[LinkEvent]:
         """Handle one datagram. ``queued_s``: how long it waited in the bridge's own receive
         queue before ``now_s``; ``newer_queued``: another datagram waits behind it (the
         adapter's measures; 0 and False when it cannot tell)."""
-        out: list[bytes] = []
+        out: list[LinkEvent] = []
         if now_s > self._now_s:
             self._now_s = now_s
         self._queued_s = queued_s if queued_s > 0.0 else 0.0
@@ -447,7 +428,7 @@ class BridgeSession:
                     self.stats.duplicate_acks += 1
                     continue
                 self._recent_ack_seqs.append(rx.seq)
-            out.extend(self._handle(rx.msg, now_s))
+            self._handle(rx.msg, now_s, out)
         return out
 
     def _event(self, text: str) -> None:
@@ -455,7 +436,7 @@ class BridgeSession:
 
     # ----------------------------------------------------------------------------------
 
-    def _send_command(self, command: int, params: tuple[float, ...], now_s: float) -> bytes:
+    def _send_command(self, command: int, params: tuple[float, ...], now_s: float) -> Send:
         p = (tuple(params) + (0.0,) * 7)[:7]
         msg = codec.CommandLong(
             command,
@@ -465,28 +446,39 @@ class BridgeSession:
         )
         key = command if command != codec.MAV_CMD_SET_MESSAGE_INTERVAL else -int(params[0])
         self._pending[key] = (msg, now_s)
-        return self.encoder.encode(msg)
+        return Send(msg)
 
-    def _handle(self, msg: codec.Message, now_s: float) -> list[bytes]:
+    def _configure(self, now_s: float, out: list[LinkEvent]) -> None:
+        self.state = CONFIGURING
+        for mid in self._intervals_needed:
+            out.append(
+                self._send_command(
+                    codec.MAV_CMD_SET_MESSAGE_INTERVAL, (float(mid), self._interval_us), now_s
+                )
+            )
+
+    def _handle(self, msg: codec.Message, now_s: float, out: list[LinkEvent]) -> None:
         if isinstance(msg, codec.Heartbeat):
             self.vehicle_armed = msg.armed
             if self.state == WAIT_HEARTBEAT:
-                self.state = CONFIGURING
-                return [
-                    self._send_command(
-                        codec.MAV_CMD_SET_MESSAGE_INTERVAL, (float(mid), self._interval_us), now_s
-                    )
-                    for mid in self._intervals_needed
-                ]
-            return []
+                if self.config.check_full_scale and self.config.output == "torque":
+                    self._read_contract(now_s, out)
+                else:
+                    self._configure(now_s, out)
+            return
         if isinstance(msg, codec.CommandAck):
-            return self._ack(msg, now_s)
+            self._ack(msg, now_s, out)
+            return
         if isinstance(msg, codec.Statustext):
             self.stats.statustexts.append(msg.text)
             self._vehicle_text(msg.text)
-            return []
+            return
+        if isinstance(msg, codec.ParamValue):
+            if self.state == CHECKING:
+                self._contract_value(msg, now_s, out)
+            return
         if self.state != FLYING:
-            return []
+            return
         if isinstance(msg, codec.Attitude):
             a, r = ANGLE_LIMIT_RAD, RATE_LIMIT_RAD_S
             if not (
@@ -499,42 +491,45 @@ class BridgeSession:
             ):
                 self.stats.rejected_values += 1
                 if not self.config.use_highres_imu:
-                    return self._hold(msg.time_boot_ms * 1000, now_s)
+                    self._hold(msg.time_boot_ms * 1000, now_s, out)
+                    return
                 self._rejected_att_ms = msg.time_boot_ms
-                return []
+                return
             self._rejected_att_ms = None
             self._last_att = msg
             if not self.config.use_highres_imu:
                 rates = (msg.rollspeed_rad_s, msg.pitchspeed_rad_s, msg.yawspeed_rad_s)
-                return self._control(msg.time_boot_ms * 1000, msg, rates, now_s)
-            return []
+                self._sample(msg.time_boot_ms * 1000, msg, rates, now_s, out)
+            return
         if isinstance(msg, codec.HighresImu) and self.config.use_highres_imu:
             if self._rejected_att_ms == msg.time_usec // 1000:
-                return self._hold(msg.time_usec, now_s)  # its ATTITUDE was refused
+                self._hold(msg.time_usec, now_s, out)  # its ATTITUDE was refused
+                return
             att = self._last_att
             if att is None or att.time_boot_ms != msg.time_usec // 1000:
                 self.stats.unpaired_samples += 1
-                return []
+                return
             r = RATE_LIMIT_RAD_S
             gx, gy, gz = msg.gyro_frd_rad_s
             if not (-r <= gx <= r and -r <= gy <= r and -r <= gz <= r):
                 self.stats.rejected_values += 1
-                return self._hold(msg.time_usec, now_s)
-            return self._control(msg.time_usec, att, msg.gyro_frd_rad_s, now_s)
-        return []
+                self._hold(msg.time_usec, now_s, out)
+                return
+            self._sample(msg.time_usec, att, msg.gyro_frd_rad_s, now_s, out)
 
-    def _ack(self, ack: codec.CommandAck, now_s: float) -> list[bytes]:
+    def _ack(self, ack: codec.CommandAck, now_s: float, out: list[LinkEvent]) -> None:
         name = f"{ack.command}:{ack.result}"
         self.stats.acks[name] = self.stats.acks.get(name, 0) + 1
         if ack.command == codec.MAV_CMD_SET_MESSAGE_INTERVAL:
             if self.state == FLYING and self._rate_request is not None:
-                return self._rate_ack(ack)
+                self._rate_ack(ack)
+                return
             if self.state != CONFIGURING:
-                return []
+                return
             if ack.result != codec.MAV_RESULT_ACCEPTED:
                 self.error = f"the vehicle refused the message interval (result {ack.result})"
                 self.state = DONE
-                return []
+                return
             # An ACK does not say which message it was for: acknowledge the oldest request.
             keys = [k for k in self._pending if k < 0]
             if keys:
@@ -545,145 +540,135 @@ class BridgeSession:
                     # the wrong requests, so ask for every interval once more
                     self._config_round_clean = True
                     self.stats.config_rounds += 1
-                    return [
-                        self._send_command(
-                            codec.MAV_CMD_SET_MESSAGE_INTERVAL,
-                            (float(mid), self._interval_us),
-                            now_s,
-                        )
-                        for mid in self._intervals_needed
-                    ]
+                    self._configure(now_s, out)
+                    return
                 self.state = ARMING
-                return [self._send_command(codec.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), now_s)]
-            return []
+                out.append(self._send_command(codec.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), now_s))
+            return
         if ack.command == codec.MAV_CMD_COMPONENT_ARM_DISARM:
             self._pending.pop(codec.MAV_CMD_COMPONENT_ARM_DISARM, None)
             if self.state == ARMING:
                 if ack.result != codec.MAV_RESULT_ACCEPTED:
                     self.error = f"the vehicle refused to arm (result {ack.result})"
                     self.state = DONE
-                    return []
+                    return
                 self.state = FLYING
                 self._last_fresh_s = now_s
-        return []
 
-    def _control(
-        self, stamp_us: int, att: codec.Attitude, rates: Vec3, now_s: float
-    ) -> list[bytes]:
+    # ----------------------------------------------------------------------------------
+    # The wire contract (mavctl.link.contract): the vehicle states its torque full scale
+
+    def _read_contract(self, now_s: float, out: list[LinkEvent]) -> None:
+        self.state = CHECKING
+        cfg = self.config
+        for name in contract.FULL_SCALE_PARAMS:
+            req = codec.ParamRequestRead(name, -1, cfg.target_system, cfg.target_component)
+            self._param_requests[name] = (req, now_s)
+            out.append(Send(req))
+
+    def _contract_value(self, msg: codec.ParamValue, now_s: float, out: list[LinkEvent]) -> None:
+        name = msg.param_id
+        if name not in contract.FULL_SCALE_PARAMS:
+            return
+        self._param_requests.pop(name, None)
+        self._stated_full_scale[contract.FULL_SCALE_PARAMS.index(name)] = msg.value
+        a, b, c = self._stated_full_scale
+        if a is None or b is None or c is None:
+            return
+        mismatch = contract.full_scale_mismatch((a, b, c), self.config.torque_full_scale_nm)
+        if mismatch is not None:
+            self.failure = mismatch
+            self.error = str(mismatch)
+            self.state = DONE
+            return
+        self._event(f"the vehicle's torque full scale {a:g}, {b:g}, {c:g} N·m: as the bridge's")
+        self._configure(now_s, out)
+
+    # ----------------------------------------------------------------------------------
+    # Samples
+
+    def _sample(
+        self, stamp_us: int, att: codec.Attitude, rates: Vec3, now_s: float, out: list[LinkEvent]
+    ) -> None:
         last = self._last_sample_us
         if last is not None and stamp_us <= last:
             self.stats.stale_samples_skipped += 1  # duplicate or out of order: never go back
-            if stamp_us == last and self._last_command is not None:
+            if stamp_us == last and self._answered:
                 # The vehicle sent the latest sample again (lockstep: our answer was lost).
                 self.stats.commands_resent += 1
-                return [self._last_command]
-            return []
+                out.append(_REPEATED)
+            return
         if last is not None and self._leaps_ahead(stamp_us, last, now_s):
-            return []
+            return
         if self.config.realtime:
             if self._too_old(stamp_us, now_s):
-                return []  # dropped: answering it would fly the vehicle on the past
+                return  # dropped: answering it would fly the vehicle on the past
             if self._newer_queued:
                 # a newer sample waits behind this one: answer that one instead
                 self._health.superseded_samples += 1
                 self._window_skipped += 1
-                return []
+                return
         if last is not None and stamp_us - last > 1.5 * self._interval_us:
             self.stats.missed_periods += round((stamp_us - last) / self._interval_us) - 1
             if self.stale or stamp_us - last > self._stale_timeout_us:
-                self._resume_after(stamp_us - last)
+                self._resume_after(stamp_us - last, out)
         self._last_sample_us = stamp_us
-        if self._t0_us is None:
-            self._t0_us = stamp_us
+        t0 = self._t0_us
+        if t0 is None:
+            t0 = self._t0_us = stamp_us
         self._last_fresh_s = now_s
         self.stale = False
-        t = (stamp_us - self._t0_us) * 1e-6
-        meas = Measurement(t, att.roll_rad, att.pitch_rad, att.yaw_rad, rates)
-        pred = self.predictor
-        target = 0.0  # vehicle time at which the command acts (when predicting)
-        if pred is None:
-            t_ctrl = t
-            used = meas
-        else:
-            # the link's delivery time: what the sample waited in our own queue is ours
-            pred.observe(now_s - self._queued_s, stamp_us * 1e-6)
-            target = pred.target_s(now_s)
-            if self._behind_since_s is None:
-                used = self._predicted(pred, stamp_us, meas, target)
-            else:
-                used = meas  # behind: fly on the sample as it is (prediction suspended)
-            t_ctrl = used.time_s
-        ref = self.reference_at(t_ctrl)
-        rate_at = self.reference_rate_at
-        reference = (
-            Reference(ref[0], ref[1], ref[2])
-            if rate_at is None
-            else Reference(ref[0], ref[1], ref[2], rate_at(t_ctrl))
+        t = (stamp_us - t0) * 1e-6
+        out.append(
+            SampleReady(
+                stamp_us,
+                t,
+                att,
+                rates,
+                now_s,
+                now_s - self._queued_s,
+                self._behind_since_s is None,
+            )
         )
-        cmd = self.controller.update(t_ctrl, used, reference)
-        if pred is not None:
-            pred.commanded(target, cmd.torque_frd_nm)
+        self._answered = True
         self.stats.samples += 1
-        command = self._encode_command(stamp_us, cmd, rates)
-        self._last_command = command
-        self._last_torque = cmd
-        self._last_rates = rates
-        out = [command]
         self.stats.commands_sent += 1
-        # the trace compares the measured sample with the reference at its own time
-        self._record(t, meas, ref if t_ctrl == t else self.reference_at(t), cmd, now_s)
         if self.config.realtime:
-            out.extend(self._watch_rate(stamp_us, now_s))
+            self._watch_rate(stamp_us, now_s, out)
         if t >= self.config.duration_s:
             self._finish(out, now_s)
-        return out
 
-    def _finish(self, out: list[bytes], now_s: float) -> None:
+    def _finish(self, out: list[LinkEvent], now_s: float) -> None:
         if self.config.disarm_at_end:
             out.append(self._send_command(codec.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,), now_s))
         self._pending.clear()
         self.state = DONE
 
-    def _predicted(
-        self, pred: LatencyPredictor, stamp_us: int, meas: Measurement, target_s: float
-    ) -> Measurement:
-        """The state predicted at ``target_s``, timed in scenario time."""
-        angles, rates, horizon = pred.predict(
-            stamp_us * 1e-6,
-            (meas.roll_rad, meas.pitch_rad, meas.yaw_rad),
-            meas.rate_frd_rad_s,
-            target_s,
-        )
-        t_ctrl = meas.time_s + horizon
-        return Measurement(t_ctrl, angles[0], angles[1], angles[2], rates)
-
-    def _hold(self, stamp_us: int, now_s: float) -> list[bytes]:
-        """Answer a sample whose values were refused: repeat the last torque, stamped with
-        this sample's time, so that lockstep never stalls on it; the controller never
+    def _hold(self, stamp_us: int, now_s: float, out: list[LinkEvent]) -> None:
+        """A sample whose values were refused: ``SampleHeld`` (the last torque, stamped
+        with this sample's time), so that lockstep never stalls on it; the controller never
         sees the sample. The run still ends at its duration."""
         last = self._last_sample_us
         if last is not None and (stamp_us <= last or self._leaps_ahead(stamp_us, last, now_s)):
-            return []
+            return
         self._last_sample_us = stamp_us
-        if self._t0_us is None:
-            self._t0_us = stamp_us
+        t0 = self._t0_us
+        if t0 is None:
+            t0 = self._t0_us = stamp_us
         self._last_fresh_s = now_s
-        command = self._encode_command(stamp_us, self._last_torque, self._last_rates)
-        self._last_command = command
+        t = (stamp_us - t0) * 1e-6
+        out.append(SampleHeld(stamp_us, t))
+        self._answered = True
         self.stats.commands_held += 1
         self.stats.commands_sent += 1
-        out = [command]
-        if (stamp_us - self._t0_us) * 1e-6 >= self.config.duration_s:
+        if t >= self.config.duration_s:
             self._finish(out, now_s)
-        return out
 
-    def _resume_after(self, gap_us: int) -> None:
-        """Fresh telemetry after a gap longer than the stale timeout: restart the
-        controller's sample-to-sample history (see ``resume_hook``) before using it."""
-        self._resume()
-        if self.predictor is not None:
-            self.predictor.forget()
+    def _resume_after(self, gap_us: int, out: list[LinkEvent]) -> None:
+        """Fresh telemetry after a gap longer than the stale timeout: the control loop
+        restarts its controller's sample-to-sample history before using it."""
         gap_s = gap_us * 1e-6
+        out.append(TelemetryResumed(gap_s))
         self.stats.resumes += 1
         self.stats.longest_gap_s = max(self.stats.longest_gap_s, gap_s)
         if not self.stale:  # the timer did not see it (no timer ran during the gap)
@@ -769,7 +754,7 @@ class BridgeSession:
         self._behind_since_s = now_s
         self._health_event("behind", why)
         self._event(f"bridge behind: {why}")
-        if self.predictor is not None and self._suspended_since_s is None:
+        if self._predicting and self._suspended_since_s is None:
             self._suspended_since_s = now_s
             self._health_event("prediction-suspended", "latency compensation off while behind")
 
@@ -788,7 +773,7 @@ class BridgeSession:
             self._suspended_since_s = None
             self._health_event("prediction-resumed", "latency compensation on again")
 
-    def _watch_rate(self, stamp_us: int, now_s: float) -> list[bytes]:
+    def _watch_rate(self, stamp_us: int, now_s: float, out: list[LinkEvent]) -> None:
         """Count controlled samples per window of vehicle time; behind when under the
         rate granted; behind for long enough: ask for half the rate."""
         cfg = self.config
@@ -817,30 +802,32 @@ class BridgeSession:
         self._check_recovered(now_s)
         since = self._behind_since_s
         if since is None or self._rate_request is not None or self._rate_refused:
-            return []
+            return
         ref = since if self._last_rate_change_s is None else max(since, self._last_rate_change_s)
         sign = self._behind_sign_s
         if sign is None or sign - ref < cfg.reduce_rate_after_s:
-            return []  # not behind for long enough, or only at the start (a stall's backlog)
+            return  # not behind for long enough, or only at the start (a stall's backlog)
         granted = self._health.granted_rate_hz
         lower = max(cfg.min_rate_hz, 0.5 * granted)
         if lower >= granted:
-            return []
-        return self._request_rate(lower, now_s)
+            return
+        self._request_rate(lower, now_s, out)
 
-    def _request_rate(self, rate_hz: float, now_s: float) -> list[bytes]:
+    def _request_rate(self, rate_hz: float, now_s: float, out: list[LinkEvent]) -> None:
         self._rate_request = rate_hz
         self._rate_acks = 0
         self._last_rate_change_s = now_s
         interval_us = round(1e6 / rate_hz)
         self._health_event("rate-requested", f"{rate_hz:g} Hz (interval {interval_us} us)")
         self._event(f"bridge behind: asking the vehicle for {rate_hz:g} Hz")
-        return [
-            self._send_command(codec.MAV_CMD_SET_MESSAGE_INTERVAL, (float(mid), interval_us), now_s)
-            for mid in self._intervals_needed
-        ]
+        for mid in self._intervals_needed:
+            out.append(
+                self._send_command(
+                    codec.MAV_CMD_SET_MESSAGE_INTERVAL, (float(mid), interval_us), now_s
+                )
+            )
 
-    def _rate_ack(self, ack: codec.CommandAck) -> list[bytes]:
+    def _rate_ack(self, ack: codec.CommandAck) -> None:
         rate = self._rate_request
         assert rate is not None
         keys = [k for k in self._pending if k < 0]
@@ -853,10 +840,10 @@ class BridgeSession:
             self._rate_refused = True
             self._health_event("rate-refused", f"{rate:g} Hz: result {ack.result}")
             self._event(f"the vehicle refused {rate:g} Hz (result {ack.result})")
-            return []
+            return
         self._rate_acks += 1
         if self._rate_acks < len(self._intervals_needed):
-            return []
+            return
         self._rate_request = None
         self._interval_us = round(1e6 / rate)
         self._health.granted_rate_hz = rate
@@ -864,7 +851,6 @@ class BridgeSession:
         self._last_rate_change_s = self._now_s
         self._health_event("rate-granted", f"{rate:g} Hz")
         self._event(f"the vehicle streams at {rate:g} Hz now")
-        return []
 
     def _vehicle_text(self, text: str) -> None:
         """The vehicle's own word on its failsafe (``sitl_plant`` and ArduPilot-like)."""
@@ -880,71 +866,6 @@ class BridgeSession:
             self._failsafe_since_s = self._now_s
             self._health_event("failsafe", text)
 
-    def _encode_command(self, stamp_us: int, cmd: Command, rates: Vec3) -> bytes:
-        tq = cmd.torque_frd_nm
-        output = self.config.output
-        cfg = self.config
-        if output == "torque":
-            fs = cfg.torque_full_scale_nm
-            throttle = self._hover_thrust_n / (4.0 * self.airframe.motor_max_thrust_n)
-            controls = (tq[0] / fs[0], tq[1] / fs[1], tq[2] / fs[2], throttle, 0.0, 0.0, 0.0, 0.0)
-            # = encode(codec.SetActuatorControlTarget(stamp_us, controls, 0, ...))
-            return self.encoder.encode_actuator_control_target(
-                stamp_us, controls, 0, cfg.target_system, cfg.target_component
-            )
-        if output == "motors":
-            mix = mix_with_limits(self.airframe, tq, self._hover_thrust_n)
-            outputs = motor_outputs_from_thrusts(self.airframe, mix.motor_thrust_n)
-            return self.encoder.encode(
-                codec.HilActuatorControls(stamp_us, tuple(outputs) + (0.0,) * 12, 0, 0)
-            )
-        # attitude-target: invert the vehicle's P rate loop, tau = I bw (w_sp - w)
-        inertia = self.airframe.inertia_diag()
-        bw = cfg.rate_loop_bandwidth_rad_s
-        w_sp = tuple(rates[i] + tq[i] / (inertia[i] * bw[i]) for i in range(3))
-        thrust = cfg.attitude_thrust
-        if thrust is None:
-            thrust = self._hover_thrust_n / (4.0 * self.airframe.motor_max_thrust_n)
-        return self.encoder.encode(
-            codec.SetAttitudeTarget(
-                stamp_us // 1000,
-                (1.0, 0.0, 0.0, 0.0),
-                (w_sp[0], w_sp[1], w_sp[2]),
-                thrust,
-                codec.ATTITUDE_TARGET_IGNORE_ATTITUDE,
-                cfg.target_system,
-                cfg.target_component,
-            )
-        )
-
-    def _record(self, t: float, meas: Measurement, ref: Vec3, cmd: Command, now_s: float) -> None:
-        tr = self.trace
-        tr.time_s.append(t)
-        tr.angle_rad.append((meas.roll_rad, meas.pitch_rad, meas.yaw_rad))
-        tr.rate_rad_s.append(meas.rate_frd_rad_s)
-        tr.ref_rad.append(ref)
-        tr.torque_nm.append(cmd.torque_frd_nm)
-        row = self._trace_row
-        if row is not None:
-            # The controller's own columns: the same numbers as its diagnostics record,
-            # without building one per step (tests/test_fastpath.py holds them equal).
-            sigma, sigma_dot, alpha, saturated = row()
-        else:
-            axes = self.controller.diagnostics.axes()
-            sigma = (axes[0].sigma, axes[1].sigma, axes[2].sigma)
-            sigma_dot = (axes[0].sigma_dot, axes[1].sigma_dot, axes[2].sigma_dot)
-            alpha = (axes[0].alpha, axes[1].alpha, axes[2].alpha)
-            saturated = (axes[0].saturated, axes[1].saturated, axes[2].saturated)
-        tr.sigma.append(sigma)
-        tr.sigma_dot.append(sigma_dot)
-        tr.alpha.append(alpha)
-        tr.saturated.append(saturated)
-        tr.wall_s.append(now_s)
-
-    def record_latency(self, latency_s: float) -> None:
-        """The adapter's measure of telemetry received -> command sent, for the last step."""
-        self.trace.latency_s.append(latency_s)
-
     def _heartbeat(self) -> codec.Heartbeat:
         return codec.Heartbeat(
             codec.MAV_TYPE_ONBOARD_CONTROLLER,
@@ -953,46 +874,3 @@ class BridgeSession:
             0,
             codec.MAV_STATE_ACTIVE,
         )
-
-
-def resume_hook(controller: Controller) -> Callable[[], None]:
-    """What to do with a controller's state when telemetry returns after a gap.
-
-    The decision (docs/link.md, "Resuming after an outage"): keep what the controller has
-    *learnt*, forget what it *differentiates or integrates over time*, so the first
-    command after the gap is computed as if the gap had not happened:
-
-    - a controller with its own ``resume()`` method: that method;
-    - AQCSM (all variants): keep the control U and the adaptive gains α; restart the σ̇
-      finite-difference history, so the first sample after the gap neither integrates
-      U̇ over the whole gap (``integral``: U would jump by gap × α) nor adapts α over it.
-      The first torque after the gap is the held U (``integral``);
-    - PID: keep the rate integrators; restart the derivative filters and the input
-      shaping from the measured attitude (as on the first sample of a flight);
-    - anything else: ``reset()`` (a fresh start: no torque kick, nothing kept).
-    """
-    own = getattr(controller, "resume", None)
-    if callable(own):
-        return own  # type: ignore[no-any-return]
-    from mavctl.control.aqcsm import AqcsmController
-    from mavctl.control.pid import PidController
-
-    if isinstance(controller, AqcsmController):
-        aqcsm = controller
-
-        def restart_aqcsm() -> None:
-            aqcsm._sigma_prev = None
-            aqcsm._t_prev = None
-
-        return restart_aqcsm
-    if isinstance(controller, PidController):
-        pid = controller
-
-        def restart_pid() -> None:
-            pid._last_time_s = None
-            for axis in pid._pids:
-                axis.primed = False
-                axis.derivative = 0.0
-
-        return restart_pid
-    return controller.reset

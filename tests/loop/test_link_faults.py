@@ -13,7 +13,15 @@ from pathlib import Path
 import pytest
 
 from mavctl.control.aqcsm import AqcsmController
-from mavctl.control.base import ControllerContext, Measurement, Reference
+from mavctl.control.base import (
+    Command,
+    Controller,
+    ControllerContext,
+    Diagnostics,
+    Measurement,
+    Reference,
+    TraceRow,
+)
 from mavctl.control.pid import PidController
 from mavctl.link.faults import TO_BRIDGE, TO_VEHICLE, DirectionFaults, LinkFaults
 from mavctl.loop import run_inprocess
@@ -60,6 +68,31 @@ def test_two_second_telemetry_outage_stops_levels_and_resumes_without_a_kick(
     assert st.commands_sent == st.samples and t[-1] >= 4.99
 
 
+class _NoResume:
+    """The controller as it is, with ``resume`` doing nothing: the resume rule off."""
+
+    def __init__(self, inner: Controller) -> None:
+        self.inner = inner
+        self.name = inner.name
+        self.smooth_torque = inner.smooth_torque
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def resume(self) -> None:
+        pass
+
+    def update(self, now_s: float, measurement: Measurement, reference: Reference) -> Command:
+        return self.inner.update(now_s, measurement, reference)
+
+    def trace_row(self) -> TraceRow:
+        return self.inner.trace_row()
+
+    @property
+    def diagnostics(self) -> Diagnostics:
+        return self.inner.diagnostics
+
+
 @pytest.mark.parametrize("step_bound", [True, False])
 def test_without_the_resume_rule_the_integral_law_would_kick(step_bound: bool) -> None:
     """The check above can fail: the same outage with the resume rule switched off *and*
@@ -70,7 +103,7 @@ def test_without_the_resume_rule_the_integral_law_would_kick(step_bound: bool) -
     options = {} if step_bound else {"max_step_periods": math.inf}
     spec = RunSpec(load_scenario("paper-nominal"), timing="realtime", controller_options=options)
     session = make_session(spec)
-    session._resume = lambda: None
+    session.control.controller = _NoResume(session.control.controller)
     r = run_simulated(spec, faults, session=session)
     t = r.session.trace.time_s
     first_after = next(i for i, ts in enumerate(t) if ts > OUTAGE[1] - 0.1)

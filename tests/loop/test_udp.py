@@ -12,7 +12,7 @@ from typing import Any
 
 import pytest
 
-from mavctl.link.session import BridgeSession
+from mavctl.control_loop import BridgeSession
 from mavctl.loop import run_inprocess
 from mavctl.runner import RunSpec, make_session, run_metrics
 from mavctl.sitl import run_sitl
