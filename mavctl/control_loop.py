@@ -25,6 +25,7 @@ from mavctl.frames import Vec3
 from mavctl.link import codec
 from mavctl.link.predict import LatencyPredictor
 from mavctl.link.session import (
+    DONE,
     LinkEvent,
     LinkHealth,
     LinkSession,
@@ -329,7 +330,19 @@ class BridgeSession:
     ) -> list[bytes]:
         """One datagram from the vehicle (``queued_s``, ``newer_queued``: see
         ``LinkSession.on_datagram``); the datagrams answering it."""
-        return self._answer(self.link.on_datagram(data, now_s, queued_s, newer_queued))
+        events = self.link.on_datagram(data, now_s, queued_s, newer_queued)
+        # the two cases of nearly every datagram, without the general walk: nothing to
+        # answer (the ATTITUDE of a pair), one sample answered with one command
+        n = len(events)
+        if n == 0:
+            self.answered = False
+            return []
+        if n == 1:
+            ev = events[0]
+            if isinstance(ev, SampleReady):
+                self.answered = True
+                return [self.control.step(ev)]
+        return self._answer(events)
 
     def next_timer(self) -> float:
         """The bridge time at which ``handle_timer`` is due next."""
@@ -373,7 +386,7 @@ class BridgeSession:
 
     @property
     def done(self) -> bool:
-        return self.link.done
+        return self.link.state == DONE
 
     @property
     def error(self) -> str | None:

@@ -458,28 +458,10 @@ class LinkSession:
             )
 
     def _handle(self, msg: codec.Message, now_s: float, out: list[LinkEvent]) -> None:
-        if isinstance(msg, codec.Heartbeat):
-            self.vehicle_armed = msg.armed
-            if self.state == WAIT_HEARTBEAT:
-                if self.config.check_full_scale and self.config.output == "torque":
-                    self._read_contract(now_s, out)
-                else:
-                    self._configure(now_s, out)
-            return
-        if isinstance(msg, codec.CommandAck):
-            self._ack(msg, now_s, out)
-            return
-        if isinstance(msg, codec.Statustext):
-            self.stats.statustexts.append(msg.text)
-            self._vehicle_text(msg.text)
-            return
-        if isinstance(msg, codec.ParamValue):
-            if self.state == CHECKING:
-                self._contract_value(msg, now_s, out)
-            return
-        if self.state != FLYING:
-            return
+        # the two messages of every sample first
         if isinstance(msg, codec.Attitude):
+            if self.state != FLYING:
+                return
             a, r = ANGLE_LIMIT_RAD, RATE_LIMIT_RAD_S
             if not (
                 -a <= msg.roll_rad <= a
@@ -501,7 +483,9 @@ class LinkSession:
                 rates = (msg.rollspeed_rad_s, msg.pitchspeed_rad_s, msg.yawspeed_rad_s)
                 self._sample(msg.time_boot_ms * 1000, msg, rates, now_s, out)
             return
-        if isinstance(msg, codec.HighresImu) and self.config.use_highres_imu:
+        if isinstance(msg, codec.HighresImu):
+            if self.state != FLYING or not self.config.use_highres_imu:
+                return
             if self._rejected_att_ms == msg.time_usec // 1000:
                 self._hold(msg.time_usec, now_s, out)  # its ATTITUDE was refused
                 return
@@ -516,6 +500,24 @@ class LinkSession:
                 self._hold(msg.time_usec, now_s, out)
                 return
             self._sample(msg.time_usec, att, msg.gyro_frd_rad_s, now_s, out)
+            return
+        if isinstance(msg, codec.Heartbeat):
+            self.vehicle_armed = msg.armed
+            if self.state == WAIT_HEARTBEAT:
+                if self.config.check_full_scale and self.config.output == "torque":
+                    self._read_contract(now_s, out)
+                else:
+                    self._configure(now_s, out)
+            return
+        if isinstance(msg, codec.CommandAck):
+            self._ack(msg, now_s, out)
+            return
+        if isinstance(msg, codec.Statustext):
+            self.stats.statustexts.append(msg.text)
+            self._vehicle_text(msg.text)
+            return
+        if isinstance(msg, codec.ParamValue) and self.state == CHECKING:
+            self._contract_value(msg, now_s, out)
 
     def _ack(self, ack: codec.CommandAck, now_s: float, out: list[LinkEvent]) -> None:
         name = f"{ack.command}:{ack.result}"
