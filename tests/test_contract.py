@@ -13,8 +13,8 @@ from mavctl.errors import PeerError
 from mavctl.exitcodes import ExitCode
 from mavctl.link import codec, contract
 from mavctl.link.session import CHECKING, CONFIGURING, DONE, SessionConfig
-from mavctl.loop import run_inprocess
-from mavctl.runner import RunSpec, make_session
+from mavctl.run.loop import run_inprocess
+from mavctl.run.runner import RunSpec, make_session
 from sitl_plant.params_table import build_specs
 from sitl_plant.scenario import load_scenario
 from sitl_plant.vehicle import Vehicle, VehicleConfig, plant_params_for
@@ -104,7 +104,7 @@ def test_other_outputs_are_not_checked() -> None:
 
 @pytest.mark.udp
 def test_over_udp_the_bridge_refuses_a_plant_with_another_full_scale() -> None:
-    from mavctl.sitl import run_sitl
+    from mavctl.run.sitl import run_sitl
 
     spec = _spec((4.5, 4.5, 4.5))  # the plant process runs the contract's 5 N·m
     with pytest.raises(contract.FullScaleMismatch, match=re.escape("roll 5 N·m (bridge 4.5)")):

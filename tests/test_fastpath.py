@@ -34,8 +34,8 @@ from mavctl.control.base import (
 )
 from mavctl.control.registry import make_controller
 from mavctl.link import codec
-from mavctl.loop import run_inprocess
-from mavctl.runner import RunSpec
+from mavctl.run.loop import run_inprocess
+from mavctl.run.runner import RunSpec
 from sitl_plant.dynamics import (
     PlantInput,
     PlantState,

@@ -290,9 +290,9 @@ def test_huge_campaign_counts_are_refused_in_one_line(tmp_path: Path, capsys: An
 def test_one_far_future_sample_neither_ends_the_flight_nor_blocks_genuine_ones() -> None:
     """A forged ATTITUDE + HIGHRES_IMU stamped far ahead used to end the scenario and
     disarm (6 s of 15); now it is refused and the genuine samples go on being answered."""
-    from mavctl.control_loop import BridgeSession
     from mavctl.link.session import FLYING
-    from mavctl.runner import RunSpec, make_session
+    from mavctl.run.control_loop import BridgeSession
+    from mavctl.run.runner import RunSpec, make_session
 
     vehicle_enc = codec.Encoder(1, 1)
     for timing in ("lockstep", "realtime"):
@@ -405,7 +405,7 @@ def test_one_bad_highres_imu_from_a_stranger_does_not_kill_the_recorder(tmp_path
     import struct
 
     from mavctl.recording import Recorder
-    from mavctl.runner import RunSpec, make_session
+    from mavctl.run.runner import RunSpec, make_session
 
     payload = struct.pack("<Q", 2**63) + bytes(8)
     frame = bytearray(STRANGER.encode(codec.RawMessage(105, payload + bytes(47))))

@@ -100,7 +100,7 @@ TraceRow = tuple[Vec3, Vec3, Vec3, tuple[bool, bool, bool]]
 
 
 class Controller(Protocol):
-    """What every attitude controller offers the control loop (``mavctl.control_loop``)."""
+    """What every attitude controller offers the control loop (``mavctl.run.control_loop``)."""
 
     name: str
     # True when the torque is continuous in time (``integral`` AQCSM, PID), which makes the

@@ -1,7 +1,7 @@
 """The wire contract: what the bridge and the vehicle must agree on, in one place.
 
 Both ends read these numbers: the bridge (``mavctl.link.session.SessionConfig``,
-``mavctl.control_loop``) to encode its commands, the bundled plant
+``mavctl.run.control_loop``) to encode its commands, the bundled plant
 (``sitl_plant.vehicle.VehicleConfig``) to decode them. A number here is a default: a run
 may choose another full scale, bandwidth or rate, and then both ends must be told.
 

@@ -6,8 +6,8 @@
 latest sample again, answered with the same datagram; ``TelemetryResumed``: fresh
 telemetry after a gap). It never touches sockets, clocks or controllers: ``now_s`` is the
 adapter's monotonic clock (used for link timeouts and latency only); controller time is
-the vehicle's own sample time. The control loop (``mavctl.control_loop``) answers the
-events; ``mavctl.control_loop.BridgeSession`` puts the two together for the adapters.
+the vehicle's own sample time. The control loop (``mavctl.run.control_loop``) answers the
+events; ``mavctl.run.control_loop.BridgeSession`` puts the two together for the adapters.
 
 Timers: ``next_timer()`` is when the session wants ``handle_timer(now)`` called next (its
 time-outs are checked on a ``TIMER_S`` tick): heartbeats, retries, stale telemetry.
@@ -93,7 +93,7 @@ class SessionConfig:
     # attitude-target: the thrust field as the vehicle reads it (ArduCopter: a climb-rate
     # demand, 0.5 = hold); None: hover thrust over the motors' full thrust
     attitude_thrust: float | None = None
-    disarm_at_end: bool = True  # False: the caller ends the flight (mavctl.autopilot)
+    disarm_at_end: bool = True  # False: the caller ends the flight (mavctl.run.autopilot)
     # Realtime only: falling behind (docs/link.md, "When the bridge falls behind")
     realtime: bool = False
     behind_wait_s: float = 0.02  # samples older than this on average when handled: behind

@@ -1,6 +1,6 @@
 """Recording a run: ``run.mcap`` (Foxglove), ``traffic.tlog`` (MAVLink tools), a manifest.
 
-``Recorder`` is what the bridge service calls (``mavctl.bridge.LinkRecorder``). On the hot
+``Recorder`` is what the bridge service calls (``mavctl.run.bridge.LinkRecorder``). On the hot
 path it only keeps references to the datagrams that pass (``on_rx``/``on_tx``: one list
 append each). On the service's timer (every ~50 ms) it slices the new rows of the
 session's ``Trace`` and a few session fields, and hands them with the datagrams to the
@@ -17,7 +17,7 @@ the same encoder runs in the bridge process on the timer instead.
 MCAP layout: schemas and channels are written once, outside chunks, before any message
 (by the bridge process, so that an unwritable folder fails before the loop); then chunks,
 each followed by its message indexes. A file cut anywhere keeps every whole chunk before
-the cut; ``mavctl.recover`` reads such a file record by record.
+the cut; ``mavctl.recording.recover`` reads such a file record by record.
 
 Log times are the wall clock at the sample (Unix ns): when the bridge received a frame or
 sent one; a controller step at its sample's vehicle time carried onto the wall clock by the
@@ -74,11 +74,12 @@ from mcap.records import (
 from mavctl import __version__
 from mavctl.atomic import write_json_atomic
 from mavctl.control.base import AXES
-from mavctl.control_loop import BridgeSession
 from mavctl.errors import MavctlError
 from mavctl.frames import euler_zyx_from_quat, quat_from_euler_zyx, quat_multiply
 from mavctl.link import codec
 from mavctl.link.codec import frame_crc_ok
+from mavctl.link.session import SessionStats
+from mavctl.trace import Column
 
 MCAP_NAME = "run.mcap"
 TLOG_NAME = "traffic.tlog"
@@ -623,7 +624,7 @@ def _log(log_ns: int, severity: int, text: str) -> bytes:
 
 
 class LiveSink(Protocol):
-    """Somewhere the same messages go as they are recorded (``mavctl.live``)."""
+    """Somewhere the same messages go as they are recorded (``mavctl.recording.live``)."""
 
     def add_channel(self, topic: str, schema_name: str, json_schema: dict[str, Any]) -> int: ...
 
@@ -659,7 +660,52 @@ _NO_ROWS: tuple[list[Any], ...] = ()
 MAX_NEW_HEALTH_EVENTS = 32  # health events handed over per tick at most
 
 
-def _snapshot(session: BridgeSession) -> tuple[Any, ...]:
+class RecordedTrace(Protocol):
+    """The columns of the bridge's trace the recorder reads (``run.control_loop.Trace``)."""
+
+    @property
+    def time_s(self) -> Column: ...
+    @property
+    def angle_rad(self) -> Column: ...
+    @property
+    def ref_rad(self) -> Column: ...
+    @property
+    def torque_nm(self) -> Column: ...
+    @property
+    def sigma(self) -> Column: ...
+    @property
+    def sigma_dot(self) -> Column: ...
+    @property
+    def alpha(self) -> Column: ...
+    @property
+    def saturated(self) -> Column: ...
+    @property
+    def latency_s(self) -> Column: ...
+
+
+class RecordedSession(Protocol):
+    """What the recorder reads of the bridge session (``run.control_loop.BridgeSession``):
+    the link's state and counters, and the trace."""
+
+    @property
+    def stats(self) -> SessionStats: ...
+    @property
+    def decoder(self) -> codec.Decoder: ...
+    @property
+    def state(self) -> str: ...
+    @property
+    def stale(self) -> bool: ...
+    @property
+    def error(self) -> str | None: ...
+    @property
+    def first_sample_us(self) -> int | None: ...
+    @property
+    def health_events(self) -> list[dict[str, float | str]]: ...
+    @property
+    def trace(self) -> RecordedTrace: ...
+
+
+def _snapshot(session: RecordedSession) -> tuple[Any, ...]:
     st = session.stats
     decoder = {k: v for k, v in session.decoder.stats.as_dict().items() if k != "by_name"}
     return (
@@ -789,7 +835,7 @@ class Recorder:
 
     # --- the timer ---------------------------------------------------------------------
 
-    def on_timer(self, session: BridgeSession) -> None:
+    def on_timer(self, session: RecordedSession) -> None:
         if self._writer is not None:
             self._writer.poll()
         if self.error is not None or self.closed:
@@ -803,7 +849,7 @@ class Recorder:
             assert self._writer is not None
             self._writer.send(batch, end=False)
 
-    def close(self, session: BridgeSession | None = None) -> None:
+    def close(self, session: RecordedSession | None = None) -> None:
         """Hand over what is left; the encoder writes the MCAP summary and closes the files."""
         if self.closed:
             return
@@ -835,7 +881,7 @@ class Recorder:
         out["error"] = self.error
         return out
 
-    def _batch(self, session: BridgeSession) -> Batch:
+    def _batch(self, session: RecordedSession) -> Batch:
         rx, self._rx = self._rx, []
         tx, self._tx = self._tx, []
         tr = session.trace
@@ -890,7 +936,7 @@ class _WriterProcess:
     """
 
     def __init__(self, config: dict[str, Any], fds: tuple[int, int]) -> None:
-        root = str(Path(__file__).resolve().parent.parent)
+        root = str(Path(__file__).resolve().parents[2])
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
         self.proc = subprocess.Popen(
@@ -1797,7 +1843,7 @@ class RunRecording:
 
     def finish(
         self,
-        session: BridgeSession | None,
+        session: RecordedSession | None,
         *,
         status: str,
         exit_code: int,

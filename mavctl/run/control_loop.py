@@ -8,7 +8,7 @@ command encoded for the selected output.
 (``Controller.resume``) and the predictor's. It never reads clocks or touches sockets.
 
 ``BridgeSession`` is the two together, the one object every adapter drives the same way
-(``mavctl.bridge`` over UDP, ``mavctl.loop`` in process, ``mavctl.netloop`` through a
+(``mavctl.run.bridge`` over UDP, ``mavctl.run.loop`` in process, ``mavctl.run.netloop`` through a
 simulated network): ``start(now)``, ``on_datagram(data, now, ...)``, ``next_timer()`` /
 ``handle_timer(now)``, each returning the datagrams to send in order; ``answered`` says
 whether the last datagram was answered with a command (for the adapter's latency measure).

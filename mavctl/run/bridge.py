@@ -23,10 +23,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol, cast
 
-from mavctl.control_loop import BridgeSession
 from mavctl.errors import LinkError, PeerError
 from mavctl.link.faults import DelayedSender, FaultInjector
 from mavctl.realtime import quiet_gc
+from mavctl.run.control_loop import BridgeSession
 from mavctl.trace import Spill
 
 Address = tuple[str, int]

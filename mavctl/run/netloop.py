@@ -32,9 +32,9 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
-from mavctl.control_loop import BridgeSession
 from mavctl.link.faults import TO_BRIDGE, TO_VEHICLE, FaultInjector, LinkFaults
-from mavctl.runner import RunSpec, make_session, run_metrics
+from mavctl.run.control_loop import BridgeSession
+from mavctl.run.runner import RunSpec, make_session, run_metrics
 from sitl_plant.server import pack_datagrams
 from sitl_plant.vehicle import Vehicle, VehicleConfig, plant_params_for
 

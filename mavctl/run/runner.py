@@ -1,6 +1,6 @@
 """Assembling a run: controller, session, vehicle, and the metrics of what happened.
 
-Shared by the UDP loop (``mavctl sitl``), the in-process loop (``mavctl.loop``) and the
+Shared by the UDP loop (``mavctl sitl``), the in-process loop (``mavctl.run.loop``) and the
 bridge against any vehicle (``mavctl run``), so that all of them build the same objects
 from the same specification.
 """
@@ -19,12 +19,12 @@ from mavctl import metrics
 from mavctl.airframe import SOLO, Airframe, normalised_full_scale_nm, torque_authority_nm
 from mavctl.control.base import AXES, ControllerContext
 from mavctl.control.registry import make_controller
-from mavctl.control_loop import BridgeSession, Trace
 from mavctl.frames import Vec3
 from mavctl.judge import Judgement, judge_arrays, verdict_line
 from mavctl.link import contract
 from mavctl.link.predict import PredictorConfig
 from mavctl.link.session import SessionConfig
+from mavctl.run.control_loop import BridgeSession, Trace
 from sitl_plant.scenario import Scenario
 
 TIMINGS = ("lockstep", "realtime")
