@@ -93,6 +93,19 @@ def test_the_check_reads_the_parameters_and_resends_them() -> None:
     assert s.state == CONFIGURING and s.failure is None
 
 
+def test_a_vehicle_that_never_states_its_full_scale_is_refused() -> None:
+    spec = _spec()
+    s = make_session(spec, check_full_scale=True)
+    s.start(0.0)
+    s.on_datagram(VEH.encode(codec.Heartbeat(2)), 0.0)
+    s.on_datagram(VEH.encode(codec.ParamValue(contract.FULL_SCALE_PARAMS[0], 5.0)), 0.0)
+    for _ in range(contract.FULL_SCALE_READS + 1):
+        assert s.state == CHECKING
+        s.handle_timer(s.next_timer() + 1.0)
+    assert s.state == DONE and isinstance(s.failure, contract.FullScaleMismatch)
+    assert "TQ_FS_P_NM, TQ_FS_Y_NM unanswered" in str(s.failure)
+
+
 def test_other_outputs_are_not_checked() -> None:
     scenario = dataclasses.replace(load_scenario("paper-nominal"), duration_s=0.3)
     spec = RunSpec(scenario, output="motors")

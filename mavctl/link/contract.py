@@ -34,6 +34,8 @@ CONTROL_RATE_HZ = 1000.0
 FULL_SCALE_PARAMS: tuple[str, str, str] = ("TQ_FS_R_NM", "TQ_FS_P_NM", "TQ_FS_Y_NM")
 # Parameters travel as float32: a full scale is the same when it agrees to this
 FULL_SCALE_REL_TOL = 1e-6
+# Reads of those parameters resent (every request_retry_s) before the bridge gives up
+FULL_SCALE_READS = 10
 
 
 class FullScaleMismatch(PeerError):

@@ -276,6 +276,7 @@ class LinkSession:
         # the vehicle's torque full scale as it states it (check_full_scale), per axis
         self._stated_full_scale: list[float | None] = [None, None, None]
         self._param_requests: dict[str, tuple[codec.ParamRequestRead, float]] = {}
+        self._param_rounds = 0  # rounds of parameter reads resent without every answer
         self._health = LinkHealth(
             requested_rate_hz=config.control_rate_hz, granted_rate_hz=config.control_rate_hz
         )
@@ -383,8 +384,17 @@ class LinkSession:
                 if cmd < 0:
                     self._config_round_clean = False
                 out.append(Send(msg))
-        for name, (req, sent) in list(self._param_requests.items()):
-            if now_s - sent >= self.config.request_retry_s:
+        resend = [
+            (name, req)
+            for name, (req, sent) in self._param_requests.items()
+            if now_s - sent >= self.config.request_retry_s
+        ]
+        if resend:
+            self._param_rounds += 1
+            if self._param_rounds > contract.FULL_SCALE_READS:
+                self._contract_unanswered()
+                return out
+            for name, req in resend:
                 self._param_requests[name] = (req, now_s)
                 out.append(Send(req))
         if (
@@ -567,6 +577,17 @@ class LinkSession:
             req = codec.ParamRequestRead(name, -1, cfg.target_system, cfg.target_component)
             self._param_requests[name] = (req, now_s)
             out.append(Send(req))
+
+    def _contract_unanswered(self) -> None:
+        missing = ", ".join(sorted(self._param_requests))
+        self._param_requests.clear()
+        self.failure = contract.FullScaleMismatch(
+            f"the vehicle does not state its torque full scale ({missing} unanswered after "
+            f"{contract.FULL_SCALE_READS + 1} reads): it cannot be checked, so the bridge "
+            "does not fly the torque output on it"
+        )
+        self.error = str(self.failure)
+        self.state = DONE
 
     def _contract_value(self, msg: codec.ParamValue, now_s: float, out: list[LinkEvent]) -> None:
         name = msg.param_id
