@@ -69,7 +69,7 @@ def bridge_target() -> Callable[[bytes], None]:
             codec.Attitude(t[0] // 1000, 0.01, 0.0, 0.0, 0.0, 0.0, 0.0)
         ) + VEHICLE.encode(codec.HighresImu(t[0], (0.0, 0.0, -9.81), (0.0, 0.0, 0.0)))
         before = s.stats.commands_sent
-        newest = s.first_sample_us is not None and (s._last_sample_us or 0) >= t[0]
+        newest = s.first_sample_us is not None and (s.link._last_sample_us or 0) >= t[0]
         s.on_datagram(pair, 0.0)
         # fresh valid telemetry is answered, unless the input itself carried newer
         # genuine-looking telemetry (it may: unsigned frames are only checked for sanity)
@@ -133,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--target", choices=list(TARGETS), default="bridge")
     args, rest = p.parse_known_args(argv[1:])
     try:
-        import atheris  # type: ignore[import-not-found]
+        import atheris
     except ImportError:
         print("atheris is not installed: pip install 'mavctl[fuzz]'", file=sys.stderr)
         return 2

@@ -69,7 +69,7 @@ def test_a_different_full_scale_is_refused_before_arming() -> None:
     message = str(caught.value)
     assert "pitch 4 N·m (bridge 5)" in message and "roll" not in message
     assert isinstance(caught.value, PeerError)
-    assert caught.value.exit_code == ExitCode.CONTRACT == 4
+    assert caught.value.exit_code is ExitCode.CONTRACT and int(ExitCode.CONTRACT) == 4
     assert session.state == DONE and session.error == message
     # nothing was flown: no interval requested, never armed, no sample answered
     assert len(session.trace.time_s) == 0 and session.stats.samples == 0

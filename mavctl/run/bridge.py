@@ -24,8 +24,8 @@ from dataclasses import dataclass
 from typing import Any, Protocol, cast
 
 from mavctl.errors import LinkError, PeerError
-from mavctl.link.faults import DelayedSender, FaultInjector
-from mavctl.realtime import quiet_gc
+from mavctl.link.faults import FaultInjector
+from mavctl.realtime import DelayedSender, quiet_gc
 from mavctl.run.control_loop import BridgeSession
 from mavctl.trace import Spill
 
