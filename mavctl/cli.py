@@ -43,10 +43,11 @@ from mavctl.control.registry import REGISTRY
 from mavctl.errors import MavctlError, PeerError, UsageError
 from mavctl.exitcodes import ExitCode, for_verdict
 from mavctl.link.faults import TO_VEHICLE, FaultInjector
-from mavctl.link.session import OUTPUTS, BridgeSession
+from mavctl.link.session import OUTPUTS
 from mavctl.link.transport import Endpoint, TransportError, parse_endpoint
 from mavctl.recording import TRUTH_RATE_HZ, Recorder, RecordingError, RunRecording, build_manifest
 from mavctl.run.autopilot import PROFILES
+from mavctl.run.control_loop import BridgeSession
 from mavctl.run.runner import (
     LATENCY_COMPENSATION,
     RunSpec,
@@ -401,7 +402,8 @@ def _spec(args: argparse.Namespace, timing: str) -> RunSpec:
 
 def _session(spec: RunSpec) -> BridgeSession:
     try:
-        return make_session(spec)
+        # the plant is another process: the handshake checks its wire contract
+        return make_session(spec, check_full_scale=True)
     except MavctlError:
         raise  # an OptionError names the controller and the option itself
     except ValueError as exc:  # another check of the arguments

@@ -14,8 +14,8 @@ from mavctl import cli
 from mavctl import flags as link_flags
 from mavctl.control.aqcsm import AqcsmParams
 from mavctl.link.faults import TO_VEHICLE
-from mavctl.link.session import BridgeSession
 from mavctl.run.autopilot import Interrupted, ProcedureConfig
+from mavctl.run.control_loop import BridgeSession
 from mavctl.run.runner import (
     judge_record,
     judge_run,

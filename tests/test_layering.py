@@ -40,9 +40,9 @@ FLAGS = {"mavctl.flags"}
 COMMANDS = {"mavctl.cli", "mavctl.vehicle_run", "mavctl.accel_build"}
 # The loader of the compiled hot path, which every entry point calls first.
 LOADER = {"mavctl.accel", "mavctl.workers"}
-# The wire: the codec (the one pymavlink import), signing and link faults, which both the
-# bridge and the vehicle speak.
-WIRE = {"mavctl.link.codec", "mavctl.link.signing", "mavctl.link.faults"}
+# The wire: the codec (the one pymavlink import), signing, link faults and the wire contract
+# (full scale, bandwidth, limits, rates), which both the bridge and the vehicle speak.
+WIRE = {"mavctl.link.codec", "mavctl.link.signing", "mavctl.link.faults", "mavctl.link.contract"}
 # The packages that are parts of their own: every module inside is of its package's part.
 PARTS = {
     "mavctl.control": "control",  # the controllers behind one Protocol

@@ -29,7 +29,6 @@ from mcap.stream_reader import StreamReader
 from mavctl.cli import main as cli_main
 from mavctl.cli import realtime_sitl_command
 from mavctl.link import codec
-from mavctl.link.session import BridgeSession
 from mavctl.recording import (
     CHANNELS,
     MCAP_NAME,
@@ -39,6 +38,7 @@ from mavctl.recording import (
     RecordingError,
 )
 from mavctl.recording.recover import recover
+from mavctl.run.control_loop import BridgeSession
 from mavctl.run.runner import RunSpec, make_session
 from mavctl.run.sitl import run_sitl
 from sitl_plant.scenario import load_scenario

@@ -78,7 +78,8 @@ from mavctl.errors import MavctlError
 from mavctl.frames import euler_zyx_from_quat, quat_from_euler_zyx, quat_multiply
 from mavctl.link import codec
 from mavctl.link.codec import frame_crc_ok
-from mavctl.link.session import BridgeSession
+from mavctl.link.session import SessionStats
+from mavctl.trace import Column
 
 MCAP_NAME = "run.mcap"
 TLOG_NAME = "traffic.tlog"
@@ -661,7 +662,52 @@ _NO_ROWS: tuple[list[Any], ...] = ()
 MAX_NEW_HEALTH_EVENTS = 32  # health events handed over per tick at most
 
 
-def _snapshot(session: BridgeSession) -> tuple[Any, ...]:
+class RecordedTrace(Protocol):
+    """The columns of the bridge's trace the recorder reads (``run.control_loop.Trace``)."""
+
+    @property
+    def time_s(self) -> Column: ...
+    @property
+    def angle_rad(self) -> Column: ...
+    @property
+    def ref_rad(self) -> Column: ...
+    @property
+    def torque_nm(self) -> Column: ...
+    @property
+    def sigma(self) -> Column: ...
+    @property
+    def sigma_dot(self) -> Column: ...
+    @property
+    def alpha(self) -> Column: ...
+    @property
+    def saturated(self) -> Column: ...
+    @property
+    def latency_s(self) -> Column: ...
+
+
+class RecordedSession(Protocol):
+    """What the recorder reads of the bridge session (``run.control_loop.BridgeSession``):
+    the link's state and counters, and the trace."""
+
+    @property
+    def stats(self) -> SessionStats: ...
+    @property
+    def decoder(self) -> codec.Decoder: ...
+    @property
+    def state(self) -> str: ...
+    @property
+    def stale(self) -> bool: ...
+    @property
+    def error(self) -> str | None: ...
+    @property
+    def first_sample_us(self) -> int | None: ...
+    @property
+    def health_events(self) -> list[dict[str, float | str]]: ...
+    @property
+    def trace(self) -> RecordedTrace: ...
+
+
+def _snapshot(session: RecordedSession) -> tuple[Any, ...]:
     st = session.stats
     decoder = {k: v for k, v in session.decoder.stats.as_dict().items() if k != "by_name"}
     return (
@@ -797,7 +843,7 @@ class Recorder:
 
     # --- the timer ---------------------------------------------------------------------
 
-    def on_timer(self, session: BridgeSession) -> None:
+    def on_timer(self, session: RecordedSession) -> None:
         if self._writer is not None:
             self._writer.poll()
         if self.error is not None or self.closed:
@@ -812,7 +858,7 @@ class Recorder:
             assert self._writer is not None
             self._writer.send(batch, end=False)
 
-    def close(self, session: BridgeSession | None = None) -> None:
+    def close(self, session: RecordedSession | None = None) -> None:
         """Hand over what is left; the encoder writes the MCAP summary and closes the files."""
         if self.closed:
             return
@@ -844,7 +890,7 @@ class Recorder:
         out["error"] = self.error
         return out
 
-    def _batch(self, session: BridgeSession) -> Batch:
+    def _batch(self, session: RecordedSession) -> Batch:
         rx, self._rx = self._rx, []
         tx, self._tx = self._tx, []
         tr = session.trace
@@ -1815,7 +1861,7 @@ class RunRecording:
 
     def finish(
         self,
-        session: BridgeSession | None,
+        session: RecordedSession | None,
         *,
         status: str,
         exit_code: int,

@@ -12,7 +12,7 @@ from typing import Any
 
 import pytest
 
-from mavctl.link.session import BridgeSession
+from mavctl.run.control_loop import BridgeSession
 from mavctl.run.loop import run_inprocess
 from mavctl.run.runner import RunSpec, make_session, run_metrics
 from mavctl.run.sitl import run_sitl
