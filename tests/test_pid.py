@@ -455,3 +455,23 @@ def test_mapping_scales_with_the_torque_authority() -> None:
     assert a == pytest.approx(small.normalised_output)
     with pytest.raises(ValueError, match="torque limits"):
         PidController(ControllerContext(torque_limit_nm=(1.0, 0.0, 1.0)))
+
+
+def test_update_target_skips_the_shaping() -> None:
+    # The angle loop acts on the given target directly: a 0.01 rad yaw error is in the
+    # square-root controller's linear region (ATC_ACCEL_Y_MAX / 2 / P^2 = 0.0125 rad), so
+    # the body yaw-rate target is ATC_ANG_YAW_P x error + the feed-forward rate (level).
+    controller = PidController(CONTEXT)
+    m = Measurement(0.0, 0.0, 0.0, 0.3, (0.0, 0.0, 0.0))
+    controller.update_target(0.0, m, (0.0, 0.0, 0.31), (0.0, 0.0, 1.0))
+    controller.update_target(0.0025, m, (0.0, 0.0, 0.31), (0.0, 0.0, 1.0))
+    assert controller.attitude_target_rad == (0.0, 0.0, 0.31)
+    wz = controller.rate_target_frd_rad_s[2]
+    assert wz == pytest.approx(SOLO_GAINS.angle_yaw_p * 0.01 + 1.0)
+    # update() with the same value as a reference shapes it: the target starts at the
+    # measured attitude and moves towards the reference at an acceleration-limited rate.
+    shaped = PidController(CONTEXT)
+    shaped.update(0.0, m, Reference(0.0, 0.0, 0.31))
+    shaped.update(0.0025, m, Reference(0.0, 0.0, 0.31))
+    assert shaped.attitude_target_rad[2] < 0.301
+    assert shaped.rate_target_frd_rad_s[2] < 0.1 * wz

@@ -13,7 +13,9 @@ manoeuvre window, per axis, both sampled at the RATE record times:
   the logged one.
 
 Numbers per axis: ``correlation`` (Pearson), ``gain_ratio`` (least-squares slope of the
-emulated output on the logged one: 1 means the same size), RMS of both. The logged
+emulated output on the logged one through the origin: 1 means the same size), ``slope``
+and ``offset`` (the same fit with an intercept: the gain once a constant trim is taken
+out), RMS of both. The logged
 signals are 10 Hz samples of a 400 Hz loop, so the open-loop emulation sees the
 measurement between samples only by interpolation: correlations near 1 are not to be
 expected on the fast axes; the gain ratio is the more telling number.
@@ -41,20 +43,46 @@ def compare_outputs(emulated: FloatArray, logged: FloatArray) -> dict[str, float
     ok = np.isfinite(emulated) & np.isfinite(logged)
     e, lg = emulated[ok], logged[ok]
     if e.size < 3:
-        return {"correlation": None, "gain_ratio": None, "rms_emulated": None, "rms_logged": None}
+        return {
+            "correlation": None,
+            "gain_ratio": None,
+            "slope": None,
+            "offset": None,
+            "rms_emulated": None,
+            "rms_logged": None,
+        }
     corr = float(np.corrcoef(e, lg)[0, 1]) if np.std(e) > 0 and np.std(lg) > 0 else None
     den = float(np.dot(lg, lg))
+    # Least squares with an intercept: the slope is the gain once a constant offset (a
+    # logged integrator trim the emulation does not start with) is taken out.
+    dl = lg - lg.mean()
+    var = float(np.dot(dl, dl))
+    slope = float(np.dot(e - e.mean(), dl) / var) if var > 0 else None
+    offset = float(e.mean() - slope * lg.mean()) if slope is not None else None
     return {
         "correlation": corr,
         "gain_ratio": float(np.dot(e, lg) / den) if den > 0 else None,
+        "slope": slope,
+        "offset": offset,
         "rms_emulated": float(np.sqrt(np.mean(e**2))),
         "rms_logged": float(np.sqrt(np.mean(lg**2))),
         "samples": float(e.size),
     }
 
 
-def open_loop_outputs(window: Any, gains: PidGains) -> tuple[FloatArray, FloatArray]:
-    """(RATE times in the window, (n, 3) emulated normalised outputs at those times)."""
+def open_loop_outputs(
+    window: Any, gains: PidGains, *, reshape: bool = False
+) -> tuple[FloatArray, FloatArray]:
+    """(RATE times in the window, (n, 3) emulated normalised outputs at those times).
+
+    ATT DesRoll/DesPitch/DesYaw are ArduCopter's *attitude target*
+    (``Log_Write_Attitude`` logs ``attitude_control->get_att_target_euler_cd()``, i.e.
+    ``_attitude_target_euler_angle``), the output of its input shaping, not the demand
+    that went into it. So the emulation takes them as its target (``update_target``) with
+    their time derivative as the Euler-rate feed-forward, and runs the angle and rate
+    loops. ``reshape=True`` instead feeds them to ``update`` as a reference, which shapes
+    them a second time: the target then lags the vehicle (about 18° in the +82° yaw turn)
+    and the angle loop pulls against the turn (kept to show that error)."""
     v = window.view
     if v.rate_time_s is None or v.rate_out is None:
         raise ValueError("the log has no RATE outputs")
@@ -64,8 +92,10 @@ def open_loop_outputs(window: Any, gains: PidGains) -> tuple[FloatArray, FloatAr
     yaw_des = yaw + np.array(
         [wrap_pi(float(d - a)) for d, a in zip(v.yaw_des_rad, yaw, strict=True)]
     )
+    yaw_des = np.unwrap(yaw_des)
     assert v.roll_rate_rad_s is not None and v.pitch_rate_rad_s is not None
     assert v.yaw_rate_rad_s is not None
+    targets = (v.roll_des_rad, v.pitch_des_rad, yaw_des)
     cols = {
         "roll": np.interp(grid, v.time_s, v.roll_rad),
         "pitch": np.interp(grid, v.time_s, v.pitch_rad),
@@ -73,10 +103,12 @@ def open_loop_outputs(window: Any, gains: PidGains) -> tuple[FloatArray, FloatAr
         "p": np.interp(grid, v.rate_time_s, v.roll_rate_rad_s),
         "q": np.interp(grid, v.rate_time_s, v.pitch_rate_rad_s),
         "r": np.interp(grid, v.rate_time_s, v.yaw_rate_rad_s),
-        "roll_des": np.interp(grid, v.time_s, v.roll_des_rad),
-        "pitch_des": np.interp(grid, v.time_s, v.pitch_des_rad),
-        "yaw_des": np.interp(grid, v.time_s, yaw_des),
+        "roll_des": np.interp(grid, v.time_s, targets[0]),
+        "pitch_des": np.interp(grid, v.time_s, targets[1]),
+        "yaw_des": np.interp(grid, v.time_s, targets[2]),
     }
+    # Euler rate of the target: central differences of the 10 Hz samples, interpolated.
+    rates = [np.interp(grid, v.time_s, np.gradient(x, v.time_s)) for x in targets]
     ctl = PidController(ControllerContext(control_rate_hz=RATE_HZ), gains)
     out = np.zeros((grid.size, 3))
     for k, t in enumerate(grid):
@@ -87,10 +119,16 @@ def open_loop_outputs(window: Any, gains: PidGains) -> tuple[FloatArray, FloatAr
             float(cols["yaw"][k]),
             (float(cols["p"][k]), float(cols["q"][k]), float(cols["r"][k])),
         )
-        ref = Reference(
-            float(cols["roll_des"][k]), float(cols["pitch_des"][k]), float(cols["yaw_des"][k])
+        target = (
+            float(cols["roll_des"][k]),
+            float(cols["pitch_des"][k]),
+            float(cols["yaw_des"][k]),
         )
-        ctl.update(float(t - t0), m, ref)
+        if reshape:
+            ctl.update(float(t - t0), m, Reference(*target))
+        else:
+            rate = (float(rates[0][k]), float(rates[1][k]), float(rates[2][k]))
+            ctl.update_target(float(t - t0), m, target, rate)
         out[k] = ctl.normalised_output
     mask = (v.rate_time_s >= t0) & (v.rate_time_s <= t1)
     t_log = v.rate_time_s[mask]
@@ -177,10 +215,11 @@ def summary_lines(check: Mapping[str, Any]) -> list[str]:
         parts = []
         for a in AXES:
             m = check[loop][a]
-            c, g = m["correlation"], m["gain_ratio"]
+            c, g, sl = m["correlation"], m["gain_ratio"], m.get("slope")
             cs = "–" if c is None else f"{c:.2f}"
             gs = "–" if g is None else f"{g:.2f}"
-            parts.append(f"{a} r = {cs}, gain {gs}")
+            ss = "–" if sl is None else f"{sl:.2f}"
+            parts.append(f"{a} r = {cs}, gain {gs} (slope {ss})")
         lines.append(
             f"PID outputs vs logged RATE outputs, {loop.replace('_', ' ')}: " + "; ".join(parts)
         )

@@ -605,6 +605,67 @@ class PidController:
             vr = vp = vy = 0.0
         self._target_euler_rad = (tr, tp, ty)
         self._target_euler_rate_rad_s = (vr, vp, vy)
+        return self._run_attitude(dt, measurement, reference, tr, tp, ty, vr, vp, vy)
+
+    def update_target(
+        self,
+        now_s: float,
+        measurement: Measurement,
+        target_rad: Vec3,
+        target_euler_rate_rad_s: Vec3,
+    ) -> Command:
+        """One update from an already shaped attitude target, skipping the input shaping.
+
+        ``target_rad`` is the attitude target the angle loop tracks (Euler, what
+        ArduCopter logs as ATT DesRoll/DesPitch/DesYaw: ``_attitude_target_euler_angle``,
+        the output of its input shaping), ``target_euler_rate_rad_s`` its Euler rate (the
+        feed-forward). Feeding a logged DesYaw to ``update`` instead shapes it a second time,
+        which lags the target behind the vehicle. The diagnostics' reference is the target.
+        """
+        tr, tp, ty = target_rad
+        vr, vp, vy = target_euler_rate_rad_s
+        check = now_s + sum(measurement.rate_frd_rad_s) + tr + tp + ty + vr + vp + vy
+        check += measurement.roll_rad + measurement.pitch_rad + measurement.yaw_rad
+        if check - check != 0.0:
+            self._command = Command((0.0, 0.0, 0.0))
+            self._saturated = (False, False, False)
+            self._diagnostics = None
+            return self._command
+        last = self._last_time_s
+        if last is None:
+            dt = 0.0
+        else:
+            dt = now_s - last
+            if dt <= 0.0:
+                return self._command
+            if dt > MAX_DT_S:
+                dt = MAX_DT_S
+        self._last_time_s = now_s
+        ty = wrap_pi(ty)
+        self._target_euler_rad = (tr, tp, ty)
+        self._target_euler_rate_rad_s = (vr, vp, vy)
+        reference = Reference(tr, tp, ty)
+        return self._run_attitude(dt, measurement, reference, tr, tp, ty, vr, vp, vy)
+
+    def _run_attitude(
+        self,
+        dt: float,
+        measurement: Measurement,
+        reference: Reference,
+        tr: float,
+        tp: float,
+        ty: float,
+        vr: float,
+        vp: float,
+        vy: float,
+    ) -> Command:
+        """Angle loop and rate loop on the attitude target (tr, tp, ty) with Euler-rate
+        feed-forward (vr, vp, vy); the torque command."""
+        g = self.gains
+        roll = measurement.roll_rad
+        pitch = measurement.pitch_rad
+        yaw = measurement.yaw_rad
+        gx, gy, gz = measurement.rate_frd_rad_s
 
         # 2. Angle loop: Euler error mapped to body axes with H, square-root controller.
         ex, ey, ez = body_rates_from_euler_rates(
