@@ -1,8 +1,10 @@
-"""The paper's simulation study (Hoang et al. 2017, Sec. 4) on the UDP lockstep loop.
+"""The paper's simulation study (Hoang et al. 2017, Sec. 4) on the lockstep loop.
 
-``run_study`` flies every scenario × controller entry against a fresh bundled plant over
-MAVLink/UDP (``mavctl.sitl.run_sitl``), a few at a time, and keeps each run's
-``metrics.json`` record and trace. ``claim_verdicts`` and ``target_checks`` turn the
+``run_study`` flies every scenario × controller entry against a fresh plant, on the
+batched engine by default (``ENGINES``: the runs of one controller stepped together;
+``--engine udp`` flies each over MAVLink/UDP against a bundled plant process, with the same
+numbers), a few units of work at a time, and keeps each run's ``metrics.json`` record and
+trace. ``claim_verdicts`` and ``target_checks`` turn the
 summary (``{scenario: {label: record}}``) into a verdict per claim of the paper and a
 pass/fail per numeric target; they are pure functions of the summary.
 
@@ -21,7 +23,7 @@ import multiprocessing
 import sys
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Executor, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
@@ -135,6 +137,15 @@ def entry_for(name: str) -> Entry:
     raise ValueError(f"unknown controller or study entry {name!r}; known: {known}")
 
 
+ENGINES = ("batch", "inprocess", "udp")
+"""How the runs are flown. All three fly the same lockstep loop and give the same numbers
+(tests/test_paper_engines.py): ``udp`` over MAVLink/UDP against a bundled plant process
+per run, ``inprocess`` the same session and vehicle exchanging datagrams in one process
+(``mavctl.loop.run_inprocess``), ``batch`` the runs of one controller stepped together
+(``mavctl.batch``; a run that leaves the batch is flown again in process) where there are
+enough of them (``BATCH_MIN_RUNS``), the others in process."""
+
+
 @dataclass(frozen=True, slots=True)
 class StudyConfig:
     scenarios: tuple[str, ...] = DEFAULT_SCENARIOS
@@ -142,6 +153,7 @@ class StudyConfig:
     jobs: int = 2
     quick: bool = False
     control_rate_hz: float = 1000.0
+    engine: str = "batch"
 
     @staticmethod
     def make(
@@ -150,10 +162,13 @@ class StudyConfig:
         *,
         quick: bool = False,
         jobs: int = 2,
+        engine: str = "batch",
     ) -> StudyConfig:
         """Defaults: the whole matrix, or with ``quick`` the ideal scenarios × aqcsm/smc/pid."""
         if jobs < 1:
             raise ValueError("jobs must be at least 1")
+        if engine not in ENGINES:
+            raise ValueError(f"engine must be one of {', '.join(ENGINES)}, not {engine!r}")
         scen = tuple(scenarios) if scenarios else (QUICK_SCENARIOS if quick else DEFAULT_SCENARIOS)
         names = tuple(controllers) if controllers else (QUICK_LABELS if quick else None)
         entries = tuple(entry_for(n) for n in names) if names else ENTRIES
@@ -161,7 +176,7 @@ class StudyConfig:
             raise ValueError("a controller is listed twice")
         if len(set(scen)) != len(scen):
             raise ValueError("a scenario is listed twice")
-        return StudyConfig(scen, entries, jobs, quick)
+        return StudyConfig(scen, entries, jobs, quick, engine=engine)
 
 
 # --- the printed sign ---------------------------------------------------------------------
@@ -247,9 +262,39 @@ def mixer_saturation(spec: RunSpec, torque_nm: np.ndarray) -> dict[str, float] |
     """Per axis, the fraction of commands the motor mixer could not deliver (motors output).
 
     The bridge's inverse mixer (``mix_with_limits``, roll/pitch before yaw) at the hover
-    thrust the bridge sends (the loaded vehicle's, ``runner.hover_thrust_n``); None for
-    outputs that are not mixed by the bridge.
+    thrust the bridge sends (the loaded vehicle's, ``runner.hover_thrust_n``), applied to
+    every command at once (the batched engine's element-wise mixer, the same operations as
+    ``mix_with_limits``; equal to it row by row, tests/test_paper.py); None for outputs that
+    are not mixed by the bridge.
     """
+    from mavctl.airframe import _MIX_TOLERANCE, _mixing
+    from mavctl.batch.engine import _mix
+
+    if spec.output != "motors" or torque_nm.size == 0:
+        return None
+    af = spec.airframe
+    hover = hover_thrust_n(spec)
+    rows = torque_nm[np.all(np.isfinite(torque_nm), axis=1)]
+    n = float(len(torque_nm))
+    if rows.size == 0:
+        return {AXES[i]: 0.0 for i in range(3)}
+    tq = [rows[:, 0].copy(), rows[:, 1].copy(), rows[:, 2].copy()]
+    f = _mix(af, tq, np.full(len(rows), hover))
+    mixing = _mixing(af)
+    scale = mixing.torque_scale
+    out: dict[str, float] = {}
+    for i in range(3):
+        m = mixing.mixer[i]
+        achieved = m[0] * f[0] + m[1] * f[1] + m[2] * f[2] + m[3] * f[3]
+        demand = tq[i]
+        cut = np.abs(achieved - demand) > _MIX_TOLERANCE * (scale + np.abs(demand))
+        out[AXES[i]] = int(np.count_nonzero(cut)) / n
+    return out
+
+
+def mixer_saturation_scalar(spec: RunSpec, torque_nm: np.ndarray) -> dict[str, float] | None:
+    """``mixer_saturation`` one command at a time through ``mix_with_limits`` (the reference
+    the vectorised one is tested against)."""
     if spec.output != "motors" or torque_nm.size == 0:
         return None
     af = spec.airframe
@@ -265,6 +310,30 @@ def mixer_saturation(spec: RunSpec, torque_nm: np.ndarray) -> dict[str, float] |
     return {AXES[i]: counts[i] / n for i in range(3)}
 
 
+def _study_result(
+    spec: RunSpec,
+    entry: Entry,
+    record: dict[str, Any],
+    arrays: dict[str, np.ndarray],
+    controller: Any,
+    interrupted: bool = False,
+) -> RunResult:
+    """A run's RunResult: its metrics record with the study's own numbers added."""
+    record["study"] = {
+        "label": entry.label,
+        "description": entry.description,
+        "controller_options": dict(entry.options),
+        "printed_sign": entry.printed_sign,
+        "torque_limit_nm": list(torque_limit_for(spec)),
+        "mixer_saturation_fraction": mixer_saturation(spec, arrays["torque_nm"]),
+        "hover_thrust_n": hover_thrust_n(spec),
+        "interrupted": interrupted,
+        "alpha": alpha_summary(arrays, entry, controller),
+        "coupling_deg": coupling_deg(spec.scenario, arrays),
+    }
+    return RunResult(spec.scenario.name, entry, record, arrays, interrupted)
+
+
 async def run_one(scenario: Scenario, entry: Entry, control_rate_hz: float = 1000.0) -> RunResult:
     """Fly one entry in one scenario over UDP against a fresh plant."""
     spec = spec_for(scenario, entry, control_rate_hz)
@@ -274,19 +343,68 @@ async def run_one(scenario: Scenario, entry: Entry, control_rate_hz: float = 100
     result = await run_sitl(spec, session=session)
     record = run_metrics(spec, session, result.wall_s)
     arrays = trace_arrays(session.trace)
-    record["study"] = {
-        "label": entry.label,
-        "description": entry.description,
-        "controller_options": dict(entry.options),
-        "printed_sign": entry.printed_sign,
-        "torque_limit_nm": list(torque_limit_for(spec)),
-        "mixer_saturation_fraction": mixer_saturation(spec, arrays["torque_nm"]),
-        "hover_thrust_n": hover_thrust_n(spec),
-        "interrupted": result.interrupted,
-        "alpha": alpha_summary(arrays, entry, session.controller),
-        "coupling_deg": coupling_deg(scenario, arrays),
-    }
-    return RunResult(scenario.name, entry, record, arrays, result.interrupted)
+    return _study_result(spec, entry, record, arrays, session.controller, result.interrupted)
+
+
+def run_one_inprocess(
+    scenario: Scenario, entry: Entry, control_rate_hz: float = 1000.0
+) -> RunResult:
+    """Fly one entry in one scenario on the in-process lockstep loop (the same session and
+    vehicle as over UDP, the datagrams handed across in memory)."""
+    from mavctl.loop import run_inprocess
+
+    spec = spec_for(scenario, entry, control_rate_hz)
+    session = make_session(spec)
+    if entry.printed_sign:
+        session.controller = PrintedSignController(session.controller)
+    result = run_inprocess(spec, session=session)
+    return _study_result(
+        spec, entry, result.metrics, trace_arrays(session.trace), session.controller
+    )
+
+
+def batch_key(scenario: Scenario, entry: Entry, control_rate_hz: float) -> Any:
+    """Runs with equal keys can be flown in one batch; None: this run needs the scalar loop
+    (the printed sign wraps the controller, link faults need the message path)."""
+    from mavctl.batch.engine import _shape_key, supports
+
+    if entry.printed_sign:
+        return None
+    spec = spec_for(scenario, entry, control_rate_hz)
+    if supports(spec) is not None:
+        return None
+    return (entry.controller, spec.output, _shape_key(spec))
+
+
+def run_batch(
+    runs: Sequence[tuple[Scenario, Entry]], control_rate_hz: float = 1000.0
+) -> list[RunResult]:
+    """Fly runs of one batch key together (``mavctl.batch.engine.fly``); a run that leaves
+    the batch (a blown-up or implausible state) is flown again on the in-process loop, so
+    its numbers are the scalar loop's."""
+    from mavctl.batch.engine import fly
+
+    if len(runs) == 1:
+        return [run_one_inprocess(runs[0][0], runs[0][1], control_rate_hz)]
+    specs = [spec_for(s, e, control_rate_hz) for s, e in runs]
+    flight = fly(specs, keep_rates=True)
+    tr = flight.trace
+    out = []
+    for v, (spec, (scenario, entry)) in enumerate(zip(specs, runs, strict=True)):
+        record = flight.metrics[v]
+        if record is None:
+            out.append(run_one_inprocess(scenario, entry, control_rate_hz))
+            continue
+        end = int(record["steps"])
+        arrays: dict[str, np.ndarray] = {"time_s": tr.time_s[:end].copy()}
+        for key in ("angle_rad", "rate_rad_s", "ref_rad", "torque_nm", "sigma", "alpha"):
+            arrays[key] = getattr(tr, key)[:end, :, v].copy()
+        assert tr.sigma_dot is not None
+        arrays["sigma_dot"] = tr.sigma_dot[:end, :, v].copy()
+        arrays["saturated"] = tr.saturated[:end, :, v].copy()
+        controller = make_session(spec).controller
+        out.append(_study_result(spec, entry, record, arrays, controller))
+    return out
 
 
 def alpha_summary(
@@ -391,7 +509,7 @@ def _run_one_blocking(scenario: Scenario, entry: Entry, control_rate_hz: float) 
     return asyncio.run(run_one(scenario, entry, control_rate_hz))
 
 
-def terminate_workers(pool: ProcessPoolExecutor) -> None:
+def terminate_workers(pool: Executor) -> None:
     """End a pool's worker processes now (their plants exit when their stdin closes)."""
     processes: dict[int, Any] = getattr(pool, "_processes", None) or {}
     for proc in list(processes.values()):
@@ -399,61 +517,144 @@ def terminate_workers(pool: ProcessPoolExecutor) -> None:
     pool.shutdown(wait=False, cancel_futures=True)
 
 
+# The batched engine steps N vehicles with numpy at a cost per step that hardly depends on
+# N: on the paper's 5 s scenarios at 1 kHz a batch costs about 3 s of CPU (pid 4.5 s) where
+# one run on the in-process loop costs 0.4-0.6 s (measured from sources). Below this many
+# runs a batch is slower than flying them one by one.
+BATCH_MIN_RUNS = 10
+
+
+def make_pool(jobs: int) -> Executor:
+    """The worker processes of a study with more than one job."""
+    return ProcessPoolExecutor(
+        jobs,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=start_worker,
+        initargs=(True,),
+    )
+
+
+def work_units(config: StudyConfig, scenarios: Sequence[Scenario]) -> list[list[int]]:
+    """The study's runs (indices into scenario-major order) grouped into units of work: one
+    run per unit on the ``udp`` and ``inprocess`` engines; on ``batch`` the runs that can
+    share a batch form one unit when they are at least ``BATCH_MIN_RUNS``, the others are
+    single in-process runs. Largest units first, so two workers end close together."""
+    tasks = [(s, e) for s in scenarios for e in config.entries]
+    if config.engine != "batch":
+        return [[i] for i in range(len(tasks))]
+    groups: dict[Any, list[int]] = {}
+    singles: list[list[int]] = []
+    for i, (s, e) in enumerate(tasks):
+        key = batch_key(s, e, config.control_rate_hz)
+        if key is None:
+            singles.append([i])
+        else:
+            groups.setdefault(key, []).append(i)
+    units: list[list[int]] = []
+    for group in groups.values():
+        if len(group) >= BATCH_MIN_RUNS:
+            units.append(group)
+        else:
+            singles.extend([i] for i in group)
+    return sorted(units, key=len, reverse=True) + singles
+
+
+def _run_unit(
+    engine: str, runs: Sequence[tuple[Scenario, Entry]], control_rate_hz: float
+) -> list[RunResult]:
+    """One unit of work (``work_units``), blocking; in a worker process or in this one."""
+    if engine == "udp":
+        return [_run_one_blocking(s, e, control_rate_hz) for s, e in runs]
+    if engine == "inprocess":
+        return [run_one_inprocess(s, e, control_rate_hz) for s, e in runs]
+    return run_batch(runs, control_rate_hz)
+
+
 async def run_study(
     config: StudyConfig,
     progress: Progress | None = None,
     stop: asyncio.Event | None = None,
 ) -> Study:
-    """Run the matrix, ``config.jobs`` runs at a time; stop launching once ``stop`` is set
-    (the runs in flight finish). Cancelling the task ends the worker processes at once.
+    """Run the matrix, ``config.jobs`` units of work at a time (``work_units``); stop
+    launching once ``stop`` is set (the units in flight finish). Cancelling the task ends
+    the worker processes at once. The first run that raises cancels its siblings (and ends
+    the workers) and the error propagates: nothing is left running.
 
-    With more than one job each run's bridge runs in a worker process: a lockstep run keeps
-    its bridge and its plant busy in turn, so two runs in one process would share one core.
+    With more than one job each unit runs in a worker process: a lockstep run keeps its
+    bridge (and, over UDP, its plant) busy in turn, so two runs in one process would share
+    one core.
     """
     scenarios = [load_scenario(name) for name in config.scenarios]
     tasks = [(s, e) for s in scenarios for e in config.entries]
+    units = work_units(config, scenarios)
     sem = asyncio.Semaphore(config.jobs)
     stop = stop if stop is not None else asyncio.Event()
     t0 = time.perf_counter()
     loop = asyncio.get_running_loop()
-    pool = (
-        ProcessPoolExecutor(
-            config.jobs,
-            mp_context=multiprocessing.get_context("spawn"),
-            initializer=start_worker,
-            initargs=(True,),
-        )
-        if config.jobs > 1
-        else None
-    )
+    pool = make_pool(config.jobs) if config.jobs > 1 else None
 
-    async def one(index: int, scenario: Scenario, entry: Entry) -> tuple[int, RunResult | None]:
+    failed = asyncio.Event()
+
+    async def one(unit: list[int]) -> list[tuple[int, RunResult]]:
         async with sem:
-            if stop.is_set():
-                return index, None
-            if pool is None:
-                result = await run_one(scenario, entry, config.control_rate_hz)
-            else:
-                result = await loop.run_in_executor(
-                    pool, _run_one_blocking, scenario, entry, config.control_rate_hz
-                )
-            if result.interrupted:
+            if stop.is_set() or failed.is_set():
+                return []
+            runs = [tasks[i] for i in unit]
+            try:
+                if pool is None:
+                    if config.engine == "udp":
+                        results = [await run_one(s, e, config.control_rate_hz) for s, e in runs]
+                    else:
+                        results = await asyncio.to_thread(
+                            _run_unit, config.engine, runs, config.control_rate_hz
+                        )
+                else:
+                    results = await loop.run_in_executor(
+                        pool, _run_unit, config.engine, runs, config.control_rate_hz
+                    )
+            except BaseException:
+                failed.set()  # before the semaphore lets the next unit in
+                raise
+            if any(r.interrupted for r in results):
                 stop.set()
             if progress is not None:
-                progress.advance(f"{scenario.name} {entry.label}")
-            return index, result
+                for (s, e), _ in zip(runs, results, strict=True):
+                    progress.advance(f"{s.name} {e.label}")
+            return list(zip(unit, results, strict=True))
 
+    jobs = [asyncio.ensure_future(one(u)) for u in units]
     try:
-        done = await asyncio.gather(*(one(i, s, e) for i, (s, e) in enumerate(tasks)))
+        await asyncio.wait(jobs, return_when=asyncio.FIRST_EXCEPTION)
+        error = next(
+            (
+                exc
+                for j in jobs
+                if j.done() and not j.cancelled() and (exc := j.exception()) is not None
+            ),
+            None,
+        )
+        if error is not None:
+            # the first error ends the study: cancel the sibling runs, end the workers
+            for j in jobs:
+                j.cancel()
+            if pool is not None:
+                terminate_workers(pool)
+                pool = None
+            await asyncio.gather(*jobs, return_exceptions=True)
+            raise error
     except asyncio.CancelledError:
+        for j in jobs:
+            j.cancel()
         if pool is not None:
             terminate_workers(pool)
             pool = None
+        await asyncio.gather(*jobs, return_exceptions=True)
         raise
     finally:
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
-    results = [r for _, r in sorted(done, key=lambda x: x[0]) if r is not None]
+    done = [pair for j in jobs for pair in j.result()]
+    results = [r for _, r in sorted(done, key=lambda x: x[0])]
     return Study(config, results, time.perf_counter() - t0, stop.is_set())
 
 
@@ -1010,12 +1211,16 @@ def real_solo(path: Path) -> dict[str, Any] | None:
     return solo_yaw_study(path)
 
 
-def default_jobs() -> int:
-    """Runs in flight at once: lockstep runs wait on the socket about half the time, so two
-    per core fill the cores (measured on 2 cores: 1 job 87 s, 2 jobs 51 s, 4 jobs 43 s)."""
+def default_jobs(engine: str = "batch") -> int:
+    """Units of work in flight at once. Over UDP lockstep runs wait on the socket about half
+    the time, so two per core fill the cores (measured on 2 cores: 1 job 87 s, 2 jobs 51 s,
+    4 jobs 43 s); in process they never wait, so one per core."""
     import os
 
-    return max(1, min(4, 2 * (os.cpu_count() or 1)))
+    cores = os.cpu_count() or 1
+    if engine == "udp":
+        return max(1, min(4, 2 * cores))
+    return max(1, min(4, cores))
 
 
 def build_parser() -> Any:
@@ -1024,8 +1229,8 @@ def build_parser() -> Any:
     p = argparse.ArgumentParser(
         prog="mavctl paper",
         description=(
-            "Run the paper's simulation study (Sec. 4) over the UDP lockstep loop: every "
-            "scenario × controller against a fresh bundled plant, then write summary.json, "
+            "Run the paper's simulation study (Sec. 4) on the lockstep loop (--engine): "
+            "every scenario × controller against a fresh plant, then write summary.json, "
             "the figures, report.md and report.html into --out."
         ),
     )
@@ -1063,7 +1268,18 @@ def build_parser() -> Any:
         + " (same rates, so the same numbers per run)",
     )
     p.add_argument(
-        "--jobs", type=int, default=None, help=f"runs at a time (default {default_jobs()})"
+        "--jobs",
+        type=int,
+        default=None,
+        help=f"units of work at a time (default {default_jobs()}; over udp {default_jobs('udp')})",
+    )
+    p.add_argument(
+        "--engine",
+        choices=ENGINES,
+        default="batch",
+        help="how the lockstep runs are flown: batch (the runs of one controller stepped "
+        "together, default), inprocess (one by one, datagrams in memory) or udp (over "
+        "MAVLink/UDP against a plant process per run); the numbers are the same",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.add_argument(
@@ -1165,7 +1381,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 args.scenarios,
                 args.controllers,
                 quick=args.quick,
-                jobs=args.jobs if args.jobs is not None else default_jobs(),
+                jobs=args.jobs if args.jobs is not None else default_jobs(args.engine),
+                engine=args.engine,
             )
         except ValueError as exc:
             raise UsageError(str(exc)) from None

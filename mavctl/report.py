@@ -43,6 +43,16 @@ class Figure:
     set_name: str
 
 
+ENGINE_TEXT = {
+    "udp": "each run over MAVLink 2/UDP against a plant process of its own",
+    "inprocess": "each run on the in-process loop: the same bridge session and vehicle, "
+    "their MAVLink 2 datagrams handed across in memory",
+    "batch": "the runs of one controller stepped together by the batched engine where there "
+    "are enough of them, the others on the in-process loop; the same numbers as over "
+    "MAVLink 2/UDP (`--engine udp`)",
+}
+
+
 def _plt() -> Any:
     import matplotlib
 
@@ -806,13 +816,14 @@ def report_markdown(
         "# The paper's simulation study on the mavctl SITL loop",
         "",
         "Hoang, Singh, Phung, Ha, *Adaptive Second-order Sliding Mode Control of UAVs for "
-        "Civil Applications* (ISARC 2017), Sec. 4, flown over MAVLink 2/UDP in lockstep "
-        "against the bundled 3DR Solo plant (a fresh plant process per run, "
-        f"{cfg.control_rate_hz:g} Hz control and physics).",
+        "Civil Applications* (ISARC 2017), Sec. 4, flown in lockstep against the bundled "
+        f"3DR Solo plant (a fresh plant per run, {cfg.control_rate_hz:g} Hz control and "
+        f"physics; {ENGINE_TEXT.get(cfg.engine, cfg.engine)}).",
         "",
         f"- command: `{command}`",
         f"- {len(study.results)} runs ({len(cfg.scenarios)} scenarios × "
-        f"{len(cfg.entries)} controllers), {cfg.jobs} at a time, {study.wall_s:.1f} s wall "
+        f"{len(cfg.entries)} controllers), {cfg.jobs} units of work at a time, "
+        f"{study.wall_s:.1f} s wall "
         "time for the runs" + (" — **interrupted, incomplete**" if study.interrupted else ""),
         "- settling: 2 % band; overshoot in % of the step; sse: mean |error| over the last "
         "0.5 s; chattering index: total variation of the commanded torque per second; α in "

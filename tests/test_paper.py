@@ -227,7 +227,7 @@ def test_quick_study_over_udp_writes_everything(
 ) -> None:
     out = tmp_path / "study"
     argv = ["--out", str(out), "--quick", "--scenarios", "paper-nominal"]
-    argv += ["--controllers", "aqcsm", "aqcsm[as-printed]", "--jobs", "2"]
+    argv += ["--controllers", "aqcsm", "aqcsm[as-printed]", "--jobs", "2", "--engine", "udp"]
     # the law as printed runs away on every axis: the flight judge says failed, so exit 3
     assert paper.main(argv) == 3
     captured = capsys.readouterr()

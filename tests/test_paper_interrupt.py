@@ -26,7 +26,9 @@ class _Tell:
 
 @pytest.mark.udp
 def test_a_first_interrupt_stops_launching_and_keeps_what_ran() -> None:
-    config = paper.StudyConfig.make(["paper-nominal"], ["aqcsm", "smc", "pid"], jobs=1)
+    config = paper.StudyConfig.make(
+        ["paper-nominal"], ["aqcsm", "smc", "pid"], jobs=1, engine="udp"
+    )
 
     async def go() -> paper.Study:
         stop = asyncio.Event()
@@ -48,7 +50,9 @@ def test_a_second_interrupt_ends_the_runs_in_flight(monkeypatch: pytest.MonkeyPa
         original(pool)
 
     monkeypatch.setattr(paper, "terminate_workers", terminate)
-    config = paper.StudyConfig.make(["paper-nominal"], ["aqcsm", "smc", "pid", "smc-bl"], jobs=2)
+    config = paper.StudyConfig.make(
+        ["paper-nominal"], ["aqcsm", "smc", "pid", "smc-bl"], jobs=2, engine="udp"
+    )
 
     async def go() -> None:
         task = asyncio.current_task()
