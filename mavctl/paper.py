@@ -24,7 +24,7 @@ import sys
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -53,7 +53,7 @@ from mavctl.runner import (
 )
 from mavctl.sitl import run_sitl
 from mavctl.workers import start_worker
-from sitl_plant.scenario import PAPER_DELTA_I, Scenario, load_scenario
+from sitl_plant.scenario import PAPER_DELTA_I, Scenario, SensorNoise, load_scenario
 
 # --- what is run --------------------------------------------------------------------------
 
@@ -126,6 +126,35 @@ SET_TITLES = {
 DEFAULT_SCENARIOS = IDEAL_SET + SOLO_SET
 QUICK_SCENARIOS = IDEAL_SET
 
+# Sensor noise (issue: "with 0.1° / 0.01 rad/s sensor noise TDE's chattering rises"): the
+# ideal scenarios flown again with white noise of these standard deviations on each angle
+# (a small random rotation) and on each body rate, seeded, by the entries below.
+NOISE = SensorNoise(attitude_noise_rad=math.radians(0.1), gyro_noise_rad_s=0.01, seed=14)
+NOISE_SUFFIX = "+noise"
+NOISE_LABELS = (
+    "aqcsm",
+    "aqcsm-tde",
+    "aqcsm-direct",
+    "smc-bl",
+    "pid",
+    "aqcsm[tuned]",
+    "aqcsm-tde[tuned]",
+    "smc-bl[tuned]",
+    "pid[tuned]",
+)
+
+
+def with_noise(scenario: Scenario) -> Scenario:
+    """``scenario`` with the study's sensor noise (``NOISE``), named ``<name>+noise``."""
+    return replace(
+        scenario,
+        name=scenario.name + NOISE_SUFFIX,
+        description=scenario.description
+        + f"; sensor noise {math.degrees(NOISE.attitude_noise_rad):g}° (angles), "
+        f"{NOISE.gyro_noise_rad_s:g} rad/s (rates), seed {NOISE.seed}",
+        sensors=NOISE,
+    )
+
 
 def entry_for(name: str) -> Entry:
     """An entry by label, or a plain registry controller with no options."""
@@ -154,6 +183,9 @@ class StudyConfig:
     quick: bool = False
     control_rate_hz: float = 1000.0
     engine: str = "batch"
+    # fly NOISE_LABELS again on the ideal scenarios with sensor noise (when the whole ideal
+    # set and those entries are in the study)
+    noise: bool = True
 
     @staticmethod
     def make(
@@ -176,7 +208,7 @@ class StudyConfig:
             raise ValueError("a controller is listed twice")
         if len(set(scen)) != len(scen):
             raise ValueError("a scenario is listed twice")
-        return StudyConfig(scen, entries, jobs, quick, engine=engine)
+        return StudyConfig(scen, entries, jobs, quick, engine=engine, noise=not quick)
 
 
 # --- the printed sign ---------------------------------------------------------------------
@@ -232,6 +264,11 @@ class Study:
     interrupted: bool = False
     # Sec. 4.4 on the real Solo's yaw turns (tools.solo_yaw), when its log is at hand
     real_solo: dict[str, Any] | None = None
+
+    @property
+    def matrix_results(self) -> list[RunResult]:
+        """The runs of the scenario × controller matrix (without the sensor-noise runs)."""
+        return [r for r in self.results if not r.scenario.endswith(NOISE_SUFFIX)]
 
     def summary(self) -> dict[str, dict[str, dict[str, Any]]]:
         out: dict[str, dict[str, dict[str, Any]]] = {}
@@ -534,12 +571,24 @@ def make_pool(jobs: int) -> Executor:
     )
 
 
-def work_units(config: StudyConfig, scenarios: Sequence[Scenario]) -> list[list[int]]:
-    """The study's runs (indices into scenario-major order) grouped into units of work: one
-    run per unit on the ``udp`` and ``inprocess`` engines; on ``batch`` the runs that can
-    share a batch form one unit when they are at least ``BATCH_MIN_RUNS``, the others are
-    single in-process runs. Largest units first, so two workers end close together."""
+def study_tasks(config: StudyConfig) -> list[tuple[Scenario, Entry]]:
+    """Every run of the study: the scenario × entry matrix in scenario-major order, then
+    (``config.noise``, with the whole ideal set in the study) ``NOISE_LABELS`` on the ideal
+    scenarios with sensor noise."""
+    scenarios = [load_scenario(name) for name in config.scenarios]
     tasks = [(s, e) for s in scenarios for e in config.entries]
+    if config.noise and set(IDEAL_SET) <= set(config.scenarios):
+        labels = {e.label: e for e in config.entries}
+        noisy = [with_noise(s) for s in scenarios if s.name in IDEAL_SET]
+        tasks += [(s, labels[lab]) for s in noisy for lab in NOISE_LABELS if lab in labels]
+    return tasks
+
+
+def work_units(config: StudyConfig, tasks: Sequence[tuple[Scenario, Entry]]) -> list[list[int]]:
+    """The study's runs (indices into ``tasks``) grouped into units of work: one run per
+    unit on the ``udp`` and ``inprocess`` engines; on ``batch`` the runs that can share a
+    batch form one unit when they are at least ``BATCH_MIN_RUNS``, the others are single
+    in-process runs. Largest units first, so two workers end close together."""
     if config.engine != "batch":
         return [[i] for i in range(len(tasks))]
     groups: dict[Any, list[int]] = {}
@@ -584,9 +633,8 @@ async def run_study(
     bridge (and, over UDP, its plant) busy in turn, so two runs in one process would share
     one core.
     """
-    scenarios = [load_scenario(name) for name in config.scenarios]
-    tasks = [(s, e) for s in scenarios for e in config.entries]
-    units = work_units(config, scenarios)
+    tasks = study_tasks(config)
+    units = work_units(config, tasks)
     sem = asyncio.Semaphore(config.jobs)
     stop = stop if stop is not None else asyncio.Event()
     t0 = time.perf_counter()

@@ -469,6 +469,110 @@ def outcome(summary: paper.Summary, sc: str, label: str) -> str:
     return f"stays bounded but never settles (largest excursion {worst:.1f}°)"
 
 
+def chattering_range(
+    summary: paper.Summary, scenarios: Sequence[str], label: str
+) -> tuple[float, float] | None:
+    """Smallest and largest chattering index (N·m/s) of ``label`` over the axes of
+    ``scenarios``; None when a run is missing or a value is not a number."""
+    values = []
+    for sc in scenarios:
+        for a in AXES:
+            v = _get(summary, sc, label, a, "chattering_nm_s")
+            if not isinstance(v, (int, float)) or not math.isfinite(v):
+                return None
+            values.append(float(v))
+    return (min(values), max(values)) if values else None
+
+
+def _span(r: tuple[float, float], digits: int = 1) -> str:
+    return f"{r[0]:.{digits}f}–{r[1]:.{digits}f}"
+
+
+def _times(v: float) -> str:
+    return f"{v:.1f}" if v < 10.0 else f"{v:.0f}"
+
+
+def noise_sentence(summary: paper.Summary, label: str) -> str | None:
+    """'`label`: chattering a–b N·m/s without sensor noise, c–d with it (×k–×m), ...' over
+    the ideal scenarios and the three axes; None when the runs are missing."""
+    clean = list(paper.IDEAL_SET)
+    noisy = [sc + paper.NOISE_SUFFIX for sc in clean]
+    r0, r1 = chattering_range(summary, clean, label), chattering_range(summary, noisy, label)
+    if r0 is None or r1 is None:
+        return None
+    ratios = []
+    for sc in clean:
+        for a in AXES:
+            c0 = _get(summary, sc, label, a, "chattering_nm_s")
+            c1 = _get(summary, sc + paper.NOISE_SUFFIX, label, a, "chattering_nm_s")
+            if c0:
+                ratios.append(c1 / c0)
+    verdicts = [
+        str((summary[sc].get(label, {}).get("judgement") or {}).get("verdict", "–")) for sc in noisy
+    ]
+    sse = max(
+        abs(_get(summary, sc, label, a, "steady_state_error_deg") or 0.0)
+        for sc in noisy
+        for a in AXES
+    )
+    ratio = f" (×{_times(min(ratios))}–×{_times(max(ratios))})" if ratios else ""
+    return (
+        f"`{label}`: chattering {_span(r0)} N·m/s without sensor noise, {_span(r1)} N·m/s "
+        f"with it{ratio}; with noise the largest steady error is {sse:.2f}° and the flight "
+        f"judge says {' / '.join(verdicts)}"
+    )
+
+
+def noise_section(summary: paper.Summary) -> list[str]:
+    """The ideal scenarios flown again with sensor noise (``paper.NOISE``): chattering of
+    each entry without and with it, one generated sentence each."""
+    sentences = [
+        (lab, noise_sentence(summary, lab)) for lab in paper.NOISE_LABELS if lab in _labels(summary)
+    ]
+    sentences = [(lab, t) for lab, t in sentences if t is not None]
+    if not sentences:
+        return []
+    n = paper.NOISE
+    lines = [
+        "## Sensor noise",
+        "",
+        f"The ideal scenarios ({', '.join(paper.IDEAL_SET)}) flown again with white noise of "
+        f"{math.degrees(n.attitude_noise_rad):g}° standard deviation on each angle and "
+        f"{n.gyro_noise_rad_s:g} rad/s on each body rate (seed {n.seed}; scenarios "
+        f"`…{paper.NOISE_SUFFIX}` in the tables). Ranges are over the three scenarios and "
+        "the three axes.",
+        "",
+    ]
+    lines += [f"- {t}." for _, t in sentences]
+    tde = dict(sentences).get("aqcsm-tde")
+    base = dict(sentences).get("aqcsm")
+    if tde is not None and base is not None:
+        r_tde = chattering_range(
+            summary, [sc + paper.NOISE_SUFFIX for sc in paper.IDEAL_SET], "aqcsm-tde"
+        )
+        r_def = chattering_range(
+            summary, [sc + paper.NOISE_SUFFIX for sc in paper.IDEAL_SET], "aqcsm"
+        )
+        assert r_tde is not None and r_def is not None
+        lines += [
+            "",
+            "The time-delay estimate differences the measured σ over one sample, which "
+            f"amplifies noise by 1/dt: under this noise `aqcsm-tde` chatters {_span(r_tde)} "
+            f"N·m/s, the default `aqcsm` (U̇ variant: U is the integral of the law) "
+            f"{_span(r_def)} N·m/s"
+            + (
+                f", {r_tde[1] / r_def[1]:.0f} times less at the largest."
+                if r_def[1] > 0.0 and r_def[1] < r_tde[1]
+                else "."
+            ),
+        ]
+    return [*lines, ""]
+
+
+def _labels(summary: paper.Summary) -> set[str]:
+    return {lab for records in summary.values() for lab in records}
+
+
 def tde_sentence(summary: paper.Summary) -> str:
     """The TDE variant: its eigenvalues at the default b̄ and at b̄ = 1/I, and what it did."""
     from mavctl.airframe import SOLO
@@ -494,7 +598,12 @@ def tde_sentence(summary: paper.Summary) -> str:
         "they are "
         f"{fmt(e_def)} at the default ({inside} the bound) and {fmt(e_one)} with b̄ = 1/I_ii "
         "(`mavctl.control.stability`). Its weakness is sensor noise: the one-sample estimate "
-        "differences σ, which amplifies noise by 1/dt."
+        "differences σ, which amplifies noise by 1/dt"
+        + (
+            f" ({noisy}; section Sensor noise)."
+            if (noisy := noise_sentence(summary, "aqcsm-tde"))
+            else "."
+        )
     )
 
 
@@ -821,9 +930,14 @@ def report_markdown(
         f"physics; {ENGINE_TEXT.get(cfg.engine, cfg.engine)}).",
         "",
         f"- command: `{command}`",
-        f"- {len(study.results)} runs ({len(cfg.scenarios)} scenarios × "
-        f"{len(cfg.entries)} controllers), {cfg.jobs} units of work at a time, "
-        f"{study.wall_s:.1f} s wall "
+        f"- {len(study.matrix_results)} runs ({len(cfg.scenarios)} scenarios × "
+        f"{len(cfg.entries)} controllers)"
+        + (
+            f" and {noise_runs} with sensor noise (section Sensor noise)"
+            if (noise_runs := len(study.results) - len(study.matrix_results))
+            else ""
+        )
+        + f", {cfg.jobs} units of work at a time, {study.wall_s:.1f} s wall "
         "time for the runs" + (" — **interrupted, incomplete**" if study.interrupted else ""),
         "- settling: 2 % band; overshoot in % of the step; sse: mean |error| over the last "
         "0.5 s; chattering index: total variation of the commanded torque per second; α in "
@@ -854,6 +968,7 @@ def report_markdown(
     lines += _pid_section(summary)
     if any(s in summary for s in paper.SOLO_SET):
         lines += real_solo_section(study.real_solo)
+    lines += noise_section(summary)
     lines += comparison_tables(summary)
     lines += ["## Tables", ""]
     for sc, records in summary.items():

@@ -102,9 +102,12 @@ def test_mixer_saturation_counts_what_mix_with_limits_cuts() -> None:
 
 def test_work_units_cover_every_run_once_and_batch_only_large_groups() -> None:
     config = paper.StudyConfig.make(engine="batch")
-    scenarios = [load_scenario(n) for n in config.scenarios]
-    tasks = [(s, e) for s in scenarios for e in config.entries]
-    units = paper.work_units(config, scenarios)
+    tasks = paper.study_tasks(config)
+    matrix = len(config.scenarios) * len(config.entries)
+    noisy = tasks[matrix:]
+    assert len(noisy) == len(paper.IDEAL_SET) * len(paper.NOISE_LABELS)
+    assert all(s.name.endswith(paper.NOISE_SUFFIX) and s.sensors == paper.NOISE for s, _ in noisy)
+    units = paper.work_units(config, tasks)
     flat = sorted(i for u in units for i in u)
     assert flat == list(range(len(tasks)))
     for unit in units:
@@ -115,10 +118,14 @@ def test_work_units_cover_every_run_once_and_batch_only_large_groups() -> None:
     printed = [i for i, (_, e) in enumerate(tasks) if e.printed_sign]
     assert printed and all([i] in units for i in printed)  # the wrapped law runs alone
     assert [len(u) for u in units] == sorted((len(u) for u in units), reverse=True)
-    one_by_one = paper.work_units(dataclasses.replace(config, engine="inprocess"), scenarios)
+    one_by_one = paper.work_units(dataclasses.replace(config, engine="inprocess"), tasks)
     assert one_by_one == [[i] for i in range(len(tasks))]
     with pytest.raises(ValueError, match="engine"):
         paper.StudyConfig.make(engine="warp")
+    # no noise runs without the whole ideal set, nor in --quick
+    part = paper.StudyConfig.make(["paper-nominal", "paper-disturbance"])
+    assert len(paper.study_tasks(part)) == 2 * len(part.entries)
+    assert not paper.StudyConfig.make(quick=True).noise
 
 
 def test_the_first_error_cancels_the_sibling_runs(monkeypatch: pytest.MonkeyPatch) -> None:

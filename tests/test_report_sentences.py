@@ -116,3 +116,38 @@ def test_real_solo_section_reports_its_verdict(status: str) -> None:
     assert f"and the real Solo's PID: {status}." in text
     assert "| 1 (+82°) | `aqcsm` (simulated) | 0.40 |" in text
     assert "not found" in "\n".join(report.real_solo_section(None))
+
+
+def _chatter(values: tuple[float, float, float], verdict: str = "ok") -> dict[str, Any]:
+    rec = _rec(verdict=verdict)
+    for a, v in zip(("roll", "pitch", "yaw"), values, strict=True):
+        rec["axes"][a]["chattering_nm_s"] = v
+    return rec
+
+
+def test_noise_sentences_state_the_chattering_they_compare() -> None:
+    from mavctl import paper
+
+    s: dict[str, Any] = {}
+    for k, sc in enumerate(paper.IDEAL_SET):
+        s[sc] = {"aqcsm-tde": _chatter((0.5, 1.0, 1.4)), "aqcsm": _chatter((4.0, 5.0, 6.0))}
+        noisy = sc + paper.NOISE_SUFFIX
+        s[noisy] = {
+            "aqcsm-tde": _chatter((240.0 + k, 300.0, 565.0)),
+            "aqcsm": _chatter((7.0, 8.0, 9.0), verdict="failed" if k == 1 else "ok"),
+        }
+    text = report.noise_sentence(s, "aqcsm-tde")
+    assert text is not None
+    assert "chattering 0.5–1.4 N·m/s without sensor noise, 240.0–565.0 N·m/s with it" in text
+    assert "(×300–×484)" in text  # 300 / 1.0 and 242 / 0.5 at the ends
+    assert "ok / ok / ok" in text
+    assert "ok / failed / ok" in (report.noise_sentence(s, "aqcsm") or "")
+    section = "\n".join(report.noise_section(s))
+    assert "`aqcsm-tde` chatters 240.0–565.0 N·m/s" in section
+    assert "7.0–9.0 N·m/s, 63 times less at the largest" in section
+    assert "0.1° standard deviation on each angle and 0.01 rad/s" in section
+    assert "; section Sensor noise)." in report.tde_sentence(s)
+    # without the noisy runs there is no section and no claim about noise
+    clean = {sc: s[sc] for sc in paper.IDEAL_SET}
+    assert report.noise_section(clean) == []
+    assert report.noise_sentence(clean, "aqcsm-tde") is None
