@@ -1,7 +1,7 @@
 """The paper study's engines give the same numbers, and its runs fail as one.
 
 ``batch`` (mavctl.batch, runs of one controller stepped together), ``inprocess``
-(mavctl.loop.run_inprocess) and ``udp`` (over MAVLink/UDP against a plant process) fly the
+(mavctl.run.loop.run_inprocess) and ``udp`` (over MAVLink/UDP against a plant process) fly the
 same lockstep loop: the study's record of a run (axes, the flight judge's verdict, the
 study's own numbers) and its trace must be equal whichever flies it. Scenarios are cut to
 1.2 s: the roll/pitch step at 0.5 s and its response run every code path.
@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from mavctl import paper
+from mavctl.study import paper
 from sitl_plant.scenario import Disturbance, load_scenario
 
 DURATION_S = 1.2

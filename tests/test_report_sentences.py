@@ -6,8 +6,8 @@ from typing import Any
 
 import pytest
 
-from mavctl import report
 from mavctl.airframe import SOLO, normalised_full_scale_nm
+from mavctl.study import report
 
 
 def _rec(
@@ -126,7 +126,7 @@ def _chatter(values: tuple[float, float, float], verdict: str = "ok") -> dict[st
 
 
 def test_noise_sentences_state_the_chattering_they_compare() -> None:
-    from mavctl import paper
+    from mavctl.study import paper
 
     s: dict[str, Any] = {}
     for k, sc in enumerate(paper.IDEAL_SET):

@@ -43,7 +43,7 @@ from mavctl.control.base import (
 from mavctl.control.registry import REGISTRY
 from mavctl.judge import DEFAULT_THRESHOLDS
 from mavctl.outdir import prepare_out
-from mavctl.runner import (
+from mavctl.run.runner import (
     RunSpec,
     hover_thrust_n,
     make_session,
@@ -51,7 +51,7 @@ from mavctl.runner import (
     torque_limit_for,
     trace_arrays,
 )
-from mavctl.sitl import run_sitl
+from mavctl.run.sitl import run_sitl
 from mavctl.workers import start_worker
 from sitl_plant.scenario import PAPER_DELTA_I, Scenario, SensorNoise, load_scenario
 
@@ -99,8 +99,8 @@ DEFAULT_ENTRIES = ENTRIES
 
 
 def _tuned_entries() -> tuple[Entry, ...]:
-    """One entry per controller tuned by ``mavctl tune`` (the shipped mavctl/tuned.json)."""
-    from mavctl.tune import load_tuned
+    """One entry per controller tuned by ``mavctl tune`` (the shipped mavctl/study/tuned.json)."""
+    from mavctl.study.tune import load_tuned
 
     out = []
     for name, res in load_tuned().get("controllers", {}).items():
@@ -170,7 +170,7 @@ ENGINES = ("batch", "inprocess", "udp")
 """How the runs are flown. All three fly the same lockstep loop and give the same numbers
 (tests/test_paper_engines.py): ``udp`` over MAVLink/UDP against a bundled plant process
 per run, ``inprocess`` the same session and vehicle exchanging datagrams in one process
-(``mavctl.loop.run_inprocess``), ``batch`` the runs of one controller stepped together
+(``mavctl.run.loop.run_inprocess``), ``batch`` the runs of one controller stepped together
 (``mavctl.batch``; a run that leaves the batch is flown again in process) where there are
 enough of them (``BATCH_MIN_RUNS``), the others in process."""
 
@@ -388,7 +388,7 @@ def run_one_inprocess(
 ) -> RunResult:
     """Fly one entry in one scenario on the in-process lockstep loop (the same session and
     vehicle as over UDP, the datagrams handed across in memory)."""
-    from mavctl.loop import run_inprocess
+    from mavctl.run.loop import run_inprocess
 
     spec = spec_for(scenario, entry, control_rate_hz)
     session = make_session(spec)
@@ -1420,7 +1420,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     judge says some failed (0 with --allow-failed), 1 when a run could not complete, 2 on
     bad usage (mavctl.exitcodes)."""
     from mavctl.errors import MavctlError, UsageError
-    from mavctl.report import write_report
+    from mavctl.study.report import write_report
 
     args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
     try:
