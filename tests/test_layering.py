@@ -89,7 +89,7 @@ ALLOWED = {
     "batch": _CORE | {"plant", "run", "batch"},
     "campaign": _CORE | {"plant", "run", "batch", "campaign"},
     "tools": _CORE | {"plant", "run", "tools"},
-    "study": _CORE | {"plant", "run", "tools", "study"},
+    "study": _CORE | {"plant", "run", "batch", "tools", "study"},
     "cli": set(PARTS.values()) | _CORE | {"cli"},
 }
 
