@@ -59,6 +59,10 @@ def test_a_batch_gives_the_in_process_numbers_and_refiles_a_run_that_leaves_it()
             (WILD, e("aqcsm")),
         ],
         [(_short("paper-nominal-solo"), e("pid")), (_short("paper-disturbance-solo"), e("pid"))],
+        [  # the study's sensor noise: the batch draws each vehicle's own seeded noise
+            (paper.with_noise(_short("paper-nominal")), e("aqcsm-tde")),
+            (paper.with_noise(_short("paper-parametric")), e("aqcsm-tde[tuned]")),
+        ],
     ):
         batched = paper.run_batch(runs)
         assert len(batched) == len(runs)
