@@ -8,10 +8,13 @@ every part of the file that could not be decoded.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping
+import contextlib
+import mmap
+import os
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, TypeAlias
 
 import numpy as np
 import numpy.typing as npt
@@ -86,6 +89,92 @@ class ArmingEvent:
 
 FloatArray = npt.NDArray[np.float64]
 AnyArray = npt.NDArray[Any]
+LogBytes: TypeAlias = bytes | mmap.mmap
+"""The bytes of a log: in memory, or the file mapped (see :func:`mapped_file`)."""
+Release: TypeAlias = Callable[[int, int], None]
+"""``release(start, stop)``: the reader is done with these bytes of a mapped file."""
+
+TEMP_BYTES = 1 << 17
+"""The readers' temporaries stay under this (128 KiB, glibc's default mmap threshold): once
+malloc frees a mapped block it serves blocks up to that size from the heap, where freed
+memory stays resident; small steps keep the large arrays mapped and returned when freed."""
+TEMP_ITEMS = TEMP_BYTES // 8
+RELEASE_BYTES = 1 << 20
+"""The readers work through a mapped file in windows of about this size and hand each one
+back to the kernel when they are done with it, so the file's pages never all stay
+resident at once."""
+
+
+class LazyColumns(Mapping[str, AnyArray]):
+    """Columns made on first access and then kept: a column is converted (scaled to
+    float64, strings decoded, a selection applied) only when something reads it."""
+
+    __slots__ = ("_done", "_makers", "_names")
+
+    def __init__(
+        self,
+        makers: Mapping[str, Callable[[], AnyArray]],
+        done: Mapping[str, AnyArray] | None = None,
+        names: tuple[str, ...] | None = None,
+    ) -> None:
+        self._names = names if names is not None else tuple(dict.fromkeys([*(done or {}), *makers]))
+        self._makers = dict(makers)
+        self._done: dict[str, AnyArray] = dict(done or {})
+
+    def __getitem__(self, key: str) -> AnyArray:
+        value = self._done.get(key)
+        if value is None:
+            make = self._makers.pop(key)  # KeyError for a column that does not exist
+            value = self._done[key] = make()
+        return value
+
+    def __contains__(self, key: object) -> bool:
+        return key in self._done or key in self._makers
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._names)
+
+    def __len__(self) -> int:
+        return len(self._names)
+
+
+def offset_type(size: int) -> type[np.unsignedinteger[Any]] | type[np.signedinteger[Any]]:
+    """The dtype of record offsets in a file of ``size`` bytes: uint32 below 4 GiB (4 bytes
+    a record instead of 8), else int64."""
+    return np.uint32 if size < 1 << 32 else np.int64
+
+
+@contextlib.contextmanager
+def mapped_file(path: Path) -> Iterator[tuple[LogBytes, Release | None]]:
+    """The file mapped read-only, with a ``release`` that drops a byte range's pages from
+    this process's resident set (they stay in the page cache; reading them again maps them
+    back). An empty file gives ``b""``."""
+    try:
+        with path.open("rb") as fh:
+            size = os.fstat(fh.fileno()).st_size
+            if size == 0:
+                mm = None
+            else:
+                mm = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ)
+    except (OSError, ValueError) as exc:
+        raise LogError(f"{path}: cannot read: {getattr(exc, 'strerror', None) or exc}") from exc
+    if mm is None:
+        yield b"", None
+        return
+    page = mmap.PAGESIZE
+    mapped = mm
+
+    def release(start: int, stop: int) -> None:
+        lo = -(-max(start, 0) // page) * page  # whole pages inside [start, stop) only
+        hi = min(stop, size) // page * page
+        if hi > lo:
+            mapped.madvise(mmap.MADV_DONTNEED, lo, hi - lo)
+
+    try:
+        yield mm, release
+    finally:
+        with contextlib.suppress(BufferError):  # a view still open: closed when collected
+            mm.close()
 
 
 @dataclass(frozen=True, slots=True)
@@ -93,15 +182,16 @@ class MessageTable:
     """All records of one message type, as columns.
 
     ``time_s`` is the log time of each record in seconds (DataFlash: time since boot; tlog:
-    Unix time of reception). ``offsets`` are the byte offsets of the records in the file and
-    ``segment`` numbers the time-continuous segment each record belongs to (0 is the main
-    log; a later segment starts where time goes backwards). ``columns`` hold the values with
-    the same meaning and scaling as pymavlink gives them, in file order.
+    Unix time of reception). ``offsets`` are the byte offsets of the records in the file
+    (uint32 below 4 GiB) and ``segment`` numbers the time-continuous segment each record
+    belongs to (0 is the main log; a later segment starts where time goes backwards).
+    ``columns`` hold the values with the same meaning and scaling as pymavlink gives them,
+    in file order; a column is converted (scaled, decoded) the first time it is read.
     """
 
     name: str
     time_s: FloatArray
-    offsets: npt.NDArray[np.int64]
+    offsets: npt.NDArray[np.integer[Any]]
     segment: npt.NDArray[np.int16]
     columns: Mapping[str, AnyArray]
     units: Mapping[str, str] = field(default_factory=dict)
@@ -121,16 +211,17 @@ class MessageTable:
     def column_names(self) -> tuple[str, ...]:
         return tuple(self.columns)
 
-    def select(self, mask: npt.NDArray[np.bool_]) -> MessageTable:
-        """The records where ``mask`` is true."""
+    def select(self, which: npt.NDArray[np.bool_] | npt.NDArray[np.intp]) -> MessageTable:
+        """The records where the mask ``which`` is true, or at the indices ``which`` (in
+        that order)."""
         return MessageTable(
             name=self.name,
-            time_s=self.time_s[mask],
-            offsets=self.offsets[mask],
-            segment=self.segment[mask],
-            columns={k: v[mask] for k, v in self.columns.items()},
+            time_s=self.time_s[which],
+            offsets=self.offsets[which],
+            segment=self.segment[which],
+            columns=_selected(self.columns, which),
             units=self.units,
-            source_system=None if self.source_system is None else self.source_system[mask],
+            source_system=None if self.source_system is None else self.source_system[which],
         )
 
     def rows(self) -> Iterator[dict[str, Any]]:
@@ -138,6 +229,15 @@ class MessageTable:
         lists = {k: v.tolist() for k, v in self.columns.items()}
         for i in range(len(self)):
             yield {k: col[i] for k, col in lists.items()}
+
+
+def _selected(
+    columns: Mapping[str, AnyArray], mask: npt.NDArray[np.bool_] | npt.NDArray[np.intp]
+) -> LazyColumns:
+    def pick(name: str) -> Callable[[], AnyArray]:
+        return lambda: columns[name][mask]
+
+    return LazyColumns({name: pick(name) for name in columns})
 
 
 LogKind = Literal["dataflash", "tlog"]
