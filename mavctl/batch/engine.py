@@ -13,14 +13,21 @@ samples, for every vehicle at once:
    the period, and integrates one period (RK4, the physics rate).
 
 The run ends at the first sample at or after the scenario's duration, like the session.
-A vehicle the scalar path would treat specially (telemetry refused as implausible, a
-non-finite or overflowing value, pitch at ±90°) is taken off the batch and reported as
-``None``: ``simulate_batch`` then flies it on the message path, so what it says is the
-scalar path's, exception included.
+Telemetry the session refuses as implausible (a value beyond float32 is sent as ±inf and
+refused too) is answered with the last command (``session._hold``): the vehicle is *held*,
+its command repeated, while its telemetry stays refused. A held vehicle whose attitude
+quaternion then degenerates in RK4 is reported with the very exception the scalar path
+raises there (``Flight.raised``; the state up to that step is the scalar path's). A
+vehicle the batch cannot follow further (telemetry refused on the first sample, accepted
+again after a hold, still held at its end, a non-finite command, sensor noise on a
+non-finite attitude) is taken off the batch and reported as ``None``:
+``simulate_batch`` then flies it on the message path, so what it says is the scalar
+path's, exception included.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Mapping, Sequence
@@ -30,18 +37,22 @@ from typing import Any
 import numpy as np
 
 from mavctl.airframe import _mixing
+from mavctl.batch.analysis import axes_metrics_batch, judge_batch
 from mavctl.batch.controllers import Blown, batch_controller
 from mavctl.batch.plant import F64, BatchPlant, SensorNoiseTable, wrap_pi
 from mavctl.control.base import AXES
 from mavctl.errors import UsageError
-from mavctl.judge import judge_arrays
+from mavctl.judge import Judgement
 from mavctl.link import session as sessionmod
-from mavctl.run.runner import RunSpec, axes_metrics, judge_record, make_session, record_head
+from mavctl.run.runner import RunSpec, _steps, judge_record, make_session, record_head
 from sitl_plant.scenario import Scenario
 from sitl_plant.vehicle import CONTROL_LIMIT, plant_params_for
 
-FLOAT32_MAX = float(np.finfo(np.float32).max)
 OUTPUTS = ("torque", "motors")
+# Vehicles analysed together after the flight: the analysis holds about fifteen
+# (vehicles, samples) arrays at once, so this bounds its memory (5 MB per array for a
+# 5-s flight at 1 kHz) and keeps its temporaries small enough to be reused, not mapped anew.
+ANALYSIS_CHUNK = 128
 
 
 class BatchUnsupported(UsageError):
@@ -79,11 +90,6 @@ def _f32(a: F64) -> F64:
         return a.astype(np.float32).astype(np.float64)
 
 
-def _representable(a: F64) -> np.ndarray:
-    """Finite and within float32 (``struct.pack('<f')`` refuses the rest)."""
-    return np.isfinite(a) & (np.abs(a) <= FLOAT32_MAX)
-
-
 class _Disturbances:
     """Every vehicle's ``Scenario.disturbance_at`` as arrays (the same sums, in order)."""
 
@@ -113,8 +119,25 @@ class _Disturbances:
                 phase[v] = d.phase_rad
             self.slots.append((kind, torque, start, end, has_end, freq, phase))
         self.n = n
+        # Without sines the sum is constant between two consecutive start/end times: it is
+        # computed once per such stretch (the same sum; every off/on test answers alike
+        # throughout the stretch).
+        self.steady = all(not (slot[0] == 3).any() for slot in self.slots)
+        times = [slot[2] for slot in self.slots] + [slot[3][slot[4]] for slot in self.slots]
+        self.breaks = np.unique(np.concatenate(times)) if times else np.zeros(0)
+        self._stretch = -1
+        self._value = np.zeros((3, n))
 
     def at(self, t_s: float) -> F64:
+        if self.steady:
+            stretch = int(np.searchsorted(self.breaks, t_s, side="right"))
+            if stretch != self._stretch:
+                self._stretch = stretch
+                self._value = self._sum(t_s)
+            return self._value
+        return self._sum(t_s)
+
+    def _sum(self, t_s: float) -> F64:
         x = np.zeros((3, self.n))
         for kind, torque, start, end, has_end, freq, phase in self.slots:
             off = (t_s < start) | (has_end & (t_s >= end))
@@ -138,13 +161,23 @@ class _References:
         self.groups = [(self.first[k], np.array(ix)) for k, ix in groups.items()]
         self.n = len(scenarios)
         self.single = len(self.groups) == 1
+        self._last_key: Any = None
+        self._last: tuple[F64, F64] = (np.zeros((3, 0)), np.zeros((3, 0)))
 
     def at(self, t_s: float) -> tuple[F64, F64]:
         if self.single:
             sc = self.groups[0][0]
-            ref = np.array(sc.reference_at(t_s), dtype=np.float64)[:, None]
-            rate = np.array(sc.reference_rate_at(t_s), dtype=np.float64)[:, None]
-            return np.broadcast_to(ref, (3, self.n)), np.broadcast_to(rate, (3, self.n))
+            both = np.array((sc.reference_at(t_s), sc.reference_rate_at(t_s)), dtype=np.float64)
+            key = both.tobytes()  # bit for bit (-0.0 is not 0.0)
+            if key != self._last_key:  # steps: the arrays change only at a step
+                self._last_key = key
+                ref = both[0][:, None]
+                rate = both[1][:, None]
+                self._last = (
+                    np.broadcast_to(ref, (3, self.n)),
+                    np.broadcast_to(rate, (3, self.n)),
+                )
+            return self._last
         ref = np.zeros((3, self.n))
         rate = np.zeros((3, self.n))
         for sc, ix in self.groups:
@@ -196,10 +229,74 @@ class Flight:
     active: np.ndarray  # True: the vehicle flew to the end in the batch
     wall_s: float  # the whole flight, metrics included
     loop_s: float  # the stepping alone
+    # per vehicle that left the batch: the exception its scalar run raises at the step it
+    # left, when the batch knows it for certain (the RK4 quaternion check), else None
+    raised: list[Exception | None] = dataclasses.field(default_factory=list)
+
+
+class _Mixed:
+    """Several batched controllers over consecutive runs of one batch (one plant for all):
+    each updates its own slice of the vehicles, views of the batch's arrays."""
+
+    def __init__(self, parts: list[tuple[slice, Any]], n: int) -> None:
+        self.parts = parts
+        self.n = n
+
+    def update(
+        self, now_s: float, m: Sequence[F64], ref: F64, ref_rate: F64, blown: np.ndarray
+    ) -> tuple[list[F64], list[F64]]:
+        torque = [np.empty(self.n) for _ in range(3)]
+        sigma = [np.empty(self.n) for _ in range(3)]
+        for sl, ctl in self.parts:
+            tq, sg = ctl.update(now_s, [x[sl] for x in m], ref[:, sl], ref_rate[:, sl], blown[sl])
+            for i in range(3):
+                torque[i][sl] = tq[i]
+                sigma[i][sl] = sg[i]
+        return torque, sigma
+
+    def columns(self) -> tuple[list[F64], list[np.ndarray]]:
+        alpha = [np.empty(self.n) for _ in range(3)]
+        sat = [np.empty(self.n, dtype=bool) for _ in range(3)]
+        for sl, ctl in self.parts:
+            a, s = ctl.columns()
+            for i in range(3):
+                alpha[i][sl] = a[i]
+                sat[i][sl] = s[i]
+        return alpha, sat
+
+    @property
+    def sigma_dot(self) -> list[F64]:
+        out = [np.full(self.n, np.nan) for _ in range(3)]
+        for sl, ctl in self.parts:
+            sd = getattr(ctl, "sigma_dot", None)
+            if sd is not None:
+                for i in range(3):
+                    out[i][sl] = sd[i]
+        return out
+
+
+def _controller_key(ctl: Any) -> Any:
+    """Controllers with the same key form one batched controller (one law and variant)."""
+    prm = getattr(ctl, "params", None)
+    fields = tuple(getattr(prm, f, None) for f in ("variant", "kinematics", "adapt"))
+    return (type(ctl).__name__, fields)
+
+
+def _batched_controllers(controllers: Sequence[Any]) -> Any:
+    """One batched controller, or a ``_Mixed`` one per run of consecutive equal keys."""
+    keys = [_controller_key(c) for c in controllers]
+    parts: list[tuple[slice, Any]] = []
+    start = 0
+    for v in range(1, len(keys) + 1):
+        if v == len(keys) or keys[v] != keys[start]:
+            parts.append((slice(start, v), batch_controller(controllers[start:v])))
+            start = v
+    return parts[0][1] if len(parts) == 1 else _Mixed(parts, len(keys))
 
 
 def fly(specs: Sequence[RunSpec], *, keep_rates: bool = False) -> Flight:
-    """Fly ``specs`` (one controller, output and rates for all) together; see the module."""
+    """Fly ``specs`` (one output and rate for all; any controllers, each law's runs best
+    consecutive) together, one plant for all; see the module."""
     for spec in specs:
         why = supports(spec)
         if why is not None:
@@ -207,22 +304,17 @@ def fly(specs: Sequence[RunSpec], *, keep_rates: bool = False) -> Flight:
     first = specs[0]
     for spec in specs:
         if (
-            (spec.controller, spec.output, spec.control_rate_hz, spec.physics_rate_hz)
-            != (
-                first.controller,
-                first.output,
-                first.control_rate_hz,
-                first.physics_rate_hz,
-            )
+            (spec.output, spec.control_rate_hz, spec.physics_rate_hz)
+            != (first.output, first.control_rate_hz, first.physics_rate_hz)
             or spec.torque_full_scale_nm != first.torque_full_scale_nm
             or spec.airframe != first.airframe
         ):
-            raise BatchUnsupported("a batch flies one controller, output and rate")
+            raise BatchUnsupported("a batch flies one output and rate")
     wall0 = time.perf_counter()
     n = len(specs)
     scenarios = [s.scenario for s in specs]
     sessions = [make_session(s) for s in specs]
-    ctl = batch_controller([s.controller for s in sessions])
+    ctl = _batched_controllers([s.controller for s in sessions])
     period_us = round(1e6 / first.control_rate_hz)
     period_s = period_us * 1e-6
     use_motors = first.output == "motors"
@@ -267,23 +359,44 @@ def fly(specs: Sequence[RunSpec], *, keep_rates: bool = False) -> Flight:
         saturated=np.zeros(shape, dtype=bool),
     )
     active = np.ones(n, dtype=bool)
+    raised: list[Exception | None] = [None] * n
+    held = np.zeros(n, dtype=bool)  # flying on a repeated command (refused telemetry)
     a_lim = sessionmod.ANGLE_LIMIT_RAD
     r_lim = sessionmod.RATE_LIMIT_RAD_S
     limits = np.array([a_lim, sessionmod.PITCH_LIMIT_RAD, a_lim, r_lim, r_lim, r_lim])[:, None]
     with np.errstate(all="ignore"):  # vehicles that left the batch may overflow
         for k, t in enumerate(times):
+            live = k <= last_k  # vehicles whose session has not ended
             if k > 0:
                 plant.step()
+                gone = (active | held) & live & plant.degenerated
+                if gone.any():
+                    # the scalar path's RK4 raises here, on the same state: say what it says
+                    for v in np.flatnonzero(gone).tolist():
+                        norm = float(plant.degenerate_norm[v])
+                        raised[v] = ValueError(
+                            f"attitude quaternion degenerated during integration (norm {norm!r})"
+                        )
+                    held &= ~gone
             if noise.active:
                 reading = noise.reading(plant, k)
             else:
                 reading = plant.true_reading()
             roll, pitch, yaw, p, q, r = reading
             raw = np.array((roll, pitch, wrap_pi(yaw), p, q, r))
-            # what the codec can pack, then the session's plausibility limits (NaN fails)
-            ok = _representable(raw).all(axis=0)
+            # the codec's float32 (a value beyond float32 goes out as +-inf), then the
+            # session's plausibility limits (NaN and inf fail)
             m6 = _f32(raw)
-            ok &= (np.abs(m6) <= limits).all(axis=0)
+            ok = (np.abs(m6) <= limits).all(axis=0)
+            if k > 0:
+                # Telemetry the session refuses is answered with the last command again and
+                # never reaches the controller (session._hold). Such a vehicle is held: its
+                # command stays, and it stays held while refused; telemetry accepted again
+                # (the controller resumes) or its session's end while held take it off the
+                # batch (the message path flies it).
+                refused = ~ok & ~plant.blown & live
+                held &= refused
+                held |= active & refused
             m = [m6[0], m6[1], m6[2], m6[3], m6[4], m6[5]]
             ref, ref_rate = refs.at(t)
             dist_now = dist.at(t)  # also what the period from this sample on is flown with
@@ -308,61 +421,90 @@ def fly(specs: Sequence[RunSpec], *, keep_rates: bool = False) -> Flight:
             if tr.sigma_dot is not None:
                 sd = getattr(ctl, "sigma_dot", None)
                 tr.sigma_dot[k] = sd if sd is not None else np.nan
-            if k == samples - 1 or not active.any():
+            held &= k < last_k  # held at its session's end: the message path flies it
+            if k == samples - 1 or not (active | held).any():
                 break  # the end, or every vehicle has left the batch
             # the command, through the link and the vehicle
             tq = np.where(active, torque_rows, 0.0)
             if use_motors:
                 thrusts = _mix(airframe, [tq[0], tq[1], tq[2]], hover_n)
                 outputs = _f32(np.minimum(np.maximum(thrusts * inv_fmax_nominal, 0.0), 1.0))
-                plant.motor_cmd = np.minimum(np.maximum(outputs, 0.0), 1.0) * plant.fmax
+                cmd = np.minimum(np.maximum(outputs, 0.0), 1.0) * plant.fmax
+                plant.motor_cmd = np.where(held, plant.motor_cmd, cmd) if held.any() else cmd
             else:
                 c = _f32(tq / fs)
                 active &= (np.abs(c) <= CONTROL_LIMIT).all(axis=0)
                 c = np.where(c > 1.0, 1.0, np.where(c < -1.0, -1.0, c))
-                plant.torque = c * fs
+                if held.any():
+                    plant.torque = np.where(held, plant.torque, c * fs)
+                else:
+                    plant.torque = c * fs
             plant.disturbance = dist_now
-    wall = time.perf_counter() - wall0
-    loop_s = wall
-    metrics: list[dict[str, Any] | None] = []
-    for v, spec in enumerate(specs):
-        if not active[v]:
-            metrics.append(None)
-            continue
-        end = int(last_k[v]) + 1
-        arr = {
-            "time_s": t_arr[:end],
-            "angle_rad": tr.angle_rad[:end, :, v],
-            "ref_rad": tr.ref_rad[:end, :, v],
-            "torque_nm": tr.torque_nm[:end, :, v],
-            "sigma": tr.sigma[:end, :, v],
-            "alpha": tr.alpha[:end, :, v],
-            "saturated": tr.saturated[:end, :, v],
-            "rate_rad_s": tr.rate_rad_s[:end, :, v],
-        }
-        mask = disturbed[:end, :, v] if spec.scenario.disturbances else None
-        metrics.append(_record(spec, arr, mask, wall / n))
-    return Flight(metrics, tr, active, time.perf_counter() - wall0, loop_s)
+    loop_s = time.perf_counter() - wall0
+    metrics: list[dict[str, Any] | None] = [None] * n
+    # the analysis across vehicles, per group of one time base and one step per axis
+    groups: dict[Any, list[int]] = {}
+    for v in np.flatnonzero(active).tolist():
+        key = (int(last_k[v]) + 1, tuple(_steps(scenarios[v])))
+        groups.setdefault(key, []).append(v)
+    for (end, steps), members in groups.items():
+        for c0 in range(0, len(members), ANALYSIS_CHUNK):
+            ix = members[c0 : c0 + ANALYSIS_CHUNK]
+            _analyse(specs, ix, end, steps, t_arr, tr, disturbed, loop_s / n, metrics)
+    return Flight(metrics, tr, active, time.perf_counter() - wall0, loop_s, raised)
+
+
+def _analyse(
+    specs: Sequence[RunSpec],
+    ix: list[int],
+    end: int,
+    steps: Any,
+    t_arr: F64,
+    tr: BatchTrace,
+    disturbed: np.ndarray,
+    wall_s: float,
+    metrics: list[dict[str, Any] | None],
+) -> None:
+    """The records of vehicles ``ix`` (one time base, one step per axis), into ``metrics``."""
+    sel = np.array(ix, dtype=np.intp)
+    arr = {
+        "time_s": t_arr[:end],
+        "angle_rad": tr.angle_rad[:end],
+        "ref_rad": tr.ref_rad[:end],
+        "torque_nm": tr.torque_nm[:end],
+        "sigma": tr.sigma[:end],
+        "alpha": tr.alpha[:end],
+        "saturated": tr.saturated[:end],
+        "rate_rad_s": tr.rate_rad_s[:end],
+    }
+    axes = axes_metrics_batch(steps, arr, sel)
+    # where no disturbance acts the mask is all False: the judge reads that as it
+    # reads no mask (no disturbance deviation)
+    judgements = judge_batch(
+        arr,
+        sel,
+        disturbed=disturbed[:end],
+        thresholds=[specs[v].scenario.judge_thresholds() for v in ix],
+    )
+    for row, v in enumerate(ix):
+        metrics[v] = _record(specs[v], t_arr[:end], axes[row], judgements[row], wall_s)
 
 
 def _record(
-    spec: RunSpec, arr: Mapping[str, Any], disturbed: np.ndarray | None, wall_s: float
+    spec: RunSpec, t: F64, axes: dict[str, Any], judgement: Judgement, wall_s: float
 ) -> dict[str, Any]:
     """The metrics record ``run_metrics`` makes, for the parts a batched run has: the axes
     and the flight judge's verdict (``runner.judge_run`` with the disturbance mask computed
     in the batch, the same booleans as ``runner.disturbed_mask``; no link health in
     lockstep)."""
-    steps = len(arr["time_s"])
-    duration = float(arr["time_s"][-1]) if steps else 0.0
+    steps = len(t)
+    duration = float(t[-1]) if steps else 0.0
     record: dict[str, Any] = {
         **record_head(spec, duration, steps, wall_s),
         "engine": "batch",
-        "axes": axes_metrics(spec.scenario, arr),
+        "axes": axes,
         "link": {"rejected_values": 0},
     }
-    judgement = judge_arrays(
-        arr, disturbed=disturbed, health=None, thresholds=spec.scenario.judge_thresholds()
-    )
     judge_record(record, judgement)
     return record
 
@@ -423,17 +565,19 @@ def simulate_batch(
     results: list[VehicleResult | None] = [None] * len(specs)
     for ix in groups.values():
         flight = fly([specs[v] for v in ix])
-        for v, rec in zip(ix, flight.metrics, strict=True):
-            results[v] = VehicleResult(rec, None, "batch") if rec is not None else _scalar(specs[v])
+        for j, (v, rec) in enumerate(zip(ix, flight.metrics, strict=True)):
+            if rec is not None:
+                results[v] = VehicleResult(rec, None, "batch")
+            elif (exc := flight.raised[j]) is not None:
+                results[v] = VehicleResult(None, f"{type(exc).__name__}: {exc}", "batch")
+            else:
+                results[v] = _scalar(specs[v])
     return [r for r in results if r is not None]
 
 
 def _shape_key(spec: RunSpec) -> Any:
     """Runs with the same key share one batch (one variant, kinematics, ... of the law)."""
-    ctl = make_session(spec).controller
-    prm = getattr(ctl, "params", None)
-    fields = tuple(getattr(prm, f, None) for f in ("variant", "kinematics", "adapt"))
-    return (type(ctl).__name__, fields)
+    return _controller_key(make_session(spec).controller)
 
 
 def _scalar(spec: RunSpec) -> VehicleResult:
