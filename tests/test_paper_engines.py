@@ -59,6 +59,12 @@ def test_a_batch_gives_the_in_process_numbers_and_refiles_a_run_that_leaves_it()
             (WILD, e("aqcsm")),
         ],
         [(_short("paper-nominal-solo"), e("pid")), (_short("paper-disturbance-solo"), e("pid"))],
+        [  # several laws in one batch (one plant for all, each law stepped on its own)
+            (_short("paper-nominal"), e("aqcsm")),
+            (_short("paper-nominal"), e("pid")),
+            (_short("paper-disturbance"), e("smc-bl")),
+            (_short("paper-parametric"), e("aqcsm-tde")),
+        ],
         [  # the study's sensor noise: the batch draws each vehicle's own seeded noise
             (paper.with_noise(_short("paper-nominal")), e("aqcsm-tde")),
             (paper.with_noise(_short("paper-parametric")), e("aqcsm-tde[tuned]")),

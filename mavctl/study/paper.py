@@ -401,16 +401,24 @@ def run_one_inprocess(
 
 
 def batch_key(scenario: Scenario, entry: Entry, control_rate_hz: float) -> Any:
-    """Runs with equal keys can be flown in one batch; None: this run needs the scalar loop
+    """Runs with equal keys can be flown in one batch (one output path and rate; the
+    engine steps each law's runs together inside it); None: this run needs the scalar loop
     (the printed sign wraps the controller, link faults need the message path)."""
-    from mavctl.batch.engine import _shape_key, supports
+    from mavctl.batch.engine import supports
 
     if entry.printed_sign:
         return None
     spec = spec_for(scenario, entry, control_rate_hz)
     if supports(spec) is not None:
         return None
-    return (entry.controller, spec.output, _shape_key(spec))
+    return (spec.output, spec.control_rate_hz, spec.physics_rate_hz)
+
+
+def law_key(scenario: Scenario, entry: Entry, control_rate_hz: float) -> str:
+    """The batched law a run's controller is stepped by (its runs are kept consecutive)."""
+    from mavctl.batch.engine import _shape_key
+
+    return repr(_shape_key(spec_for(scenario, entry, control_rate_hz)))
 
 
 def run_batch(
@@ -554,10 +562,11 @@ def terminate_workers(pool: Executor) -> None:
     pool.shutdown(wait=False, cancel_futures=True)
 
 
-# The batched engine steps N vehicles with numpy at a cost per step that hardly depends on
-# N: on the paper's 5 s scenarios at 1 kHz a batch costs about 3 s of CPU (pid 4.5 s) where
-# one run on the in-process loop costs 0.4-0.6 s (measured from sources). Below this many
-# runs a batch is slower than flying them one by one.
+# The batched engine steps N vehicles with numpy at a cost per step that grows slowly with
+# N: on the paper's 5 s scenarios at 1 kHz the 72 ideal-input runs (five laws) cost 10 s of
+# CPU in one batch, 2 runs of one law about 3 s (pid 4.5 s), where one run on the in-process
+# loop costs 0.4-0.6 s (measured from sources). Below this many runs a batch is slower than
+# flying them one by one.
 BATCH_MIN_RUNS = 10
 
 
@@ -602,7 +611,8 @@ def work_units(config: StudyConfig, tasks: Sequence[tuple[Scenario, Entry]]) -> 
     units: list[list[int]] = []
     for group in groups.values():
         if len(group) >= BATCH_MIN_RUNS:
-            units.append(group)
+            rate = config.control_rate_hz
+            units.append(sorted(group, key=lambda i: (law_key(*tasks[i], rate), i)))
         else:
             singles.extend([i] for i in group)
     return sorted(units, key=len, reverse=True) + singles
