@@ -15,7 +15,12 @@ from mavctl import flags as link_flags
 from mavctl.control.aqcsm import AqcsmParams
 from mavctl.link.faults import TO_VEHICLE
 from mavctl.run.autopilot import Interrupted, ProcedureConfig
-from mavctl.run.control_loop import BridgeSession
+from mavctl.run.control_loop import (
+    AttitudeSetpointSession,
+    BridgeSession,
+    OnboardTargetSession,
+    onboard_target,
+)
 from mavctl.run.runner import (
     judge_record,
     judge_run,
@@ -25,12 +30,9 @@ from mavctl.run.runner import (
     trace_arrays,
 )
 from mavctl.run.vehicle_link import (
-    AttitudeSetpointSession,
-    OnboardTargetSession,
     VehicleFlight,
     ardupilot_torque_limit_nm,
     delay_bounded_alpha_max,
-    onboard_target,
     profile_spec,
     session_options,
     telemetry_ids,

@@ -134,3 +134,33 @@ def test_a_worker_installs_before_its_first_task(tmp_path: Path) -> None:
         [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
     )
     assert "no build for these sources" in out.stdout  # decided, by the worker's own call
+
+
+def test_no_interpreted_class_extends_a_compiled_one() -> None:
+    """mypyc's classes cannot be extended by interpreted ones ("interpreted classes cannot
+    inherit from compiled"): a subclass of a class of a compiled module must live in a
+    compiled module too, or the compiled build fails where the sources pass."""
+    import importlib
+    import inspect
+    import pkgutil
+
+    import mavctl
+    import sitl_plant
+    import tools
+
+    hot = set(accel.HOT_MODULES)
+    found = []
+    for pkg in (mavctl, sitl_plant, tools):
+        for info in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + "."):
+            if info.name in hot:
+                continue
+            module = importlib.import_module(info.name)
+            for name, cls in vars(module).items():
+                if not inspect.isclass(cls) or cls.__module__ != info.name:
+                    continue
+                for base in cls.__mro__[1:]:
+                    if base.__module__ in hot and not getattr(base, "_is_protocol", False):
+                        found.append(
+                            f"{info.name}.{name} extends {base.__module__}.{base.__name__}"
+                        )
+    assert not found, found

@@ -19,14 +19,9 @@ from mavctl.frames import (
     quat_to_rotation_vector,
 )
 from mavctl.link import codec
+from mavctl.run.control_loop import OnboardTargetSession, onboard_target
 from mavctl.run.runner import RunSpec, make_session
-from mavctl.run.vehicle_link import (
-    ARDUCOPTER_SITL_QUAD,
-    OnboardTargetSession,
-    delay_bounded_alpha_max,
-    onboard_target,
-    profile_spec,
-)
+from mavctl.run.vehicle_link import ARDUCOPTER_SITL_QUAD, delay_bounded_alpha_max, profile_spec
 from sitl_plant.scenario import load_scenario
 
 

@@ -16,12 +16,23 @@ whether the last datagram was answered with a command (for the adapter's latency
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 from mavctl.airframe import Airframe, mix_with_limits, motor_outputs_from_thrusts
 from mavctl.control.base import Command, Controller, Measurement, Reference
 from mavctl.errors import PeerError
-from mavctl.frames import Vec3
+from mavctl.frames import (
+    Quat,
+    Vec3,
+    quat_conjugate,
+    quat_from_axis_angle,
+    quat_from_euler_zyx,
+    quat_multiply,
+    quat_normalize,
+    quat_to_rotation_vector,
+)
 from mavctl.link import codec
 from mavctl.link.predict import LatencyPredictor
 from mavctl.link.session import (
@@ -440,3 +451,183 @@ class BridgeSession:
     @reference_at.setter
     def reference_at(self, fn: Callable[[float], Vec3]) -> None:
         self.control.reference_at = fn
+
+
+# --- control loops that answer samples otherwise (mavctl run against an autopilot) ------
+# They live here, beside ControlLoop and BridgeSession, so that the compiled build
+# (mavctl accel) compiles them with their bases: a class compiled by mypyc cannot be
+# extended by an interpreted one.
+
+_IGNORE_BODY_RATES = (
+    codec.ATTITUDE_TARGET_IGNORE_ROLL_RATE
+    | codec.ATTITUDE_TARGET_IGNORE_PITCH_RATE
+    | codec.ATTITUDE_TARGET_IGNORE_YAW_RATE
+)
+
+
+class AttitudeSetpointLoop(ControlLoop):
+    """The yardstick: the vehicle's own attitude controller flies the references. Each
+    sample is answered with the reference attitude as a quaternion SET_ATTITUDE_TARGET
+    (body rates ignored); the controller's torque is recorded but not sent."""
+
+    def encode_command(self, stamp_us: int, time_s: float, cmd: Command, rates: Vec3) -> bytes:
+        ref = self.reference_at(time_s)
+        cfg = self.config
+        thrust = 0.5 if cfg.attitude_thrust is None else cfg.attitude_thrust
+        return self.encoder.encode(
+            codec.SetAttitudeTarget(
+                stamp_us // 1000,
+                quat_from_euler_zyx(ref[0], ref[1], ref[2]),
+                (0.0, 0.0, 0.0),
+                thrust,
+                _IGNORE_BODY_RATES,
+                cfg.target_system,
+                cfg.target_component,
+            )
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class OnboardTarget:
+    """What ArduCopter does with a body-rate SET_ATTITUDE_TARGET (AC_AttitudeControl's
+    ``input_rate_bf_roll_pitch_yaw`` with rate feed-forward, ATC_RATE_FF_ENAB = 1): the
+    rate is slewed by the acceleration limits ATC_ACCEL_*_MAX and *integrated into an
+    attitude target*; the rate loop is then fed that rate plus ATC_ANG_*_P x (target -
+    attitude). A body rate is not passed to the rate loop as it is."""
+
+    angle_p_1_s: Vec3  # ATC_ANG_RLL_P, ATC_ANG_PIT_P, ATC_ANG_YAW_P
+    accel_max_rad_s2: Vec3 | None  # ATC_ACCEL_*_MAX; None: no slew
+
+
+def onboard_target(params: dict[str, float]) -> OnboardTarget | None:
+    """The onboard attitude target model, from the vehicle's parameters; None when its
+    rate feed-forward is off (the target is then moved by the rate alone, with no feed-
+    forward: not modelled)."""
+    if params.get("ATC_RATE_FF_ENAB", 1.0) < 0.5:
+        return None
+    p = (
+        params.get("ATC_ANG_RLL_P", 4.5),
+        params.get("ATC_ANG_PIT_P", 4.5),
+        params.get("ATC_ANG_YAW_P", 4.5),
+    )
+    names = ("ATC_ACCEL_R_MAX", "ATC_ACCEL_P_MAX", "ATC_ACCEL_Y_MAX")
+    acc = tuple(math.radians(params.get(n, 0.0) / 100.0) for n in names)
+    return OnboardTarget(p, (acc[0], acc[1], acc[2]) if all(a > 0.0 for a in acc) else None)
+
+
+class OnboardTargetLoop(ControlLoop):
+    """Body rates for ArduCopter that make its rate loop see the rate the torque mapping
+    means (``w + tau / (I bw)``, the P rate loop the mapping inverts).
+
+    ArduCopter integrates each body rate it is sent into its own attitude target and adds
+    ATC_ANG_P x (target - attitude) to it: sent as they are, the rate setpoints made the
+    vehicle add a hidden integral of the controller's torque (4.5 /s) to it. This session
+    keeps a copy of that target (integrating what it sends, slewed as the vehicle slews
+    it, from the level attitude the vehicle was holding at hand-over) and sends
+    ``w_sp = w + tau / (I bw) - ATC_ANG_P x (target - attitude)``, so the onboard angle
+    term cancels; the target's error itself stays a first-order filter of the torque."""
+
+    onboard: OnboardTarget | None = None
+    onboard_q: Quat | None = None  # the modelled onboard target (FRD -> NED)
+    _sent_rate: Vec3 = (0.0, 0.0, 0.0)  # the rate after the vehicle's slew
+    _sent_us: int | None = None
+
+    def start_target(self, q0: Quat) -> None:
+        self.onboard_q = q0
+        self._sent_rate = (0.0, 0.0, 0.0)
+        self._sent_us = None
+
+    def encode_command(self, stamp_us: int, time_s: float, cmd: Command, rates: Vec3) -> bytes:
+        model, q_t, meas = self.onboard, self.onboard_q, self.last_measurement
+        if model is None or q_t is None or meas is None:
+            return super().encode_command(stamp_us, time_s, cmd, rates)
+        # the target as it stands, the last rate having acted since it was sent
+        if self._sent_us is not None:
+            dt = max(0.0, (stamp_us - self._sent_us) * 1e-6)
+            w = self._sent_rate
+            n = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+            if n > 0.0 and dt > 0.0:
+                q_t = quat_normalize(quat_multiply(q_t, quat_from_axis_angle(w, n * dt)))
+        q_meas = quat_from_euler_zyx(meas.roll_rad, meas.pitch_rad, meas.yaw_rad)
+        err = quat_to_rotation_vector(quat_multiply(quat_conjugate(q_meas), q_t))
+        inertia = self.airframe.inertia_diag()
+        bw = self.config.rate_loop_bandwidth_rad_s
+        kp = model.angle_p_1_s
+        tq = cmd.torque_frd_nm
+        want = [rates[i] + tq[i] / (inertia[i] * bw[i]) - kp[i] * err[i] for i in range(3)]
+        acc = model.accel_max_rad_s2
+        period_s = 1.0 / self.config.control_rate_hz
+        if acc is not None:  # the vehicle slews it so: keep the copy true
+            for i in range(3):
+                step = acc[i] * period_s
+                want[i] = self._sent_rate[i] + max(-step, min(step, want[i] - self._sent_rate[i]))
+        self.onboard_q, self._sent_us = q_t, stamp_us
+        self._sent_rate = (want[0], want[1], want[2])
+        thrust = self.config.attitude_thrust
+        if thrust is None:
+            thrust = self.hover_thrust_n / (4.0 * self.airframe.motor_max_thrust_n)
+        return self.encoder.encode(
+            codec.SetAttitudeTarget(
+                stamp_us // 1000,
+                (1.0, 0.0, 0.0, 0.0),
+                self._sent_rate,
+                thrust,
+                codec.ATTITUDE_TARGET_IGNORE_ATTITUDE,
+                self.config.target_system,
+                self.config.target_component,
+            )
+        )
+
+
+class OnboardTargetSession(BridgeSession):
+    """The bridge session whose control loop is ``OnboardTargetLoop``; ``onboard``,
+    ``onboard_q`` and ``start_target`` are the loop's."""
+
+    control: OnboardTargetLoop
+
+    def _make_control(
+        self,
+        config: SessionConfig,
+        controller: Controller,
+        reference_at: Callable[[float], Vec3],
+        airframe: Airframe,
+        torque_limit_nm: Vec3,
+        encoder: codec.Encoder,
+        reference_rate_at: Callable[[float], Vec3] | None,
+    ) -> ControlLoop:
+        return OnboardTargetLoop(
+            config, controller, reference_at, airframe, torque_limit_nm, encoder, reference_rate_at
+        )
+
+    @property
+    def onboard(self) -> OnboardTarget | None:
+        return self.control.onboard
+
+    @onboard.setter
+    def onboard(self, model: OnboardTarget | None) -> None:
+        self.control.onboard = model
+
+    @property
+    def onboard_q(self) -> Quat | None:
+        return self.control.onboard_q
+
+    def start_target(self, q0: Quat) -> None:
+        self.control.start_target(q0)
+
+
+class AttitudeSetpointSession(BridgeSession):
+    """The bridge session of the yardstick (``AttitudeSetpointLoop``)."""
+
+    def _make_control(
+        self,
+        config: SessionConfig,
+        controller: Controller,
+        reference_at: Callable[[float], Vec3],
+        airframe: Airframe,
+        torque_limit_nm: Vec3,
+        encoder: codec.Encoder,
+        reference_rate_at: Callable[[float], Vec3] | None,
+    ) -> ControlLoop:
+        return AttitudeSetpointLoop(
+            config, controller, reference_at, airframe, torque_limit_nm, encoder, reference_rate_at
+        )
