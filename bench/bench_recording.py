@@ -27,7 +27,8 @@ from pathlib import Path
 from typing import Any
 
 from mavctl.link.session import BridgeSession
-from mavctl.recording import TRUTH_RATE_HZ, Recorder
+from mavctl.recording import TRUTH_RATE_HZ
+from mavctl.recording.recorder import Recorder
 from mavctl.run.runner import RunSpec, make_session
 from mavctl.run.sitl import run_sitl
 from sitl_plant.scenario import load_scenario

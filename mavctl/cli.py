@@ -45,7 +45,10 @@ from mavctl.link import options as link_options
 from mavctl.link.faults import TO_VEHICLE, FaultInjector
 from mavctl.link.session import OUTPUTS, BridgeSession
 from mavctl.link.transport import Endpoint, TransportError, parse_endpoint
-from mavctl.recording import TRUTH_RATE_HZ, Recorder, RecordingError, RunRecording, build_manifest
+from mavctl.recording import TRUTH_RATE_HZ, RecordingError
+from mavctl.recording.folder import RunRecording
+from mavctl.recording.manifest import build_manifest
+from mavctl.recording.recorder import Recorder
 from mavctl.run.autopilot import PROFILES
 from mavctl.run.runner import (
     LATENCY_COMPENSATION,

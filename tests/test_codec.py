@@ -123,3 +123,54 @@ def test_finite() -> None:
     assert codec.finite(1.0, -2.0)
     assert not codec.finite(1.0, math.nan)
     assert not codec.finite(math.inf)
+
+
+def _datagram() -> tuple[bytes, list[bytes]]:
+    """Three frames back to back (two senders; the last one marked signed) and the frames."""
+    a = codec.Encoder(1, 1).encode(codec.Attitude(7, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0))
+    b = codec.Encoder(2, 9).encode(codec.SystemTime(5, 42))
+    c = bytearray(codec.Encoder(3, 4).encode(codec.Statustext(6, "hello")))
+    c[2] |= codec.INCOMPAT_SIGNED
+    c += bytes(range(codec.SIGNATURE_LEN))  # framing only: no CRC or signature is checked
+    frames = [a, b, bytes(c)]
+    return b"".join(frames), frames
+
+
+def test_the_frame_iterator_gives_each_whole_frame_and_its_header() -> None:
+    data, frames = _datagram()
+    got = list(codec.iter_frames(data))
+    assert [data[f.start : f.end] for f in got] == frames
+    decoded = codec.Decoder().feed(frames[0] + frames[1])
+    for f, r in zip(got, decoded, strict=False):
+        assert (f.msgid, f.seq, f.sysid, f.compid) == (r.msgid, r.seq, r.sysid, r.compid)
+    assert got[2].msgid == codec.message_id(codec.Statustext)
+    assert [f.payload_len for f in got] == [fr[1] for fr in frames]
+    assert [codec.frame_length(data, f.start) for f in got] == [len(fr) for fr in frames]
+
+
+@given(st.integers(0, 200), st.binary(max_size=40))
+@settings(max_examples=200, deadline=None)
+def test_the_frame_iterator_stops_where_no_whole_frame_starts(cut: int, tail: bytes) -> None:
+    data, frames = _datagram()
+    head = data[: min(cut, len(data))]
+    got = list(codec.iter_frames(head + tail))
+    whole = 0
+    for fr in frames:  # the frames wholly inside the cut are always found
+        if whole + len(fr) > len(head):
+            break
+        whole += len(fr)
+    assert sum(f.end - f.start for f in got) >= whole
+    ends = [f.end for f in got]
+    assert ends == sorted(ends) and all(e <= len(head) + len(tail) for e in ends)
+    assert [f.start for f in got] == [0, *ends][: len(got)]  # back to back from the start
+
+
+def test_frame_length_reads_the_header_only() -> None:
+    v1 = bytes([codec.MAGIC_V1, 9, 0, 1, 1, 0]) + bytes(9) + b"\x00\x00"
+    data, frames = _datagram()
+    assert codec.frame_length(v1, 0) == len(v1)
+    assert codec.frame_length(frames[2], 0) == len(frames[2])  # the signature counted
+    assert codec.frame_length(frames[0][:3], 0) == len(frames[0])  # may run past the end
+    assert codec.frame_length(b"\x00" + frames[0], 0) == 0  # no magic byte there
+    assert codec.frame_length(frames[0][:2], 0) == 0  # a header cut short
+    assert codec.frame_length(data, len(data)) == 0

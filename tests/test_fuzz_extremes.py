@@ -30,7 +30,7 @@ from test_fuzz import (
 )
 
 from mavctl.link import codec
-from mavctl.recording import Recorder
+from mavctl.recording.recorder import Recorder
 from mavctl.run.runner import RunSpec, make_session
 from sitl_plant.scenario import load_scenario
 

@@ -403,7 +403,7 @@ def test_one_bad_highres_imu_from_a_stranger_does_not_kill_the_recorder(tmp_path
     raise struct.error in the writer and lose the rest of the recording."""
     import struct
 
-    from mavctl.recording import Recorder
+    from mavctl.recording.recorder import Recorder
     from mavctl.run.runner import RunSpec, make_session
 
     payload = struct.pack("<Q", 2**63) + bytes(8)

@@ -16,7 +16,7 @@ from typing import Any
 
 import pytest
 
-from mavctl.recording import CHANNELS
+from mavctl.recording.channels import CHANNELS
 
 pytest.importorskip("foxglove", reason="the live view needs foxglove-sdk (the test extra)")
 from mavctl.recording.live import SUBPROTOCOL, FoxgloveLive

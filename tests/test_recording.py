@@ -29,14 +29,9 @@ from mcap.stream_reader import StreamReader
 from mavctl.cli import main as cli_main
 from mavctl.link import codec
 from mavctl.link.session import BridgeSession
-from mavctl.recording import (
-    CHANNELS,
-    MCAP_NAME,
-    TLOG_NAME,
-    TRUTH_RATE_HZ,
-    Recorder,
-    RecordingError,
-)
+from mavctl.recording import MCAP_NAME, TLOG_NAME, TRUTH_RATE_HZ, RecordingError
+from mavctl.recording.channels import CHANNELS
+from mavctl.recording.recorder import Recorder
 from mavctl.recording.recover import recover
 from mavctl.run.runner import RunSpec, make_session
 from mavctl.run.sitl import run_sitl
@@ -563,9 +558,9 @@ def test_a_chunk_closes_at_its_size_bound_whatever_the_clock(
 ) -> None:
     """A recorder whose clock never reaches the next flush still closes chunks by size,
     so a fast loop cannot pile a whole run into one unwritten chunk."""
-    from mavctl import recording
+    from mavctl.recording import encoder
 
-    monkeypatch.setattr(recording, "CHUNK_BYTES", 200_000)
+    monkeypatch.setattr(encoder, "CHUNK_BYTES", 200_000)
     folder = tmp_path / "run"
     rec = Recorder(folder, flush_interval_s=1e9, clock=lambda: 0.0, in_process=True)
     _fly(folder, _scenario(tmp_path, 2.0), rec)

@@ -44,7 +44,7 @@ from mavctl.judge import verdict_line
 from mavctl.link import codec
 from tools.attitude_view import AttitudeView, attitude_view
 from tools.logtypes import COPTER_MODES, FlightLog, LogError, read_log
-from tools.tlog import MAGIC_V1, MAGIC_V2, TIMESTAMP_BYTES
+from tools.tlog import TIMESTAMP_BYTES
 
 FloatArray = npt.NDArray[np.float64]
 Address = tuple[str, int]
@@ -88,12 +88,8 @@ def tlog_datagrams(log: FlightLog, data: bytes) -> list[Datagram]:
     out = []
     for ofs, t, name in rows:
         at = ofs + TIMESTAMP_BYTES
-        magic = data[at]
-        if magic == MAGIC_V1:
-            n = data[at + 1] + 8
-        elif magic == MAGIC_V2:
-            n = data[at + 1] + (25 if data[at + 2] & 1 else 12)
-        else:  # pragma: no cover - the reader only lists frames
+        n = codec.frame_length(data, at)
+        if not n:  # pragma: no cover - the reader only lists frames
             continue
         out.append(Datagram(t, data[at : at + n], name))
     return out

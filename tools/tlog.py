@@ -29,6 +29,7 @@ import numpy as np
 import numpy.typing as npt
 from pymavlink.dialects.v20 import ardupilotmega as _dialect
 
+from mavctl.link.codec import frame_length
 from tools import timebase
 from tools.logtypes import (
     DEFAULT_MAX_BYTES,
@@ -49,7 +50,6 @@ MAGIC_V1 = 0xFE
 MAGIC_V2 = 0xFD
 MAGICS = frozenset((MAGIC_V1, MAGIC_V2))
 TIMESTAMP_BYTES = 8
-SIGNATURE_BYTES = 13
 MAX_CLOCK_JUMP_S = 3 * 24 * 3600.0
 """A forward jump of the reception clock larger than this starts a new segment."""
 BACKWARD_JUMP_S = 1.0
@@ -148,23 +148,12 @@ class _Frames:
     damage: list[Damage]
 
 
-def _frame_length(data: bytes, at: int) -> int:
-    """Length of the MAVLink frame starting at ``at`` (0 if there is no frame start)."""
-    magic = data[at]
-    if magic == MAGIC_V1:
-        return data[at + 1] + 8
-    if magic == MAGIC_V2:
-        signed = data[at + 2] & 1
-        return data[at + 1] + 12 + (SIGNATURE_BYTES if signed else 0)
-    return 0
-
-
 def _frame_is_valid(data: bytes, ofs: int, specs: Mapping[int, _MessageSpec]) -> bool:
     """Full check of one candidate (timestamp + frame) during resynchronisation."""
     frame = ofs + TIMESTAMP_BYTES
     if frame + 8 > len(data):
         return False
-    flen = _frame_length(data, frame)
+    flen = frame_length(data, frame)
     if not flen or frame + flen > len(data):
         return False
     (stamp_us,) = struct.unpack_from(">Q", data, ofs)
@@ -207,12 +196,8 @@ def _walk(
     ofs = start
     while ofs + TIMESTAMP_BYTES + 8 <= stop:
         at = ofs + TIMESTAMP_BYTES
-        magic = data[at]
-        if magic == MAGIC_V1:
-            flen = data[at + 1] + 8
-        elif magic == MAGIC_V2:
-            flen = data[at + 1] + (25 if data[at + 2] & 1 else 12)
-        else:
+        flen = frame_length(data, at)
+        if not flen:
             nxt = min(_resync(data, ofs, specs), stop)
             damage.append(Damage(ofs, nxt - ofs, "garbage", "no MAVLink frame here"))
             ofs = nxt
@@ -279,7 +264,7 @@ def parse_tlog(data: bytes, *, path: str = "<bytes>", max_frames: int = 50_000_0
             pos = max(int(offsets[i]) + 1, scanned_to)
             while pos < stop:
                 pos = _resync(data, pos, specs)
-                length = _frame_length(data, pos + TIMESTAMP_BYTES) if pos < stop else 0
+                length = frame_length(data, pos + TIMESTAMP_BYTES) if pos < stop else 0
                 if not length or pos + TIMESTAMP_BYTES + length > stop:
                     break
                 extra_offsets.append(pos)

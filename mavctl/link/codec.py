@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import math
 import struct
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import fastcrc
 from pymavlink.dialects.v20 import common as _dialect
@@ -504,6 +504,63 @@ def frame_crc_ok(data: bytes | bytearray | memoryview, start: int, msgid: int) -
         return False
     crc = _crc16(_BYTE[extra], _crc16(bytes(data[start + 1 : end - 2])))
     return crc == (data[end - 2] | (data[end - 1] << 8))
+
+
+def frame_length(data: bytes | bytearray | memoryview, at: int) -> int:
+    """Bytes of the MAVLink frame that starts at ``data[at]``, read from its header alone
+    (header, payload, CRC and a signed MAVLink 2 frame's signature): 0 when no magic byte
+    is there or its header is cut short. The frame itself may run past the end of ``data``;
+    its CRC is not checked (``frame_crc_ok``)."""
+    n = len(data)
+    if at >= n:
+        return 0
+    magic = data[at]
+    if magic == MAGIC_V2:
+        if at + 3 > n:
+            return 0
+        signed = data[at + 2] & INCOMPAT_SIGNED
+        return HEADER_V2_LEN + data[at + 1] + 2 + (SIGNATURE_LEN if signed else 0)
+    if magic == MAGIC_V1:
+        if at + 2 > n:
+            return 0
+        return data[at + 1] + 8
+    return 0
+
+
+class FrameAt(NamedTuple):
+    """Where one whole MAVLink 2 frame lies in a buffer (``data[start:end]``, signature
+    included) and its header's fields."""
+
+    start: int
+    end: int
+    msgid: int
+    payload_len: int  # as sent: MAVLink 2 drops the payload's trailing zeros
+    seq: int
+    sysid: int
+    compid: int
+
+
+def iter_frames(data: bytes | bytearray | memoryview, start: int = 0) -> Iterator[FrameAt]:
+    """The whole MAVLink 2 frames lying back to back in ``data`` from ``start``.
+
+    It stops at the first position that does not start one (a MAVLink 1 frame, damage, a
+    frame cut short, the end): the rest, from the last frame's ``end``, is the caller's
+    (``Decoder`` finds what is valid in it). CRCs are not checked (``frame_crc_ok``).
+    The one framing loop of the readers that skip the dataclasses (the recorder)."""
+    n = len(data)
+    i = start
+    while i < n:
+        if data[i] != MAGIC_V2 or i + HEADER_V2_LEN > n:
+            return
+        plen = data[i + 1]
+        end = i + HEADER_V2_LEN + plen + 2
+        if data[i + 2] & INCOMPAT_SIGNED:
+            end += SIGNATURE_LEN
+        if end > n:
+            return
+        msgid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+        yield FrameAt(i, end, msgid, plen, data[i + 4], data[i + 5], data[i + 6])
+        i = end
 
 
 def payload_struct(msgid: int) -> struct.Struct | None:

@@ -67,9 +67,9 @@ class RefusalNotice(logging.Filter):
 
 
 class FoxgloveLive:
-    """A ``mavctl.recording.LiveSink`` backed by a foxglove-sdk WebSocket server.
+    """A ``mavctl.recording.batch.LiveSink`` backed by a foxglove-sdk WebSocket server.
 
-    The recording's channels (``mavctl.recording.CHANNELS``, or ``channels``) are created
+    The recording's channels (``mavctl.recording.channels.CHANNELS``, or ``channels``) are created
     first and the server started after them; ``add_channel`` returns the existing channel
     of a topic (and creates any other)."""
 
@@ -88,7 +88,7 @@ class FoxgloveLive:
                 "the live view needs the foxglove-sdk package: pip install 'mavctl[live]'"
             ) from None
         if channels is None:
-            from mavctl.recording import CHANNELS
+            from mavctl.recording.channels import CHANNELS
 
             channels = CHANNELS
         self._foxglove = foxglove

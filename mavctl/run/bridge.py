@@ -92,7 +92,7 @@ class BridgeResult:
 
 
 class LinkRecorder(Protocol):
-    """What the service tells a recorder (``mavctl.recording.Recorder``); all cheap calls."""
+    """What the service tells a recorder (``mavctl.recording.recorder.Recorder``): cheap calls."""
 
     def on_rx(self, datagram: bytes, t_s: float) -> None: ...
 
