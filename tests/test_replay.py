@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -12,9 +13,11 @@ from pymavlink.dialects.v20 import ardupilotmega
 from mavctl.control.base import Measurement, Reference
 from mavctl.frames import wrap_pi
 from mavctl.link import codec
+from tests.shared_logs import SOLO, TLOG, needs
 from tools.attitude_view import attitude_view
 from tools.logtypes import read_log
 from tools.replay import (
+    Datagram,
     OpenLoopRecorder,
     datagrams_for,
     main,
@@ -23,11 +26,8 @@ from tools.replay import (
     select,
 )
 
-LOGS = Path(__file__).resolve().parents[1].parent / "shared" / "flightlogs"
-SOLO = LOGS / "solo_opensolo-4.0.1_guided_yaw_turns.BIN"
-TLOG = LOGS / "arducopter-3.3dev_quad_flight.tlog"
-needs_solo = pytest.mark.skipif(not SOLO.is_file(), reason=f"shared log {SOLO} not present")
-needs_tlog = pytest.mark.skipif(not TLOG.is_file(), reason=f"shared log {TLOG} not present")
+needs_solo = needs(SOLO)
+needs_tlog = needs(TLOG)
 SLICE_START_S = 15.0
 SLICE_S = 5.0
 RECEIVE_TIMEOUT_S = 10.0  # a bound on a failure, never a wait for success
@@ -50,7 +50,7 @@ class _Collector(asyncio.DatagramProtocol):
             self.done.set()
 
 
-async def _receive_replay(chosen: list, *, listen: bool = False) -> list[bytes]:  # type: ignore[type-arg]
+async def _receive_replay(chosen: Sequence[Datagram], *, listen: bool = False) -> list[bytes]:
     loop = asyncio.get_running_loop()
     transport, proto = await loop.create_datagram_endpoint(
         lambda: _Collector(len(chosen)), local_addr=("127.0.0.1", 0)

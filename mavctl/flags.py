@@ -1,8 +1,11 @@
-"""Command-line options for link faults and signing, shared by ``mavctl`` and ``sitl-plant``.
+"""The command-line flags for link faults and signing, shared by ``mavctl`` and ``sitl-plant``.
 
 Both programs take the same flags, so ``mavctl sitl`` hands its own to the plant it
-starts (``forward_arguments``): the plant then injects the faults of the telemetry
-direction and signs with the same key, the bridge the command direction.
+starts (``forward_fault_arguments``): the plant then injects the faults of the telemetry
+direction and signs with the same key, the bridge the command direction. The fault model
+and the signing they configure are the wire's (``mavctl.link.faults``,
+``mavctl.link.signing``); this module is the argparse side of them, beside the two
+command lines and below both.
 """
 
 from __future__ import annotations
@@ -220,15 +223,7 @@ def forward_fault_arguments(args: argparse.Namespace) -> list[str]:
 def forward_arguments(args: argparse.Namespace) -> list[str]:
     """The same link and signing flags, for a plant started by hand (the key file path or
     the passphrase on its command line: ``mavctl sitl`` does not use this)."""
-    out: list[str] = []
-    for flag, name in FAULT_FLAGS.items():
-        value = getattr(args, f"link_{name}", None)
-        if value is not None:
-            out += [flag, repr(float(value))]
-    for w in args.outage:
-        out += ["--outage", w]
-    if args.link_seed is not None:
-        out += ["--link-seed", str(args.link_seed)]
+    out = forward_fault_arguments(args)
     if args.signing_key is not None:
         out += ["--signing-key", str(args.signing_key)]
     if args.signing_passphrase is not None:
