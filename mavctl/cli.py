@@ -769,7 +769,7 @@ def _main(argv: list[str]) -> int:
 
         return tune_main(argv[1:])
     if argv and argv[0] == "compare":
-        from tools.compare import main as compare_main
+        from tools.compare.command import main as compare_main
 
         return compare_main(argv[1:])
     if argv and argv[0] == "plot":

@@ -11,15 +11,11 @@ import pytest
 from sitl_plant.scenario import load_scenario
 from sitl_plant.vehicle import plant_params_for
 from tests.shared_logs import SOLO, needs
-from tools.compare import (
-    PlantConstants,
-    constants_from_json,
-    default_constants,
-    load_window,
-    main,
-    run_compare,
-    simulate,
-)
+from tools.compare.command import main
+from tools.compare.comparison import run_compare
+from tools.compare.constants import PlantConstants, constants_from_json, default_constants
+from tools.compare.simulation import simulate
+from tools.compare.window import load_window
 from tools.fit import BOUNDS, fit_plant
 from tools.logtypes import FlightLog
 

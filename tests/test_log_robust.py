@@ -19,9 +19,16 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from tests.shared_logs import AC32, SOLO, TLOG, need
-from tools import compare, logcli, replay, synthlog
+from tools import logcli, replay, synthlog
 from tools.anomalies import find_anomalies
 from tools.attitude_view import attitude_view
+from tools.compare import CompareError
+from tools.compare.command import main as compare_main
+from tools.compare.constants import default_constants
+from tools.compare.scenario import scenario_for, write_scenario_toml
+from tools.compare.simulation import controller_options
+from tools.compare.tracking import logged_tracking, tracking_metrics
+from tools.compare.window import load_window
 from tools.dataflash import parse_dataflash
 from tools.logtypes import FlightLog, LogError, read_log
 from tools.manoeuvres import LowRateError, airborne_evidence, airborne_mask, find_manoeuvres
@@ -105,21 +112,21 @@ def test_low_rate_attitude_is_refused(tmp_path: Path, capsys: pytest.CaptureFixt
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "1.5 Hz" in err[0]
     out = tmp_path / "cmp"
-    assert compare.main([str(p), "--manoeuvre", "1", "--out", str(out), "--quiet"]) == 2
+    assert compare_main([str(p), "--manoeuvre", "1", "--out", str(out), "--quiet"]) == 2
     assert "below the 5 Hz" in capsys.readouterr().err
 
 
 def test_old_parameter_names_are_mapped() -> None:
     flight = synthlog.old_param_flight()
     log = parse_dataflash(synthlog.dataflash_bytes(flight))
-    opts = compare.controller_options("pid", log.params)
+    opts = controller_options("pid", log.params)
     assert opts["ATC_RAT_RLL_P"] == pytest.approx(0.15 * 0.9)  # X frame: ArduCopter's 0.9
     assert opts["ATC_RAT_RLL_IMAX"] == pytest.approx(2000.0 / 4500.0)
     assert opts["ATC_ANG_YAW_P"] == pytest.approx(4.5)
     assert opts["ATC_ACCEL_R_MAX"] == opts["ATC_ACCEL_P_MAX"] == 126000.0
     assert opts["ATC_ACCEL_Y_MAX"] == 36000.0
     assert not [k for k in opts if not k.startswith("ATC_")]
-    assert compare.default_constants(log).airframe_name.startswith("quad x")
+    assert default_constants(log).airframe_name.startswith("quad x")
 
 
 def test_validation_gate_withholds_ratios(
@@ -131,14 +138,14 @@ def test_validation_gate_withholds_ratios(
     args = [str(p), "--manoeuvre", "1", "--out", str(out), "--transport", "inprocess"]
     args += ["--rate-hz", "100", "--controllers", "pid", "--no-figures", "--quiet"]
     args += ["--allow-failed"]  # the judge may fail the flight (exit 3); the gate is tested
-    assert compare.main(args) == 1
+    assert compare_main(args) == 1
     text = capsys.readouterr()
     assert "ABOVE 3 deg" in text.out and "no ratios" in text.err
     assert "not a Solo log" in text.err
     rec = json.loads((out / "compare.json").read_text())
     assert rec["validation"]["gate"]["passed"] is False
     assert rec["controllers"]["pid"]["iae_vs_logged_pid"] is None
-    assert compare.main([*args, "--force"]) == 1
+    assert compare_main([*args, "--force"]) == 1
     rec = json.loads((out / "compare.json").read_text())
     assert rec["controllers"]["pid"]["iae_vs_logged_pid"] is not None
 
@@ -148,9 +155,9 @@ def test_compare_numbers_manoeuvres_like_log_manoeuvres(tmp_path: Path) -> None:
     log = parse_dataflash(synthlog.dataflash_bytes(flight))
     listed = find_manoeuvres(attitude_view(log))
     for n, m in enumerate(listed, 1):
-        assert compare.load_window(log, n).manoeuvre == m
-    with pytest.raises(compare.CompareError, match="is a yaw manoeuvre, not roll"):
-        compare.load_window(log, 1, axis="roll")
+        assert load_window(log, n).manoeuvre == m
+    with pytest.raises(CompareError, match="is a yaw manoeuvre, not roll"):
+        load_window(log, 1, axis="roll")
 
 
 # ---------------------------------------------------------------------------------------
@@ -237,19 +244,19 @@ def _every_command(path: Path, tmp: Path, *, fly: bool = True) -> None:
     if fly:
         cargs = [str(path), "--manoeuvre", "1", "--out", str(tmp / "cmp"), "--transport"]
         cargs += ["inprocess", "--rate-hz", "50", "--controllers", "pid", "--no-figures"]
-        assert compare.main([*cargs, "--quiet"]) in (0, 1, 2)
+        assert compare_main([*cargs, "--quiet"]) in (0, 1, 2)
         return
     try:
         log = read_log(path)
-        window = compare.load_window(log, 1)
-    except (LogError, compare.CompareError):
+        window = load_window(log, 1)
+    except (LogError, CompareError):
         return
-    compare.write_scenario_toml(
-        compare.scenario_for(window, "command", 50.0, compare.default_constants(log), "motors"),
+    write_scenario_toml(
+        scenario_for(window, "command", 50.0, default_constants(log), "motors"),
         tmp / "s.toml",
         str(path),
     )
-    compare.tracking_metrics(window, compare.logged_tracking(window))
+    tracking_metrics(window, logged_tracking(window))
 
 
 @functools.cache

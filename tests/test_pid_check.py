@@ -29,7 +29,7 @@ def test_compare_outputs_reports_correlation_and_gain() -> None:
 @needs(SOLO)
 def test_rate_loop_matches_the_logged_outputs_on_a_yaw_turn() -> None:
     from mavctl.control.pid import PidGains
-    from tools.compare import load_window
+    from tools.compare.window import load_window
     from tools.logtypes import read_log
     from tools.pid_check import logged_outputs, rate_loop_outputs
 

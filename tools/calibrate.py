@@ -12,7 +12,8 @@ from dataclasses import replace
 from pathlib import Path
 
 from mavctl import calibration
-from tools.compare import default_constants, load_window
+from tools.compare.constants import default_constants
+from tools.compare.window import load_window
 from tools.fit import fit_plant
 from tools.logtypes import read_log
 

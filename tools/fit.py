@@ -22,14 +22,10 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from tools.compare import (
-    AXES_INDEX,
-    DEG,
-    CompareError,
-    PlantConstants,
-    Window,
-    simulate,
-)
+from tools.compare import DEG, CompareError
+from tools.compare.constants import PlantConstants
+from tools.compare.simulation import simulate
+from tools.compare.window import AXES_INDEX, Window
 
 FloatArray = npt.NDArray[np.float64]
 FITTED = ("yaw_torque_per_thrust_m", "motor_time_constant_s")

@@ -152,7 +152,7 @@ def closed_loop_outputs(
 def pid_check(window: Any, constants: Any, params: Mapping[str, float]) -> dict[str, Any]:
     """Open- and closed-loop comparison of the emulated with the logged outputs, per axis."""
     from mavctl.airframe import normalised_full_scale_nm
-    from tools.compare import simulate
+    from tools.compare.simulation import simulate
 
     gains = PidGains.from_params({k: float(v) for k, v in params.items() if k.startswith("ATC_")})
     t_open, emu_open = open_loop_outputs(window, gains)

@@ -24,17 +24,11 @@ from typing import Any
 
 import numpy as np
 
-from tools.compare import (
-    DEG,
-    CompareError,
-    default_constants,
-    load_window,
-    logged_tracking,
-    resolve_reference,
-    sim_tracking,
-    simulate,
-    tracking_metrics,
-)
+from tools.compare import DEG, CompareError
+from tools.compare.constants import default_constants
+from tools.compare.simulation import resolve_reference, simulate
+from tools.compare.tracking import logged_tracking, sim_tracking, tracking_metrics
+from tools.compare.window import load_window
 from tools.logtypes import read_log
 from tools.manoeuvres import SETTLE_S
 
