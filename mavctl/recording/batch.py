@@ -22,7 +22,9 @@ class LiveSink(Protocol):
 #   rows: the new Trace rows, one list per column (time_s, angle_rad, ref_rad, torque_nm,
 #         sigma, sigma_dot, alpha, saturated) and the new latency_s entries
 #   snap: the session at the tick (state, stale, stale_events, error, first_sample_us,
-#         missed_periods, stale_samples_skipped, rejected_values, decoder stats) or None
+#         missed_periods, stale_samples_skipped, rejected_values, decoder stats, health
+#         events, their count[, the command's events since the last batch: (kind, text,
+#         perf_counter s)]) or None
 Batch = tuple[
     list[tuple[bytes, float]],
     list[tuple[list[bytes], float]],

@@ -503,6 +503,11 @@ class Encoder:
         if error and self._state != "error":
             self._add_event("error", error)
             self._state = "error"
+        if len(snap) > 11:  # the command's own events (Recorder.on_event), at their time
+            for kind, text, t in snap[11]:
+                log_ns = int((t + self._unix_offset_s) * 1e9)
+                event = _event(kind, text, None, self._vehicle_us)
+                self._pending.append((log_ns, log_ns, self._ch_event, event))
 
     def _link_stats(self, snap: tuple[Any, ...], now: float) -> None:
         dt = now - self._last_stats

@@ -99,6 +99,7 @@ class Recorder:
         self.compression = mcap.compression or "none"
         self._rx: list[tuple[bytes, float]] = []
         self._tx: list[tuple[list[bytes], float]] = []
+        self._events: list[tuple[str, str, float]] = []  # on_event's, for the next batch
         self._trace_cursor = 0
         self._latency_cursor = 0
         self._encoder: Encoder | None = None
@@ -158,6 +159,11 @@ class Recorder:
     def on_tx(self, datagrams: list[bytes], t_s: float) -> None:
         self._tx.append((datagrams, t_s))
 
+    def on_event(self, kind: str, text: str, t_s: float) -> None:
+        """An event of the command around the flight (``mavctl run``'s procedure steps) at
+        ``t_s`` (the recorder's clock): written to ``/events`` with the next batch."""
+        self._events.append((kind, text, t_s))
+
     # --- the timer ---------------------------------------------------------------------
 
     def on_timer(self, session: BridgeSession) -> None:
@@ -166,6 +172,7 @@ class Recorder:
         if self.error is not None or self.closed:
             self._rx.clear()
             self._tx.clear()
+            self._events.clear()
             return
         batch = self._batch(session)
         if self._encoder is not None:
@@ -226,4 +233,8 @@ class Recorder:
                 tr.saturated[start:end],
                 tr.latency_s[lat_start:lat_end],
             )
-        return rx, tx, rows, _snapshot(session), self._clock()
+        snap = _snapshot(session)
+        if self._events:
+            events, self._events = self._events, []
+            snap += (events,)
+        return rx, tx, rows, snap, self._clock()
