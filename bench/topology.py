@@ -19,8 +19,8 @@ import time
 from dataclasses import dataclass
 
 from bench import placement
-from mavctl.link.session import BridgeSession
 from mavctl.run.bridge import run_bridge
+from mavctl.run.control_loop import BridgeSession
 from mavctl.run.loop import make_vehicle
 from mavctl.run.runner import RunSpec, make_session
 from mavctl.run.sitl import default_timeout_s, start_plant, stop_plant

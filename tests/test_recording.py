@@ -29,11 +29,11 @@ from mcap.stream_reader import StreamReader
 from mavctl.cli import main as cli_main
 from mavctl.cli import realtime_sitl_command
 from mavctl.link import codec
-from mavctl.link.session import BridgeSession
 from mavctl.recording import MCAP_NAME, TLOG_NAME, TRUTH_RATE_HZ, RecordingError
 from mavctl.recording.channels import CHANNELS
 from mavctl.recording.recorder import Recorder
 from mavctl.recording.recover import recover
+from mavctl.run.control_loop import BridgeSession
 from mavctl.run.runner import RunSpec, make_session
 from mavctl.run.sitl import run_sitl
 from sitl_plant.scenario import load_scenario

@@ -11,7 +11,6 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mavctl.link import codec
-from mavctl.link.session import BridgeSession
 from mavctl.link.signing import (
     EPOCH_2015_UNIX_S,
     NEW_STREAM_MAX_AGE_TICKS,
@@ -27,6 +26,7 @@ from mavctl.link.signing import (
     signing_config,
     ticks_of,
 )
+from mavctl.run.control_loop import BridgeSession
 from mavctl.run.loop import LoopResult, LoopStalled, run_inprocess
 from mavctl.run.runner import RunSpec
 from sitl_plant.scenario import load_scenario

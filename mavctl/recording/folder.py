@@ -8,11 +8,10 @@ from pathlib import Path
 from typing import Any
 
 from mavctl.atomic import write_json_atomic
-from mavctl.link.session import BridgeSession
 from mavctl.recording import MANIFEST_NAME, RecordingError
 from mavctl.recording.batch import LiveSink
 from mavctl.recording.manifest import finish_manifest
-from mavctl.recording.recorder import Recorder
+from mavctl.recording.recorder import RecordedSession, Recorder
 
 
 def check_writable(folder: Path) -> None:
@@ -96,7 +95,7 @@ class RunRecording:
 
     def finish(
         self,
-        session: BridgeSession | None,
+        session: RecordedSession | None,
         *,
         status: str,
         exit_code: int,

@@ -7,15 +7,17 @@ import contextlib
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Protocol
 
-from mavctl.link.session import BridgeSession
+from mavctl.link import codec
+from mavctl.link.session import SessionStats
 from mavctl.recording import FLUSH_INTERVAL_S, MCAP_NAME, TLOG_NAME, RecordingError
 from mavctl.recording.batch import Batch, LiveSink
 from mavctl.recording.channels import CHANNELS
 from mavctl.recording.encoder import Encoder
 from mavctl.recording.mcap_file import McapFile, default_compression
 from mavctl.recording.writer import WriterProcess
+from mavctl.trace import Column
 
 Opener = Callable[[Path], IO[bytes]]
 
@@ -30,7 +32,52 @@ _NO_ROWS: tuple[list[Any], ...] = ()
 MAX_NEW_HEALTH_EVENTS = 32  # health events handed over per tick at most
 
 
-def _snapshot(session: BridgeSession) -> tuple[Any, ...]:
+class RecordedTrace(Protocol):
+    """The columns of the bridge's trace the recorder reads (``run.control_loop.Trace``)."""
+
+    @property
+    def time_s(self) -> Column: ...
+    @property
+    def angle_rad(self) -> Column: ...
+    @property
+    def ref_rad(self) -> Column: ...
+    @property
+    def torque_nm(self) -> Column: ...
+    @property
+    def sigma(self) -> Column: ...
+    @property
+    def sigma_dot(self) -> Column: ...
+    @property
+    def alpha(self) -> Column: ...
+    @property
+    def saturated(self) -> Column: ...
+    @property
+    def latency_s(self) -> Column: ...
+
+
+class RecordedSession(Protocol):
+    """What the recorder reads of the bridge session (``run.control_loop.BridgeSession``):
+    the link's state and counters, and the trace."""
+
+    @property
+    def stats(self) -> SessionStats: ...
+    @property
+    def decoder(self) -> codec.Decoder: ...
+    @property
+    def state(self) -> str: ...
+    @property
+    def stale(self) -> bool: ...
+    @property
+    def error(self) -> str | None: ...
+    @property
+    def first_sample_us(self) -> int | None: ...
+    @property
+    def health_events(self) -> list[dict[str, float | str]]: ...
+    @property
+    def trace(self) -> RecordedTrace: ...
+
+
+def _snapshot(session: RecordedSession) -> tuple[Any, ...]:
     st = session.stats
     decoder = {k: v for k, v in session.decoder.stats.as_dict().items() if k != "by_name"}
     return (
@@ -166,7 +213,7 @@ class Recorder:
 
     # --- the timer ---------------------------------------------------------------------
 
-    def on_timer(self, session: BridgeSession) -> None:
+    def on_timer(self, session: RecordedSession) -> None:
         if self._writer is not None:
             self._writer.poll()
         if self.error is not None or self.closed:
@@ -181,7 +228,7 @@ class Recorder:
             assert self._writer is not None
             self._writer.send(batch, end=False)
 
-    def close(self, session: BridgeSession | None = None) -> None:
+    def close(self, session: RecordedSession | None = None) -> None:
         """Hand over what is left; the encoder writes the MCAP summary and closes the files."""
         if self.closed:
             return
@@ -213,7 +260,7 @@ class Recorder:
         out["error"] = self.error
         return out
 
-    def _batch(self, session: BridgeSession) -> Batch:
+    def _batch(self, session: RecordedSession) -> Batch:
         rx, self._rx = self._rx, []
         tx, self._tx = self._tx, []
         tr = session.trace

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from mavctl.airframe import Airframe, FrameLayout
-from mavctl.control.base import Command
+from mavctl.control.base import Command, Controller
 from mavctl.errors import LinkError
 from mavctl.frames import (
     Quat,
@@ -33,7 +33,7 @@ from mavctl.frames import (
 )
 from mavctl.link import codec
 from mavctl.link.faults import FaultInjector
-from mavctl.link.session import ATTITUDE_ID, FLYING, HIGHRES_IMU_ID, BridgeSession
+from mavctl.link.session import ATTITUDE_ID, FLYING, HIGHRES_IMU_ID, TIMER_S, SessionConfig
 from mavctl.link.transport import Endpoint, Link, open_link
 from mavctl.realtime import DelayedSender, quiet_gc
 from mavctl.run.autopilot import (
@@ -43,7 +43,8 @@ from mavctl.run.autopilot import (
     ProcedureConfig,
     relative_reference,
 )
-from mavctl.run.bridge import TIMER_S, BridgeError, LinkRecorder
+from mavctl.run.bridge import BridgeError, LinkRecorder
+from mavctl.run.control_loop import BridgeSession, ControlLoop
 from mavctl.run.runner import RunSpec
 
 # ArduPilot's SITL multicopter model ("--model quad", libraries/SITL/SIM_Frame): mass
@@ -109,15 +110,13 @@ STEP_EVENT_PREFIX = "procedure:"
 NOT_RECORDED_STEPS = frozenset({"vehicle-says"})
 
 
-class AttitudeSetpointSession(BridgeSession):
+class AttitudeSetpointLoop(ControlLoop):
     """The yardstick: the vehicle's own attitude controller flies the references. Each
     sample is answered with the reference attitude as a quaternion SET_ATTITUDE_TARGET
     (body rates ignored); the controller's torque is recorded but not sent."""
 
-    def _encode_command(self, stamp_us: int, cmd: Command, rates: Vec3) -> bytes:
-        t0 = self.first_sample_us
-        t = 0.0 if t0 is None else (stamp_us - t0) * 1e-6
-        ref = self.reference_at(t)
+    def encode_command(self, stamp_us: int, time_s: float, cmd: Command, rates: Vec3) -> bytes:
+        ref = self.reference_at(time_s)
         cfg = self.config
         thrust = 0.5 if cfg.attitude_thrust is None else cfg.attitude_thrust
         return self.encoder.encode(
@@ -161,7 +160,7 @@ def onboard_target(params: dict[str, float]) -> OnboardTarget | None:
     return OnboardTarget(p, (acc[0], acc[1], acc[2]) if all(a > 0.0 for a in acc) else None)
 
 
-class OnboardTargetSession(BridgeSession):
+class OnboardTargetLoop(ControlLoop):
     """Body rates for ArduCopter that make its rate loop see the rate the torque mapping
     means (``w + tau / (I bw)``, the P rate loop the mapping inverts).
 
@@ -183,10 +182,10 @@ class OnboardTargetSession(BridgeSession):
         self._sent_rate = (0.0, 0.0, 0.0)
         self._sent_us = None
 
-    def _encode_command(self, stamp_us: int, cmd: Command, rates: Vec3) -> bytes:
+    def encode_command(self, stamp_us: int, time_s: float, cmd: Command, rates: Vec3) -> bytes:
         model, q_t, meas = self.onboard, self.onboard_q, self.last_measurement
         if model is None or q_t is None or meas is None:
-            return super()._encode_command(stamp_us, cmd, rates)
+            return super().encode_command(stamp_us, time_s, cmd, rates)
         # the target as it stands, the last rate having acted since it was sent
         if self._sent_us is not None:
             dt = max(0.0, (stamp_us - self._sent_us) * 1e-6)
@@ -211,7 +210,7 @@ class OnboardTargetSession(BridgeSession):
         self._sent_rate = (want[0], want[1], want[2])
         thrust = self.config.attitude_thrust
         if thrust is None:
-            thrust = self._hover_thrust_n / (4.0 * self.airframe.motor_max_thrust_n)
+            thrust = self.hover_thrust_n / (4.0 * self.airframe.motor_max_thrust_n)
         return self.encoder.encode(
             codec.SetAttitudeTarget(
                 stamp_us // 1000,
@@ -222,6 +221,60 @@ class OnboardTargetSession(BridgeSession):
                 self.config.target_system,
                 self.config.target_component,
             )
+        )
+
+
+class OnboardTargetSession(BridgeSession):
+    """The bridge session whose control loop is ``OnboardTargetLoop``; ``onboard``,
+    ``onboard_q`` and ``start_target`` are the loop's."""
+
+    control: OnboardTargetLoop
+
+    def _make_control(
+        self,
+        config: SessionConfig,
+        controller: Controller,
+        reference_at: Callable[[float], Vec3],
+        airframe: Airframe,
+        torque_limit_nm: Vec3,
+        encoder: codec.Encoder,
+        reference_rate_at: Callable[[float], Vec3] | None,
+    ) -> ControlLoop:
+        return OnboardTargetLoop(
+            config, controller, reference_at, airframe, torque_limit_nm, encoder, reference_rate_at
+        )
+
+    @property
+    def onboard(self) -> OnboardTarget | None:
+        return self.control.onboard
+
+    @onboard.setter
+    def onboard(self, model: OnboardTarget | None) -> None:
+        self.control.onboard = model
+
+    @property
+    def onboard_q(self) -> Quat | None:
+        return self.control.onboard_q
+
+    def start_target(self, q0: Quat) -> None:
+        self.control.start_target(q0)
+
+
+class AttitudeSetpointSession(BridgeSession):
+    """The bridge session of the yardstick (``AttitudeSetpointLoop``)."""
+
+    def _make_control(
+        self,
+        config: SessionConfig,
+        controller: Controller,
+        reference_at: Callable[[float], Vec3],
+        airframe: Airframe,
+        torque_limit_nm: Vec3,
+        encoder: codec.Encoder,
+        reference_rate_at: Callable[[float], Vec3] | None,
+    ) -> ControlLoop:
+        return AttitudeSetpointLoop(
+            config, controller, reference_at, airframe, torque_limit_nm, encoder, reference_rate_at
         )
 
 
@@ -305,10 +358,9 @@ class VehicleFlight:
         for rx in self._quiet.feed(chunk):
             if (rx.sysid, rx.compid) == proc.target:
                 proc._message(rx.msg)
-        before = session.stats.commands_sent
         out = session.on_datagram(chunk, time.monotonic())
         self._send_all(out)
-        if session.stats.commands_sent != before:
+        if session.answered:
             t_tx = time.perf_counter()
             session.record_latency(t_tx - t_rx)
             if self.first_step_s is None:
@@ -357,12 +409,16 @@ class VehicleFlight:
 
     async def _tick(self) -> None:
         while True:
-            await asyncio.sleep(TIMER_S)
+            session = self.session
+            wait = TIMER_S  # the recorder's tick at least
+            if session is not None and self._session_flying and not session.done:
+                wait = min(wait, session.next_timer() - time.monotonic())
+            await asyncio.sleep(max(0.0, wait))
             session = self.session
             if session is None:
                 continue
             if self._session_flying and not session.done:
-                self._send_all(session.on_timer(time.monotonic()))
+                self._send_all(session.handle_timer(time.monotonic()))
             if self.recorder is not None:
                 self.recorder.on_timer(session)
 
