@@ -26,7 +26,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from mavctl.recording import TRUTH_RATE_HZ, Recorder
+from mavctl.recording import TRUTH_RATE_HZ
+from mavctl.recording.recorder import Recorder
 from mavctl.run.control_loop import BridgeSession
 from mavctl.run.runner import RunSpec, make_session
 from mavctl.run.sitl import run_sitl

@@ -35,7 +35,7 @@ def test_compare_outputs_reports_correlation_and_gain() -> None:
 @needs(SOLO)
 def test_rate_loop_matches_the_logged_outputs_on_a_yaw_turn() -> None:
     from mavctl.control.pid import PidGains
-    from tools.compare import load_window
+    from tools.compare.window import load_window
     from tools.logtypes import read_log
     from tools.pid_check import logged_outputs, rate_loop_outputs
 
@@ -57,7 +57,7 @@ def test_rate_loop_matches_the_logged_outputs_on_a_yaw_turn() -> None:
 @pytest.mark.skipif(not SOLO.exists(), reason="the shared Solo log is not present")
 def test_open_loop_from_the_logged_attitude_target_matches_the_logged_outputs() -> None:
     from mavctl.control.pid import PidGains
-    from tools.compare import load_window
+    from tools.compare.window import load_window
     from tools.logtypes import read_log
     from tools.pid_check import logged_outputs, open_loop_outputs
 
