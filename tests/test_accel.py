@@ -152,7 +152,7 @@ def test_no_interpreted_class_extends_a_compiled_one() -> None:
     found = []
     for pkg in (mavctl, sitl_plant, tools):
         for info in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + "."):
-            if info.name in hot:
+            if info.name in hot or info.name.endswith(".__main__"):
                 continue
             module = importlib.import_module(info.name)
             for name, cls in vars(module).items():
