@@ -211,16 +211,17 @@ class MessageTable:
     def column_names(self) -> tuple[str, ...]:
         return tuple(self.columns)
 
-    def select(self, mask: npt.NDArray[np.bool_]) -> MessageTable:
-        """The records where ``mask`` is true."""
+    def select(self, which: npt.NDArray[np.bool_] | npt.NDArray[np.intp]) -> MessageTable:
+        """The records where the mask ``which`` is true, or at the indices ``which`` (in
+        that order)."""
         return MessageTable(
             name=self.name,
-            time_s=self.time_s[mask],
-            offsets=self.offsets[mask],
-            segment=self.segment[mask],
-            columns=_selected(self.columns, mask),
+            time_s=self.time_s[which],
+            offsets=self.offsets[which],
+            segment=self.segment[which],
+            columns=_selected(self.columns, which),
             units=self.units,
-            source_system=None if self.source_system is None else self.source_system[mask],
+            source_system=None if self.source_system is None else self.source_system[which],
         )
 
     def rows(self) -> Iterator[dict[str, Any]]:
@@ -230,9 +231,11 @@ class MessageTable:
             yield {k: col[i] for k, col in lists.items()}
 
 
-def _selected(columns: Mapping[str, AnyArray], mask: npt.NDArray[np.bool_]) -> LazyColumns:
+def _selected(
+    columns: Mapping[str, AnyArray], which: npt.NDArray[np.bool_] | npt.NDArray[np.intp]
+) -> LazyColumns:
     def pick(name: str) -> Callable[[], AnyArray]:
-        return lambda: columns[name][mask]
+        return lambda: columns[name][which]
 
     return LazyColumns({name: pick(name) for name in columns})
 

@@ -25,6 +25,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from mavctl.link import codec
+
 FloatArray = npt.NDArray[np.float64]
 HEADER = b"\xa3\x95"
 EV_ARMED, EV_DISARMED, EV_LAND_COMPLETE, EV_NOT_LANDED = 10, 11, 18, 28
@@ -142,11 +144,8 @@ def dataflash_bytes(f: Flight) -> bytes:
 
 
 def tlog_bytes(f: Flight, *, attitude_hz: float, unix_t0_s: float = 1.7e9) -> bytes:
-    """The flight as a tlog, ATTITUDE (and the rest) at ``attitude_hz``: MAVLink 2 frames
-    from system 1, component 1 (one sequence), each behind its 8-byte reception time."""
-    from mavctl.link import codec
-
-    link = codec.Encoder(1, 1)
+    """The flight as a tlog, ATTITUDE (and the rest) at ``attitude_hz``."""
+    enc = codec.Encoder(1, 1)
     out: list[bytes] = []
     t = f.time_s
     step = max(1, round((t.size - 1) / max((t[-1] - t[0]) * attitude_hz, 1.0)))
@@ -158,9 +157,6 @@ def tlog_bytes(f: Flight, *, attitude_hz: float, unix_t0_s: float = 1.7e9) -> by
                 state = ev == EV_ARMED or (state and ev != EV_DISARMED)
         return state
 
-    def frame(name: str, **values: Any) -> bytes:
-        return link.encode(codec.raw_message(name, **values))
-
     mode = f.modes[0][1] if f.modes else 0
     for i in range(0, t.size, step):
         x = float(t[i])
@@ -169,47 +165,35 @@ def tlog_bytes(f: Flight, *, attitude_hz: float, unix_t0_s: float = 1.7e9) -> by
                 mode = m
         stamp = struct.pack(">Q", int((unix_t0_s + x) * 1e6))
         base = 1 | (128 if armed_at(x) else 0)
-        rates = np.radians(f.rate_deg_s[i]).tolist()
-        des_yaw = f.des_yaw_deg[i] % 360.0
-        frames = [
-            frame(
-                "HEARTBEAT",
-                type=2,
-                autopilot=3,
-                base_mode=base,
-                custom_mode=mode,
-                system_status=4,
-                mavlink_version=3,
+        roll_rate, pitch_rate, yaw_rate = np.radians(f.rate_deg_s[i]).tolist()
+        des_yaw = round(f.des_yaw_deg[i] % 360.0) - (360 if f.des_yaw_deg[i] % 360 > 180 else 0)
+        msgs: list[codec.Message] = [
+            codec.Heartbeat(2, codec.MAV_AUTOPILOT_ARDUPILOTMEGA, base, mode, 4),
+            codec.Attitude(
+                int(x * 1000),
+                float(np.radians(f.roll_deg[i])),
+                float(np.radians(f.pitch_deg[i])),
+                float(np.radians(((f.yaw_deg[i] + 180.0) % 360.0) - 180.0)),
+                roll_rate,
+                pitch_rate,
+                yaw_rate,
             ),
-            frame(
-                "ATTITUDE",
-                time_boot_ms=int(x * 1000),
-                roll=float(np.radians(f.roll_deg[i])),
-                pitch=float(np.radians(f.pitch_deg[i])),
-                yaw=float(np.radians(((f.yaw_deg[i] + 180.0) % 360.0) - 180.0)),
-                rollspeed=rates[0],
-                pitchspeed=rates[1],
-                yawspeed=rates[2],
-            ),
-            frame(
+            codec.raw_message(
                 "NAV_CONTROLLER_OUTPUT",
                 nav_roll=float(f.des_roll_deg[i]),
                 nav_pitch=float(f.des_pitch_deg[i]),
-                nav_bearing=round(des_yaw) - (360 if des_yaw > 180 else 0),
+                nav_bearing=des_yaw,
             ),
-            frame("VFR_HUD", throttle=int(f.throttle[i] * 100), alt=float(f.alt_m[i])),
-            frame(
-                "GLOBAL_POSITION_INT",
-                time_boot_ms=int(x * 1000),
-                relative_alt=int(f.alt_m[i] * 1000),
-            ),
-            frame(
+            codec.raw_message("VFR_HUD", throttle=int(f.throttle[i] * 100), alt=float(f.alt_m[i])),
+            codec.GlobalPositionInt(int(x * 1000), int(f.alt_m[i] * 1000), 0),
+            codec.raw_message(
                 "SERVO_OUTPUT_RAW",
                 time_usec=int(x * 1e6) & 0xFFFFFFFF,
                 **{f"servo{k + 1}_raw": int(v) for k, v in enumerate(f.motors_us[i])},
             ),
         ]
-        out += [stamp + one for one in frames]
+        for msg in msgs:
+            out.append(stamp + enc.encode(msg))
     return b"".join(out)
 
 
