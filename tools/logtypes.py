@@ -232,10 +232,10 @@ class MessageTable:
 
 
 def _selected(
-    columns: Mapping[str, AnyArray], which: npt.NDArray[np.bool_] | npt.NDArray[np.intp]
+    columns: Mapping[str, AnyArray], mask: npt.NDArray[np.bool_] | npt.NDArray[np.intp]
 ) -> LazyColumns:
     def pick(name: str) -> Callable[[], AnyArray]:
-        return lambda: columns[name][which]
+        return lambda: columns[name][mask]
 
     return LazyColumns({name: pick(name) for name in columns})
 
