@@ -6,8 +6,9 @@ each type is given by the log's own FMT records (type 0x80). The reader
 1. walks the file once, record by record, collecting the offset and format of every record
    and parsing FMT records as they appear (bytes that are not a record of a known type are
    skipped up to the next header and reported as damage);
-2. gathers the payloads of each format into one contiguous block and views it through a
-   numpy structured dtype (one ``np.frombuffer`` per type);
+2. gathers the payloads of each format into one structured block, window by window, and
+   at the end splits each block into one array per field (the field's dtype from the
+   format characters);
 3. converts the columns to the values pymavlink's ``DFReader`` gives: scaled types
    ('c', 'C', 'e', 'E' ×0.01, 'L' ×1e-7) become float64, strings are decoded, 'a' is an
    int16 array of 32.
@@ -20,6 +21,8 @@ kept, marked with their segment number and reported as damage.
 """
 
 from __future__ import annotations
+
+import array
 
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -219,8 +222,10 @@ def _walk(data: LogBytes, max_records: int, release: Release | None) -> _Walk:
     while ofs + 3 <= n and not done:
         base = ofs
         limit = min(n, base + RELEASE_BYTES)
-        offsets: list[int] = []
-        types: list[int] = []
+        # raw 8- and 1-byte items, not lists: a list keeps an int object (32 bytes of
+        # small-object arena) per record until the window ends, and partly used arenas stay
+        offsets = array.array("q")
+        types = array.array("B")
         add_offset, add_type = offsets.append, types.append
         o = base
         while o < limit and o + 3 <= n:
@@ -270,7 +275,12 @@ def _walk(data: LogBytes, max_records: int, release: Release | None) -> _Walk:
             o = stop
             break  # a new window from the next record
         if offsets:
-            windows.append((np.array(offsets, dtype=np.int64), np.array(types, dtype=np.uint8)))
+            windows.append(
+                (
+                    np.frombuffer(offsets, dtype=np.int64).copy(),
+                    np.frombuffer(types, dtype=np.uint8).copy(),
+                )
+            )
             count += len(offsets)
         del offsets, types
         ofs = o
@@ -355,21 +365,23 @@ def _gather(
         out[i : i + step] = buf[starts[i : i + step, None] + cols]
 
 
-def _columns(fmt: _Format, raw: npt.NDArray[np.void]) -> LazyColumns:
-    """Columns with pymavlink's values, made from the structured block on first use:
-    scaled types ('c', 'C', 'e', 'E', 'L') as float64, strings decoded; the other numeric
-    columns are views of the block."""
+def _columns(fmt: _Format, raw: dict[str, npt.NDArray[Any]]) -> LazyColumns:
+    """Columns with pymavlink's values, from the stored fields (one array each) on first
+    use: scaled types ('c', 'C', 'e', 'E', 'L') as float64, strings decoded; the other
+    numeric columns are the stored arrays. A converted field's stored array is held only by
+    its maker, so it is freed once the column is made."""
 
-    def scaled(field: str, divisor: float) -> Callable[[], npt.NDArray[Any]]:
+    def scaled(src: npt.NDArray[Any], divisor: float) -> Callable[[], npt.NDArray[Any]]:
         def make() -> npt.NDArray[Any]:
-            out: npt.NDArray[Any] = raw[field].astype(np.float64) / divisor
+            out: npt.NDArray[Any] = src.astype(np.float64)
+            out /= divisor  # in place: the same values as ``/``, one array instead of two
             return out
 
         return make
 
-    def text(field: str) -> Callable[[], npt.NDArray[Any]]:
+    def text(src: npt.NDArray[Any]) -> Callable[[], npt.NDArray[Any]]:
         def make() -> npt.NDArray[Any]:
-            uniq, inverse = np.unique(raw[field], return_inverse=True)
+            uniq, inverse = np.unique(src, return_inverse=True)
             # object array of shared str: 8 bytes a row, not 4 per character of the widest
             decoded = np.empty(uniq.size, dtype=object)
             decoded[:] = [_c_string(bytes(u)) for u in uniq.tolist()]
@@ -383,9 +395,9 @@ def _columns(fmt: _Format, raw: npt.NDArray[np.void]) -> LazyColumns:
     for i, (char, col) in enumerate(zip(fmt.format, fmt.columns, strict=True)):
         divisor = _FORMAT_DTYPES[char][1]
         if divisor is not None:
-            makers[col] = scaled(f"f{i}", divisor)
+            makers[col] = scaled(raw[f"f{i}"], divisor)
         elif char in _STRING_CHARS:
-            makers[col] = text(f"f{i}")
+            makers[col] = text(raw[f"f{i}"])
         else:
             done[col] = raw[f"f{i}"]
     return LazyColumns(makers, done, names=fmt.columns)
@@ -439,7 +451,7 @@ def parse_dataflash(
 class _Table:
     name: str
     fmt: _Format
-    raw: npt.NDArray[np.void]
+    raw: npt.NDArray[np.void]  # the payloads, one structured block (until split)
     offsets: npt.NDArray[np.integer[Any]]
     time: tuple[str, float] | None
     filled: int = 0
@@ -659,16 +671,21 @@ def _tables(
                 t[np.searchsorted(np.flatnonzero(rt == k), fixes_at[mine])] = fixes[mine]
         else:
             t = times.pop(k)
-        segment = np.zeros(t.size, dtype=np.int16)
+        segment = np.zeros(t.size, dtype=timebase.segment_dtype(len(jumps)))
         for j, row in enumerate(starts[:, k + 1].tolist(), start=1):
             segment[row:] = j
+        # the block split into one array per field, then dropped: a field converted later
+        # (scaled, decoded) is then freed once its column is made
+        fields = {name: tab.raw[name].copy() for name in tab.raw.dtype.names or ()}
+        tab.raw = np.empty(0, dtype=tab.raw.dtype)  # not a view: the block is freed
         messages[tab.name] = MessageTable(
             name=tab.name,
             time_s=t,
             offsets=tab.offsets,
             segment=segment,
-            columns=_columns(tab.fmt, tab.raw) if tab.fmt.format else LazyColumns({}),
+            columns=_columns(tab.fmt, fields) if tab.fmt.format else LazyColumns({}),
         )
+        del fields
     for k in range(len(names)):
         if "#" in names[k] and tables[k].offsets.size:
             damage.append(

@@ -9,8 +9,10 @@ every part of the file that could not be decoded.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import mmap
 import os
+import platform
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -144,11 +146,48 @@ def offset_type(size: int) -> type[np.unsignedinteger[Any]] | type[np.signedinte
     return np.uint32 if size < 1 << 32 else np.int64
 
 
+M_MMAP_THRESHOLD = -3
+"""glibc's ``mallopt`` parameter number for the mmap threshold (malloc.h)."""
+_malloc_fixed = False
+
+
+MMAP_THRESHOLD_BYTES = RELEASE_BYTES
+"""The fixed mmap threshold: blocks above a window's size are mapped. A lower one (128 KiB)
+saves about 0.1x the file more on the 15-30 MB logs but maps and faults in the per-window
+temporaries every time: 20-30 % more CPU time."""
+
+
+def fix_mmap_threshold() -> bool:
+    """Fix glibc's mmap threshold at :data:`MMAP_THRESHOLD_BYTES` for this process (once).
+
+    By default glibc raises the threshold (up to 32 MiB) each time a mapped block is freed,
+    so the next blocks of that size come from the heap, where freed memory stays resident:
+    the readers' large arrays' temporaries and the blocks freed between passes then add
+    to the peak resident set. A fixed threshold keeps every block above it mapped and
+    returned to the kernel when freed, the same as ``MALLOC_MMAP_THRESHOLD_=1048576`` in
+    the environment. It is a process-wide
+    setting (glibc has no per-call form); elsewhere than glibc nothing is changed. True
+    when the threshold is fixed."""
+    global _malloc_fixed
+    if _malloc_fixed:
+        return True
+    if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
+        return False
+    try:
+        libc = ctypes.CDLL(None)
+        _malloc_fixed = bool(libc.mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES))
+    except (OSError, AttributeError):
+        return False
+    return _malloc_fixed
+
+
 @contextlib.contextmanager
 def mapped_file(path: Path) -> Iterator[tuple[LogBytes, Release | None]]:
     """The file mapped read-only, with a ``release`` that drops a byte range's pages from
     this process's resident set (they stay in the page cache; reading them again maps them
-    back). An empty file gives ``b""``."""
+    back). An empty file gives ``b""``. Fixes malloc's mmap threshold first
+    (:func:`fix_mmap_threshold`)."""
+    fix_mmap_threshold()
     try:
         with path.open("rb") as fh:
             size = os.fstat(fh.fileno()).st_size
@@ -184,7 +223,7 @@ class MessageTable:
     ``time_s`` is the log time of each record in seconds (DataFlash: time since boot; tlog:
     Unix time of reception). ``offsets`` are the byte offsets of the records in the file
     (uint32 below 4 GiB) and ``segment`` numbers the time-continuous segment each record
-    belongs to (0 is the main log; a later segment starts where time goes backwards).
+    (int8 below 127 segments, else int16) belongs to (0 is the main log; a later segment starts where time goes backwards).
     ``columns`` hold the values with the same meaning and scaling as pymavlink gives them,
     in file order; a column is converted (scaled, decoded) the first time it is read.
     """
@@ -192,7 +231,7 @@ class MessageTable:
     name: str
     time_s: FloatArray
     offsets: npt.NDArray[np.integer[Any]]
-    segment: npt.NDArray[np.int16]
+    segment: npt.NDArray[np.signedinteger[Any]]
     columns: Mapping[str, AnyArray]
     units: Mapping[str, str] = field(default_factory=dict)
     source_system: npt.NDArray[np.uint8] | None = None

@@ -82,7 +82,21 @@ def _median_at(t: FloatArray, at: npt.NDArray[np.intp], half: int) -> FloatArray
     out = np.full(at.size, np.nan)
     some = np.isfinite(windows).any(axis=1)
     if bool(some.any()):
-        out[some] = np.nanmedian(windows[some], axis=1)
+        out[some] = _row_nanmedian(windows[some])
+    return out
+
+
+def _row_nanmedian(windows: FloatArray) -> FloatArray:
+    """``np.nanmedian(windows, axis=1)`` for rows with at least one finite value: the rows
+    sorted (NaN last), the mean of the middle one or two finite values, as ``np.median``
+    takes it. Written out because numpy's own imports ``numpy.ma`` for small arrays (about
+    1.2 MB resident, once per process)."""
+    ordered = np.sort(windows, axis=1)
+    count = np.isfinite(ordered).sum(axis=1)
+    rows = np.arange(ordered.shape[0])
+    lo = ordered[rows, (count - 1) // 2]
+    hi = ordered[rows, count // 2]
+    out: FloatArray = (lo + hi) / 2.0
     return out
 
 
@@ -262,15 +276,22 @@ def rebuild_from_sender_clock(
     return out, runs
 
 
+def segment_dtype(jumps: int) -> type[np.int8] | type[np.int16]:
+    """The dtype of segment numbers with ``jumps`` segment starts: int8 (one byte a
+    record) below 127 segments, else int16."""
+    return np.int8 if jumps < np.iinfo(np.int8).max else np.int16
+
+
 def segments(
     t: FloatArray, *, back_s: float, forward_s: float = float("inf")
-) -> tuple[npt.NDArray[np.int16], list[int]]:
-    """Segment number of each time (file order) and the indices where a segment starts."""
-    seg = np.zeros(t.size, dtype=np.int16)
+) -> tuple[npt.NDArray[np.signedinteger[Any]], list[int]]:
+    """Segment number of each time (file order; see :func:`segment_dtype`) and the indices
+    where a segment starts."""
     if t.size < 2:
-        return seg, []
+        return np.zeros(t.size, dtype=np.int8), []
     jumps = np.flatnonzero(_steps(t, lambda d: (d < -back_s) | (d > forward_s))) + 1
     jumps = jumps[: np.iinfo(np.int16).max - 1]
+    seg = np.zeros(t.size, dtype=segment_dtype(jumps.size))
     for j, pos in enumerate(jumps.tolist(), start=1):
         seg[pos:] = j
     return seg, jumps.tolist()

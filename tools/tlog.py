@@ -18,6 +18,7 @@ the dialect does not know. Bytes between frames are reported with offset and len
 
 from __future__ import annotations
 
+import array
 import itertools
 import struct
 import time
@@ -245,7 +246,7 @@ def _walk(
     ofs = start
     truncated = False
     while ofs + TIMESTAMP_BYTES + 8 <= stop and not truncated:
-        found: list[int] = []
+        found = array.array("q")  # raw items: a list keeps an int object per frame
         add = found.append
         base = ofs
         limit = min(stop, base + RELEASE_BYTES)
@@ -269,7 +270,7 @@ def _walk(
             add(o)
             o = end
         ofs = o
-        offsets[count : count + len(found)] = found
+        offsets[count : count + len(found)] = np.frombuffer(found, dtype=np.int64)
         count += len(found)
         del found
         if count > max_frames:
@@ -608,7 +609,7 @@ def _decode(
                 yield at[mine], own[mine]
 
     time_s, rebuilt = timebase.rebuild_from_sender_clock(time_s, clocks(stream), stream, seq)
-    time_s, repaired = timebase.repair_times(time_s)
+    time_s, repaired = timebase.repair_times(time_s, in_place=True)
     segment, jumps = timebase.segments(time_s, back_s=BACKWARD_JUMP_S, forward_s=MAX_CLOCK_JUMP_S)
     for j, pos in enumerate(jumps, start=1):
         step = time_s[pos] - time_s[pos - 1]
