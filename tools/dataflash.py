@@ -23,7 +23,6 @@ kept, marked with their segment number and reported as damage.
 from __future__ import annotations
 
 import array
-
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path

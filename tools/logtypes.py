@@ -223,7 +223,8 @@ class MessageTable:
     ``time_s`` is the log time of each record in seconds (DataFlash: time since boot; tlog:
     Unix time of reception). ``offsets`` are the byte offsets of the records in the file
     (uint32 below 4 GiB) and ``segment`` numbers the time-continuous segment each record
-    (int8 below 127 segments, else int16) belongs to (0 is the main log; a later segment starts where time goes backwards).
+    belongs to (0 is the main log; a later segment starts where time goes backwards; int8
+    below 127 segments, else int16).
     ``columns`` hold the values with the same meaning and scaling as pymavlink gives them,
     in file order; a column is converted (scaled, decoded) the first time it is read.
     """
