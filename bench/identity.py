@@ -24,8 +24,8 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from mavctl.link.session import BridgeSession
 from mavctl.run import loop as loop_module
+from mavctl.run.control_loop import BridgeSession
 from mavctl.run.fingerprint import noisy_scenario, strip_wall, trajectory
 from mavctl.run.runner import RunSpec
 from mavctl.run.runner import make_session as runner_make_session
@@ -56,7 +56,7 @@ def fingerprint(spec: RunSpec) -> dict[str, str]:
 
     def session_factory(s: RunSpec) -> BridgeSession:
         session = make_session(s)
-        for name in ("start", "on_timer", "on_datagram"):
+        for name in ("start", "handle_timer", "on_datagram"):
             setattr(session, name, _hashing(getattr(session, name), to_vehicle))
         return session
 

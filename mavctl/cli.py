@@ -43,10 +43,14 @@ from mavctl.control.registry import REGISTRY
 from mavctl.errors import MavctlError, PeerError, UsageError
 from mavctl.exitcodes import ExitCode, for_verdict
 from mavctl.link.faults import TO_VEHICLE, FaultInjector
-from mavctl.link.session import OUTPUTS, BridgeSession
+from mavctl.link.session import OUTPUTS
 from mavctl.link.transport import Endpoint, TransportError, parse_endpoint
-from mavctl.recording import TRUTH_RATE_HZ, Recorder, RecordingError, RunRecording, build_manifest
+from mavctl.recording import TRUTH_RATE_HZ, RecordingError
+from mavctl.recording.folder import RunRecording
+from mavctl.recording.manifest import build_manifest
+from mavctl.recording.recorder import Recorder
 from mavctl.run.autopilot import PROFILES
+from mavctl.run.control_loop import BridgeSession
 from mavctl.run.runner import (
     LATENCY_COMPENSATION,
     RunSpec,
@@ -401,7 +405,8 @@ def _spec(args: argparse.Namespace, timing: str) -> RunSpec:
 
 def _session(spec: RunSpec) -> BridgeSession:
     try:
-        return make_session(spec)
+        # the plant is another process: the handshake checks its wire contract
+        return make_session(spec, check_full_scale=True)
     except MavctlError:
         raise  # an OptionError names the controller and the option itself
     except ValueError as exc:  # another check of the arguments
@@ -785,7 +790,7 @@ def _main(argv: list[str]) -> int:
 
         return tune_main(argv[1:])
     if argv and argv[0] == "compare":
-        from tools.compare import main as compare_main
+        from tools.compare.command import main as compare_main
 
         return compare_main(argv[1:])
     if argv and argv[0] == "plot":

@@ -24,7 +24,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mavctl.link import codec
-from mavctl.link.session import FLYING, BridgeSession
+from mavctl.link.session import FLYING
+from mavctl.run.control_loop import BridgeSession
 from mavctl.run.runner import RunSpec, make_session
 from sitl_plant.scenario import load_scenario
 from sitl_plant.vehicle import Vehicle, VehicleConfig, plant_params_for

@@ -297,7 +297,8 @@ def test_huge_campaign_counts_are_refused_in_one_line(tmp_path: Path, capsys: An
 def test_one_far_future_sample_neither_ends_the_flight_nor_blocks_genuine_ones() -> None:
     """A forged ATTITUDE + HIGHRES_IMU stamped far ahead used to end the scenario and
     disarm (6 s of 15); now it is refused and the genuine samples go on being answered."""
-    from mavctl.link.session import FLYING, BridgeSession
+    from mavctl.link.session import FLYING
+    from mavctl.run.control_loop import BridgeSession
     from mavctl.run.runner import RunSpec, make_session
 
     vehicle_enc = codec.Encoder(1, 1)
@@ -410,7 +411,7 @@ def test_one_bad_highres_imu_from_a_stranger_does_not_kill_the_recorder(tmp_path
     raise struct.error in the writer and lose the rest of the recording."""
     import struct
 
-    from mavctl.recording import Recorder
+    from mavctl.recording.recorder import Recorder
     from mavctl.run.runner import RunSpec, make_session
 
     payload = struct.pack("<Q", 2**63) + bytes(8)

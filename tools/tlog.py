@@ -178,23 +178,12 @@ MIN_FRAME_BYTES = TIMESTAMP_BYTES + 8
 MAX_FRAME_BYTES = TIMESTAMP_BYTES + 255 + 12 + SIGNATURE_BYTES
 
 
-def _frame_length(data: LogBytes, at: int) -> int:
-    """Length of the MAVLink frame starting at ``at`` (0 if there is no frame start)."""
-    magic = data[at]
-    if magic == MAGIC_V1:
-        return data[at + 1] + 8
-    if magic == MAGIC_V2:
-        signed = data[at + 2] & 1
-        return data[at + 1] + 12 + (SIGNATURE_BYTES if signed else 0)
-    return 0
-
-
 def _frame_is_valid(data: LogBytes, ofs: int, specs: Mapping[int, _MessageSpec]) -> bool:
     """Full check of one candidate (timestamp + frame) during resynchronisation."""
     frame = ofs + TIMESTAMP_BYTES
     if frame + 8 > len(data):
         return False
-    flen = _frame_length(data, frame)
+    flen = codec.frame_length(data, frame)
     if not flen or frame + flen > len(data):
         return False
     (stamp_us,) = struct.unpack_from(">Q", data, ofs)
@@ -348,7 +337,7 @@ def _parse(data: LogBytes, path: str, max_frames: int, release: Release | None) 
                 pos = max(int(offsets[i]) + 1, scanned_to)
                 while pos < stop:
                     pos = _resync(data, pos, specs)
-                    length = _frame_length(data, pos + TIMESTAMP_BYTES) if pos < stop else 0
+                    length = codec.frame_length(data, pos + TIMESTAMP_BYTES) if pos < stop else 0
                     if not length or pos + TIMESTAMP_BYTES + length > stop:
                         break
                     extra_offsets.append(pos)

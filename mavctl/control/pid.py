@@ -385,6 +385,11 @@ class RatePid:
         self.integrator = 0.0
         self.primed = False
 
+    def restart(self) -> None:
+        """Keep the integrator; start the filters again at the next input (no derivative)."""
+        self.primed = False
+        self.derivative = 0.0
+
     def update(self, target: float, measurement: float, dt_s: float, limited: bool) -> float:
         """Normalised output for one sample. ``limited``: the output was saturated last time,
         so the integrator may only move towards zero."""
@@ -492,7 +497,50 @@ class PidController:
         self._command = Command((0.0, 0.0, 0.0))
         self._diagnostics: Diagnostics | None = None
 
-    # Read-only views of the internal state (for tests, plots and comparisons).
+    def resume(self) -> None:
+        """Telemetry back after a gap: keep the rate integrators; restart the derivative
+        filters and the input shaping from the measured attitude (as on the first sample
+        of a flight)."""
+        self._last_time_s = None
+        for axis in self._pids:
+            axis.restart()
+
+    # Read-only views of the constants and the internal state (for tests, plots,
+    # comparisons and the batched engine).
+    @property
+    def full_scale_nm(self) -> Vec3:
+        """The torque a normalised output of 1 asks for, per axis."""
+        return self._full_scale_nm
+
+    @property
+    def torque_limit_nm(self) -> Vec3:
+        return self._torque_limit_nm
+
+    @property
+    def accel_max_rad_s2(self) -> Vec3:
+        """ATC_ACCEL_{R,P,Y}_MAX in rad/s² (0: no shaping)."""
+        return self._accel_max_rad_s2
+
+    @property
+    def angle_accel_rad_s2(self) -> Vec3:
+        """The angle loop's acceleration limits (half the above, bounded)."""
+        return self._angle_accel_rad_s2
+
+    @property
+    def rate_max_rad_s(self) -> Vec3:
+        """ATC_RATE_{R,P,Y}_MAX in rad/s (0: none)."""
+        return self._rate_max_rad_s
+
+    @property
+    def rate_limited(self) -> bool:
+        """Any axis has a rate limit."""
+        return self._rate_limited
+
+    @property
+    def slew_yaw_rad_s(self) -> float:
+        """ATC_SLEW_YAW in rad/s."""
+        return self._slew_yaw_rad_s
+
     @property
     def attitude_target_rad(self) -> Vec3:
         """The shaped Euler attitude target (roll, pitch, yaw) the angle loop tracks."""
@@ -605,6 +653,67 @@ class PidController:
             vr = vp = vy = 0.0
         self._target_euler_rad = (tr, tp, ty)
         self._target_euler_rate_rad_s = (vr, vp, vy)
+        return self._run_attitude(dt, measurement, reference, tr, tp, ty, vr, vp, vy)
+
+    def update_target(
+        self,
+        now_s: float,
+        measurement: Measurement,
+        target_rad: Vec3,
+        target_euler_rate_rad_s: Vec3,
+    ) -> Command:
+        """One update from an already shaped attitude target, skipping the input shaping.
+
+        ``target_rad`` is the attitude target the angle loop tracks (Euler, what
+        ArduCopter logs as ATT DesRoll/DesPitch/DesYaw: ``_attitude_target_euler_angle``,
+        the output of its input shaping), ``target_euler_rate_rad_s`` its Euler rate (the
+        feed-forward). Feeding a logged DesYaw to ``update`` instead shapes it a second time,
+        which lags the target behind the vehicle. The diagnostics' reference is the target.
+        """
+        tr, tp, ty = target_rad
+        vr, vp, vy = target_euler_rate_rad_s
+        check = now_s + sum(measurement.rate_frd_rad_s) + tr + tp + ty + vr + vp + vy
+        check += measurement.roll_rad + measurement.pitch_rad + measurement.yaw_rad
+        if check - check != 0.0:
+            self._command = Command((0.0, 0.0, 0.0))
+            self._saturated = (False, False, False)
+            self._diagnostics = None
+            return self._command
+        last = self._last_time_s
+        if last is None:
+            dt = 0.0
+        else:
+            dt = now_s - last
+            if dt <= 0.0:
+                return self._command
+            if dt > MAX_DT_S:
+                dt = MAX_DT_S
+        self._last_time_s = now_s
+        ty = wrap_pi(ty)
+        self._target_euler_rad = (tr, tp, ty)
+        self._target_euler_rate_rad_s = (vr, vp, vy)
+        reference = Reference(tr, tp, ty)
+        return self._run_attitude(dt, measurement, reference, tr, tp, ty, vr, vp, vy)
+
+    def _run_attitude(
+        self,
+        dt: float,
+        measurement: Measurement,
+        reference: Reference,
+        tr: float,
+        tp: float,
+        ty: float,
+        vr: float,
+        vp: float,
+        vy: float,
+    ) -> Command:
+        """Angle loop and rate loop on the attitude target (tr, tp, ty) with Euler-rate
+        feed-forward (vr, vp, vy); the torque command."""
+        g = self.gains
+        roll = measurement.roll_rad
+        pitch = measurement.pitch_rad
+        yaw = measurement.yaw_rad
+        gx, gy, gz = measurement.rate_frd_rad_s
 
         # 2. Angle loop: Euler error mapped to body axes with H, square-root controller.
         ex, ey, ez = body_rates_from_euler_rates(
