@@ -1,11 +1,10 @@
 """tlog time base: reception stamps (outside the checksum) rebuilt from the frames' own
-clocks and sequence numbers; the log readers' columns; pymavlink through the codec only."""
+clocks and sequence numbers; the log readers' lazily made columns. (That the codec is the
+only pymavlink import is tests/test_dependencies.py's.)"""
 
 from __future__ import annotations
 
-import ast
 import struct
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,7 +13,6 @@ from tools import synthlog
 from tools.logtypes import FlightLog, LazyColumns
 from tools.tlog import parse_tlog
 
-ROOT = Path(__file__).resolve().parents[1]
 YEARS_3_US = int(3 * 365.25 * 86400 * 1e6)
 FRAMES_PER_STEP = 6  # synthlog.tlog_bytes: HEARTBEAT ... SERVO_OUTPUT_RAW per sample
 
@@ -127,20 +125,3 @@ def test_columns_are_made_on_first_use_and_kept() -> None:
     assert cols["b"] is cols["b"] and made == ["b"]
     with pytest.raises(KeyError):
         cols["c"]
-
-
-def test_only_the_codec_imports_pymavlink() -> None:
-    found = []
-    for pkg in ("mavctl", "sitl_plant", "tools"):
-        for path in (ROOT / pkg).rglob("*.py"):
-            for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
-                names = (
-                    [a.name for a in node.names]
-                    if isinstance(node, ast.Import)
-                    else [node.module or ""]
-                    if isinstance(node, ast.ImportFrom)
-                    else []
-                )
-                if any(n.split(".")[0] == "pymavlink" for n in names):
-                    found.append(str(path.relative_to(ROOT)))
-    assert sorted(set(found)) == ["mavctl/link/codec.py"]
