@@ -583,8 +583,6 @@ class OnboardTargetSession(BridgeSession):
     """The bridge session whose control loop is ``OnboardTargetLoop``; ``onboard``,
     ``onboard_q`` and ``start_target`` are the loop's."""
 
-    control: OnboardTargetLoop
-
     def _make_control(
         self,
         config: SessionConfig,
@@ -599,20 +597,25 @@ class OnboardTargetSession(BridgeSession):
             config, controller, reference_at, airframe, torque_limit_nm, encoder, reference_rate_at
         )
 
+    def _loop(self) -> OnboardTargetLoop:
+        loop = self.control
+        assert isinstance(loop, OnboardTargetLoop)
+        return loop
+
     @property
     def onboard(self) -> OnboardTarget | None:
-        return self.control.onboard
+        return self._loop().onboard
 
     @onboard.setter
     def onboard(self, model: OnboardTarget | None) -> None:
-        self.control.onboard = model
+        self._loop().onboard = model
 
     @property
     def onboard_q(self) -> Quat | None:
-        return self.control.onboard_q
+        return self._loop().onboard_q
 
     def start_target(self, q0: Quat) -> None:
-        self.control.start_target(q0)
+        self._loop().start_target(q0)
 
 
 class AttitudeSetpointSession(BridgeSession):
