@@ -69,7 +69,7 @@ def bridge_target() -> Callable[[bytes], None]:
             codec.Attitude(t[0] // 1000, 0.01, 0.0, 0.0, 0.0, 0.0, 0.0)
         ) + VEHICLE.encode(codec.HighresImu(t[0], (0.0, 0.0, -9.81), (0.0, 0.0, 0.0)))
         before = s.stats.commands_sent
-        newest = s.first_sample_us is not None and (s.link._last_sample_us or 0) >= t[0]
+        newest = s.first_sample_us is not None and (s.link.last_sample_us or 0) >= t[0]
         s.on_datagram(pair, 0.0)
         # fresh valid telemetry is answered, unless the input itself carried newer
         # genuine-looking telemetry (it may: unsigned frames are only checked for sanity)

@@ -385,7 +385,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _spec(args: argparse.Namespace, timing: str) -> RunSpec:
+def spec_from_args(args: argparse.Namespace, timing: str) -> RunSpec:
     scenario = load_scenario(args.scenario)
     output = args.output or scenario.output or "torque"
     try:
@@ -426,7 +426,7 @@ def verdict_exit(
     return for_verdict(verdict, allow_failed=allow_failed)
 
 
-def _run_folder(args: argparse.Namespace, spec: RunSpec) -> Path:
+def run_folder(args: argparse.Namespace, spec: RunSpec) -> Path:
     from mavctl.outdir import RUN_FILES, fresh_default, prepare_out
 
     if args.out is not None:
@@ -444,13 +444,15 @@ def _run_folder(args: argparse.Namespace, spec: RunSpec) -> Path:
     return folder
 
 
-def _timeout(args: argparse.Namespace, spec: RunSpec) -> float:
+def run_timeout(args: argparse.Namespace, spec: RunSpec) -> float:
     if args.timeout is not None:
         return float(args.timeout)
     return default_timeout_s(spec)
 
 
-def _finish(args: argparse.Namespace, spec: RunSpec, record: dict[str, Any], folder: Path) -> None:
+def finish_run(
+    args: argparse.Namespace, spec: RunSpec, record: dict[str, Any], folder: Path
+) -> None:
     path = folder / "metrics.json"
     try:
         write_json_atomic(path, record)
@@ -472,7 +474,7 @@ def _print_record(args: argparse.Namespace, record: dict[str, Any], path: Path) 
         os.dup2(devnull, sys.stdout.fileno())
 
 
-def _recording(
+def open_recording(
     args: argparse.Namespace,
     command: str,
     spec: RunSpec,
@@ -554,8 +556,8 @@ async def _fly(
     stop: asyncio.Event | None = None,
 ) -> int:
     """Fly with the run folder recorded; metrics, manifest, exit code."""
-    folder = _run_folder(args, spec)
-    run = _recording(args, command, spec, folder, session, extra)
+    folder = run_folder(args, spec)
+    run = open_recording(args, command, spec, folder, session, extra)
     if run.live is not None:
         await _wait_for_viewer(run.live, _viewer_wait_s(args, spec), stop)
     try:
@@ -574,7 +576,7 @@ async def _fly(
     verdict = str(record["judgement"]["verdict"])
     run.release_space()  # room for metrics.json and the manifest on a full disk
     try:
-        _finish(args, spec, record, folder)
+        finish_run(args, spec, record, folder)
     except OSError as exc:
         lost = f"metrics.json not written: {exc.strerror or exc} (the table above has them)"
         print(f"mavctl: {lost}", file=sys.stderr)
@@ -611,7 +613,7 @@ def _link(args: argparse.Namespace, spec: RunSpec, session: BridgeSession) -> Fa
     return faults.injector(TO_VEHICLE) if faults.to_vehicle.active else None
 
 
-def _report_link(session: BridgeSession) -> None:
+def report_link(session: BridgeSession) -> None:
     for event in session.stats.events:
         print(f"mavctl: link: {event}", file=sys.stderr)
 
@@ -646,7 +648,7 @@ async def _with_signals(
 
 
 async def _sitl(args: argparse.Namespace, stop: asyncio.Event) -> int:
-    spec = _spec(args, args.timing)
+    spec = spec_from_args(args, args.timing)
     session = _session(spec)
     try:
         signing = link_flags.sitl_signing(args)
@@ -660,7 +662,7 @@ async def _sitl(args: argparse.Namespace, stop: asyncio.Event) -> int:
         result = await run_sitl(
             spec,
             session=session,
-            timeout_s=_timeout(args, spec),
+            timeout_s=run_timeout(args, spec),
             recorder=recorder,
             truth_hz=TRUTH_RATE_HZ if recorder is not None else 0.0,
             plant_args=[*link_flags.forward_fault_arguments(args), *signing.plant_args],
@@ -668,7 +670,7 @@ async def _sitl(args: argparse.Namespace, stop: asyncio.Event) -> int:
             stop=stop,
             signing_key=signing.config.key if signing.config is not None else None,
         )
-        _report_link(session)
+        report_link(session)
         return result.wall_s, result.interrupted
 
     return await _fly(args, "sitl", spec, session, fly, {"signing": signing.manifest()}, stop=stop)

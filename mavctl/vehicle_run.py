@@ -66,7 +66,7 @@ def health_record(flight: VehicleFlight) -> dict[str, Any]:
 
 
 async def run_vehicle(args: argparse.Namespace, stop: asyncio.Event) -> int:
-    spec = cli._spec(args, "realtime")
+    spec = cli.spec_from_args(args, "realtime")
     faults = link_flags.link_faults(args, spec.scenario.link)
     injector = faults.injector(TO_VEHICLE) if faults.to_vehicle.active else None
     pconfig = ProcedureConfig(
@@ -76,7 +76,7 @@ async def run_vehicle(args: argparse.Namespace, stop: asyncio.Event) -> int:
         takeoff_timeout_s=args.takeoff_timeout,
         absolute=args.absolute,
     )
-    folder = cli._run_folder(args, spec)  # refused before the vehicle is touched
+    folder = cli.run_folder(args, spec)  # refused before the vehicle is touched
     flight = VehicleFlight(args.connect, pconfig, stop)
     link_flags.attach_signing(link_flags.signing(args, "bridge"), flight.encoder, flight.decoder)
     await flight.open(injector)
@@ -166,10 +166,10 @@ async def run_vehicle(args: argparse.Namespace, stop: asyncio.Event) -> int:
                     + ", ".join(f"{v:.1f}" for v in bw)
                     + " rad/s",
                 )
-            run = cli._recording(args, "run", spec, folder, session)
+            run = cli.open_recording(args, "run", spec, folder, session)
             flight.attach(session, run.recorder)
             await proc.prepare_flight()
-            result = await flight.fly_session(cli._timeout(args, spec), absolute=args.absolute)
+            result = await flight.fly_session(cli.run_timeout(args, spec), absolute=args.absolute)
             interrupted = result.interrupted
             if interrupted:
                 reason = "interrupted"
@@ -192,8 +192,8 @@ async def run_vehicle(args: argparse.Namespace, stop: asyncio.Event) -> int:
     if session is None or run is None:  # interrupted before the session was built
         print("mavctl: interrupted before the flight", file=sys.stderr)
         return cli.EXIT_INTERRUPTED
-    cli._report_link(session)
-    wall_s = result.wall_s if result is not None else flight._wall()
+    cli.report_link(session)
+    wall_s = result.wall_s if result is not None else flight.wall_s()
     record = run_metrics(spec, session, wall_s)
     if args.vehicle_attitude:
         record["controller"] = "vehicle-attitude"
@@ -208,7 +208,7 @@ async def run_vehicle(args: argparse.Namespace, stop: asyncio.Event) -> int:
     verdict = str(record["judgement"]["verdict"])
     code: int
     try:
-        cli._finish(args, spec, record, folder)
+        cli.finish_run(args, spec, record, folder)
     except OSError as exc:
         print(f"mavctl: cannot write metrics.json: {exc.strerror or exc}", file=sys.stderr)
         code = cli.EXIT_FAILED

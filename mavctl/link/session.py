@@ -314,6 +314,11 @@ class LinkSession:
         return self._t0_us
 
     @property
+    def last_sample_us(self) -> int | None:
+        """Vehicle time of the newest sample taken (None before the first)."""
+        return self._last_sample_us
+
+    @property
     def health(self) -> LinkHealth:
         """The health record so far (open intervals counted up to the latest time seen)."""
         h = self._health

@@ -206,10 +206,10 @@ class Procedure:
                 continue
             if isinstance(rx.msg, codec.Heartbeat):
                 self.heartbeat_frame = rx.frame
-            self._message(rx.msg)
+            self.on_message(rx.msg)
         self._changed.set()
 
-    def _message(self, m: codec.Message) -> None:
+    def on_message(self, m: codec.Message) -> None:
         st = self.state
         if isinstance(m, codec.Heartbeat):
             st.heartbeat = m
@@ -505,6 +505,11 @@ class Procedure:
     def hold_quat(self) -> tuple[float, float, float, float]:
         """The attitude the hold streams (level at the held heading), FRD -> NED."""
         return quat_from_euler_zyx(0.0, 0.0, self._hold_yaw_rad)
+
+    @property
+    def hold_running(self) -> bool:
+        """A holding stream (``start_hold``) has been started and not stopped."""
+        return self._hold is not None
 
     def start_hold(self, thrust: float) -> None:
         """Stream a level attitude at the present heading with ``thrust`` (50 Hz)."""

@@ -183,7 +183,7 @@ class VehicleFlight:
         proc = self.procedure
         for rx in self._quiet.feed(chunk):
             if (rx.sysid, rx.compid) == proc.target:
-                proc._message(rx.msg)
+                proc.on_message(rx.msg)
         out = session.on_datagram(chunk, time.monotonic())
         self._send_all(out)
         if session.answered:
@@ -192,7 +192,7 @@ class VehicleFlight:
             if self.first_step_s is None:
                 self.first_step_s = t_rx
             self.last_step_s = t_tx
-        if session.state == FLYING and proc._hold is not None:
+        if session.state == FLYING and proc.hold_running:
             asyncio.get_running_loop().create_task(proc.stop_hold())
 
     def _send_all(self, datagrams: list[bytes]) -> None:
@@ -268,7 +268,7 @@ class VehicleFlight:
         with quiet_gc():
             while not session.done:
                 if self.stop.is_set():
-                    return FlightResult(self._wall(), True)
+                    return FlightResult(self.wall_s(), True)
                 if self.link.closed.done():
                     raise LinkError(str(self.link.closed.result()))
                 if time.monotonic() > deadline:
@@ -280,9 +280,9 @@ class VehicleFlight:
         self._session_flying = False
         if session.error:
             raise BridgeError(session.error)
-        return FlightResult(self._wall(), False)
+        return FlightResult(self.wall_s(), False)
 
-    def _wall(self) -> float:
+    def wall_s(self) -> float:
         if self.first_step_s is None or self.last_step_s is None:
             return 0.0
         return self.last_step_s - self.first_step_s
