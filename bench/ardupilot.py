@@ -7,7 +7,11 @@ the vehicle holds level, hands over and flies one step relative to the hand-over
 (``ardupilot-roll``: roll +10 deg; ``ardupilot-yaw``: yaw +30 deg), and ends in a
 holding mode. The yardstick (``vehicle-attitude``) sends the reference as a quaternion
 SET_ATTITUDE_TARGET; the mavctl controllers send body rates through ``attitude-target``,
-at the stream rate ArduCopter grants (200 Hz). Flights alternate controllers within each
+at the stream rate ArduCopter grants (200 Hz). A controller may also be named by a study
+label (mavctl/study/paper.py), e.g. ``aqcsm[tuned]`` or ``pid[tuned]``: the controller with
+the options of that row, for ``[tuned]`` those ``mavctl tune`` found on its training
+scenarios (mavctl/study/tuned.json; the same flight budget for every controller, none of
+them these steps), flown with ``--option KEY=VALUE``. Flights alternate controllers within each
 repetition, so a drift of the machine's speed touches all of them alike.
 
 Per flight: rise, settle (2 % band), overshoot, residual (mean |error| over the last
@@ -63,6 +67,27 @@ KEYS = ("rise_time_s", "settling_time_s", "overshoot_pct", "steady_state_error_d
 GOAL_FACTOR = 1.5  # AQCSM within 1.5x the yardstick's settling and residual
 
 
+def controller_args(label: str) -> tuple[str, tuple[str, ...]]:
+    """The registry controller and the ``mavctl run`` options a cell's label flies with:
+    a bare controller name as it is; a study label (``aqcsm[tuned]``) as its study row
+    sets it (``--option KEY=VALUE`` per option)."""
+    if "[" not in label:
+        return label, ()
+    from mavctl.study.paper import ENTRY_BY_LABEL
+
+    entry = ENTRY_BY_LABEL.get(label)
+    if entry is None:
+        known = ", ".join(k for k in ENTRY_BY_LABEL if "[" in k)
+        raise ValueError(f"unknown controller label {label!r} (known: {known})")
+    if entry.printed_sign:
+        raise ValueError(f"{label}: the printed sign is not a `mavctl run` option")
+    extra: list[str] = []
+    for key, value in entry.options.items():
+        text = json.dumps(list(value)) if isinstance(value, (list, tuple)) else repr(value)
+        extra += ["--option", f"{key}={text}"]
+    return entry.controller, tuple(extra)
+
+
 def _fly(
     port: int, controller: str, scenario: str, out: Path, extra: tuple[str, ...] = ()
 ) -> dict[str, Any]:
@@ -83,9 +108,9 @@ def _fly(
         "--allow-failed",
         "--out",
         str(out),
-        "--controller",
-        "aqcsm" if controller == YARDSTICK else controller,
     ]
+    name, options = controller_args("aqcsm" if controller == YARDSTICK else controller)
+    cmd += ["--controller", name, *options]
     cmd += extra if "--rate-hz" in extra else ("--rate-hz", "200", *extra)
     if controller == YARDSTICK:
         cmd.append("--vehicle-attitude")
@@ -184,18 +209,27 @@ def run(
 
 
 def goal(summary: dict[str, dict[str, Any]]) -> dict[str, Any]:
-    """AQCSM's settling and residual over the yardstick's, per axis; met when <= 1.5."""
+    """AQCSM's settling and residual over the yardstick's, per axis; met when <= 1.5.
+    ``aqcsm`` under ``out[axis]``; every other AQCSM cell (``aqcsm[tuned]``, ``aqcsm @V``)
+    under ``out[axis]["cells"][label]``."""
     out: dict[str, Any] = {}
     for axis, cells in summary.items():
-        ref, ours = cells.get(YARDSTICK), cells.get("aqcsm")
-        if ref is None or ours is None:
+        ref = cells.get(YARDSTICK)
+        if ref is None:
             continue
-        ratios: dict[str, float | None] = {}
-        for key in ("settling_time_s", "steady_state_error_deg"):
-            a, b = ours.get(key), ref.get(key)
-            ratios[key] = None if a is None or b is None or b <= 0 else a / b
-        met = all(r is not None and r <= GOAL_FACTOR for r in ratios.values())
-        out[axis] = {"ratios": ratios, "met": met}
+        per: dict[str, Any] = {}
+        for label, ours in cells.items():
+            if label.split(" @")[0].split("[")[0] != "aqcsm":
+                continue
+            ratios: dict[str, float | None] = {}
+            for key in ("settling_time_s", "steady_state_error_deg"):
+                a, b = ours.get(key), ref.get(key)
+                ratios[key] = None if a is None or b is None or b <= 0 else a / b
+            met = all(r is not None and r <= GOAL_FACTOR for r in ratios.values())
+            per[label] = {"ratios": ratios, "met": met}
+        if not per:
+            continue
+        out[axis] = dict(per.get("aqcsm", {})) | {"cells": per}
     return out
 
 
@@ -219,12 +253,13 @@ def table(result: dict[str, Any]) -> str:
                 f"{f(c['horizon_ms_mean'], 1):>6}"
             )
     for axis, g in result["goal"].items():
-        r = g["ratios"]
-        lines.append(
-            f"goal {axis}: aqcsm/ArduCopter settling {f(r['settling_time_s'], 2)}x, residual "
-            f"{f(r['steady_state_error_deg'], 2)}x (goal <= {GOAL_FACTOR}x): "
-            + ("met" if g["met"] else "NOT met")
-        )
+        for label, c in g.get("cells", {}).items():
+            r = c["ratios"]
+            lines.append(
+                f"goal {axis}: {label}/ArduCopter settling {f(r['settling_time_s'], 2)}x, "
+                f"residual {f(r['steady_state_error_deg'], 2)}x (goal <= {GOAL_FACTOR}x): "
+                + ("met" if c["met"] else "NOT met")
+            )
     return "\n".join(lines)
 
 
@@ -238,7 +273,11 @@ def main(argv: list[str] | None = None) -> int:
         help="what limits the body-rate path: ArduCopter and aqcsm at 50/100/200 Hz and at "
         f"200 Hz with 10 and 20 ms added command delay (default --out {LIMITS_RESULTS.name})",
     )
-    p.add_argument("--controllers", help="comma-separated subset (default: all, or the mode's)")
+    p.add_argument(
+        "--controllers",
+        help="comma-separated subset (default: all, or the mode's); a study label flies "
+        "that row's options, e.g. aqcsm[tuned],pid[tuned] (as tuned by mavctl tune)",
+    )
     p.add_argument("--axes", default="roll,yaw", help="comma-separated: roll, yaw")
     p.add_argument(
         "--variant",
@@ -271,6 +310,12 @@ def main(argv: list[str] | None = None) -> int:
         variants = {k: (*v, *extra) for k, v in variants.items()}
     if args.controllers:
         controllers = tuple(c.strip() for c in args.controllers.split(",") if c.strip())
+        for c in controllers:
+            if c != YARDSTICK:
+                try:
+                    controller_args(c)
+                except ValueError as exc:
+                    p.error(str(exc))
     axes = tuple(a.strip() for a in args.axes.split(",") if a.strip())
     out = args.out or (LIMITS_RESULTS if args.limits else RESULTS)
     started = time.time()
