@@ -45,7 +45,10 @@ from mavctl.exitcodes import ExitCode, for_verdict
 from mavctl.link.faults import TO_VEHICLE, FaultInjector
 from mavctl.link.session import OUTPUTS
 from mavctl.link.transport import Endpoint, TransportError, parse_endpoint
-from mavctl.recording import TRUTH_RATE_HZ, Recorder, RecordingError, RunRecording, build_manifest
+from mavctl.recording import TRUTH_RATE_HZ, RecordingError
+from mavctl.recording.folder import RunRecording
+from mavctl.recording.manifest import build_manifest
+from mavctl.recording.recorder import Recorder
 from mavctl.run.autopilot import PROFILES
 from mavctl.run.control_loop import BridgeSession
 from mavctl.run.runner import (
@@ -787,7 +790,7 @@ def _main(argv: list[str]) -> int:
 
         return tune_main(argv[1:])
     if argv and argv[0] == "compare":
-        from tools.compare import main as compare_main
+        from tools.compare.command import main as compare_main
 
         return compare_main(argv[1:])
     if argv and argv[0] == "plot":

@@ -20,7 +20,7 @@ import pytest
 from hypothesis import given
 
 from mavctl.link import codec
-from mavctl.recording import Recorder
+from mavctl.recording.recorder import Recorder
 from mavctl.run.runner import RunSpec, make_session
 from sitl_plant.scenario import load_scenario
 from tests.test_fuzz import (

@@ -18,6 +18,7 @@ the dialect does not know. Bytes between frames are reported with offset and len
 
 from __future__ import annotations
 
+import array
 import itertools
 import struct
 import time
@@ -177,23 +178,12 @@ MIN_FRAME_BYTES = TIMESTAMP_BYTES + 8
 MAX_FRAME_BYTES = TIMESTAMP_BYTES + 255 + 12 + SIGNATURE_BYTES
 
 
-def _frame_length(data: LogBytes, at: int) -> int:
-    """Length of the MAVLink frame starting at ``at`` (0 if there is no frame start)."""
-    magic = data[at]
-    if magic == MAGIC_V1:
-        return data[at + 1] + 8
-    if magic == MAGIC_V2:
-        signed = data[at + 2] & 1
-        return data[at + 1] + 12 + (SIGNATURE_BYTES if signed else 0)
-    return 0
-
-
 def _frame_is_valid(data: LogBytes, ofs: int, specs: Mapping[int, _MessageSpec]) -> bool:
     """Full check of one candidate (timestamp + frame) during resynchronisation."""
     frame = ofs + TIMESTAMP_BYTES
     if frame + 8 > len(data):
         return False
-    flen = _frame_length(data, frame)
+    flen = codec.frame_length(data, frame)
     if not flen or frame + flen > len(data):
         return False
     (stamp_us,) = struct.unpack_from(">Q", data, ofs)
@@ -245,7 +235,7 @@ def _walk(
     ofs = start
     truncated = False
     while ofs + TIMESTAMP_BYTES + 8 <= stop and not truncated:
-        found: list[int] = []
+        found = array.array("q")  # raw items: a list keeps an int object per frame
         add = found.append
         base = ofs
         limit = min(stop, base + RELEASE_BYTES)
@@ -269,7 +259,7 @@ def _walk(
             add(o)
             o = end
         ofs = o
-        offsets[count : count + len(found)] = found
+        offsets[count : count + len(found)] = np.frombuffer(found, dtype=np.int64)
         count += len(found)
         del found
         if count > max_frames:
@@ -347,7 +337,7 @@ def _parse(data: LogBytes, path: str, max_frames: int, release: Release | None) 
                 pos = max(int(offsets[i]) + 1, scanned_to)
                 while pos < stop:
                     pos = _resync(data, pos, specs)
-                    length = _frame_length(data, pos + TIMESTAMP_BYTES) if pos < stop else 0
+                    length = codec.frame_length(data, pos + TIMESTAMP_BYTES) if pos < stop else 0
                     if not length or pos + TIMESTAMP_BYTES + length > stop:
                         break
                     extra_offsets.append(pos)
@@ -608,7 +598,7 @@ def _decode(
                 yield at[mine], own[mine]
 
     time_s, rebuilt = timebase.rebuild_from_sender_clock(time_s, clocks(stream), stream, seq)
-    time_s, repaired = timebase.repair_times(time_s)
+    time_s, repaired = timebase.repair_times(time_s, in_place=True)
     segment, jumps = timebase.segments(time_s, back_s=BACKWARD_JUMP_S, forward_s=MAX_CLOCK_JUMP_S)
     for j, pos in enumerate(jumps, start=1):
         step = time_s[pos] - time_s[pos - 1]
