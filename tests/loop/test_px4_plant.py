@@ -23,7 +23,7 @@ from mavctl.cli import main as cli_main
 from mavctl.link import codec
 from sitl_plant.scenario import load_scenario
 from sitl_plant.server import serve
-from sitl_plant.services import MODE_HOLD, MODE_OFFBOARD, MODE_STABILIZED
+from sitl_plant.services import MODE_HOLD, MODE_OFFBOARD, MODE_STABILIZED, GroundServices
 from sitl_plant.vehicle import Vehicle, VehicleConfig, plant_params_for
 
 pytestmark = [pytest.mark.udp]
@@ -38,31 +38,30 @@ def _wait_until(what: str, cond: Callable[[], bool], timeout_s: float = WAIT_S) 
         time.sleep(0.01)  # polling interval, not a wait for the event itself
 
 
-class Watched(Vehicle):
-    """The plant, noting (vehicle time) each mode it takes and the first setpoint."""
+class Watched(GroundServices):
+    """The plant's ground services, noting (vehicle time) each mode the plant takes and
+    each OFFBOARD request's result. (The services, not the Vehicle, are extended: the
+    compiled build's Vehicle cannot be subclassed by an interpreted class.)"""
 
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
+    def __init__(self, vehicle: Vehicle, mode: int) -> None:
+        super().__init__(vehicle, mode)
         self.modes: list[tuple[int, int]] = []  # (vehicle µs, main mode) on each change
         self.offboard_requests: list[tuple[int, int]] = []  # (vehicle µs, result)
 
-    def _command_long(self, m: codec.CommandLong) -> None:
-        services = self.services
-        assert services is not None
-        before = services.mode
-        super()._command_long(m)
+    def command(self, m: codec.CommandLong) -> int:
+        before = self.mode
+        result = super().command(m)
         if m.command == 176 and int(m.params[1]) == MODE_OFFBOARD:
-            ack = codec.Decoder().feed(self.outbox[-1])[-1].msg
-            assert isinstance(ack, codec.CommandAck)
-            self.offboard_requests.append((self.time_us, ack.result))
-        if services.mode != before:
-            self.modes.append((self.time_us, services.mode))
+            self.offboard_requests.append((self.vehicle.time_us, result))
+        if self.mode != before:
+            self.modes.append((self.vehicle.time_us, self.mode))
+        return result
 
 
 @contextmanager
-def px4_plant() -> Iterator[tuple[Watched, int]]:
+def px4_plant() -> Iterator[tuple[Vehicle, Watched, int]]:
     sc = load_scenario("paper-nominal")
-    vehicle = Watched(
+    vehicle = Vehicle(
         sc,
         plant_params_for(sc),
         VehicleConfig(
@@ -73,6 +72,8 @@ def px4_plant() -> Iterator[tuple[Watched, int]]:
             failsafe_timeout_s=2.0,
         ),
     )
+    watched = Watched(vehicle, MODE_STABILIZED)
+    vehicle.services = watched
     loop = asyncio.new_event_loop()
     stop = asyncio.Event()
     ready: asyncio.Future[tuple[str, int]] = loop.create_future()
@@ -90,7 +91,7 @@ def px4_plant() -> Iterator[tuple[Watched, int]]:
     _wait_until("the plant to listen", lambda: ready.done() or bool(errors))
     assert not errors, errors
     try:
-        yield vehicle, ready.result()[1]
+        yield vehicle, watched, ready.result()[1]
     finally:
         loop.call_soon_threadsafe(stop.set)
         thread.join(10.0)
@@ -141,7 +142,7 @@ def test_run_flies_the_px4_profile_setpoints_before_offboard_and_ends_in_hold(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "run"
-    with px4_plant() as (vehicle, port):
+    with px4_plant() as (vehicle, watched, port):
         code = cli_main(
             [
                 "run",
@@ -161,7 +162,7 @@ def test_run_flies_the_px4_profile_setpoints_before_offboard_and_ends_in_hold(
             ]
         )
         err = capsys.readouterr().err
-        _wait_until("the plant to hold", lambda: vehicle.services.mode == MODE_HOLD)  # type: ignore[union-attr]
+        _wait_until("the plant to hold", lambda: watched.mode == MODE_HOLD)
         assert vehicle.armed  # handed to HOLD in flight, not disarmed
     assert code == 0, err
     record = json.loads((out / "metrics.json").read_text())
@@ -170,8 +171,8 @@ def test_run_flies_the_px4_profile_setpoints_before_offboard_and_ends_in_hold(
     assert proc["safe_end_mode"] == "HOLD"
     # OFFBOARD was asked for once and granted: the setpoint stream had started (the plant
     # refuses it otherwise), and the last mode is PX4's AUTO.LOITER
-    assert [r for _, r in vehicle.offboard_requests] == [codec.MAV_RESULT_ACCEPTED]
-    assert [m for _, m in vehicle.modes] == [MODE_OFFBOARD, MODE_HOLD]
+    assert [r for _, r in watched.offboard_requests] == [codec.MAV_RESULT_ACCEPTED]
+    assert [m for _, m in watched.modes] == [MODE_OFFBOARD, MODE_HOLD]
     assert "setpoints: level attitude" in err and "mode: OFFBOARD set" in err
     # it flew the steps and tracked them
     roll, yaw = record["axes"]["roll"], record["axes"]["yaw"]
