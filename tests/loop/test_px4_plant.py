@@ -7,11 +7,8 @@ recording's /events must show the procedure's steps in order."""
 
 from __future__ import annotations
 
-import asyncio
 import json
-import threading
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -22,20 +19,11 @@ from mcap.reader import make_reader
 from mavctl.cli import main as cli_main
 from mavctl.link import codec
 from sitl_plant.scenario import load_scenario
-from sitl_plant.server import serve
 from sitl_plant.services import MODE_HOLD, MODE_OFFBOARD, MODE_STABILIZED, GroundServices
 from sitl_plant.vehicle import Vehicle, VehicleConfig, plant_params_for
+from tests.loop.served_plant import served, wait_until
 
 pytestmark = [pytest.mark.udp]
-WAIT_S = 20.0
-
-
-def _wait_until(what: str, cond: Callable[[], bool], timeout_s: float = WAIT_S) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out waiting for {what}")
-        time.sleep(0.01)  # polling interval, not a wait for the event itself
 
 
 class Watched(GroundServices):
@@ -74,29 +62,8 @@ def px4_plant() -> Iterator[tuple[Vehicle, Watched, int]]:
     )
     watched = Watched(vehicle, MODE_STABILIZED)
     vehicle.services = watched
-    loop = asyncio.new_event_loop()
-    stop = asyncio.Event()
-    ready: asyncio.Future[tuple[str, int]] = loop.create_future()
-    errors: list[BaseException] = []
-
-    def run() -> None:
-        asyncio.set_event_loop(loop)
-        try:
-            loop.run_until_complete(serve(vehicle, ("127.0.0.1", 0), stop=stop, ready=ready))
-        except BaseException as exc:  # reported by the test
-            errors.append(exc)
-
-    thread = threading.Thread(target=run, daemon=True)
-    thread.start()
-    _wait_until("the plant to listen", lambda: ready.done() or bool(errors))
-    assert not errors, errors
-    try:
-        yield vehicle, watched, ready.result()[1]
-    finally:
-        loop.call_soon_threadsafe(stop.set)
-        thread.join(10.0)
-        loop.close()
-    assert not errors, errors
+    with served(vehicle) as port:
+        yield vehicle, watched, port
 
 
 def _events(folder: Path) -> list[dict[str, Any]]:
@@ -162,7 +129,7 @@ def test_run_flies_the_px4_profile_setpoints_before_offboard_and_ends_in_hold(
             ]
         )
         err = capsys.readouterr().err
-        _wait_until("the plant to hold", lambda: watched.mode == MODE_HOLD)
+        wait_until("the plant to hold", lambda: watched.mode == MODE_HOLD)
         assert vehicle.armed  # handed to HOLD in flight, not disarmed
     assert code == 0, err
     record = json.loads((out / "metrics.json").read_text())

@@ -5,7 +5,6 @@ Every wait polls a condition under a time-out; rates are counted in vehicle time
 
 from __future__ import annotations
 
-import asyncio
 import itertools
 import math
 import queue
@@ -14,7 +13,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -22,21 +21,11 @@ from typing import Any
 import pytest
 
 from sitl_plant.scenario import load_scenario
-from sitl_plant.server import serve
 from sitl_plant.services import MODE_HOLD, MODE_OFFBOARD, MODE_STABILIZED
 from sitl_plant.vehicle import Vehicle, VehicleConfig, plant_params_for
+from tests.loop.served_plant import WAIT_S, served, wait_until
 
 pytestmark = [pytest.mark.udp, pytest.mark.slow]
-WAIT_S = 20.0  # generous bound for any one event on a loaded machine
-
-
-def wait_until(what: str, cond: Callable[[], bool], timeout_s: float = WAIT_S) -> None:
-    """Poll ``cond`` until it holds; fail with ``what`` after ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out waiting for {what}")
-        time.sleep(0.01)  # polling interval, not a wait for the event itself
 
 
 @contextmanager
@@ -52,29 +41,8 @@ def plant_in_thread(mode: int) -> Iterator[tuple[Vehicle, int]]:
             failsafe_timeout_s=2.0,
         ),
     )
-    loop = asyncio.new_event_loop()
-    stop = asyncio.Event()
-    ready: asyncio.Future[tuple[str, int]] = loop.create_future()
-    errors: list[BaseException] = []
-
-    def run() -> None:
-        asyncio.set_event_loop(loop)
-        try:
-            loop.run_until_complete(serve(vehicle, ("127.0.0.1", 0), stop=stop, ready=ready))
-        except BaseException as exc:  # reported by the test
-            errors.append(exc)
-
-    thread = threading.Thread(target=run, daemon=True)
-    thread.start()
-    wait_until("the plant to listen", lambda: ready.done() or bool(errors))
-    assert not errors, errors
-    try:
-        yield vehicle, ready.result()[1]
-    finally:
-        loop.call_soon_threadsafe(stop.set)
-        thread.join(10.0)
-        loop.close()
-    assert not errors, errors
+    with served(vehicle) as port:
+        yield vehicle, port
 
 
 # ---------------------------------------------------------------------------------------
