@@ -55,6 +55,10 @@ class Peer:
 
 def pack_datagrams(frames: list[bytes]) -> list[bytes]:
     """Join frames into as few datagrams as fit under ``MAX_DATAGRAM`` bytes."""
+    if len(frames) == 1:
+        return [frames[0]]
+    if sum(map(len, frames)) <= MAX_DATAGRAM:  # a step's telemetry: all in one
+        return [b"".join(frames)]
     out: list[bytes] = []
     cur: list[bytes] = []
     size = 0
@@ -120,21 +124,22 @@ class PlantProtocol(asyncio.DatagramProtocol):
     def datagram_received(self, data: bytes, addr: Address) -> None:
         self.stats.datagrams_in += 1
         now = time.monotonic()
-        out: list[bytes] = []
+        vehicle = self.vehicle
         peer = self.peers.get(addr)
         if peer is None:
+            out: list[bytes] = []
             self._expire(now)
-            commander = self.vehicle.commander
+            commander = vehicle.commander
             if len(self.peers) < MAX_PEERS or (commander is not None and commander[0] == addr):
                 peer = self.peers[addr] = Peer(now)
-                out.extend(self.vehicle.greet())
+                out.extend(vehicle.greet())
                 self.peer_seen.set()
             else:
                 self.stats.peers_refused += 1
+            out.extend(vehicle.on_datagram(data, now, addr))
         else:
             peer.last_rx_s = now
-        vehicle = self.vehicle
-        out.extend(vehicle.on_datagram(data, now, addr))
+            out = vehicle.on_datagram(data, now, addr)
         if peer is not None and vehicle.last_authenticated:
             peer.authenticated = True
         if vehicle.direct and self.transport is not None:
@@ -143,13 +148,18 @@ class PlantProtocol(asyncio.DatagramProtocol):
                 self.stats.datagrams_out += 1
             vehicle.direct = []
         changed = self.on_period_change  # set while the realtime loop runs
-        if changed is not None and self.vehicle.period_us != self._period_us:
-            self._period_us = self.vehicle.period_us  # a new control rate: re-arm now
+        if changed is not None and vehicle.period_us != self._period_us:
+            self._period_us = vehicle.period_us  # a new control rate: re-arm now
             changed()
-        if self.vehicle.config.timing == LOCKSTEP and self.vehicle.lockstep_ready:
+        if vehicle.lockstep_ready:  # (lockstep timing only)
             # one step per answer; the next answer comes with the next datagram
-            out.extend(self.vehicle.step_lockstep())
-        self.send(out)
+            step = vehicle.step_lockstep()
+            if out:
+                out = out + step
+            else:
+                out = step
+        if out:
+            self.send(out)
 
     def error_received(self, exc: Exception) -> None:
         self.stats.send_errors += 1
@@ -167,13 +177,16 @@ class PlantProtocol(asyncio.DatagramProtocol):
             return
         stats = self.stats
         now = time.monotonic()
-        self._expire(now)
+        if now >= self._next_expiry_s:
+            self._expire(now)
         if now - self._window_s >= 1.0:
             self._window_s = now
             self._window_bytes = 0
         over = self._window_bytes > OUTPUT_BUDGET_B_S
-        commander = self.vehicle.commander
-        bound = commander[0] if commander is not None else None
+        bound = None
+        if over:
+            commander = self.vehicle.commander
+            bound = commander[0] if commander is not None else None
         signing = self.vehicle.signing
         size = len(datagram)
         for addr in self.push_to:

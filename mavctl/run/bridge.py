@@ -9,6 +9,8 @@ It also tells the session how long each datagram waited in the socket's receive 
 handled) and whether another one waits behind it (``FIONREAD``): a starved bridge's own
 backlog, which is not link delay (docs/link.md, "When the bridge falls behind"). Where the
 platform has neither, both are 0 / False and the session falls back on sample ages.
+A session that uses neither (lockstep without prediction: ``uses_queue_measure``) is not
+probed, which saves two system calls per datagram.
 """
 
 from __future__ import annotations
@@ -76,6 +78,17 @@ class QueueProbe:
         return waited, pending > 0
 
 
+def uses_queue_measure(session: BridgeSession) -> bool:
+    """Whether ``session`` reads the queue wait and the backlog flag of its datagrams.
+
+    Realtime uses both (stale samples, a bridge that falls behind); the latency predictor
+    uses the wait (a sample's arrival time). Lockstep without prediction uses neither: its
+    answers, trace and counters are the same whatever the adapter passes
+    (tests/loop/test_bridge_adapter.py holds that)."""
+    config = session.config
+    return config.realtime or config.latency_compensation is not None
+
+
 class BridgeError(LinkError):
     """The run could not complete (no vehicle, refused, timed out)."""
 
@@ -122,11 +135,14 @@ class BridgeProtocol(asyncio.DatagramProtocol):
         self.last_step_s: float | None = None
         self.foreign_datagrams = 0
         self.queue = QueueProbe(None)
+        # the datagrams out go straight to the socket (no recorder, no injected faults)
+        self._plain = recorder is None and faults is None
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = cast(asyncio.DatagramTransport, transport)
-        sock = transport.get_extra_info("socket")
-        self.queue = QueueProbe(sock)  # an asyncio TransportSocket: fileno, setsockopt
+        if uses_queue_measure(self.session):
+            sock = transport.get_extra_info("socket")
+            self.queue = QueueProbe(sock)  # an asyncio TransportSocket: fileno, setsockopt
         if self.faults is not None:
             self._delayed = DelayedSender(self.faults, self._send_late, t0_s=self._t0)
             self._out = self._delayed.submit  # each copy leaves at its drawn deadline
@@ -141,12 +157,24 @@ class BridgeProtocol(asyncio.DatagramProtocol):
             self.foreign_datagrams += 1
             return
         t_rx = time.perf_counter()
-        queued_s, newer = self.queue.probe()
-        if self.recorder is not None:
-            self.recorder.on_rx(data, t_rx)
         session = self.session
-        out = session.on_datagram(data, time.monotonic(), queued_s, newer)
-        self.send(out)
+        queue = self.queue
+        if queue.active:
+            queued_s, newer = queue.probe()
+            if self.recorder is not None:
+                self.recorder.on_rx(data, t_rx)
+            out = session.on_datagram(data, time.monotonic(), queued_s, newer)
+        else:
+            if self.recorder is not None:
+                self.recorder.on_rx(data, t_rx)
+            out = session.on_datagram(data, time.monotonic())
+        if len(out) == 1 and self._plain:
+            # the answer to a sample: one datagram, as ``send`` would send it
+            transport = self.transport
+            if transport is not None and not transport.is_closing():
+                transport.sendto(out[0], self.vehicle)
+        else:
+            self.send(out)
         if session.answered:
             t_tx = time.perf_counter()
             session.record_latency(t_tx - t_rx)
