@@ -106,6 +106,13 @@ def table(results: dict[str, Any]) -> str:
             if "us_per_step" in v:
                 line += f"  {_m(v['us_per_step']):.1f} µs/step"
             add(line)
+            if "cpu_fraction_of_pingpong" in v:
+                cpu, ping = v["cpu_us_per_step"], v["pingpong_cpu_us_per_round_trip"]
+                add(
+                    f"   {'':<28} CPU µs per step bridge {_m(cpu['bridge']):.1f} + plant "
+                    f"{_m(cpu['plant']):.1f}, per round trip {_m(ping['pinger']):.1f} + "
+                    f"{_m(ping['echo']):.1f}  -> {100 * _m(v['cpu_fraction_of_pingpong']):.0f} %"
+                )
     if "realtime" in r:
         add("5. realtime, plant in a child process")
         for name, v in r["realtime"].items():

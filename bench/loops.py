@@ -27,6 +27,35 @@ def _lockstep_figures(runs: list[topology.LoopRun]) -> dict[str, Any]:
     }
 
 
+def _cpu_figures(
+    loops: list[topology.LoopRun], pings: list[tuple[float | None, float | None]]
+) -> dict[str, Any]:
+    """CPU time per step of both ends and per ping-pong round trip of both ends, and their
+    ratio: the fraction of ping-pong the wall clock shows when the two processes take turns
+    on one otherwise idle core. Unlike the wall-clock fraction it does not count the time
+    either end waits for a core, so it moves much less with the machine's other load
+    (a loaded machine still inflates it somewhat: caches and the branch predictor)."""
+    if not pings or len(pings) != len(loops):
+        return {}  # the same-process topology: one process, no split
+    full: list[tuple[float, float, float, float]] = []
+    for lp, (pinger, echo) in zip(loops, pings, strict=True):
+        bridge, plant = lp.cpu_us_per_step
+        if bridge is None or plant is None or pinger is None or echo is None:
+            return {}  # no /proc/PID/schedstat here
+        full.append((bridge, plant, pinger, echo))
+    return {
+        "cpu_us_per_step": {
+            "bridge": summary([r[0] for r in full]),
+            "plant": summary([r[1] for r in full]),
+        },
+        "pingpong_cpu_us_per_round_trip": {
+            "pinger": summary([r[2] for r in full]),
+            "echo": summary([r[3] for r in full]),
+        },
+        "cpu_fraction_of_pingpong": summary([(c + d) / (a + b) for a, b, c, d in full]),
+    }
+
+
 def lockstep(runs: int) -> dict[str, Any]:
     """Lockstep at 1 kHz on paper-nominal, each topology next to its own ping-pong yardstick.
 
@@ -46,20 +75,27 @@ def lockstep(runs: int) -> dict[str, Any]:
             (
                 f"child-process/{place}",
                 lambda p=place: topology.run_child(spec, p),
-                lambda p=place: pingpong.child_process(PING_COUNT, p),
+                lambda p=place: pingpong.child_process_cpu(PING_COUNT, p),
             )
         )
     for name, loop_run, ping_run in topologies:
         loops: list[topology.LoopRun] = []
         pings: list[float] = []
+        ping_cpu: list[tuple[float | None, float | None]] = []
         for _ in range(runs):
             loops.append(asyncio.run(loop_run()))
-            pings.append(asyncio.run(ping_run()))
+            got = asyncio.run(ping_run())
+            if isinstance(got, tuple):
+                pings.append(got[0])
+                ping_cpu.append((got[1], got[2]))
+            else:
+                pings.append(got)
         fig = _lockstep_figures(loops)
         fig["pingpong_round_trips_per_s"] = summary(pings)
         fig["fraction_of_pingpong"] = summary(
             [lp.steps_per_s / pg for lp, pg in zip(loops, pings, strict=True)]
         )
+        fig.update(_cpu_figures(loops, ping_cpu))
         out[name] = fig
     inproc = [run_inprocess(spec) for _ in range(runs)]
     n = len(inproc[0].session.trace.time_s)

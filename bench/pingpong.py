@@ -78,6 +78,14 @@ async def same_process(count: int) -> float:
 
 
 async def child_process(count: int, place: str = placement.ANY) -> float:
+    return (await child_process_cpu(count, place))[0]
+
+
+async def child_process_cpu(
+    count: int, place: str = placement.ANY
+) -> tuple[float, float | None, float | None]:
+    """Round trips per second against an echoing child, and the CPU time per round trip
+    (µs, ``placement.on_cpu_s``) of this end and of the child during the measured run."""
     proc = await asyncio.create_subprocess_exec(
         sys.executable,
         "-m",
@@ -91,7 +99,15 @@ async def child_process(count: int, place: str = placement.ANY) -> float:
         line = await asyncio.wait_for(proc.stdout.readline(), 30.0)
         port = int(line.decode().strip())
         with placement.placed(place, proc.pid):
-            return await ping(("127.0.0.1", port), count)
+            ours, theirs = placement.on_cpu_s(), placement.on_cpu_s(proc.pid)
+            rate = await ping(("127.0.0.1", port), count)
+            # ping() runs a warm-up of min(200, count) round trips before the measured ones
+            n = count + min(200, count)
+            return (
+                rate,
+                placement.cpu_delta_us(ours, placement.on_cpu_s(), n),
+                placement.cpu_delta_us(theirs, placement.on_cpu_s(proc.pid), n),
+            )
     finally:
         proc.stdin.close()
         await proc.wait()

@@ -12,6 +12,24 @@ TWO_CORES = "two-cores"
 PLACEMENTS = (ANY, SAME_CORE, TWO_CORES)
 
 
+def on_cpu_s(pid: int | str = "self") -> float | None:
+    """Seconds process ``pid`` has run on a CPU (all its threads; ``/proc/PID/schedstat``,
+    nanoseconds), or None where there is no such file. A measure of work that does not
+    count the time a process waited for a core, unlike the wall clock of a loaded machine."""
+    try:
+        with open(f"/proc/{pid}/schedstat") as f:
+            return int(f.read().split()[0]) * 1e-9
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def cpu_delta_us(before: float | None, after: float | None, per: int) -> float | None:
+    """µs of CPU per item between two ``on_cpu_s`` readings (None if either is missing)."""
+    if before is None or after is None or per <= 0:
+        return None
+    return (after - before) / per * 1e6
+
+
 def available() -> tuple[str, ...]:
     """The placements this machine supports (pinning needs sched_setaffinity, two needs 2 CPUs)."""
     if not hasattr(os, "sched_setaffinity"):

@@ -35,6 +35,9 @@ class LoopRun:
     wall_s: float  # first to last control step
     scenario_s: float  # scenario time flown
     session: BridgeSession
+    # CPU µs per control step of the bridge's and the plant's process during the flight
+    # (``placement.on_cpu_s``; None where unknown or both ends share a process)
+    cpu_us_per_step: tuple[float | None, float | None] = (None, None)
 
     @property
     def steps_per_s(self) -> float:
@@ -45,9 +48,21 @@ class LoopRun:
         return self.scenario_s / self.wall_s
 
 
-def _run(session: BridgeSession, wall_s: float) -> LoopRun:
+def _run(
+    session: BridgeSession,
+    wall_s: float,
+    cpu_s: tuple[float | None, float | None, float | None, float | None] | None = None,
+) -> LoopRun:
+    """The run's figures; ``cpu_s``: (bridge before, after, plant before, after)."""
     tr = session.trace
-    return LoopRun(len(tr.time_s), wall_s, tr.time_s[-1] if tr.time_s else 0.0, session)
+    n = len(tr.time_s)
+    cpu: tuple[float | None, float | None] = (None, None)
+    if cpu_s is not None:
+        cpu = (
+            placement.cpu_delta_us(cpu_s[0], cpu_s[1], n),
+            placement.cpu_delta_us(cpu_s[2], cpu_s[3], n),
+        )
+    return LoopRun(n, wall_s, tr.time_s[-1] if tr.time_s else 0.0, session, cpu)
 
 
 async def run_same_process(spec: RunSpec) -> LoopRun:
@@ -78,10 +93,12 @@ async def run_child(spec: RunSpec, place: str = placement.ANY) -> LoopRun:
     try:
         with placement.placed(place, proc.pid):
             session = make_session(spec)
+            ours, theirs = placement.on_cpu_s(), placement.on_cpu_s(proc.pid)
             result = await run_bridge(session, addr, timeout_s=default_timeout_s(spec))
+            cpu = (ours, placement.on_cpu_s(), theirs, placement.on_cpu_s(proc.pid))
     finally:
         await stop_plant(proc)
-    return _run(session, result.wall_s)
+    return _run(session, result.wall_s, cpu)
 
 
 async def run_many(spec: RunSpec, vehicles: int) -> tuple[float, list[LoopRun]]:
