@@ -1,5 +1,12 @@
 """The yardstick: a bare asyncio UDP ping-pong of 60-byte datagrams, no work per message.
 
+The same socket style as the lockstep loop (asyncio datagram transports with callback
+protocols, unconnected sockets, ``sendto`` with the peer's address, the same 64 KiB
+receive buffer: ``mavctl.realtime.small_receive_buffer``) and the same timer
+structure (no event-loop timer pending on either side while datagrams flow: the
+pinger's guard is a timerfd), so that the ratio compares the loop's work per step with
+the bare exchange and nothing else.
+
 Two topologies, like the closed loop's: the echoing peer in a child process
 (``python -m bench.pingpong serve`` prints its port, exits when stdin closes), or both
 endpoints in one process and one event loop, each on its own socket.
@@ -15,6 +22,7 @@ import time
 from typing import cast
 
 from bench import placement
+from mavctl.realtime import DeadlineTimer, small_receive_buffer
 
 PAYLOAD = bytes(60)
 Address = tuple[str, int]
@@ -23,6 +31,7 @@ Address = tuple[str, int]
 class Echo(asyncio.DatagramProtocol):
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = cast(asyncio.DatagramTransport, transport)
+        small_receive_buffer(transport)  # as the loop's endpoints
 
     def datagram_received(self, data: bytes, addr: Address) -> None:
         self.transport.sendto(data, addr)
@@ -37,6 +46,7 @@ class Pinger(asyncio.DatagramProtocol):
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = cast(asyncio.DatagramTransport, transport)
+        small_receive_buffer(transport)
 
     def start(self) -> None:
         self.t0 = time.perf_counter()
@@ -50,6 +60,11 @@ class Pinger(asyncio.DatagramProtocol):
             self.done.set_result(time.perf_counter() - self.t0)
 
 
+def _expire(done: asyncio.Future[float]) -> None:
+    if not done.done():
+        done.set_exception(TimeoutError("no ping-pong answer within 60 s"))
+
+
 async def ping(peer: Address, count: int) -> float:
     """Round trips per second against an echo at ``peer`` (after a short warm-up)."""
     loop = asyncio.get_running_loop()
@@ -59,10 +74,15 @@ async def ping(peer: Address, count: int) -> float:
         transport, proto = await loop.create_datagram_endpoint(
             functools.partial(Pinger, peer, n, done), local_addr=("127.0.0.1", 0)
         )
+        # the guard is a timerfd, not an event-loop timer, as in the lockstep loop's two
+        # processes: neither side then waits for datagrams with a time-out
+        guard = DeadlineTimer(loop, functools.partial(_expire, done))
+        guard.arm(time.monotonic() + 60.0)
         try:
             proto.start()
-            elapsed = await asyncio.wait_for(done, 60.0)
+            elapsed = await done
         finally:
+            guard.close()
             transport.close()
         rate = n / elapsed
     return rate

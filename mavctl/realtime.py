@@ -24,6 +24,24 @@ from typing import Any, Protocol
 
 from mavctl.link.faults import DelayLine, FaultInjector
 
+# The largest UDP payload (IPv4 65,507 bytes, IPv6 without jumbograms 65,527) fits.
+RECEIVE_BUFFER_B = 65536
+
+
+def small_receive_buffer(transport: asyncio.BaseTransport) -> None:
+    """Let ``transport`` read each datagram into a 64 KiB buffer instead of asyncio's 256 KiB.
+
+    asyncio's datagram transport calls ``recvfrom(256 KiB)`` for every datagram: CPython
+    allocates that buffer and shrinks it to the datagram. 256 KiB is above glibc's initial
+    ``mmap`` threshold (128 KiB), so unless something earlier in the process freed a large
+    block and raised the threshold, every datagram costs an ``mmap``, an ``mremap`` and a
+    ``munmap`` besides the ``recvfrom`` (and a page fault): three extra system calls per
+    datagram that some processes pay and others do not, depending on what they imported.
+    64 KiB stays on the heap in every process. No datagram is longer."""
+    with contextlib.suppress(AttributeError, TypeError):
+        transport.max_size = RECEIVE_BUFFER_B  # type: ignore[attr-defined]
+
+
 _gc_depth = 0  # flights inside quiet_gc (several bridges may fly in one process)
 _gc_frozen_here = False  # whether the outermost quiet_gc froze (and must unfreeze)
 

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from typing import cast
 
 from mavctl.link.faults import FaultInjector
-from mavctl.realtime import DeadlineTimer, DelayedSender, quiet_gc
+from mavctl.realtime import DeadlineTimer, DelayedSender, quiet_gc, small_receive_buffer
 from sitl_plant.vehicle import LOCKSTEP, Vehicle
 
 Address = tuple[str, int]
@@ -98,6 +98,7 @@ class PlantProtocol(asyncio.DatagramProtocol):
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = cast(asyncio.DatagramTransport, transport)
+        small_receive_buffer(transport)
         if self.faults is not None:
             self._delayed = DelayedSender(self.faults, self._send_now, t0_s=self._t0)
             self._out = self._delayed.submit  # each copy leaves at its drawn deadline
@@ -242,24 +243,44 @@ async def serve(
 
 async def _lockstep_idle(vehicle: Vehicle, proto: PlantProtocol, stop: asyncio.Event) -> None:
     """Lockstep time moves only with commands; while it is frozen, keep heartbeats going,
-    and send the latest sample again when its answer does not come (a lost datagram)."""
+    and send the latest sample again when its answer does not come (a lost datagram).
+
+    The tick is a ``DeadlineTimer`` (a timerfd the loop watches like a socket, on Linux),
+    not an event-loop timer: with no loop timer pending the loop waits for datagrams
+    without a time-out, so the kernel does not arm and cancel a timer around every
+    datagram of the flight (measurable per step on a virtual machine)."""
+    loop = asyncio.get_running_loop()
+    wake: asyncio.Future[None] | None = None
+
+    def ring() -> None:
+        if wake is not None and not wake.done():
+            wake.set_result(None)
+
+    timer = DeadlineTimer(loop, ring)
+    stopper = loop.create_task(stop.wait())
+    stopper.add_done_callback(lambda _: ring())
     last_steps = -1
     tick_s = min(IDLE_HEARTBEAT_S, 0.5 * vehicle.config.lockstep_resend_s)
     next_heartbeat_s = time.monotonic() + IDLE_HEARTBEAT_S
-    while not stop.is_set():
-        with contextlib.suppress(TimeoutError):
-            await asyncio.wait_for(stop.wait(), tick_s)
-        if stop.is_set():
-            break
-        now = time.monotonic()
-        proto.send(vehicle.on_timer(now))
-        if now < next_heartbeat_s:
-            continue
-        next_heartbeat_s = now + IDLE_HEARTBEAT_S
-        steps = vehicle.stats.lockstep_steps
-        if steps == last_steps or not vehicle.armed:
-            proto.send(vehicle.idle_heartbeat())
-        last_steps = steps
+    try:
+        while not stop.is_set():
+            wake = loop.create_future()
+            timer.arm(time.monotonic() + tick_s)
+            await wake
+            if stop.is_set():
+                break
+            now = time.monotonic()
+            proto.send(vehicle.on_timer(now))
+            if now < next_heartbeat_s:
+                continue
+            next_heartbeat_s = now + IDLE_HEARTBEAT_S
+            steps = vehicle.stats.lockstep_steps
+            if steps == last_steps or not vehicle.armed:
+                proto.send(vehicle.idle_heartbeat())
+            last_steps = steps
+    finally:
+        timer.close()
+        stopper.cancel()
 
 
 def realtime_step(

@@ -27,7 +27,7 @@ from typing import Any, Protocol, cast
 
 from mavctl.errors import LinkError, PeerError
 from mavctl.link.faults import FaultInjector
-from mavctl.realtime import DelayedSender, quiet_gc
+from mavctl.realtime import DeadlineTimer, DelayedSender, quiet_gc, small_receive_buffer
 from mavctl.run.control_loop import BridgeSession
 from mavctl.trace import Spill
 
@@ -140,6 +140,7 @@ class BridgeProtocol(asyncio.DatagramProtocol):
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = cast(asyncio.DatagramTransport, transport)
+        small_receive_buffer(transport)
         if uses_queue_measure(self.session):
             sock = transport.get_extra_info("socket")
             self.queue = QueueProbe(sock)  # an asyncio TransportSocket: fileno, setsockopt
@@ -250,22 +251,45 @@ async def run_bridge(
             if not done.done():
                 done.set_result(None)
 
-        async def timer() -> None:
-            while not done.done():
-                await asyncio.sleep(max(0.0, session.next_timer() - time.monotonic()))
+        # The session's timer and the flight's time-out are DeadlineTimers (a timerfd the
+        # loop watches like a socket, on Linux), not event-loop timers: with none of those
+        # pending, the loop waits for datagrams without a time-out and the kernel does not
+        # arm and cancel a timer around every datagram (measurable per step on a virtual
+        # machine). The session's timer is re-armed once per tick, to ``next_timer``.
+        timer_failed: list[BaseException] = []
+
+        def timer_due() -> None:
+            if done.done():
+                return
+            try:
                 proto.send(session.handle_timer(time.monotonic()))
                 if recorder is not None:
                     recorder.on_timer(session)
+            except Exception as exc:  # ends the flight; raised below
+                timer_failed.append(exc)
+                done.set_result(None)
+                return
+            timer.arm(session.next_timer())
 
-        tasks = (asyncio.create_task(timer()), asyncio.create_task(watch()))
+        timed_out: asyncio.Future[None] = loop.create_future()
+
+        def time_out() -> None:
+            if not timed_out.done():
+                timed_out.set_result(None)
+
+        timer = DeadlineTimer(loop, timer_due)
+        deadline = DeadlineTimer(loop, time_out)
+        timer.arm(session.next_timer())
+        deadline.arm(time.monotonic() + timeout_s)
+        tasks = (asyncio.create_task(watch()),)
         try:
-            waiters: set[asyncio.Future[Any]] = {done}
+            waiters: set[asyncio.Future[Any]] = {done, timed_out}
             if peer_exit is not None:
                 waiters.add(peer_exit)
-            finished, _ = await asyncio.wait(
-                waiters, timeout=timeout_s, return_when=asyncio.FIRST_COMPLETED
-            )
-            if not finished:
+            finished, _ = await asyncio.wait(waiters, return_when=asyncio.FIRST_COMPLETED)
+            if timer_failed:
+                raise timer_failed[0]
+            if done not in finished and (peer_exit is None or peer_exit not in finished):
                 raise BridgeError(
                     f"no end within {timeout_s:g} s (state {session.state}, "
                     f"{session.stats.samples} samples): is a vehicle at "
@@ -274,6 +298,8 @@ async def run_bridge(
             if peer_exit is not None and peer_exit in finished and not done.done():
                 raise PeerExitedError(peer_exit.result())
         finally:
+            timer.close()
+            deadline.close()
             for task in tasks:
                 task.cancel()
                 with contextlib.suppress(asyncio.CancelledError):
