@@ -79,6 +79,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from mavctl.errors import ConfigError
+from mavctl.rows import WINDOW_ROWS, ArrayRows, Rows, spans, unwrap_rows
 
 AXES = ("roll", "pitch", "yaw")
 VERDICTS = ("ok", "degraded", "failed")
@@ -86,6 +87,7 @@ _RANK = {v: i for i, v in enumerate(VERDICTS)}
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
+IntArray = NDArray[np.intp]
 
 
 class JudgeConfigError(ConfigError, ValueError):
@@ -197,53 +199,87 @@ def _wrap(a: FloatArray) -> FloatArray:
     return np.asarray(np.mod(a + math.pi, 2.0 * math.pi) - math.pi, dtype=np.float64)
 
 
-def _cols(values: ArrayLike | None, n: int, name: str, dtype: type = np.float64) -> Any:
-    if values is None:
-        return None
-    a: Any = np.asarray(values, dtype=dtype)
-    if a.ndim == 1 and a.shape[0] == n:
-        a = np.repeat(a[:, None], 3, axis=1)
-    if a.shape != (n, 3):
-        raise ValueError(f"{name} has shape {a.shape}, expected ({n}, 3)")
-    return a
+class _Best:
+    """The largest value of a signal seen so far over windows of rows, and its row: the
+    first row holding it, as ``np.argmax`` over the whole signal would give (a NaN wins,
+    as there)."""
+
+    __slots__ = ("i", "v")
+
+    def __init__(self) -> None:
+        self.i: int | None = None
+        self.v = 0.0
+
+    def offer(self, v: FloatArray, offset: int, mask: BoolArray | None = None) -> None:
+        if mask is not None:
+            if not np.any(mask):
+                return
+            idx = np.flatnonzero(mask)
+            j = int(idx[int(np.argmax(v[idx]))])
+        else:
+            if v.size == 0:
+                return
+            j = int(np.argmax(v))
+        val = float(v[j])
+        if self.i is None or val > self.v or (math.isnan(val) and not math.isnan(self.v)):
+            self.i, self.v = offset + j, val
+
+    def at(self, t: FloatArray) -> tuple[Any, Any]:
+        """(max in degrees, its time) (v in radians); (None, None) if nothing was offered,
+        (0.0, None) if v is 0 throughout."""
+        if self.i is None:
+            return None, None
+        if self.v == 0.0:
+            return 0.0, None  # never off: no time to name
+        return math.degrees(self.v), float(t[self.i])
 
 
 def _argmax_at(t: FloatArray, v: FloatArray, mask: BoolArray | None = None) -> tuple[Any, Any]:
     """(max of v in degrees, its time) over ``mask`` (v in radians); (None, None) if the
     mask is empty, (0.0, None) if v is 0 throughout."""
-    if mask is not None:
-        if not np.any(mask):
-            return None, None
-        idx = np.flatnonzero(mask)
-        i = int(idx[int(np.argmax(v[idx]))])
-    else:
-        if v.size == 0:
-            return None, None
-        i = int(np.argmax(v))
-    if v[i] == 0.0:
-        return 0.0, None  # never off: no time to name
-    return math.degrees(float(v[i])), float(t[i])
+    best = _Best()
+    best.offer(v, 0, mask)
+    return best.at(t)
+
+
+def _changes(ref: FloatArray) -> IntArray:
+    """Rows at which the reference takes a new value."""
+    return np.flatnonzero(np.diff(ref) != 0.0) + 1
 
 
 def _band(t: FloatArray, ref: FloatArray, allowance_s: float) -> tuple[FloatArray, FloatArray]:
     """(low, high) per sample: the interval the reference spanned over the last
     ``allowance_s`` (the allowed band of the module doc)."""
-    lo = ref.copy()
-    hi = ref.copy()
-    changes = np.flatnonzero(np.diff(ref) != 0.0) + 1
+    changes = _changes(ref)
     ends = np.searchsorted(t, t[changes] + allowance_s, side="right")
-    for c, j in zip(changes.tolist(), ends.tolist(), strict=True):
+    return _band_window(ref, 0, ref.size, changes, ends)
+
+
+def _band_window(
+    ref: FloatArray, a: int, b: int, changes: IntArray, ends: IntArray
+) -> tuple[FloatArray, FloatArray]:
+    """``_band`` on rows a to b of the whole reference ``ref`` (``changes`` and their
+    ``ends`` over the whole)."""
+    lo = ref[a:b].copy()
+    hi = ref[a:b].copy()
+    k = int(np.searchsorted(changes, b, side="left"))
+    sel = np.flatnonzero(ends[:k] > a)
+    for c, j in zip(changes[sel].tolist(), ends[sel].tolist(), strict=True):
         old = ref[c - 1]
-        np.minimum(lo[c:j], old, out=lo[c:j])
-        np.maximum(hi[c:j], old, out=hi[c:j])
+        lo_i, hi_i = max(c, a) - a, min(j, b) - a
+        np.minimum(lo[lo_i:hi_i], old, out=lo[lo_i:hi_i])
+        np.maximum(hi[lo_i:hi_i], old, out=hi[lo_i:hi_i])
     return lo, hi
 
 
 def _previous(ref: FloatArray) -> FloatArray:
     """Per sample: the reference value before its last change (its own value before any)."""
-    changes = np.flatnonzero(np.diff(ref) != 0.0) + 1
-    seg = np.searchsorted(changes, np.arange(ref.size), side="right") - 1
-    prev = ref.copy()
+    return _previous_window(ref, 0, ref.size, _changes(ref))
+
+
+def _previous_window(ref: FloatArray, a: int, b: int, changes: IntArray) -> FloatArray:
+    seg = np.searchsorted(changes, np.arange(a, b), side="right") - 1
+    prev = ref[a:b].copy()
     has = seg >= 0
     prev[has] = ref[changes[seg[has]] - 1]
     return prev
@@ -251,11 +287,17 @@ def _previous(ref: FloatArray) -> FloatArray:
 
 def _held(t: FloatArray, ref: FloatArray, allowance_s: float) -> BoolArray:
     """Samples whose reference has held for at least ``allowance_s`` (or since t[0])."""
-    held = np.ones(t.shape, dtype=bool)
-    changes = np.flatnonzero(np.diff(ref) != 0.0) + 1
+    changes = _changes(ref)
     ends = np.searchsorted(t, t[changes] + allowance_s, side="left")
-    for c, j in zip(changes.tolist(), ends.tolist(), strict=True):
-        held[c:j] = False
+    return _held_window(0, ref.size, changes, ends)
+
+
+def _held_window(a: int, b: int, changes: IntArray, ends: IntArray) -> BoolArray:
+    held = np.ones(b - a, dtype=bool)
+    k = int(np.searchsorted(changes, b, side="left"))
+    sel = np.flatnonzero(ends[:k] > a)
+    for c, j in zip(changes[sel].tolist(), ends[sel].tolist(), strict=True):
+        held[max(c, a) - a : min(j, b) - a] = False
     return held
 
 
@@ -324,9 +366,35 @@ def judge_flight(
     thresholds: Thresholds = DEFAULT_THRESHOLDS,
 ) -> Judgement:
     """The verdict on a whole flight (see the module doc for what is measured and how)."""
+    n = int(np.asarray(time_s).size)
+    columns: dict[str, ArrayLike | None] = {"ref_rad": ref_rad, "angle_rad": angle_rad}
+    if n >= 2:
+        columns |= {
+            "rate_rad_s": rate_rad_s,
+            "torque_nm": torque_nm,
+            "saturated": saturated,
+            "alpha": alpha,
+            "disturbed": disturbed,
+        }
+    else:
+        columns = {}
+    return judge_rows(ArrayRows(time_s, columns), health=health, thresholds=thresholds)
+
+
+def judge_rows(
+    src: Rows,
+    *,
+    health: Mapping[str, Any] | None = None,
+    thresholds: Thresholds = DEFAULT_THRESHOLDS,
+    window: int = WINDOW_ROWS,
+) -> Judgement:
+    """``judge_flight`` of a trace read by windows of ``window`` rows: the same verdict,
+    reasons and envelope, bit for bit, whatever the window (every quantity is a maximum,
+    a first or last row, a count, or elementwise), in memory of a few whole columns of
+    one axis at most."""
     th = thresholds
     out = _Verdict()
-    t = np.asarray(time_s, dtype=np.float64).reshape(-1)
+    t = src.time()
     n = int(t.size)
     health_env = _judge_health(health, th, out)
     if n < 2:
@@ -336,29 +404,25 @@ def judge_flight(
             out.failed + out.degraded,
             {"axes": {}, "samples": n, "duration_s": 0.0, "health": health_env},
         )
-    ref = _cols(ref_rad, n, "ref_rad")
-    ang = _cols(angle_rad, n, "angle_rad")
-    rate = _cols(rate_rad_s, n, "rate_rad_s")
-    torque = _cols(torque_nm, n, "torque_nm")
-    sat = _cols(saturated, n, "saturated", bool)
-    dist = _cols(disturbed, n, "disturbed", bool)
-    alph = _cols(alpha, n, "alpha")
+    has_rate = src.has("rate_rad_s")
+    has_torque = src.has("torque_nm")
+    finite_keys = ["angle_rad", "ref_rad"] + ["rate_rad_s"] * has_rate + ["torque_nm"] * has_torque
 
     # Where the state stops being finite, the flight diverged; judge the rest before it.
-    bad = ~np.isfinite(ang).all(axis=1) | ~np.isfinite(ref).all(axis=1)
-    if rate is not None:
-        bad |= ~np.isfinite(rate).all(axis=1)
-    if torque is not None:
-        bad |= ~np.isfinite(torque).all(axis=1)
-    first_bad = int(np.argmax(bad)) if np.any(bad) else n
+    first_bad = n
+    for a, b in spans(n, window):
+        bad = np.zeros(b - a, dtype=bool)
+        for key in finite_keys:
+            bad |= ~np.isfinite(src.rows(key, a, b)).all(axis=1)
+        if np.any(bad):
+            first_bad = a + int(np.argmax(bad))
+            break
     diverged_t: float | None = float(t[first_bad]) if first_bad < n else None
     diverged_axes: set[str] = set()
     if diverged_t is not None:
-        row_bad = ~np.isfinite(ang[first_bad])
-        if rate is not None:
-            row_bad |= ~np.isfinite(rate[first_bad])
-        if torque is not None:
-            row_bad |= ~np.isfinite(torque[first_bad])
+        row_bad = ~np.isfinite(src.rows("angle_rad", first_bad, first_bad + 1)[0])
+        for key in finite_keys[2:]:
+            row_bad |= ~np.isfinite(src.rows(key, first_bad, first_bad + 1)[0])
         diverged_axes |= {AXES[i] for i in range(3) if row_bad[i]} or set(AXES)
         out.fail(f"diverged: non-finite state at t = {diverged_t:.3f} s")
     m = first_bad  # samples judged below
@@ -367,71 +431,106 @@ def judge_flight(
     # Tilt and inversion (the vehicle's, from roll and pitch).
     max_tilt_deg = max_tilt_t = inverted_t = None
     if m:
-        roll = _wrap(ang[:m, 0])
-        pitch = _wrap(ang[:m, 1])
-        cos_tilt = np.clip(np.cos(roll) * np.cos(pitch), -1.0, 1.0)
-        tilt = np.arccos(cos_tilt)
-        max_tilt_deg, max_tilt_t = _argmax_at(tt, tilt)
-        inv = cos_tilt < 0.0
-        if np.any(inv):
-            inverted_t = float(tt[int(np.argmax(inv))])
+        tilt_best = _Best()
+        inv_row: int | None = None
+        for a, b in spans(m, window):
+            ang = src.rows("angle_rad", a, b)
+            cos_tilt = np.clip(np.cos(_wrap(ang[:, 0])) * np.cos(_wrap(ang[:, 1])), -1.0, 1.0)
+            tilt_best.offer(np.arccos(cos_tilt), a)
+            inv = cos_tilt < 0.0
+            if inv_row is None and np.any(inv):
+                inv_row = a + int(np.argmax(inv))
+        max_tilt_deg, max_tilt_t = tilt_best.at(tt)
+        if inv_row is not None:
+            inverted_t = float(tt[inv_row])
             out.fail(f"inverted: roll or pitch past 90 deg at t = {inverted_t:.3f} s")
 
     axes_env: dict[str, dict[str, Any]] = {}
     rate_limit = math.radians(th.rate_diverged_deg_s)
+    allow = th.step_allowance_s
+    has_sat, has_alpha, has_dist = src.has("saturated"), src.has("alpha"), src.has("disturbed")
     for i, name in enumerate(AXES):
         env: dict[str, Any] = {"finite": name not in diverged_axes}
         if m < 2:
             env["state"] = "diverged"
             axes_env[name] = env
             continue
-        r = ref[:m, i]
-        e = _wrap(r - ang[:m, i])
-        ref_path = np.unwrap(r)
-        response = ref_path - e
-        abs_e = np.abs(e)
-        env["max_deviation_deg"], env["max_deviation_t_s"] = _argmax_at(tt, abs_e)
-        lo, hi = _band(tt, ref_path, th.step_allowance_s)
-        outside = np.maximum(np.maximum(lo - response, response - hi), 0.0)
-        prev = _previous(ref_path)
-        lo_any = np.minimum(lo, prev)
-        hi_any = np.maximum(hi, prev)
-        excursion = np.maximum(np.maximum(lo_any - response, response - hi_any), 0.0)
-        lag = np.where(excursion > 0.0, 0.0, outside)
-        env["max_excursion_deg"], env["max_excursion_t_s"] = _argmax_at(tt, excursion)
-        env["max_lag_deg"], env["max_lag_t_s"] = _argmax_at(tt, lag)
-        held = _held(tt, ref_path, th.step_allowance_s)
-        env["hold_deviation_deg"], env["hold_deviation_t_s"] = _argmax_at(tt, abs_e, held)
-        if dist is not None:
-            mask = held & dist[:m, i]
-            env["disturbance_deviation_deg"], env["disturbance_deviation_t_s"] = _argmax_at(
-                tt, abs_e, mask
+
+        def ref_axis(a: int, b: int, i: int = i) -> FloatArray:
+            return np.asarray(src.rows("ref_rad", a, b)[:, i], dtype=np.float64)
+
+        ref_path = unwrap_rows(ref_axis, m, window)
+        changes = _changes(ref_path)
+        band_ends = np.searchsorted(tt, tt[changes] + allow, side="right")
+        held_ends = np.searchsorted(tt, tt[changes] + allow, side="left")
+        flown_until = tt[-1] - allow
+        dev, exc, lag_best, hold, dist_best = _Best(), _Best(), _Best(), _Best(), _Best()
+        sat_count = 0
+        peak_rate = 0.0
+        alpha_hi: float | None = None
+        resp_hi = resp_lo = span_hi = span_lo = None
+        final_abs_e = last_excursion = 0.0
+        held_last = True
+        for a, b in spans(m, window):
+            e = _wrap(src.rows("ref_rad", a, b)[:, i] - src.rows("angle_rad", a, b)[:, i])
+            rp = ref_path[a:b]
+            response = rp - e
+            abs_e = np.abs(e)
+            dev.offer(abs_e, a)
+            lo, hi = _band_window(ref_path, a, b, changes, band_ends)
+            outside = np.maximum(np.maximum(lo - response, response - hi), 0.0)
+            prev = _previous_window(ref_path, a, b, changes)
+            excursion = np.maximum(
+                np.maximum(np.minimum(lo, prev) - response, response - np.maximum(hi, prev)), 0.0
             )
+            exc.offer(excursion, a)
+            lag_best.offer(np.where(excursion > 0.0, 0.0, outside), a)
+            held = _held_window(a, b, changes, held_ends)
+            hold.offer(abs_e, a, held)
+            if has_dist:
+                dist_best.offer(abs_e, a, held & src.rows("disturbed", a, b)[:, i])
+            if has_sat:
+                sat_count += int(np.count_nonzero(src.rows("saturated", a, b)[:, i]))
+            if has_rate:
+                peak_rate = max(
+                    peak_rate, float(np.max(np.abs(src.rows("rate_rad_s", a, b)[:, i])))
+                )
+            if has_alpha:
+                al = src.rows("alpha", a, b)[:, i]
+                al = al[np.isfinite(al)]
+                if al.size:
+                    top = float(np.max(al))
+                    alpha_hi = top if alpha_hi is None else max(alpha_hi, top)
+            r_hi, r_lo = float(np.max(response)), float(np.min(response))
+            resp_hi = r_hi if resp_hi is None else max(resp_hi, r_hi)
+            resp_lo = r_lo if resp_lo is None else min(resp_lo, r_lo)
+            flown = rp[tt[a:b] <= flown_until]
+            if flown.size:
+                f_hi, f_lo = float(np.max(flown)), float(np.min(flown))
+                span_hi = f_hi if span_hi is None else max(span_hi, f_hi)
+                span_lo = f_lo if span_lo is None else min(span_lo, f_lo)
+            final_abs_e, last_excursion = float(abs_e[-1]), float(excursion[-1])
+            held_last = bool(held[-1])
+        env["max_deviation_deg"], env["max_deviation_t_s"] = dev.at(tt)
+        env["max_excursion_deg"], env["max_excursion_t_s"] = exc.at(tt)
+        env["max_lag_deg"], env["max_lag_t_s"] = lag_best.at(tt)
+        env["hold_deviation_deg"], env["hold_deviation_t_s"] = hold.at(tt)
+        if has_dist:
+            env["disturbance_deviation_deg"], env["disturbance_deviation_t_s"] = dist_best.at(tt)
         else:
             env["disturbance_deviation_deg"] = env["disturbance_deviation_t_s"] = None
-        env["final_deviation_deg"] = math.degrees(float(abs_e[-1]))
-        if sat is not None:
-            env["saturation_share"] = float(np.count_nonzero(sat[:m, i])) / float(m)
-        else:
-            env["saturation_share"] = None
-        if rate is not None:
-            peak_rate = float(np.max(np.abs(rate[:m, i])))
-            env["peak_rate_deg_s"] = math.degrees(peak_rate)
-        else:
-            peak_rate = 0.0
-            env["peak_rate_deg_s"] = None
-        if alph is not None:
-            a = alph[:m, i]
-            a = a[np.isfinite(a)]
-            env["alpha_max"] = float(np.max(a)) if a.size else None
+        env["final_deviation_deg"] = math.degrees(final_abs_e)
+        env["saturation_share"] = float(sat_count) / float(m) if has_sat else None
+        env["peak_rate_deg_s"] = math.degrees(peak_rate) if has_rate else None
+        if has_alpha:
+            env["alpha_max"] = alpha_hi
         # the reference's range as far as it had step_allowance_s to be flown
-        flown = tt <= tt[-1] - th.step_allowance_s
-        span = float(np.ptp(ref_path[flown])) if np.any(flown) else 0.0
+        span = (span_hi - span_lo) if span_hi is not None and span_lo is not None else 0.0
         moved: float | None = None
         if span >= math.radians(th.reference_move_min_deg):
-            moved = float(np.max(response) - np.min(response)) / span
+            assert resp_hi is not None and resp_lo is not None
+            moved = (resp_hi - resp_lo) / span
         env["moved_share"] = moved
-
         state = "diverged" if name in diverged_axes else "ok"
         exc_deg = env["max_excursion_deg"]
         if peak_rate > rate_limit:
@@ -440,10 +539,10 @@ def judge_flight(
                 f"{name}: diverged, body rate {math.degrees(peak_rate):.0f} deg/s "
                 f"(limit {th.rate_diverged_deg_s:g})"
             )
-        elif exc_deg >= th.runaway_deg and math.degrees(float(excursion[-1])) >= 0.9 * exc_deg:
+        elif exc_deg >= th.runaway_deg and math.degrees(last_excursion) >= 0.9 * exc_deg:
             state = "diverged"
             out.fail(
-                f"{name}: diverged, {math.degrees(float(excursion[-1])):.1f} deg from the "
+                f"{name}: diverged, {math.degrees(last_excursion):.1f} deg from the "
                 "reference and growing at the end of the run"
             )
         if inverted_t is not None and name in ("roll", "pitch") and state == "ok":
@@ -469,7 +568,7 @@ def judge_flight(
                     f"reference's {math.degrees(span):.1f} deg, at least "
                     f"{th.follow_share_min:.0%})"
                 )
-            elif held[-1] and final_deg > th.deviation_failed_deg:
+            elif held_last and final_deg > th.deviation_failed_deg:
                 out.fail(
                     f"{name}: still {final_deg:.1f} deg from the reference at the end of "
                     f"the run (limit {th.deviation_failed_deg:g})"

@@ -20,6 +20,8 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from mavctl.rows import WINDOW_ROWS, Rows, spans, unwrap_rows
+
 FloatArray = NDArray[np.float64]
 
 RISE_LOW = 0.1
@@ -387,5 +389,191 @@ def axis_metrics(
         "saturation_fraction": sat,
         "alpha_min": a_range[0] if a_range is not None else None,
         "alpha_max": a_range[1] if a_range is not None else None,
+        "reaching_time_s": reaching,
+    }
+
+
+# --- the per-axis record of a long trace, by windows of rows ------------------------------
+
+WHOLE_ROWS = 1 << 18  # up to this many rows a trace's metrics use the whole arrays
+
+
+def axis_metrics_rows(
+    src: Rows,
+    axis: int,
+    *,
+    step_time_s: float,
+    step_rad: float,
+    window: int = WINDOW_ROWS,
+) -> dict[str, float | None]:
+    """``axis_metrics`` of axis ``axis`` of a trace read by windows of rows (``src``: the
+    keys ``angle_rad``, ``ref_rad``, ``torque_nm`` and, where it has them, ``sigma``,
+    ``alpha``, ``saturated``), holding two whole columns of one axis at most.
+
+    Every value is the one ``axis_metrics`` gives over the whole arrays, bit for bit,
+    except the integrals (``iae_rad_s``, ``ise_rad2_s``, ``itae_rad_s2``,
+    ``control_energy_nm2_s``, ``chattering_nm_s``): those are sums of per-window sums, which
+    round differently from one sum over the whole (a relative difference of the order of
+    1e-15 times the number of windows).
+    """
+    t = src.time()
+    n = int(t.size)
+    if n < 2:
+        raise ValueError(f"time must be a 1-D array of at least 2 samples, got shape {t.shape}")
+    if not np.all(np.isfinite(t)):
+        raise ValueError("time contains non-finite values")
+    if not np.all(np.diff(t) > 0.0):
+        raise ValueError("time must be strictly increasing")
+
+    def ref_axis(a: int, b: int) -> FloatArray:
+        return np.asarray(src.rows("ref_rad", a, b)[:, axis], dtype=np.float64)
+
+    ref_path = unwrap_rows(ref_axis, n, window)
+
+    def e_of(a: int, b: int) -> FloatArray:
+        return wrap_pi_array(ref_axis(a, b) - src.rows("angle_rad", a, b)[:, axis])
+
+    y0 = _value_before(t, ref_path, step_time_s)
+    y_ref = y0 + step_rad
+    step = y_ref - y0
+    k0 = int(np.searchsorted(t, step_time_s, side="left"))  # first sample of the step
+    normalised = step_rad != 0.0 and step != 0.0 and math.isfinite(step) and k0 < n
+
+    def z_of(a: int, b: int) -> FloatArray:
+        return np.asarray(((ref_path[a:b] - e_of(a, b)) - y0) / step, dtype=np.float64)
+
+    def first_reach(level: float, start: int) -> float | None:
+        for a, b in spans(n - start, window):
+            z = z_of(start + a, start + b)
+            idx = np.flatnonzero(z >= level)
+            if idx.size:
+                i = start + a + int(idx[0])
+                if i == k0:
+                    return float(t[k0])
+                return _crossing_time(t[i - 1 : i + 1], z_of(i - 1, i + 1), 1, level)
+        return None
+
+    rise = settle = overshoot = None
+    if normalised:
+        t_low = first_reach(RISE_LOW, k0)
+        if t_low is not None:
+            start = k0 + int(np.searchsorted(t[k0:], t_low, side="left"))
+            t_high = first_reach(RISE_HIGH, start)
+            if t_high is not None:
+                rise = max(t_high, t_low) - t_low
+        top: float | None = None
+        last_above: int | None = None
+        end_above = False
+        for a, b in spans(n - k0, window):
+            z = z_of(k0 + a, k0 + b)
+            zmax = float(np.max(z))
+            top = zmax if top is None else float(np.max([top, zmax]))
+            above = np.abs(z - 1.0) > SETTLING_BAND
+            idx = np.flatnonzero(above)
+            if idx.size:
+                last_above = k0 + a + int(idx[-1])
+            end_above = bool(above[-1])
+        assert top is not None
+        overshoot = max(top - 1.0, 0.0) * 100.0
+        if not end_above:
+            if last_above is None:
+                exit_time = float(t[k0])
+            else:
+                i = last_above + 1
+                outside = np.abs(z_of(i - 1, i + 1) - 1.0)
+                exit_time = _crossing_time(t[i - 1 : i + 1], outside, 1, SETTLING_BAND)
+            settle = max(exit_time - step_time_s, 0.0)
+
+    # the integrals: sums of per-window trapezoids (each window starts on the last row of
+    # the one before it, so every interval is counted once)
+    iae_s = ise_s = itae_s = energy_s = chatter_s = 0.0
+    peak = None
+    for a, b in spans(n - 1, window):
+        lo, hi = a, b + 1
+        tw = t[lo:hi]
+        ew = e_of(lo, hi)
+        uw = np.asarray(src.rows("torque_nm", lo, hi)[:, axis], dtype=np.float64)
+        abs_e = np.abs(ew)
+        iae_s += _trapezoid(tw, abs_e)
+        ise_s += _trapezoid(tw, ew * ew)
+        itae_s += _trapezoid(tw, np.clip(tw - step_time_s, 0.0, None) * abs_e)
+        energy_s += _trapezoid(tw, uw * uw)
+        chatter_s += float(np.sum(np.abs(np.diff(uw))))
+        u_peak = float(np.max(np.abs(uw)))
+        peak = u_peak if peak is None else float(np.max([peak, u_peak]))
+
+    k_tail = int(np.searchsorted(t, t[-1] - STEADY_STATE_WINDOW_S, side="left"))
+    sse = steady_state_error(t[k_tail:], e_of(k_tail, n)) if n - k_tail >= 2 else None
+    if sse is None:
+        sse = float(np.abs(e_of(n - 1, n))[-1])
+
+    reaching = None
+    if src.has("sigma") and k0 < n:
+        s_top: float | None = None
+        has_nan = False
+        for a, b in spans(n - k0, window):
+            s_after = np.abs(np.asarray(src.rows("sigma", k0 + a, k0 + b)[:, axis], dtype=float))
+            has_nan = has_nan or bool(np.any(np.isnan(s_after)))
+            fin = s_after[np.isfinite(s_after)]
+            if fin.size:
+                m = float(np.max(fin))
+                s_top = m if s_top is None else max(s_top, m)
+        if s_top is not None and s_top > 0.0 and not has_nan:
+            threshold = SETTLING_BAND * s_top
+            last_above = None
+            end_above = False
+            for a, b in spans(n - k0, window):
+                s_after = np.abs(np.asarray(src.rows("sigma", k0 + a, k0 + b)[:, axis]))
+                above = s_after > threshold
+                idx = np.flatnonzero(above)
+                if idx.size:
+                    last_above = k0 + a + int(idx[-1])
+                end_above = bool(above[-1])
+            if not end_above:
+                if last_above is None:
+                    exit_time = float(t[k0])
+                else:
+                    i = last_above + 1
+                    pair = np.abs(np.asarray(src.rows("sigma", i - 1, i + 1)[:, axis]))
+                    exit_time = _crossing_time(t[i - 1 : i + 1], pair, 1, threshold)
+                reaching = max(exit_time - step_time_s, 0.0)
+
+    a_min = a_max = None
+    if src.has("alpha"):
+        all_finite = True
+        for a, b in spans(n, window):
+            al = np.asarray(src.rows("alpha", a, b)[:, axis], dtype=np.float64)
+            if not np.all(np.isfinite(al)):
+                all_finite = False
+                break
+            lo_a, hi_a = float(np.min(al)), float(np.max(al))
+            a_min = lo_a if a_min is None else min(a_min, lo_a)
+            a_max = hi_a if a_max is None else max(a_max, hi_a)
+        if not all_finite:
+            a_min = a_max = None
+    sat = None
+    if src.has("saturated"):
+        count = sum(
+            int(np.count_nonzero(src.rows("saturated", a, b)[:, axis])) for a, b in spans(n, window)
+        )
+        sat = float(count) / float(n)
+
+    duration = float(t[-1] - t[0])
+    return {
+        "step_time_s": float(step_time_s),
+        "step_deg": math.degrees(step_rad),
+        "rise_time_s": rise,
+        "settling_time_s": settle,
+        "overshoot_pct": overshoot,
+        "steady_state_error_deg": math.degrees(sse),
+        "iae_rad_s": iae_s,
+        "ise_rad2_s": ise_s,
+        "itae_rad_s2": itae_s,
+        "peak_torque_nm": peak,
+        "control_energy_nm2_s": energy_s,
+        "chattering_nm_s": chatter_s / duration,
+        "saturation_fraction": sat,
+        "alpha_min": a_min,
+        "alpha_max": a_max,
         "reaching_time_s": reaching,
     }

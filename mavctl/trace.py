@@ -166,14 +166,26 @@ class Column:
 
     def to_numpy(self) -> np.ndarray:
         """All rows as one (n,) or (n, width) array (float64, or bool for flags)."""
-        parts = [self._chunk(k).tobytes() for k in range(len(self._chunks) + 1)]
+        return self.rows_numpy(0, self._n)
+
+    def rows_numpy(self, start: int, stop: int) -> np.ndarray:
+        """Rows ``start`` to ``stop`` (clipped to the column) as one (k,) or (k, width)
+        array (float64, or bool for flags), filled chunk by chunk: the only memory it
+        takes beyond the result is one chunk read back from the spill file."""
+        start = max(0, min(start, self._n))
+        stop = max(start, min(stop, self._n))
+        w = self.width
         dtype = np.float64 if self.code == "d" else np.int8
-        flat = np.frombuffer(b"".join(parts), dtype=dtype)
-        if self.code == "b":
-            flat = flat.astype(bool)
-        else:
-            flat = flat.copy()
-        return flat if self.width == 1 else flat.reshape(-1, self.width)
+        flat = np.empty((stop - start) * w, dtype=dtype)
+        row = start
+        while row < stop:
+            k, r = divmod(row, CHUNK_ROWS)
+            hi = min(stop, (k + 1) * CHUNK_ROWS)
+            data = np.frombuffer(self._chunk(k), dtype=dtype)
+            flat[(row - start) * w : (hi - start) * w] = data[r * w : (r + hi - row) * w]
+            row = hi
+        out = flat.astype(bool) if self.code == "b" else flat
+        return out if w == 1 else out.reshape(-1, w)
 
     def __array__(self, dtype: Any = None, copy: Any = None) -> np.ndarray:
         a = self.to_numpy()

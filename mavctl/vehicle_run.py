@@ -23,11 +23,10 @@ from mavctl.run.control_loop import (
 )
 from mavctl.run.runner import (
     judge_record,
-    judge_run,
+    judge_trace,
     make_session,
     run_metrics,
     torque_limit_for,
-    trace_arrays,
 )
 from mavctl.run.vehicle_link import (
     VehicleFlight,
@@ -204,7 +203,7 @@ async def run_vehicle(args: argparse.Namespace, stop: asyncio.Event) -> int:
     flight_health = health_record(flight)
     record["health"] = session_health | flight_health
     record["health"]["events"] = flight_health["events"] + list(session_health.get("events", []))
-    judge_record(record, judge_run(spec, trace_arrays(session.trace), record["health"]))
+    judge_record(record, judge_trace(spec, session.trace, record["health"]))
     verdict = str(record["judgement"]["verdict"])
     code: int
     try:

@@ -27,6 +27,7 @@ BASE = {
     "mavctl.outdir",
     "mavctl.metrics",
     "mavctl.judge",
+    "mavctl.rows",
     "mavctl.trace",
     "mavctl.calibration",  # the Solo's constants identified from its log (numbers only)
     "mavctl",  # the package itself: its version, nothing else

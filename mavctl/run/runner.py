@@ -20,10 +20,11 @@ from mavctl.airframe import SOLO, Airframe, normalised_full_scale_nm, torque_aut
 from mavctl.control.base import AXES, ControllerContext
 from mavctl.control.registry import make_controller
 from mavctl.frames import Vec3
-from mavctl.judge import Judgement, judge_arrays, verdict_line
+from mavctl.judge import Judgement, judge_arrays, judge_rows, verdict_line
 from mavctl.link import contract
 from mavctl.link.predict import PredictorConfig
 from mavctl.link.session import SessionConfig
+from mavctl.rows import WINDOW_ROWS
 from mavctl.run.control_loop import BridgeSession, Trace
 from sitl_plant.scenario import Scenario
 
@@ -192,6 +193,80 @@ def trace_arrays(trace: Trace) -> dict[str, np.ndarray]:
     }
 
 
+class TraceRows:
+    """``mavctl.rows.Rows`` over a bridge's trace: the time column whole, the others read a
+    window of rows at a time (chunks spilled to the trace's file read back as needed), and
+    ``disturbed`` computed from the scenario for the rows asked. What the metrics and the
+    judge of a long run read, so an hour at 1 kHz never holds its trace as arrays."""
+
+    def __init__(self, trace: Trace, scenario: Scenario) -> None:
+        self._t = trace.time_s.to_numpy()
+        self._scenario = scenario
+        self._columns = {
+            "angle_rad": trace.angle_rad,
+            "rate_rad_s": trace.rate_rad_s,
+            "ref_rad": trace.ref_rad,
+            "torque_nm": trace.torque_nm,
+            "sigma": trace.sigma,
+            "alpha": trace.alpha,
+            "saturated": trace.saturated,
+        }
+
+    def time(self) -> np.ndarray:
+        return self._t
+
+    def has(self, key: str) -> bool:
+        if key == "disturbed":
+            return bool(self._scenario.disturbances)
+        return key in self._columns
+
+    def rows(self, key: str, start: int, stop: int) -> np.ndarray:
+        if key == "disturbed":
+            times = self._t[start:stop]
+            torques = np.array([self._scenario.disturbance_at(float(t)) for t in times])
+            return np.asarray(torques.reshape(-1, 3) != 0.0)
+        return self._columns[key].rows_numpy(start, stop)
+
+
+def analyse_trace(
+    spec: RunSpec,
+    trace: Trace,
+    health: dict[str, Any] | None = None,
+    *,
+    whole_rows: int = metrics.WHOLE_ROWS,
+    window: int = WINDOW_ROWS,
+) -> tuple[dict[str, Any], Judgement]:
+    """The per-axis metrics and the flight judge's verdict of a run's trace. Up to
+    ``whole_rows`` rows from the whole arrays (``trace_arrays``); a longer trace (an hour at
+    1 kHz is 3.6 million rows, 0.7 GB as arrays) by windows of ``window`` rows
+    (``TraceRows``): the same verdict and metrics (the integrals to rounding, see
+    ``metrics.axis_metrics_rows``) in memory of a few columns of one axis."""
+    if len(trace.time_s) <= whole_rows:
+        arr = trace_arrays(trace)
+        return axes_metrics(spec.scenario, arr), judge_run(spec, arr, health)
+    src = TraceRows(trace, spec.scenario)
+    axes: dict[str, Any] = {}
+    if len(trace.time_s) >= 2:
+        for i, (name, (step_time, step_rad)) in enumerate(
+            zip(AXES, _steps(spec.scenario), strict=True)
+        ):
+            axes[name] = metrics.axis_metrics_rows(
+                src, i, step_time_s=step_time, step_rad=step_rad, window=window
+            )
+    judgement = judge_rows(
+        src, health=health, thresholds=spec.scenario.judge_thresholds(), window=window
+    )
+    return axes, judgement
+
+
+def judge_trace(spec: RunSpec, trace: Trace, health: dict[str, Any] | None = None) -> Judgement:
+    """The flight judge's verdict on a run's trace, read by windows (``TraceRows``: the
+    verdict of ``judge_run`` on the whole arrays, bit for bit, in bounded memory)."""
+    return judge_rows(
+        TraceRows(trace, spec.scenario), health=health, thresholds=spec.scenario.judge_thresholds()
+    )
+
+
 def _clean(value: float | None) -> float | None:
     if value is None or not math.isfinite(value):
         return None
@@ -239,11 +314,10 @@ def record_head(spec: RunSpec, duration_s: float, steps: int, wall_s: float) -> 
 def run_metrics(spec: RunSpec, session: BridgeSession, wall_s: float) -> dict[str, Any]:
     """The metrics.json record of a finished run."""
     trace = session.trace
-    arr = trace_arrays(trace)
     n = len(trace.time_s)
-    duration = float(arr["time_s"][-1]) if n else 0.0
-    axes = axes_metrics(spec.scenario, arr)
-    lat = np.asarray(trace.latency_s, dtype=float) * 1e3
+    duration = float(trace.time_s[-1]) if n else 0.0
+    lat = trace.latency_s.to_numpy()
+    lat *= 1e3
     loop = {
         "achieved_rate_hz": (n / wall_s) if wall_s > 0 else None,
         "missed_periods": session.stats.missed_periods,
@@ -254,7 +328,7 @@ def run_metrics(spec: RunSpec, session: BridgeSession, wall_s: float) -> dict[st
     record: dict[str, Any] = {
         **record_head(spec, duration, n, wall_s),
         "loop": loop,
-        "axes": axes,
+        "axes": {},
         "link": {
             "decoder": session.decoder.stats.as_dict(),
             "stale_events": session.stats.stale_events,
@@ -268,7 +342,8 @@ def run_metrics(spec: RunSpec, session: BridgeSession, wall_s: float) -> dict[st
     health = health_record(spec, session)
     if health is not None:
         record["health"] = health
-    judge_record(record, judge_run(spec, arr, record.get("health")))
+    record["axes"], judgement = analyse_trace(spec, trace, record.get("health"))
+    judge_record(record, judgement)
     return record
 
 
