@@ -9,7 +9,8 @@ It writes a scenario of that length (a 10° roll/pitch step and back every 20 s)
 writer process is measured too), and reads VmRSS of the bridge, of the plant child and of
 the recording writer from /proc every ``--every-s`` seconds (default 60). Output: a JSON
 file (``--json``, default bench/results/soak-<minutes>min.json) and a table on stdout,
-with the machine's load and CPU model. Linux only (/proc).
+with the machine's load and CPU model. The bridge's peak is the whole run's (``ru_maxrss``
+from ``wait4``, so the end-of-run metrics count), not only the samples'. Linux only (/proc).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import platform
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -49,6 +51,11 @@ def scenario_toml(duration_s: float) -> str:
         t += 10.0
         sign = 0.0 if sign else 1.0
     return "\n".join(lines) + "\n"
+
+
+def _drain(stream: Any, parts: list[str]) -> None:
+    for line in stream:
+        parts.append(line)
 
 
 def rss_mb(pid: int) -> float | None:
@@ -124,22 +131,42 @@ def main(argv: list[str] | None = None) -> int:
         load_before = os.getloadavg()
         t0 = time.monotonic()
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        # drained by threads, so the child never blocks on a full pipe while we watch it
+        out_parts: list[str] = []
+        err_parts: list[str] = []
+        readers = [
+            threading.Thread(target=_drain, args=(proc.stdout, out_parts), daemon=True),
+            threading.Thread(target=_drain, args=(proc.stderr, err_parts), daemon=True),
+        ]
+        for r in readers:
+            r.start()
         samples: list[dict[str, Any]] = []
         next_s = t0 + min(5.0, args.every_s)  # one early sample, then every period
-        while proc.poll() is None:
+        while True:
+            # wait4, not Popen.wait: its rusage holds the child's peak resident memory
+            # (ru_maxrss), which a sample each minute can miss (the end-of-run metrics)
+            pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
+            if pid:
+                break
             now = time.monotonic()
             if now >= next_s:
                 samples.append(sample(proc.pid, t0))
                 print(json.dumps(samples[-1]), file=sys.stderr, flush=True)
                 next_s = now + args.every_s
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                proc.wait(timeout=max(0.1, next_s - time.monotonic()))
-        stdout, stderr = proc.communicate()
+            time.sleep(max(0.05, min(0.5, next_s - time.monotonic())))
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        for r in readers:
+            r.join()
+        stdout, stderr = "".join(out_parts), "".join(err_parts)
+        bridge_hwm_mb = usage.ru_maxrss / 1024.0  # KiB on Linux
         wall_s = time.monotonic() - t0
         metrics: dict[str, Any] = {}
         with contextlib.suppress(json.JSONDecodeError):
             metrics = json.loads(stdout) if stdout.strip() else {}
-    peak = max((s.get("bridge_mb") or 0.0 for s in samples), default=0.0)
+    sampled_peak = max((s.get("bridge_mb") or 0.0 for s in samples), default=0.0)
+    # the whole run's peak: ru_maxrss of the bridge (or of a child of it it waited for, if
+    # larger: the plant and the writer stay far below the bridge)
+    peak = max(sampled_peak, bridge_hwm_mb)
     total = max(
         (sum(s.get(k) or 0.0 for k in ("bridge_mb", "plant_mb", "writer_mb")) for s in samples),
         default=0.0,
@@ -154,6 +181,8 @@ def main(argv: list[str] | None = None) -> int:
         "verdict": (metrics.get("judgement") or {}).get("verdict"),
         "bridge_rss_mb_first": first,
         "bridge_rss_mb_peak": peak,
+        "bridge_rss_mb_peak_sampled": sampled_peak,
+        "bridge_rss_mb_peak_whole_run": bridge_hwm_mb,
         "all_processes_rss_mb_peak": total,
         "limit_mb": LIMIT_MB,
         "under_limit": peak < LIMIT_MB,
@@ -180,7 +209,11 @@ def main(argv: list[str] | None = None) -> int:
             f"{s['t_s']:6.0f}   {s.get('bridge_mb') or 0:9.1f}   {s.get('plant_mb') or 0:8.1f}"
             f"   {s.get('writer_mb') or 0:9.1f}   {s['load_1min']:.2f}"
         )
-    print(f"bridge peak {peak:.1f} MB (limit {LIMIT_MB:g}): {'ok' if peak < LIMIT_MB else 'OVER'}")
+    print(
+        f"bridge peak {peak:.1f} MB over the whole run, end-of-run metrics included "
+        f"(ru_maxrss; the samples' largest {sampled_peak:.1f} MB; limit {LIMIT_MB:g}): "
+        f"{'ok' if peak < LIMIT_MB else 'OVER'}"
+    )
     print(f"json: {out_json}")
     return 0 if proc.returncode == 0 and peak < LIMIT_MB else 1
 
