@@ -18,6 +18,7 @@ from collections import Counter
 from collections.abc import Iterator
 from io import BytesIO
 from pathlib import Path
+from types import SimpleNamespace
 from typing import IO, Any
 
 import pytest
@@ -33,6 +34,7 @@ from mavctl.recording import MCAP_NAME, TLOG_NAME, TRUTH_RATE_HZ, RecordingError
 from mavctl.recording.channels import CHANNELS
 from mavctl.recording.recorder import Recorder
 from mavctl.recording.recover import recover
+from mavctl.recording.writer import WriterProcess
 from mavctl.run.control_loop import BridgeSession
 from mavctl.run.runner import RunSpec, make_session
 from mavctl.run.sitl import run_sitl
@@ -350,6 +352,49 @@ def test_writer_killed_mid_run_keeps_flying(tmp_path: Path) -> None:
     assert rec.summary()["complete"] is False
     res = recover(folder / MCAP_NAME, tmp_path / "fixed.mcap")
     assert res.messages > 0 and res.per_topic.get("/controller", 0) > 0
+
+
+def _writer_reading(fd: int, exit_code: int) -> WriterProcess:
+    """The bridge's end of a writer child whose replies come from ``fd`` and which has
+    exited with ``exit_code`` (no child is started)."""
+    writer = object.__new__(WriterProcess)
+    writer._out = fd
+    writer._replies = bytearray()
+    writer._backlog = bytearray()
+    writer.error = None
+    writer.report = None
+    writer.proc = SimpleNamespace(poll=lambda: exit_code)  # type: ignore[assignment]
+    return writer
+
+
+def test_a_summary_read_with_the_end_of_the_pipe_is_not_a_lost_writer() -> None:
+    """At the end of a long run the writer takes a while to finish its files; by the time
+    the bridge looks, the child has written its summary and exited, so the summary and the
+    end of the pipe come in one read. That is a finished writer, not one that went away
+    (a 1-hour soak reported "recording stopped: the writer process ended (exit code 0)"
+    and exited 1 on it)."""
+    r, w = os.pipe()
+    os.write(w, b'{"summary": {"complete": true, "messages": 7}}\n')
+    os.close(w)
+    os.set_blocking(r, False)
+    writer = _writer_reading(r, 0)
+    try:
+        writer.poll()
+    finally:
+        os.close(r)
+    assert writer.error is None
+    assert writer.report == {"complete": True, "messages": 7}
+
+    # and a child that closes its end with no summary is still one that went away
+    r, w = os.pipe()
+    os.close(w)
+    os.set_blocking(r, False)
+    gone = _writer_reading(r, -9)
+    try:
+        gone.poll()
+    finally:
+        os.close(r)
+    assert gone.error is not None and "writer process ended (exit code -9)" in gone.error
 
 
 def test_unwritable_folder_fails_before_flying(tmp_path: Path, capsys: Any) -> None:

@@ -103,6 +103,7 @@ class WriterProcess:
 
     def poll(self) -> None:
         """Read what the child reported (never blocks)."""
+        eof = False
         while True:
             try:
                 data = os.read(self._out, 65536)
@@ -111,8 +112,7 @@ class WriterProcess:
             except OSError:
                 data = b""
             if not data:
-                if self.report is None:
-                    self._gone()
+                eof = True
                 break
             self._replies += data
         *lines, rest = self._replies.split(b"\n")
@@ -124,6 +124,11 @@ class WriterProcess:
                     self.error = str(reply["error"])
                 if "summary" in reply:
                     self.report = reply["summary"]
+        # gone only if it closed its end without a summary: the summary and the end of the
+        # pipe often come in one read (a long run's files take a while to finish, so the
+        # child has written its summary and exited by the time this looks)
+        if eof and self.report is None:
+            self._gone()
         if self._backlog and self.error is None:
             self._drain()
 
