@@ -45,6 +45,7 @@ from mavctl.errors import MavctlError
 HOT_MODULES: tuple[str, ...] = (
     "mavctl.frames",
     "mavctl.airframe",
+    "mavctl.trace",
     "mavctl.control.base",
     "mavctl.control.aqcsm",
     "mavctl.control.smc",

@@ -269,7 +269,7 @@ def _wrench(m: MixerMatrix, thrusts: Thrust4) -> tuple[Vec3, float]:
     )
 
 
-@dataclass(slots=True)
+@dataclass(slots=True, init=False)
 class MixResult:
     """Outcome of :func:`mix_with_limits`."""
 
@@ -279,6 +279,22 @@ class MixResult:
     saturated: bool  # anything (a torque axis or the thrust) differs from the demand
     saturated_axes: tuple[bool, bool, bool]  # roll, pitch, yaw: achieved differs from demand
     thrust_limited: bool = False  # achieved total thrust differs from the demand
+
+    def __init__(
+        self,
+        motor_thrust_n: Thrust4,
+        torque_frd_nm: Vec3,
+        thrust_n: float,
+        saturated: bool,
+        saturated_axes: tuple[bool, bool, bool],
+        thrust_limited: bool = False,
+    ) -> None:
+        self.motor_thrust_n = motor_thrust_n
+        self.torque_frd_nm = torque_frd_nm
+        self.thrust_n = thrust_n
+        self.saturated = saturated
+        self.saturated_axes = saturated_axes
+        self.thrust_limited = thrust_limited
 
 
 def _differs(achieved: float, demand: float, scale: float) -> bool:

@@ -50,7 +50,7 @@ class SensorParams:
         )
 
 
-@dataclass(slots=True)
+@dataclass(slots=True, init=False)
 class SensorReading:
     """One measurement: ZYX Euler angles, body rates and the attitude quaternion."""
 
@@ -59,6 +59,20 @@ class SensorReading:
     yaw_rad: float  # in [-pi, pi]
     rate_frd_rad_s: Vec3
     q_frd2ned: Quat
+
+    def __init__(
+        self,
+        roll_rad: float,
+        pitch_rad: float,
+        yaw_rad: float,
+        rate_frd_rad_s: Vec3,
+        q_frd2ned: Quat,
+    ) -> None:
+        self.roll_rad = roll_rad
+        self.pitch_rad = pitch_rad
+        self.yaw_rad = yaw_rad
+        self.rate_frd_rad_s = rate_frd_rad_s
+        self.q_frd2ned = q_frd2ned
 
 
 class SensorModel:

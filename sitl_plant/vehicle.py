@@ -58,6 +58,8 @@ from sitl_plant.services import GroundServices
 LOCKSTEP = "lockstep"
 REALTIME = "realtime"
 ZERO3: Vec3 = (0.0, 0.0, 0.0)
+# PlantInput(*fields) without the NamedTuple's Python-level __new__ (the same tuple)
+_new = tuple.__new__
 
 # Streams the vehicle can send, with their default rates (Hz).
 DEFAULT_RATES_HZ: dict[int, float] = {
@@ -720,7 +722,7 @@ class Vehicle:
             rates = self._rates_for_attitude(quat_from_euler_zyx(0.0, 0.0, yaw))
             return self._motor_input(self._rate_loop(rates), self._hover_thrust_n, disturbance)
         if not self._use_motors:
-            return PlantInput(self._torque_cmd, _hover_split(0.0), disturbance, False)
+            return _new(PlantInput, (self._torque_cmd, _hover_split(0.0), disturbance, False))
         if self._attitude_target is not None:
             rates = self._rates_for_attitude(self._attitude_target)
             return self._motor_input(self._rate_loop(rates), self._thrust_n, disturbance)
@@ -729,7 +731,7 @@ class Vehicle:
                 self._rate_loop(self._rate_target), self._thrust_n, disturbance
             )
         cmds = self._motor_cmd_n
-        return PlantInput(ZERO3, cmds, disturbance, True)
+        return _new(PlantInput, (ZERO3, cmds, disturbance, True))
 
     def _motor_input(self, torque: Vec3, thrust_n: float, disturbance: Vec3) -> PlantInput:
         mix = mix_with_limits(self.params.airframe, torque, thrust_n)
@@ -737,7 +739,7 @@ class Vehicle:
             self.stats.motor_saturated_steps += 1
             self._report_saturation("motor mix saturated")
         m = mix.motor_thrust_n
-        return PlantInput(ZERO3, (m[0], m[1], m[2], m[3]), disturbance, True)
+        return _new(PlantInput, (ZERO3, (m[0], m[1], m[2], m[3]), disturbance, True))
 
     def _rates_for_attitude(self, q_target: tuple[float, float, float, float]) -> Vec3:
         q = self.state.quat

@@ -28,6 +28,7 @@ BASE = {
     "mavctl.metrics",
     "mavctl.judge",
     "mavctl.trace",
+    "mavctl.trace_spill",  # the trace's spill file (not compiled: weak references)
     "mavctl.calibration",  # the Solo's constants identified from its log (numbers only)
     "mavctl",  # the package itself: its version, nothing else
 }

@@ -15,7 +15,7 @@ from mavctl.frames import Vec3
 AXES: tuple[str, str, str] = ("roll", "pitch", "yaw")
 
 
-@dataclass(slots=True)
+@dataclass(slots=True, init=False)
 class Measurement:
     """One attitude sample as the vehicle reported it."""
 
@@ -25,8 +25,17 @@ class Measurement:
     yaw_rad: float
     rate_frd_rad_s: Vec3  # body rates p, q, r
 
+    def __init__(
+        self, time_s: float, roll_rad: float, pitch_rad: float, yaw_rad: float, rate_frd_rad_s: Vec3
+    ) -> None:
+        self.time_s = time_s
+        self.roll_rad = roll_rad
+        self.pitch_rad = pitch_rad
+        self.yaw_rad = yaw_rad
+        self.rate_frd_rad_s = rate_frd_rad_s
 
-@dataclass(slots=True)
+
+@dataclass(slots=True, init=False)
 class Reference:
     """Desired Euler angles (ZYX) and, for smooth references, their rates.
 
@@ -40,10 +49,25 @@ class Reference:
     yaw_rad: float = 0.0
     rate_rad_s: Vec3 = (0.0, 0.0, 0.0)
 
+    def __init__(
+        self,
+        roll_rad: float = 0.0,
+        pitch_rad: float = 0.0,
+        yaw_rad: float = 0.0,
+        rate_rad_s: Vec3 = (0.0, 0.0, 0.0),
+    ) -> None:
+        self.roll_rad = roll_rad
+        self.pitch_rad = pitch_rad
+        self.yaw_rad = yaw_rad
+        self.rate_rad_s = rate_rad_s
 
-@dataclass(slots=True)
+
+@dataclass(slots=True, init=False)
 class Command:
     torque_frd_nm: Vec3
+
+    def __init__(self, torque_frd_nm: Vec3) -> None:
+        self.torque_frd_nm = torque_frd_nm
 
 
 @dataclass(slots=True)

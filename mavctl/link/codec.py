@@ -96,7 +96,7 @@ class SystemTime:
     time_boot_ms: int
 
 
-@dataclass(slots=True)
+@dataclass(slots=True, init=False)
 class Attitude:
     time_boot_ms: int
     roll_rad: float
@@ -106,23 +106,58 @@ class Attitude:
     pitchspeed_rad_s: float
     yawspeed_rad_s: float
 
+    def __init__(
+        self,
+        time_boot_ms: int,
+        roll_rad: float,
+        pitch_rad: float,
+        yaw_rad: float,
+        rollspeed_rad_s: float,
+        pitchspeed_rad_s: float,
+        yawspeed_rad_s: float,
+    ) -> None:
+        self.time_boot_ms = time_boot_ms
+        self.roll_rad = roll_rad
+        self.pitch_rad = pitch_rad
+        self.yaw_rad = yaw_rad
+        self.rollspeed_rad_s = rollspeed_rad_s
+        self.pitchspeed_rad_s = pitchspeed_rad_s
+        self.yawspeed_rad_s = yawspeed_rad_s
 
-@dataclass(slots=True)
+
+@dataclass(slots=True, init=False)
 class AttitudeQuaternion:
     time_boot_ms: int
     q_frd2ned: Quat
     rate_frd_rad_s: Vec3
 
+    def __init__(self, time_boot_ms: int, q_frd2ned: Quat, rate_frd_rad_s: Vec3) -> None:
+        self.time_boot_ms = time_boot_ms
+        self.q_frd2ned = q_frd2ned
+        self.rate_frd_rad_s = rate_frd_rad_s
 
-@dataclass(slots=True)
+
+@dataclass(slots=True, init=False)
 class HighresImu:
     time_usec: int
     accel_frd_m_s2: Vec3
     gyro_frd_rad_s: Vec3
     fields_updated: int = 0b111111  # accel and gyro valid
 
+    def __init__(
+        self,
+        time_usec: int,
+        accel_frd_m_s2: Vec3,
+        gyro_frd_rad_s: Vec3,
+        fields_updated: int = 0b111111,
+    ) -> None:
+        self.time_usec = time_usec
+        self.accel_frd_m_s2 = accel_frd_m_s2
+        self.gyro_frd_rad_s = gyro_frd_rad_s
+        self.fields_updated = fields_updated
 
-@dataclass(slots=True)
+
+@dataclass(slots=True, init=False)
 class SetActuatorControlTarget:
     """Group 0 controls: roll, pitch, yaw in [-1, 1], throttle in [0, 1]."""
 
@@ -132,16 +167,38 @@ class SetActuatorControlTarget:
     target_system: int = 1
     target_component: int = 1
 
+    def __init__(
+        self,
+        time_usec: int,
+        controls: tuple[float, ...],
+        group_mlx: int = 0,
+        target_system: int = 1,
+        target_component: int = 1,
+    ) -> None:
+        self.time_usec = time_usec
+        self.controls = controls
+        self.group_mlx = group_mlx
+        self.target_system = target_system
+        self.target_component = target_component
 
-@dataclass(slots=True)
+
+@dataclass(slots=True, init=False)
 class HilActuatorControls:
     time_usec: int
     controls: tuple[float, ...]  # 16 values, motors 1..4 in [0, 1]
     mode: int = 0
     flags: int = 0
 
+    def __init__(
+        self, time_usec: int, controls: tuple[float, ...], mode: int = 0, flags: int = 0
+    ) -> None:
+        self.time_usec = time_usec
+        self.controls = controls
+        self.mode = mode
+        self.flags = flags
 
-@dataclass(slots=True)
+
+@dataclass(slots=True, init=False)
 class SetAttitudeTarget:
     time_boot_ms: int
     q_frd2ned: Quat
@@ -150,6 +207,24 @@ class SetAttitudeTarget:
     type_mask: int = 0
     target_system: int = 1
     target_component: int = 1
+
+    def __init__(
+        self,
+        time_boot_ms: int,
+        q_frd2ned: Quat,
+        body_rate_frd_rad_s: Vec3,
+        thrust: float,
+        type_mask: int = 0,
+        target_system: int = 1,
+        target_component: int = 1,
+    ) -> None:
+        self.time_boot_ms = time_boot_ms
+        self.q_frd2ned = q_frd2ned
+        self.body_rate_frd_rad_s = body_rate_frd_rad_s
+        self.thrust = thrust
+        self.type_mask = type_mask
+        self.target_system = target_system
+        self.target_component = target_component
 
 
 @dataclass(slots=True)
@@ -254,7 +329,7 @@ Message = (
 )
 
 
-@dataclass(slots=True)
+@dataclass(slots=True, init=False)
 class Received:
     """A decoded message with the link header it came with."""
 
@@ -265,6 +340,24 @@ class Received:
     msgid: int
     signed: bool
     frame: bytes  # the whole frame as received (for recording)
+
+    def __init__(
+        self,
+        msg: Message,
+        sysid: int,
+        compid: int,
+        seq: int,
+        msgid: int,
+        signed: bool,
+        frame: bytes,
+    ) -> None:
+        self.msg = msg
+        self.sysid = sysid
+        self.compid = compid
+        self.seq = seq
+        self.msgid = msgid
+        self.signed = signed
+        self.frame = frame
 
 
 # ---------------------------------------------------------------------------------------

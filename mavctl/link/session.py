@@ -196,7 +196,7 @@ class Send:
     message: codec.Message
 
 
-@dataclass(slots=True)
+@dataclass(slots=True, init=False)
 class SampleReady:
     """A fresh, plausible sample: answer it with one command stamped ``stamp_us``."""
 
@@ -208,14 +208,36 @@ class SampleReady:
     arrival_s: float  # bridge time when the link delivered it (now_s minus our queue wait)
     predict: bool  # latency compensation allowed (off while the bridge is behind)
 
+    def __init__(
+        self,
+        stamp_us: int,
+        time_s: float,
+        attitude: codec.Attitude,
+        rates_frd_rad_s: Vec3,
+        now_s: float,
+        arrival_s: float,
+        predict: bool,
+    ) -> None:
+        self.stamp_us = stamp_us
+        self.time_s = time_s
+        self.attitude = attitude
+        self.rates_frd_rad_s = rates_frd_rad_s
+        self.now_s = now_s
+        self.arrival_s = arrival_s
+        self.predict = predict
 
-@dataclass(slots=True)
+
+@dataclass(slots=True, init=False)
 class SampleHeld:
     """A sample whose values were refused: answer with the last command, stamped
     ``stamp_us``, so that lockstep never stalls on it; the controller never sees it."""
 
     stamp_us: int
     time_s: float
+
+    def __init__(self, stamp_us: int, time_s: float) -> None:
+        self.stamp_us = stamp_us
+        self.time_s = time_s
 
 
 @dataclass(slots=True)
