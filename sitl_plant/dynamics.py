@@ -354,3 +354,192 @@ def plant_outputs(t_s: float, x: PlantState, u: PlantInput, params: PlantParams)
         motor_cmd_saturated=saturated,
         rotor_speed_rad_s=(speeds[0], speeds[1], speeds[2], speeds[3]),
     )
+
+
+Rk4Step = Callable[[float, PlantState, float], PlantState]
+"""``step(t_s, x, dt_s)``: one RK4 step of the derivative at a fixed input (see below)."""
+
+
+def rk4_stepper(params: PlantParams, u: PlantInput) -> Rk4Step:
+    """One classical RK4 step of :func:`derivative` at fixed ``params`` and ``u``, the unit
+    quaternion restored after it: ``sitl_plant.integrator._rk4(state_rates(params, u), ...)``
+    with the four derivative evaluations written into one function (no call, no tuple per
+    stage; compiled, no float boxed between the stages). The same operations in the same
+    order, so the same bits (tests/test_dynamics.py holds the two equal).
+    """
+    entry = _STEPPER_FOR.get(id(params))
+    if entry is None or entry[0] is not params:
+        if len(_STEPPER_FOR) >= 32:
+            _STEPPER_FOR.clear()
+        entry = _STEPPER_FOR[id(params)] = (params, _stepper_for_params(params))
+    return entry[1](u)
+
+
+def _stepper_for_params(params: PlantParams) -> Callable[[PlantInput], Rk4Step]:
+    af = params.airframe
+    (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = params.inertia_kgm2()
+    (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = params.inertia_inverse()
+    body_gyroscopic = params.body_gyroscopic
+    fmax = af.motor_max_thrust_n
+    motor_lag = params.motor_lag
+    k_lag = 1.0 / af.motor_time_constant_s
+    roll, pitch, yaw, _ = params.mixer()
+    r0, r1, r2, r3 = roll
+    p0, p1, p2, p3 = pitch
+    y0, y1, y2, y3 = yaw
+    propeller_gyroscopic = params.propeller_gyroscopic
+    rotor_inertia = af.rotor_inertia_kgm2
+    spin = params.spin_directions()
+    inv_kf = 1.0 / thrust_coefficient_n_s2(af)
+    aero_friction = params.aero_friction
+    kx, ky, kz = params.aero_friction_nm_s2
+
+    def for_input(u: PlantInput) -> Rk4Step:
+        d = u.disturbance_frd_nm
+        d0, d1, d2 = d[0], d[1], d[2]
+        use_motors = u.use_motors
+        tc0 = tc1 = tc2 = c1 = c2 = c3 = c4 = 0.0
+        if use_motors:
+            c1, c2, c3, c4 = u.motor_thrust_cmd_n
+            c1 = 0.0 if c1 < 0.0 else (fmax if c1 > fmax else c1)
+            c2 = 0.0 if c2 < 0.0 else (fmax if c2 > fmax else c2)
+            c3 = 0.0 if c3 < 0.0 else (fmax if c3 > fmax else c3)
+            c4 = 0.0 if c4 < 0.0 else (fmax if c4 > fmax else c4)
+        else:
+            tc = u.torque_cmd_frd_nm
+            tc0, tc1, tc2 = tc[0], tc[1], tc[2]
+
+        def step(t_s: float, x: PlantState, dt_s: float) -> PlantState:
+            h2 = 0.5 * dt_s
+            h6 = dt_s / 6.0
+            x0, x1, x2, x3, x4, x5, x6, x7, x8, x9, x10 = x
+            # the stage's state (the derivative is time-invariant: no stage time)
+            qw, qx, qy, qz, p, q, r, f1, f2, f3, f4 = x0, x1, x2, x3, x4, x5, x6, x7, x8, x9, x10
+            # a + 2 (b + c) + d per component, summed in that order as the stages come
+            s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = s9 = s10 = 0.0
+            b0 = b1 = b2 = b3 = b4 = b5 = b6 = b7 = b8 = b9 = b10 = 0.0
+            for stage in range(4):
+                # --- the derivative (state_rates' ``rates``) at (qw .. f4) ---
+                mx = my = mz = 0.0
+                if body_gyroscopic:
+                    hx = i00 * p + i01 * q + i02 * r
+                    hy = i10 * p + i11 * q + i12 * r
+                    hz = i20 * p + i21 * q + i22 * r
+                    mx = q * hz - r * hy
+                    my = r * hx - p * hz
+                    mz = p * hy - q * hx
+                    mx, my, mz = -mx, -my, -mz
+                mx += d0
+                my += d1
+                mz += d2
+                if use_motors:
+                    if motor_lag:
+                        g1, g2, g3, g4 = f1, f2, f3, f4
+                        e7 = (c1 - f1) * k_lag
+                        e8 = (c2 - f2) * k_lag
+                        e9 = (c3 - f3) * k_lag
+                        e10 = (c4 - f4) * k_lag
+                    else:
+                        g1, g2, g3, g4 = c1, c2, c3, c4
+                        e7 = e8 = e9 = e10 = 0.0
+                    mx += r0 * g1 + r1 * g2 + r2 * g3 + r3 * g4
+                    my += p0 * g1 + p1 * g2 + p2 * g3 + p3 * g4
+                    mz += y0 * g1 + y1 * g2 + y2 * g3 + y3 * g4
+                    if propeller_gyroscopic:
+                        ir_omega_r = rotor_inertia * _residual(spin, inv_kf, (g1, g2, g3, g4))
+                        mx += ir_omega_r * q
+                        my -= ir_omega_r * p
+                else:
+                    mx += tc0
+                    my += tc1
+                    mz += tc2
+                    e7 = e8 = e9 = e10 = 0.0
+                if aero_friction:
+                    mx -= kx * p * abs(p)
+                    my -= ky * q * abs(q)
+                    mz -= kz * r * abs(r)
+                e0 = 0.5 * (-qx * p - qy * q - qz * r)
+                e1 = 0.5 * (qw * p + qy * r - qz * q)
+                e2 = 0.5 * (qw * q + qz * p - qx * r)
+                e3 = 0.5 * (qw * r + qx * q - qy * p)
+                e4 = j00 * mx + j01 * my + j02 * mz
+                e5 = j10 * mx + j11 * my + j12 * mz
+                e6 = j20 * mx + j21 * my + j22 * mz
+                # --- the stage ---
+                if stage == 0:  # a: the next state at half a step along a
+                    s0, s1, s2, s3, s4, s5 = e0, e1, e2, e3, e4, e5
+                    s6, s7, s8, s9, s10 = e6, e7, e8, e9, e10
+                    h = h2
+                elif stage == 1:  # b: kept until c is known (2 (b + c))
+                    b0, b1, b2, b3, b4, b5 = e0, e1, e2, e3, e4, e5
+                    b6, b7, b8, b9, b10 = e6, e7, e8, e9, e10
+                    h = h2
+                elif stage == 2:  # c
+                    s0 = s0 + 2.0 * (b0 + e0)
+                    s1 = s1 + 2.0 * (b1 + e1)
+                    s2 = s2 + 2.0 * (b2 + e2)
+                    s3 = s3 + 2.0 * (b3 + e3)
+                    s4 = s4 + 2.0 * (b4 + e4)
+                    s5 = s5 + 2.0 * (b5 + e5)
+                    s6 = s6 + 2.0 * (b6 + e6)
+                    s7 = s7 + 2.0 * (b7 + e7)
+                    s8 = s8 + 2.0 * (b8 + e8)
+                    s9 = s9 + 2.0 * (b9 + e9)
+                    s10 = s10 + 2.0 * (b10 + e10)
+                    h = dt_s
+                else:  # d
+                    s0 += e0
+                    s1 += e1
+                    s2 += e2
+                    s3 += e3
+                    s4 += e4
+                    s5 += e5
+                    s6 += e6
+                    s7 += e7
+                    s8 += e8
+                    s9 += e9
+                    s10 += e10
+                    break
+                qw = x0 + h * e0
+                qx = x1 + h * e1
+                qy = x2 + h * e2
+                qz = x3 + h * e3
+                p = x4 + h * e4
+                q = x5 + h * e5
+                r = x6 + h * e6
+                f1 = x7 + h * e7
+                f2 = x8 + h * e8
+                f3 = x9 + h * e9
+                f4 = x10 + h * e10
+            qw = x0 + h6 * s0
+            qx = x1 + h6 * s1
+            qy = x2 + h6 * s2
+            qz = x3 + h6 * s3
+            n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+            if not (n > 0.0 and math.isfinite(n)):
+                raise ValueError(f"attitude quaternion degenerated during integration (norm {n!r})")
+            inv_n = 1.0 / n
+            return _new(
+                PlantState,
+                (
+                    qw * inv_n,
+                    qx * inv_n,
+                    qy * inv_n,
+                    qz * inv_n,
+                    x4 + h6 * s4,
+                    x5 + h6 * s5,
+                    x6 + h6 * s6,
+                    x7 + h6 * s7,
+                    x8 + h6 * s8,
+                    x9 + h6 * s9,
+                    x10 + h6 * s10,
+                ),
+            )
+
+        return step
+
+    return for_input
+
+
+# id(params) -> (params, its stepper factory), as _RATES_FOR.
+_STEPPER_FOR: dict[int, tuple[PlantParams, Callable[[PlantInput], Rk4Step]]] = {}

@@ -6,7 +6,13 @@ import math
 from collections.abc import Callable
 
 from mavctl.airframe import Airframe, Thrust4
-from sitl_plant.dynamics import PlantInput, PlantState, StateRates, derivative, state_rates
+from sitl_plant.dynamics import (
+    PlantInput,
+    PlantState,
+    StateRates,
+    derivative,
+    rk4_stepper,
+)
 from sitl_plant.params import PlantParams
 
 Derivative = Callable[[float, PlantState, PlantInput, PlantParams], PlantState]
@@ -58,7 +64,7 @@ def rk4_step(
 ) -> PlantState:
     """One classical Runge-Kutta step of ``dx/dt = f(t, x, u, params)``; unit quaternion after."""
     if f is derivative:
-        return _rk4(state_rates(params, u), t_s, x, dt_s)
+        return rk4_stepper(params, u)(t_s, x, dt_s)
 
     def rates(t: float, *state: float) -> PlantState:
         return f(t, _new(PlantState, state), u, params)
@@ -187,9 +193,9 @@ def integrate(
         return x
     dt = duration_s / n
     if f is derivative:  # the derivative's constants looked up once for all n steps
-        g = state_rates(params, u)
+        step = rk4_stepper(params, u)
         for i in range(n):
-            x = _rk4(g, t_s + i * dt, x, dt)
+            x = step(t_s + i * dt, x, dt)
         return x
     for i in range(n):
         x = rk4_step(f, t_s + i * dt, x, u, params, dt)

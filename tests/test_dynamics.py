@@ -373,3 +373,42 @@ def test_state_helpers() -> None:
     assert x.motor_thrust_n == (1.0, 2.0, 3.0, 4.0)
     assert x.quat == (x.qw, x.qx, x.qy, x.qz)
     assert x.euler_zyx_rad == pytest.approx((0.1, -0.2, 0.3), abs=1e-12)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    flags=st.tuples(st.booleans(), st.booleans(), st.booleans(), st.booleans(), st.booleans()),
+    state=st.lists(st.floats(-3.0, 3.0), min_size=11, max_size=11),
+    cmd=st.lists(st.floats(-2.0, 12.0), min_size=4, max_size=4),
+    torque=st.lists(st.floats(-2.0, 2.0), min_size=6, max_size=6),
+    dt=st.sampled_from([1e-3, 2.5e-4, 4e-3]),
+)
+def test_rk4_stepper_is_the_rk4_of_the_derivative_bit_for_bit(
+    flags: tuple[bool, bool, bool, bool, bool],
+    state: list[float],
+    cmd: list[float],
+    torque: list[float],
+    dt: float,
+) -> None:
+    """The fused RK4 step (the plant's per-period path) gives exactly the bits of the
+    classical RK4 over ``state_rates``, with every effect on or off, in both input modes."""
+    from sitl_plant.dynamics import rk4_stepper, state_rates
+    from sitl_plant.integrator import _rk4
+
+    use_motors, body, prop, aero, lag = flags
+    params = PlantParams(
+        body_gyroscopic=body, propeller_gyroscopic=prop, aero_friction=aero, motor_lag=lag
+    )
+    n = math.sqrt(sum(v * v for v in state[:4]))
+    quat = [v / n for v in state[:4]] if n > 0.1 else [1.0, 0.0, 0.0, 0.0]
+    x = PlantState(*quat, *state[4:7], *(abs(v) for v in state[7:]))
+    u = PlantInput(
+        (torque[0], torque[1], torque[2]),
+        (cmd[0], cmd[1], cmd[2], cmd[3]),
+        (torque[3], torque[4], torque[5]),
+        use_motors,
+    )
+    a = rk4_stepper(params, u)(0.25, x, dt)
+    b = _rk4(state_rates(params, u), 0.25, x, dt)
+    assert [v.hex() for v in a] == [v.hex() for v in b]
+    assert type(a) is PlantState
