@@ -14,12 +14,13 @@ All functions are pure and work on plain floats and tuples (faster than numpy on
 from __future__ import annotations
 
 import math
+from typing import Final
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 
-TWO_PI = 2.0 * math.pi
-_GIMBAL_LOCK_COS2 = 1e-16  # cos(pitch)² below which roll and yaw are not separable
+TWO_PI: Final = 2.0 * math.pi
+_GIMBAL_LOCK_COS2: Final = 1e-16  # cos(pitch)² below which roll and yaw are not separable
 
 
 def wrap_pi(angle_rad: float) -> float:

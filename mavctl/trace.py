@@ -20,8 +20,8 @@ A column reads like the list it replaces: ``len``, indexing, slicing (a list), i
 from __future__ import annotations
 
 from array import array
-from collections.abc import Iterable, Iterator, Sequence
-from typing import Any, overload
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from typing import Any, Final, overload
 
 import numpy as np
 
@@ -29,13 +29,13 @@ from mavctl.trace_spill import Spill
 
 __all__ = ["CHUNK_ROWS", "Column", "Spill", "column"]
 
-CHUNK_ROWS = 4096
+CHUNK_ROWS: Final = 4096
 
 
 class Column:
     """Rows of ``width`` numbers (``typecode`` 'd' float64, 'b' flags read as bools)."""
 
-    __slots__ = ("_chunks", "_cur", "_item", "_n", "code", "spill", "width")
+    __slots__ = ("_add", "_chunks", "_cur", "_full", "_item", "_n", "code", "spill", "width")
 
     def __init__(
         self, width: int = 3, code: str = "d", rows: Iterable[Any] = (), spill: Spill | None = None
@@ -44,6 +44,9 @@ class Column:
         self.code = code
         self._item = array(code).itemsize * width  # bytes per row
         self._cur: array[Any] = array(code)
+        self._full = CHUNK_ROWS * width  # values in a full chunk
+        # the current chunk's append (a number) or extend (a row), bound once per chunk
+        self._add: Callable[[Any], None] = self._cur.append if width == 1 else self._cur.extend
         # full chunks: (offset in the spill file, None) or (None, the chunk's array)
         self._chunks: list[tuple[int | None, array[Any] | None]] = []
         self._n = 0
@@ -52,17 +55,15 @@ class Column:
             self.append(r)
 
     def append(self, row: Any) -> None:
-        if self.width == 1:
-            self._cur.append(row)
-        else:
-            self._cur.extend(row)
+        self._add(row)
         self._n += 1
-        if len(self._cur) >= CHUNK_ROWS * self.width:
+        if len(self._cur) >= self._full:
             self._seal()
 
     def _seal(self) -> None:
         cur = self._cur
         self._cur = array(self.code)
+        self._add = self._cur.append if self.width == 1 else self._cur.extend
         spill = self.spill
         offset = spill.write(cur.tobytes()) if spill is not None else None
         self._chunks.append((offset, None) if offset is not None else (None, cur))

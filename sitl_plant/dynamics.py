@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Final, NamedTuple
 
 from mavctl.airframe import (
     Thrust4,
@@ -28,9 +28,9 @@ from mavctl.airframe import (
 from mavctl.frames import Quat, Vec3, euler_zyx_from_quat, quat_from_euler_zyx
 from sitl_plant.params import PlantParams
 
-ZERO3: Vec3 = (0.0, 0.0, 0.0)
+ZERO3: Final[Vec3] = (0.0, 0.0, 0.0)
 # PlantState(*fields) without the NamedTuple's Python-level __new__ (same tuple, ~3x cheaper).
-_new = tuple.__new__
+_new: Final = tuple.__new__
 
 
 class PlantState(NamedTuple):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import Final
 
 from mavctl.airframe import Airframe, Thrust4
 from sitl_plant.dynamics import (
@@ -17,12 +18,12 @@ from sitl_plant.params import PlantParams
 
 Derivative = Callable[[float, PlantState, PlantInput, PlantParams], PlantState]
 # PlantState(*fields) without the NamedTuple's Python-level __new__ (same tuple, ~3x cheaper).
-_new = tuple.__new__
+_new: Final = tuple.__new__
 
 # Relative slack when counting sub-steps, so that 0.003 s at 1 kHz is 3 steps (not 4 from
 # 0.003 * 1000 = 3.0000000000000004 rounding up): N = ceil(duration * rate * (1 - slack)).
 # A step may therefore exceed 1 / rate by at most this relative amount.
-_STEP_COUNT_SLACK = 1e-9
+_STEP_COUNT_SLACK: Final = 1e-9
 
 
 def clamp_motor_commands(

@@ -29,6 +29,7 @@ import math
 import random
 from collections import deque
 from dataclasses import dataclass, field, replace
+from typing import Final
 
 from mavctl.airframe import (
     SOLO,
@@ -55,11 +56,11 @@ from sitl_plant.scenario import Scenario
 from sitl_plant.sensors import SensorModel, SensorParams
 from sitl_plant.services import GroundServices
 
-LOCKSTEP = "lockstep"
-REALTIME = "realtime"
-ZERO3: Vec3 = (0.0, 0.0, 0.0)
+LOCKSTEP: Final = "lockstep"
+REALTIME: Final = "realtime"
+ZERO3: Final[Vec3] = (0.0, 0.0, 0.0)
 # PlantInput(*fields) without the NamedTuple's Python-level __new__ (the same tuple)
-_new = tuple.__new__
+_new: Final = tuple.__new__
 
 # Streams the vehicle can send, with their default rates (Hz).
 DEFAULT_RATES_HZ: dict[int, float] = {
@@ -69,22 +70,22 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     codec.message_id(codec.AttitudeQuaternion): 10.0,
     codec.message_id(codec.HighresImu): 50.0,
 }
-ATTITUDE_ID = codec.message_id(codec.Attitude)
-HIGHRES_IMU_ID = codec.message_id(codec.HighresImu)
-HEARTBEAT_ID = codec.message_id(codec.Heartbeat)
-SYSTEM_TIME_ID = codec.message_id(codec.SystemTime)
-ATTITUDE_QUATERNION_ID = codec.message_id(codec.AttitudeQuaternion)
+ATTITUDE_ID: Final = codec.message_id(codec.Attitude)
+HIGHRES_IMU_ID: Final = codec.message_id(codec.HighresImu)
+HEARTBEAT_ID: Final = codec.message_id(codec.Heartbeat)
+SYSTEM_TIME_ID: Final = codec.message_id(codec.SystemTime)
+ATTITUDE_QUATERNION_ID: Final = codec.message_id(codec.AttitudeQuaternion)
 # Ground truth for recordings: not streamed unless ``VehicleConfig.rates_hz`` lists it.
-HIL_STATE_QUATERNION_ID = codec.message_id(codec.HilStateQuaternion)
+HIL_STATE_QUATERNION_ID: Final = codec.message_id(codec.HilStateQuaternion)
 MAX_RATE_HZ = 10_000.0
 # Received setpoints beyond these are corrupted or hostile: rejected and counted, never
 # flown. (Controls slightly beyond +-1 are clipped and reported as saturation.)
-CONTROL_LIMIT = 10.0
-BODY_RATE_LIMIT_RAD_S = contract.BODY_RATE_LIMIT_RAD_S  # both ends refuse beyond it
+CONTROL_LIMIT: Final = 10.0
+BODY_RATE_LIMIT_RAD_S: Final = contract.BODY_RATE_LIMIT_RAD_S  # both ends refuse beyond it
 # Ground-station system ids that may command by default: 255 (the usual GCS id, also the
 # bridge's), 245 (MAVSDK's default). Entries are (system id, component id or None = any).
 DEFAULT_ACCEPT_FROM: frozenset[tuple[int, int | None]] = frozenset({(255, None), (245, None)})
-COMMAND_MESSAGES = (
+COMMAND_MESSAGES: Final = (
     codec.CommandLong,
     codec.SetActuatorControlTarget,
     codec.HilActuatorControls,
@@ -99,7 +100,7 @@ OTHER_STREAM_FLOOR_US = 1000
 STREAM_BUDGET_B_S = 1_500_000
 # The vehicle's own rate loop (SET_ATTITUDE_TARGET, levelling) runs at least this often
 # (1 kHz), whatever the telemetry period.
-INNER_LOOP_US = 1000
+INNER_LOOP_US: Final = 1000
 
 
 @dataclass(frozen=True, slots=True)
@@ -366,10 +367,14 @@ class Vehicle:
         if not self._may_command(rx):
             return
         self._sender = (rx.sysid, rx.compid)
-        target = getattr(msg, "target_system", None)
+        if isinstance(msg, codec.SetActuatorControlTarget):  # every step's: read directly
+            target: int | None = msg.target_system
+            component = msg.target_component
+        else:
+            target = getattr(msg, "target_system", None)
+            component = getattr(msg, "target_component", 0)
         if target is not None and (
-            target not in (0, cfg.system_id)
-            or getattr(msg, "target_component", 0) not in (0, cfg.component_id)
+            target not in (0, cfg.system_id) or component not in (0, cfg.component_id)
         ):
             self.link.wrong_target += 1
             return

@@ -15,25 +15,25 @@ import mmap
 import struct
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple, Protocol
+from typing import Any, Final, NamedTuple, Protocol
 
 import fastcrc
 from pymavlink.dialects.v20 import common as _dialect
 
 from mavctl.frames import Quat, Vec3
 
-_crc16 = fastcrc.crc16.mcrf4xx
-_BYTE = tuple(bytes((i,)) for i in range(256))  # the CRC extra byte, prebuilt
+_crc16: Final = fastcrc.crc16.mcrf4xx
+_BYTE: Final = tuple(bytes((i,)) for i in range(256))  # the CRC extra byte, prebuilt
 
-MAGIC_V2 = 0xFD
-MAGIC_V1 = 0xFE
-HEADER_V2_LEN = 10  # magic, len, incompat, compat, seq, sysid, compid, msgid (3)
-SIGNATURE_LEN = 13
-INCOMPAT_SIGNED = 0x01
-MAX_PAYLOAD = 255
+MAGIC_V2: Final = 0xFD
+MAGIC_V1: Final = 0xFE
+HEADER_V2_LEN: Final = 10  # magic, len, incompat, compat, seq, sysid, compid, msgid (3)
+SIGNATURE_LEN: Final = 13
+INCOMPAT_SIGNED: Final = 0x01
+MAX_PAYLOAD: Final = 255
 # Largest datagram a decoder reads (anything longer is dropped and counted): a UDP
 # datagram on a typical link is < 1500 bytes; this leaves room for jumbo frames.
-MAX_DATAGRAM = 16384
+MAX_DATAGRAM: Final = 16384
 
 # Enumerations used by the project (values from the common dialect).
 MAV_TYPE_QUADROTOR = int(_dialect.MAV_TYPE_QUADROTOR)
@@ -66,7 +66,7 @@ ATTITUDE_TARGET_IGNORE_ROLL_RATE = 1
 ATTITUDE_TARGET_IGNORE_PITCH_RATE = 2
 ATTITUDE_TARGET_IGNORE_YAW_RATE = 4
 ATTITUDE_TARGET_IGNORE_THRUST = 64
-ATTITUDE_TARGET_IGNORE_ATTITUDE = 128
+ATTITUDE_TARGET_IGNORE_ATTITUDE: Final = 128
 
 
 class CodecError(Exception):
@@ -372,6 +372,10 @@ class _Spec:
     packer: struct.Struct
     to_wire: Callable[[Any], tuple[Any, ...]]
     from_wire: Callable[[tuple[Any, ...]], Message]
+    # the packer's size and bound methods, looked up once (compiled: no lookup by name)
+    size: int
+    pack: Callable[..., bytes]
+    unpack: Callable[[bytes], tuple[Any, ...]]
 
 
 def _struct_of(name: str) -> tuple[int, int, struct.Struct]:
@@ -393,7 +397,17 @@ def _build_specs() -> dict[type, _Spec]:
         from_wire: Callable[[tuple[Any, ...]], Message],
     ) -> None:
         msgid, extra, packer = _struct_of(name)
-        specs[cls] = _Spec(name.upper(), msgid, extra, packer, to_wire, from_wire)
+        specs[cls] = _Spec(
+            name.upper(),
+            msgid,
+            extra,
+            packer,
+            to_wire,
+            from_wire,
+            packer.size,
+            packer.pack,
+            packer.unpack,
+        )
 
     add(
         Heartbeat,
@@ -419,7 +433,8 @@ def _build_specs() -> dict[type, _Spec]:
             m.pitchspeed_rad_s,
             m.yawspeed_rad_s,
         ),
-        lambda v: Attitude(*v),
+        # arguments written out: compiled, a call with *v goes through the generic call
+        lambda v: Attitude(v[0], v[1], v[2], v[3], v[4], v[5], v[6]),
     )
     add(
         AttitudeQuaternion,
@@ -548,17 +563,17 @@ def _param_id(name: str) -> bytes:
     return raw
 
 
-_SPECS: dict[type, _Spec] = _build_specs()
+_SPECS: Final[dict[type, _Spec]] = _build_specs()
 
 
-_BY_ID: dict[int, _Spec] = {s.msgid: s for s in _SPECS.values()}
+_BY_ID: Final[dict[int, _Spec]] = {s.msgid: s for s in _SPECS.values()}
 
 
 def _crc_extras() -> dict[int, int]:
     return {int(msgid): int(cls.crc_extra) for msgid, cls in _dialect.mavlink_map.items()}
 
 
-_CRC_EXTRA: dict[int, int] = _crc_extras()
+_CRC_EXTRA: Final[dict[int, int]] = _crc_extras()
 
 
 def message_id(cls: type) -> int:
@@ -682,7 +697,7 @@ class FrameVerifier(Protocol):
     def check(self, frame: bytes, signed: bool, msgid: int, sysid: int, compid: int) -> bool: ...
 
 
-_FLOAT32_MAX = 3.4028234663852886e38
+_FLOAT32_MAX: Final = 3.4028234663852886e38
 
 
 def _float32_or_inf(value: Any) -> Any:
@@ -775,7 +790,7 @@ class Encoder:
 
     def _pack(self, spec: _Spec, wire: tuple[Any, ...]) -> bytes:
         try:
-            payload = spec.packer.pack(*wire)
+            payload = spec.pack(*wire)
         except (struct.error, OverflowError):
             # A float beyond float32 (a diverging plant) goes out as +-inf, the wire's
             # own "out of range"; anything else that does not fit is a bug of the caller.
@@ -859,20 +874,20 @@ class DecodeStats:
         }
 
 
-_HEADER = struct.Struct("<BBBBBBBHB")
-_MAGICS = (MAGIC_V2, MAGIC_V1)
-_CRC = struct.Struct("<H")
+_HEADER: Final = struct.Struct("<BBBBBBBHB")
+_MAGICS: Final = (MAGIC_V2, MAGIC_V1)
+_CRC: Final = struct.Struct("<H")
 
 
 def _from_payload(spec: _Spec, payload: bytes) -> Message:
     """The message in a frame's payload: MAVLink 2 drops trailing zeros, so the payload is
     zero-extended (or cut) to the wire size first. Raises what unpacking raises."""
-    size = spec.packer.size
+    size = spec.size
     if len(payload) < size:
         payload = payload + bytes(size - len(payload))
     elif len(payload) > size:
         payload = payload[:size]
-    return spec.from_wire(spec.packer.unpack(payload))
+    return spec.from_wire(spec.unpack(payload))
 
 
 class Decoder:

@@ -36,6 +36,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
+from typing import Final
 
 from mavctl.errors import PeerError
 from mavctl.frames import Vec3
@@ -43,26 +44,26 @@ from mavctl.link import codec, contract
 from mavctl.link.predict import PredictorConfig
 
 OUTPUTS = ("torque", "motors", "attitude-target")
-ATTITUDE_ID = codec.message_id(codec.Attitude)
-HIGHRES_IMU_ID = codec.message_id(codec.HighresImu)
+ATTITUDE_ID: Final = codec.message_id(codec.Attitude)
+HIGHRES_IMU_ID: Final = codec.message_id(codec.HighresImu)
 # A sample may lead the latest one by the time that passed plus this much (realtime), or by
 # this much / 100 periods (lockstep); further is refused (see BridgeSession._leaps_ahead).
-MAX_SAMPLE_LEAD_S = 0.5
-COMMAND_ACK_ID = codec.message_id(codec.CommandAck)
+MAX_SAMPLE_LEAD_S: Final = 0.5
+COMMAND_ACK_ID: Final = codec.message_id(codec.CommandAck)
 # Plausibility limits of received telemetry (float32 rounding allowed for): anything
 # beyond is a corrupted or hostile value, rejected and counted, never given to the
 # controller. Comparisons are written so that NaN fails them too.
-ANGLE_LIMIT_RAD = math.pi + 1e-3
-PITCH_LIMIT_RAD = 0.5 * math.pi + 1e-3
-RATE_LIMIT_RAD_S = contract.BODY_RATE_LIMIT_RAD_S
+ANGLE_LIMIT_RAD: Final = math.pi + 1e-3
+PITCH_LIMIT_RAD: Final = 0.5 * math.pi + 1e-3
+RATE_LIMIT_RAD_S: Final = contract.BODY_RATE_LIMIT_RAD_S
 
-WAIT_HEARTBEAT = "wait-heartbeat"
-CHECKING = "checking"  # reading the vehicle's wire contract (check_full_scale)
-CONFIGURING = "configuring"
-ARMING = "arming"
-FLYING = "flying"
-DONE = "done"
-TIMER_S = 0.05  # the tick on which the session's time-outs are checked (next_timer)
+WAIT_HEARTBEAT: Final = "wait-heartbeat"
+CHECKING: Final = "checking"  # reading the vehicle's wire contract (check_full_scale)
+CONFIGURING: Final = "configuring"
+ARMING: Final = "arming"
+FLYING: Final = "flying"
+DONE: Final = "done"
+TIMER_S: Final = 0.05  # the tick on which the session's time-outs are checked (next_timer)
 
 
 class SessionError(PeerError):
@@ -256,7 +257,7 @@ class TelemetryResumed:
 
 
 LinkEvent = Send | SampleReady | SampleHeld | SampleRepeated | TelemetryResumed
-_REPEATED = SampleRepeated()
+_REPEATED: Final = SampleRepeated()
 
 
 class LinkSession:

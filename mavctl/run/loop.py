@@ -59,7 +59,8 @@ def run_inprocess(
     vehicle = vehicle if vehicle is not None else make_vehicle(spec)
     clock = 0.0  # a simulated monotonic clock for the session's link timers
     limit = max_exchanges or int(spec.scenario.duration_s * spec.control_rate_hz * 4 + 1000)
-    wall0 = time.perf_counter()
+    clock_s = time.perf_counter  # looked up once (the latency of every step is measured)
+    wall0 = clock_s()
     to_vehicle = session.start(clock)
     to_bridge = vehicle.greet()
     exchanges = 0
@@ -81,15 +82,15 @@ def run_inprocess(
                 raise LoopStalled(f"deadlock in state {session.state}")
             continue
         for d in to_bridge:
-            t_rx = time.perf_counter()
+            t_rx = clock_s()
             out = session.on_datagram(d, clock)
             if session.answered:
-                session.record_latency(time.perf_counter() - t_rx)
+                session.record_latency(clock_s() - t_rx)
             to_vehicle.extend(out)
         to_bridge = []
     for d in to_vehicle:  # deliver the final disarm
         vehicle.on_datagram(d, clock)
     if session.failure is not None:
         raise session.failure  # the handshake refused the vehicle (its wire contract)
-    wall = time.perf_counter() - wall0
+    wall = clock_s() - wall0
     return LoopResult(spec, session, vehicle, wall, run_metrics(spec, session, wall))
