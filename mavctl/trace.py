@@ -19,6 +19,7 @@ A column reads like the list it replaces: ``len``, indexing, slicing (a list), i
 
 from __future__ import annotations
 
+import struct
 from array import array
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from typing import Any, Final, overload
@@ -35,7 +36,18 @@ CHUNK_ROWS: Final = 4096
 class Column:
     """Rows of ``width`` numbers (``typecode`` 'd' float64, 'b' flags read as bools)."""
 
-    __slots__ = ("_add", "_chunks", "_cur", "_full", "_item", "_n", "code", "spill", "width")
+    __slots__ = (
+        "_add",
+        "_chunks",
+        "_cur",
+        "_full",
+        "_item",
+        "_n",
+        "_pack",
+        "code",
+        "spill",
+        "width",
+    )
 
     def __init__(
         self, width: int = 3, code: str = "d", rows: Iterable[Any] = (), spill: Spill | None = None
@@ -45,8 +57,14 @@ class Column:
         self._item = array(code).itemsize * width  # bytes per row
         self._cur: array[Any] = array(code)
         self._full = CHUNK_ROWS * width  # values in a full chunk
-        # the current chunk's append (a number) or extend (a row), bound once per chunk
-        self._add: Callable[[Any], None] = self._cur.append if width == 1 else self._cur.extend
+        # A float row goes in as its raw bytes (struct in the array's own native layout:
+        # the same float64 values as extend, without converting each number on its own);
+        # numbers and flag rows are appended or extended as they are.
+        self._pack: Callable[..., bytes] | None = (
+            struct.Struct(f"@{width}d").pack if code == "d" and width > 1 else None
+        )
+        # the current chunk's method that takes a row, bound once per chunk
+        self._add: Callable[[Any], None] = self._adder()
         # full chunks: (offset in the spill file, None) or (None, the chunk's array)
         self._chunks: list[tuple[int | None, array[Any] | None]] = []
         self._n = 0
@@ -54,8 +72,18 @@ class Column:
         for r in rows:
             self.append(r)
 
+    def _adder(self) -> Callable[[Any], None]:
+        cur = self._cur
+        if self.width == 1:
+            return cur.append
+        return cur.extend if self._pack is None else cur.frombytes
+
     def append(self, row: Any) -> None:
-        self._add(row)
+        pack = self._pack
+        if pack is None:
+            self._add(row)
+        else:
+            self._add(pack(*row))
         self._n += 1
         if len(self._cur) >= self._full:
             self._seal()
@@ -63,7 +91,7 @@ class Column:
     def _seal(self) -> None:
         cur = self._cur
         self._cur = array(self.code)
-        self._add = self._cur.append if self.width == 1 else self._cur.extend
+        self._add = self._adder()
         spill = self.spill
         offset = spill.write(cur.tobytes()) if spill is not None else None
         self._chunks.append((offset, None) if offset is not None else (None, cur))

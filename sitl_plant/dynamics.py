@@ -28,7 +28,7 @@ from mavctl.airframe import (
 from mavctl.frames import Quat, Vec3, euler_zyx_from_quat, quat_from_euler_zyx
 from sitl_plant.params import PlantParams
 
-ZERO3: Final[Vec3] = (0.0, 0.0, 0.0)
+ZERO3: Vec3 = (0.0, 0.0, 0.0)
 # PlantState(*fields) without the NamedTuple's Python-level __new__ (same tuple, ~3x cheaper).
 _new: Final = tuple.__new__
 

@@ -58,7 +58,7 @@ from sitl_plant.services import GroundServices
 
 LOCKSTEP: Final = "lockstep"
 REALTIME: Final = "realtime"
-ZERO3: Final[Vec3] = (0.0, 0.0, 0.0)
+ZERO3: Vec3 = (0.0, 0.0, 0.0)
 # PlantInput(*fields) without the NamedTuple's Python-level __new__ (the same tuple)
 _new: Final = tuple.__new__
 
