@@ -176,8 +176,16 @@ def integrate(
     """
     if not (math.isfinite(duration_s) and duration_s >= 0.0):
         raise ValueError(f"duration_s must be finite and >= 0, got {duration_s!r}")
-    isfinite = math.isfinite
-    if not (all(map(isfinite, u.torque_cmd_frd_nm)) and all(map(isfinite, u.disturbance_frd_nm))):
+    tq = u.torque_cmd_frd_nm
+    dist = u.disturbance_frd_nm
+    # The sum is finite only if every term is (an inf or a NaN carries through it); when it
+    # is not (a NaN, an inf, or finite terms that overflow) the full check says which.
+    if not (
+        len(tq) == 3
+        and len(dist) == 3
+        and math.isfinite(tq[0] + tq[1] + tq[2] + dist[0] + dist[1] + dist[2])
+    ):
+        isfinite = math.isfinite
         for name, vec in (
             ("torque_cmd_frd_nm", u.torque_cmd_frd_nm),
             ("disturbance", u.disturbance_frd_nm),

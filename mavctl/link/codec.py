@@ -803,12 +803,13 @@ class Encoder:
 
     def _frame(self, msgid: int, crc_extra: int, payload: bytes) -> bytes:
         # MAVLink 2 truncates trailing zero bytes of the payload (at least one byte stays).
-        payload = payload.rstrip(b"\0") or payload[:1]
+        if not payload or payload[-1] == 0:  # (most payloads end in a non-zero byte)
+            payload = payload.rstrip(b"\0") or payload[:1]
         seq = self._seq
         self._seq = (seq + 1) & 0xFF
         signer = self.signer
         body = (
-            _HEADER.pack(
+            _HEADER_PACK(
                 MAGIC_V2,
                 len(payload),
                 0 if signer is None else INCOMPAT_SIGNED,
@@ -821,7 +822,7 @@ class Encoder:
             )
             + payload
         )
-        frame = body + _CRC.pack(_crc16(_BYTE[crc_extra], _crc16(body[1:])))
+        frame = body + _CRC_PACK(_crc16(_BYTE[crc_extra], _crc16(body[1:])))
         if signer is None:
             return frame
         return frame + signer.signature(frame)
@@ -877,6 +878,9 @@ class DecodeStats:
 _HEADER: Final = struct.Struct("<BBBBBBBHB")
 _MAGICS: Final = (MAGIC_V2, MAGIC_V1)
 _CRC: Final = struct.Struct("<H")
+# bound once: compiled, a method called by name is looked up on every call
+_HEADER_PACK: Final = _HEADER.pack
+_CRC_PACK: Final = _CRC.pack
 
 
 def _from_payload(spec: _Spec, payload: bytes) -> Message:
