@@ -27,6 +27,7 @@ BASE = {
     "mavctl.outdir",
     "mavctl.metrics",
     "mavctl.judge",
+    "mavctl.rows",
     "mavctl.trace",
     "mavctl.trace_spill",  # the trace's spill file (not compiled: weak references)
     "mavctl.calibration",  # the Solo's constants identified from its log (numbers only)
