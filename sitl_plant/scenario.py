@@ -141,6 +141,12 @@ class Scenario:
         object.__setattr__(self, "_times", tuple(times))
         object.__setattr__(self, "_states", tuple(states))
 
+    def reference_timeline(self) -> tuple[tuple[float, ...], tuple[Vec3, ...]]:
+        """The reference's step times and the angles from each step on (``reference_at``
+        is ``initial_rad`` before the first, else the angles of the last step at or
+        before ``t``), for a lookup that does not go through this class."""
+        return self._times, tuple(s[0] for s in self._states)
+
     def _state_at(self, t_s: float) -> tuple[Vec3, Vec3] | None:
         k = bisect_right(self._times, t_s)
         return self._states[k - 1] if k else None

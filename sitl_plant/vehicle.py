@@ -198,6 +198,7 @@ class Vehicle:
         rng: random.Random | None = None,
     ) -> None:
         self.scenario = scenario
+        self._disturbed = bool(scenario.disturbances)
         self.params = params
         self.config = config if config is not None else VehicleConfig()
         self.encoder = codec.Encoder(self.config.system_id, self.config.component_id)
@@ -720,7 +721,8 @@ class Vehicle:
         self.time_us += duration_us
 
     def _plant_input(self, t_s: float) -> PlantInput:
-        disturbance = self.scenario.disturbance_at(t_s)
+        # (no disturbances: the zero vector the sum over none gives, without the call)
+        disturbance = self.scenario.disturbance_at(t_s) if self._disturbed else (0.0, 0.0, 0.0)
         if self.failsafe or (self.services is not None and self.services.holding):
             # Level: roll and pitch to zero, hold yaw, through the motors.
             _, _, yaw = euler_zyx_from_quat(self.state.quat)

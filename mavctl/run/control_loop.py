@@ -17,6 +17,7 @@ whether the last datagram was answered with a command (for the adapter's latency
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -118,6 +119,25 @@ class Trace:
 
     def memory_bytes(self) -> int:
         return sum(c.memory_bytes() for c in self.columns())
+
+
+class StepReference:
+    """A step reference as a function of time: ``initial`` before ``times[0]``, then
+    ``angles[k]`` from ``times[k]`` on (a scenario's ``reference_at``, the same tuples,
+    looked up here so that the per-step call stays in compiled code)."""
+
+    __slots__ = ("angles", "initial", "times")
+
+    def __init__(self, initial: Vec3, times: tuple[float, ...], angles: tuple[Vec3, ...]) -> None:
+        if len(times) != len(angles):
+            raise ValueError("a step reference needs one angle triple per step time")
+        self.initial = initial
+        self.times = times
+        self.angles = angles
+
+    def __call__(self, t_s: float) -> Vec3:
+        k = bisect_right(self.times, t_s)
+        return self.angles[k - 1] if k else self.initial
 
 
 class ControlLoop:

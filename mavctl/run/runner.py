@@ -25,7 +25,7 @@ from mavctl.link import contract
 from mavctl.link.predict import PredictorConfig
 from mavctl.link.session import SessionConfig
 from mavctl.rows import WINDOW_ROWS
-from mavctl.run.control_loop import BridgeSession, Trace
+from mavctl.run.control_loop import BridgeSession, StepReference, Trace
 from sitl_plant.scenario import Scenario
 
 TIMINGS = ("lockstep", "realtime")
@@ -147,7 +147,7 @@ def make_session(
     return session_type(
         config,
         controller,
-        scenario.reference_at,
+        StepReference(scenario.initial_rad, *scenario.reference_timeline()),
         spec.airframe,
         limit,
         scenario.reference_rate_at if scenario.has_reference_rates else None,
