@@ -567,6 +567,10 @@ _SPECS: Final[dict[type, _Spec]] = _build_specs()
 
 
 _BY_ID: Final[dict[int, _Spec]] = {s.msgid: s for s in _SPECS.values()}
+# the per-step messages' specifications, without a dict lookup per frame
+_ATTITUDE_SPEC: Final = _SPECS[Attitude]
+_HIGHRES_IMU_SPEC: Final = _SPECS[HighresImu]
+_ACTUATOR_TARGET_SPEC: Final = _SPECS[SetActuatorControlTarget]
 
 
 def _crc_extras() -> dict[int, int]:
@@ -745,9 +749,9 @@ class Encoder:
         yawspeed_rad_s: float,
     ) -> bytes:
         """``encode(Attitude(...))``."""
-        return self._pack(
-            _SPECS[Attitude],
-            (
+        spec = _ATTITUDE_SPEC
+        try:  # the packer called with the fields themselves (no tuple to unpack)
+            payload = spec.pack(
                 time_boot_ms,
                 roll_rad,
                 pitch_rad,
@@ -755,8 +759,21 @@ class Encoder:
                 rollspeed_rad_s,
                 pitchspeed_rad_s,
                 yawspeed_rad_s,
-            ),
-        )
+            )
+        except (struct.error, OverflowError):  # the general path handles (and names) it
+            return self._pack(
+                spec,
+                (
+                    time_boot_ms,
+                    roll_rad,
+                    pitch_rad,
+                    yaw_rad,
+                    rollspeed_rad_s,
+                    pitchspeed_rad_s,
+                    yawspeed_rad_s,
+                ),
+            )
+        return self._frame(spec.msgid, spec.crc_extra, payload)
 
     def encode_highres_imu(
         self,
@@ -769,10 +786,17 @@ class Encoder:
         ax, ay, az = accel_frd_m_s2
         gx, gy, gz = gyro_frd_rad_s
         z = 0.0
-        return self._pack(
-            _SPECS[HighresImu],
-            (time_usec, ax, ay, az, gx, gy, gz, z, z, z, z, z, z, z, fields_updated, 0),
-        )
+        spec = _HIGHRES_IMU_SPEC
+        try:
+            payload = spec.pack(
+                time_usec, ax, ay, az, gx, gy, gz, z, z, z, z, z, z, z, fields_updated, 0
+            )
+        except (struct.error, OverflowError):
+            return self._pack(
+                spec,
+                (time_usec, ax, ay, az, gx, gy, gz, z, z, z, z, z, z, z, fields_updated, 0),
+            )
+        return self._frame(spec.msgid, spec.crc_extra, payload)
 
     def encode_actuator_control_target(
         self,
@@ -784,7 +808,7 @@ class Encoder:
     ) -> bytes:
         """``encode(SetActuatorControlTarget(...))``."""
         return self._pack(
-            _SPECS[SetActuatorControlTarget],
+            _ACTUATOR_TARGET_SPEC,
             (time_usec, *controls, group_mlx, target_system, target_component),
         )
 
@@ -883,12 +907,15 @@ _HEADER_PACK: Final = _HEADER.pack
 _CRC_PACK: Final = _CRC.pack
 
 
+_ZEROS: Final = tuple(bytes(n) for n in range(256))  # zero padding, prebuilt (n < 256)
+
+
 def _from_payload(spec: _Spec, payload: bytes) -> Message:
     """The message in a frame's payload: MAVLink 2 drops trailing zeros, so the payload is
     zero-extended (or cut) to the wire size first. Raises what unpacking raises."""
     size = spec.size
     if len(payload) < size:
-        payload = payload + bytes(size - len(payload))
+        payload = payload + _ZEROS[size - len(payload)]
     elif len(payload) > size:
         payload = payload[:size]
     return spec.from_wire(spec.unpack(payload))
