@@ -90,6 +90,12 @@ def quat_from_euler_zyx(roll_rad: float, pitch_rad: float, yaw_rad: float) -> Qu
     )
 
 
+# math's functions without a compiled counterpart, bound once (compiled, ``math.asin``
+# would be looked up by name on every call)
+_asin: Final = math.asin
+_atan2: Final = math.atan2
+
+
 def euler_zyx_from_quat(q: Quat) -> Vec3:
     """(roll, pitch, yaw) in radians; yaw and roll in [-pi, pi], pitch in [-pi/2, pi/2].
 
@@ -101,14 +107,14 @@ def euler_zyx_from_quat(q: Quat) -> Vec3:
     roll_cos = 1.0 - 2.0 * (x * x + y * y)  # cos(pitch) cos(roll)
     s = 2.0 * (w * y - z * x)
     s = 1.0 if s > 1.0 else (-1.0 if s < -1.0 else s)
-    pitch = math.asin(s)
+    pitch = _asin(s)
     if roll_sin * roll_sin + roll_cos * roll_cos < _GIMBAL_LOCK_COS2:
         # Both atan2 calls below would see rounding noise only. With roll = 0, R[0][1] = -sin(yaw)
         # and R[1][1] = cos(yaw) for any pitch.
-        yaw = math.atan2(2.0 * (w * z - x * y), 1.0 - 2.0 * (x * x + z * z))
+        yaw = _atan2(2.0 * (w * z - x * y), 1.0 - 2.0 * (x * x + z * z))
         return (0.0, pitch, yaw)
-    roll = math.atan2(roll_sin, roll_cos)
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    roll = _atan2(roll_sin, roll_cos)
+    yaw = _atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
     return (roll, pitch, yaw)
 
 

@@ -166,19 +166,22 @@ def _rates_for_params(params: PlantParams) -> Callable[[PlantInput], StateRates]
     kx, ky, kz = params.aero_friction_nm_s2
 
     def for_input(u: PlantInput) -> StateRates:
-        d = u.disturbance_frd_nm
+        # the fields by position (u[0] torque_cmd_frd_nm, u[1] motor_thrust_cmd_n, u[2]
+        # disturbance_frd_nm, u[3] use_motors): compiled, a NamedTuple field by name is
+        # a generic attribute lookup
+        d = u[2]
         d0, d1, d2 = d[0], d[1], d[2]
-        use_motors = u.use_motors
+        use_motors = u[3]
         tc0 = tc1 = tc2 = c1 = c2 = c3 = c4 = 0.0
         if use_motors:
-            c1, c2, c3, c4 = u.motor_thrust_cmd_n
+            c1, c2, c3, c4 = u[1]
             # _clamp(c, fmax), written out
             c1 = 0.0 if c1 < 0.0 else (fmax if c1 > fmax else c1)
             c2 = 0.0 if c2 < 0.0 else (fmax if c2 > fmax else c2)
             c3 = 0.0 if c3 < 0.0 else (fmax if c3 > fmax else c3)
             c4 = 0.0 if c4 < 0.0 else (fmax if c4 > fmax else c4)
         else:
-            tc = u.torque_cmd_frd_nm
+            tc = u[0]
             tc0, tc1, tc2 = tc[0], tc[1], tc[2]
 
         def rates(
@@ -395,18 +398,21 @@ def _stepper_for_params(params: PlantParams) -> Callable[[PlantInput], Rk4Step]:
     kx, ky, kz = params.aero_friction_nm_s2
 
     def for_input(u: PlantInput) -> Rk4Step:
-        d = u.disturbance_frd_nm
+        # the fields by position (u[0] torque_cmd_frd_nm, u[1] motor_thrust_cmd_n, u[2]
+        # disturbance_frd_nm, u[3] use_motors): compiled, a NamedTuple field by name is
+        # a generic attribute lookup
+        d = u[2]
         d0, d1, d2 = d[0], d[1], d[2]
-        use_motors = u.use_motors
+        use_motors = u[3]
         tc0 = tc1 = tc2 = c1 = c2 = c3 = c4 = 0.0
         if use_motors:
-            c1, c2, c3, c4 = u.motor_thrust_cmd_n
+            c1, c2, c3, c4 = u[1]
             c1 = 0.0 if c1 < 0.0 else (fmax if c1 > fmax else c1)
             c2 = 0.0 if c2 < 0.0 else (fmax if c2 > fmax else c2)
             c3 = 0.0 if c3 < 0.0 else (fmax if c3 > fmax else c3)
             c4 = 0.0 if c4 < 0.0 else (fmax if c4 > fmax else c4)
         else:
-            tc = u.torque_cmd_frd_nm
+            tc = u[0]
             tc0, tc1, tc2 = tc[0], tc[1], tc[2]
 
         def step(t_s: float, x: PlantState, dt_s: float) -> PlantState:

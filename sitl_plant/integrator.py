@@ -176,8 +176,11 @@ def integrate(
     """
     if not (math.isfinite(duration_s) and duration_s >= 0.0):
         raise ValueError(f"duration_s must be finite and >= 0, got {duration_s!r}")
-    tq = u.torque_cmd_frd_nm
-    dist = u.disturbance_frd_nm
+    # the fields by position (u[0] torque_cmd_frd_nm, u[1] motor_thrust_cmd_n, u[2]
+    # disturbance_frd_nm, u[3] use_motors): compiled, a NamedTuple field by name is a
+    # generic attribute lookup
+    tq = u[0]
+    dist = u[2]
     # The sum is finite only if every term is (an inf or a NaN carries through it); when it
     # is not (a NaN, an inf, or finite terms that overflow) the full check says which.
     if not (
@@ -193,8 +196,8 @@ def integrate(
             if not all(map(isfinite, vec)):
                 raise ValueError(f"{name} is not finite: {vec!r}")
     n = step_count(duration_s, params.physics_rate_hz)
-    if u.use_motors:
-        cmds, _ = clamp_motor_commands(params.airframe, u.motor_thrust_cmd_n)
+    if u[3]:
+        cmds, _ = clamp_motor_commands(params.airframe, u[1])
         u = _new(PlantInput, (u[0], cmds, u[2], u[3]))  # u._replace(motor_thrust_cmd_n=cmds)
         if not params.motor_lag:
             x = _new(PlantState, (*x[:7], *cmds))  # x._replace(f1=..., f4=cmds[3])

@@ -94,11 +94,11 @@ class SensorModel:
     def measure(self, state: PlantState) -> SensorReading:
         """Measure ``state``; draws random numbers only for non-zero noise terms."""
         if self._exact:  # the true state, as the branches below give it with no noise
-            q = state.quat
+            q = (state[0], state[1], state[2], state[3])  # = state.quat
             roll, pitch, yaw = euler_zyx_from_quat(q)
             return SensorReading(roll, pitch, yaw, (state[4], state[5], state[6]), q)
         sp = self._params
-        q = state.quat
+        q = (state[0], state[1], state[2], state[3])  # = state.quat
         if self._attitude_noise:
             s = sp.attitude_noise_rad
             g = self._rng.gauss

@@ -819,7 +819,9 @@ class Vehicle:
                 self._sample_frames = [frame]
             elif msgid == HIGHRES_IMU_ID:
                 g = self.params.airframe.gravity_m_s2
-                accel = quat_rotate(quat_conjugate(self.state.quat), (0.0, 0.0, -g))
+                st = self.state
+                q = (st[0], st[1], st[2], st[3])  # = st.quat, without the property
+                accel = quat_rotate(quat_conjugate(q), (0.0, 0.0, -g))
                 # = encode(codec.HighresImu(now, accel, reading.rate_frd_rad_s))
                 frame = self.encoder.encode_highres_imu(now, accel, reading.rate_frd_rad_s)
                 out.append(frame)

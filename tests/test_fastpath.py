@@ -34,6 +34,7 @@ from mavctl.control.base import (
 )
 from mavctl.control.registry import make_controller
 from mavctl.link import codec
+from mavctl.run.control_loop import StepReference
 from mavctl.run.loop import run_inprocess
 from mavctl.run.runner import RunSpec
 from sitl_plant.dynamics import (
@@ -47,7 +48,7 @@ from sitl_plant.dynamics import (
 from sitl_plant.integrator import clamp_motor_commands, integrate, rk4_step
 from sitl_plant.params import PlantParams
 from sitl_plant.reference import derivative_reference, mix_with_limits_reference, rk4_reference
-from sitl_plant.scenario import load_scenario
+from sitl_plant.scenario import bundled_scenarios, load_scenario
 from sitl_plant.sensors import SensorModel, SensorParams, SensorReading
 
 floats = st.floats(allow_nan=True, allow_infinity=True, width=32)
@@ -412,3 +413,33 @@ def test_multi_frame_fast_path_decodes_like_the_general_path(
         datagram[pos % len(datagram)] = value
     fast, general = _decode_both(bytes(datagram))
     assert fast == general
+
+
+# --- the step reference the control loop looks up (mavctl.run.control_loop.StepReference)
+
+
+@pytest.mark.parametrize("name", bundled_scenarios())
+def test_step_reference_is_the_scenarios_reference(name: str) -> None:
+    sc = load_scenario(name)
+    ref = StepReference(sc.initial_rad, *sc.reference_timeline())
+    times, _ = sc.reference_timeline()
+    probes = [0.0, -1.0, sc.duration_s, sc.duration_s + 1.0]
+    for t in times:  # each step time exactly, and the floats on either side of it
+        probes += [t, math.nextafter(t, -math.inf), math.nextafter(t, math.inf)]
+    probes += [sc.duration_s * k / 97 for k in range(98)]
+    for t in probes:
+        assert ref(t) == sc.reference_at(t), (name, t)
+
+
+def test_step_reference_refuses_mismatched_steps() -> None:
+    with pytest.raises(ValueError, match="one angle triple per step time"):
+        StepReference((0.0, 0.0, 0.0), (0.5, 1.0), ((0.1, 0.0, 0.0),))
+
+
+def test_session_flies_the_step_reference() -> None:
+    spec = RunSpec(scenario=load_scenario("paper-nominal"))
+    r = run_inprocess(spec)
+    assert isinstance(r.session.reference_at, StepReference)
+    ref = r.session.trace.ref_rad
+    t = r.session.trace.time_s
+    assert all(ref[i] == spec.scenario.reference_at(t[i]) for i in range(0, len(t), 50))
