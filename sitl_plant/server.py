@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from typing import cast
 
 from mavctl.link.faults import FaultInjector
-from mavctl.realtime import DeadlineTimer, DelayedSender, quiet_gc
+from mavctl.realtime import DeadlineTimer, DelayedSender, quiet_gc, small_receive_buffer
 from sitl_plant.vehicle import LOCKSTEP, Vehicle
 
 Address = tuple[str, int]
@@ -55,6 +55,10 @@ class Peer:
 
 def pack_datagrams(frames: list[bytes]) -> list[bytes]:
     """Join frames into as few datagrams as fit under ``MAX_DATAGRAM`` bytes."""
+    if len(frames) == 1:
+        return [frames[0]]
+    if sum(map(len, frames)) <= MAX_DATAGRAM:  # a step's telemetry: all in one
+        return [b"".join(frames)]
     out: list[bytes] = []
     cur: list[bytes] = []
     size = 0
@@ -94,6 +98,7 @@ class PlantProtocol(asyncio.DatagramProtocol):
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = cast(asyncio.DatagramTransport, transport)
+        small_receive_buffer(transport)
         if self.faults is not None:
             self._delayed = DelayedSender(self.faults, self._send_now, t0_s=self._t0)
             self._out = self._delayed.submit  # each copy leaves at its drawn deadline
@@ -120,21 +125,22 @@ class PlantProtocol(asyncio.DatagramProtocol):
     def datagram_received(self, data: bytes, addr: Address) -> None:
         self.stats.datagrams_in += 1
         now = time.monotonic()
-        out: list[bytes] = []
+        vehicle = self.vehicle
         peer = self.peers.get(addr)
         if peer is None:
+            out: list[bytes] = []
             self._expire(now)
-            commander = self.vehicle.commander
+            commander = vehicle.commander
             if len(self.peers) < MAX_PEERS or (commander is not None and commander[0] == addr):
                 peer = self.peers[addr] = Peer(now)
-                out.extend(self.vehicle.greet())
+                out.extend(vehicle.greet())
                 self.peer_seen.set()
             else:
                 self.stats.peers_refused += 1
+            out.extend(vehicle.on_datagram(data, now, addr))
         else:
             peer.last_rx_s = now
-        vehicle = self.vehicle
-        out.extend(vehicle.on_datagram(data, now, addr))
+            out = vehicle.on_datagram(data, now, addr)
         if peer is not None and vehicle.last_authenticated:
             peer.authenticated = True
         if vehicle.direct and self.transport is not None:
@@ -143,13 +149,18 @@ class PlantProtocol(asyncio.DatagramProtocol):
                 self.stats.datagrams_out += 1
             vehicle.direct = []
         changed = self.on_period_change  # set while the realtime loop runs
-        if changed is not None and self.vehicle.period_us != self._period_us:
-            self._period_us = self.vehicle.period_us  # a new control rate: re-arm now
+        if changed is not None and vehicle.period_us != self._period_us:
+            self._period_us = vehicle.period_us  # a new control rate: re-arm now
             changed()
-        if self.vehicle.config.timing == LOCKSTEP and self.vehicle.lockstep_ready:
+        if vehicle.lockstep_ready:  # (lockstep timing only)
             # one step per answer; the next answer comes with the next datagram
-            out.extend(self.vehicle.step_lockstep())
-        self.send(out)
+            step = vehicle.step_lockstep()
+            if out:
+                out = out + step
+            else:
+                out = step
+        if out:
+            self.send(out)
 
     def error_received(self, exc: Exception) -> None:
         self.stats.send_errors += 1
@@ -167,13 +178,16 @@ class PlantProtocol(asyncio.DatagramProtocol):
             return
         stats = self.stats
         now = time.monotonic()
-        self._expire(now)
+        if now >= self._next_expiry_s:
+            self._expire(now)
         if now - self._window_s >= 1.0:
             self._window_s = now
             self._window_bytes = 0
         over = self._window_bytes > OUTPUT_BUDGET_B_S
-        commander = self.vehicle.commander
-        bound = commander[0] if commander is not None else None
+        bound = None
+        if over:
+            commander = self.vehicle.commander
+            bound = commander[0] if commander is not None else None
         signing = self.vehicle.signing
         size = len(datagram)
         for addr in self.push_to:
@@ -229,24 +243,44 @@ async def serve(
 
 async def _lockstep_idle(vehicle: Vehicle, proto: PlantProtocol, stop: asyncio.Event) -> None:
     """Lockstep time moves only with commands; while it is frozen, keep heartbeats going,
-    and send the latest sample again when its answer does not come (a lost datagram)."""
+    and send the latest sample again when its answer does not come (a lost datagram).
+
+    The tick is a ``DeadlineTimer`` (a timerfd the loop watches like a socket, on Linux),
+    not an event-loop timer: with no loop timer pending the loop waits for datagrams
+    without a time-out, so the kernel does not arm and cancel a timer around every
+    datagram of the flight (measurable per step on a virtual machine)."""
+    loop = asyncio.get_running_loop()
+    wake: asyncio.Future[None] | None = None
+
+    def ring() -> None:
+        if wake is not None and not wake.done():
+            wake.set_result(None)
+
+    timer = DeadlineTimer(loop, ring)
+    stopper = loop.create_task(stop.wait())
+    stopper.add_done_callback(lambda _: ring())
     last_steps = -1
     tick_s = min(IDLE_HEARTBEAT_S, 0.5 * vehicle.config.lockstep_resend_s)
     next_heartbeat_s = time.monotonic() + IDLE_HEARTBEAT_S
-    while not stop.is_set():
-        with contextlib.suppress(TimeoutError):
-            await asyncio.wait_for(stop.wait(), tick_s)
-        if stop.is_set():
-            break
-        now = time.monotonic()
-        proto.send(vehicle.on_timer(now))
-        if now < next_heartbeat_s:
-            continue
-        next_heartbeat_s = now + IDLE_HEARTBEAT_S
-        steps = vehicle.stats.lockstep_steps
-        if steps == last_steps or not vehicle.armed:
-            proto.send(vehicle.idle_heartbeat())
-        last_steps = steps
+    try:
+        while not stop.is_set():
+            wake = loop.create_future()
+            timer.arm(time.monotonic() + tick_s)
+            await wake
+            if stop.is_set():
+                break
+            now = time.monotonic()
+            proto.send(vehicle.on_timer(now))
+            if now < next_heartbeat_s:
+                continue
+            next_heartbeat_s = now + IDLE_HEARTBEAT_S
+            steps = vehicle.stats.lockstep_steps
+            if steps == last_steps or not vehicle.armed:
+                proto.send(vehicle.idle_heartbeat())
+            last_steps = steps
+    finally:
+        timer.close()
+        stopper.cancel()
 
 
 def realtime_step(

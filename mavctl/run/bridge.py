@@ -9,6 +9,8 @@ It also tells the session how long each datagram waited in the socket's receive 
 handled) and whether another one waits behind it (``FIONREAD``): a starved bridge's own
 backlog, which is not link delay (docs/link.md, "When the bridge falls behind"). Where the
 platform has neither, both are 0 / False and the session falls back on sample ages.
+A session that uses neither (lockstep without prediction: ``uses_queue_measure``) is not
+probed, which saves two system calls per datagram.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from typing import Any, Protocol, cast
 
 from mavctl.errors import LinkError, PeerError
 from mavctl.link.faults import FaultInjector
-from mavctl.realtime import DelayedSender, quiet_gc
+from mavctl.realtime import DeadlineTimer, DelayedSender, quiet_gc, small_receive_buffer
 from mavctl.run.control_loop import BridgeSession
 from mavctl.trace import Spill
 
@@ -76,6 +78,17 @@ class QueueProbe:
         return waited, pending > 0
 
 
+def uses_queue_measure(session: BridgeSession) -> bool:
+    """Whether ``session`` reads the queue wait and the backlog flag of its datagrams.
+
+    Realtime uses both (stale samples, a bridge that falls behind); the latency predictor
+    uses the wait (a sample's arrival time). Lockstep without prediction uses neither: its
+    answers, trace and counters are the same whatever the adapter passes
+    (tests/loop/test_bridge_adapter.py holds that)."""
+    config = session.config
+    return config.realtime or config.latency_compensation is not None
+
+
 class BridgeError(LinkError):
     """The run could not complete (no vehicle, refused, timed out)."""
 
@@ -122,11 +135,15 @@ class BridgeProtocol(asyncio.DatagramProtocol):
         self.last_step_s: float | None = None
         self.foreign_datagrams = 0
         self.queue = QueueProbe(None)
+        # the datagrams out go straight to the socket (no recorder, no injected faults)
+        self._plain = recorder is None and faults is None
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = cast(asyncio.DatagramTransport, transport)
-        sock = transport.get_extra_info("socket")
-        self.queue = QueueProbe(sock)  # an asyncio TransportSocket: fileno, setsockopt
+        small_receive_buffer(transport)
+        if uses_queue_measure(self.session):
+            sock = transport.get_extra_info("socket")
+            self.queue = QueueProbe(sock)  # an asyncio TransportSocket: fileno, setsockopt
         if self.faults is not None:
             self._delayed = DelayedSender(self.faults, self._send_late, t0_s=self._t0)
             self._out = self._delayed.submit  # each copy leaves at its drawn deadline
@@ -141,12 +158,24 @@ class BridgeProtocol(asyncio.DatagramProtocol):
             self.foreign_datagrams += 1
             return
         t_rx = time.perf_counter()
-        queued_s, newer = self.queue.probe()
-        if self.recorder is not None:
-            self.recorder.on_rx(data, t_rx)
         session = self.session
-        out = session.on_datagram(data, time.monotonic(), queued_s, newer)
-        self.send(out)
+        queue = self.queue
+        if queue.active:
+            queued_s, newer = queue.probe()
+            if self.recorder is not None:
+                self.recorder.on_rx(data, t_rx)
+            out = session.on_datagram(data, time.monotonic(), queued_s, newer)
+        else:
+            if self.recorder is not None:
+                self.recorder.on_rx(data, t_rx)
+            out = session.on_datagram(data, time.monotonic())
+        if len(out) == 1 and self._plain:
+            # the answer to a sample: one datagram, as ``send`` would send it
+            transport = self.transport
+            if transport is not None and not transport.is_closing():
+                transport.sendto(out[0], self.vehicle)
+        else:
+            self.send(out)
         if session.answered:
             t_tx = time.perf_counter()
             session.record_latency(t_tx - t_rx)
@@ -222,22 +251,45 @@ async def run_bridge(
             if not done.done():
                 done.set_result(None)
 
-        async def timer() -> None:
-            while not done.done():
-                await asyncio.sleep(max(0.0, session.next_timer() - time.monotonic()))
+        # The session's timer and the flight's time-out are DeadlineTimers (a timerfd the
+        # loop watches like a socket, on Linux), not event-loop timers: with none of those
+        # pending, the loop waits for datagrams without a time-out and the kernel does not
+        # arm and cancel a timer around every datagram (measurable per step on a virtual
+        # machine). The session's timer is re-armed once per tick, to ``next_timer``.
+        timer_failed: list[BaseException] = []
+
+        def timer_due() -> None:
+            if done.done():
+                return
+            try:
                 proto.send(session.handle_timer(time.monotonic()))
                 if recorder is not None:
                     recorder.on_timer(session)
+            except Exception as exc:  # ends the flight; raised below
+                timer_failed.append(exc)
+                done.set_result(None)
+                return
+            timer.arm(session.next_timer())
 
-        tasks = (asyncio.create_task(timer()), asyncio.create_task(watch()))
+        timed_out: asyncio.Future[None] = loop.create_future()
+
+        def time_out() -> None:
+            if not timed_out.done():
+                timed_out.set_result(None)
+
+        timer = DeadlineTimer(loop, timer_due)
+        deadline = DeadlineTimer(loop, time_out)
+        timer.arm(session.next_timer())
+        deadline.arm(time.monotonic() + timeout_s)
+        tasks = (asyncio.create_task(watch()),)
         try:
-            waiters: set[asyncio.Future[Any]] = {done}
+            waiters: set[asyncio.Future[Any]] = {done, timed_out}
             if peer_exit is not None:
                 waiters.add(peer_exit)
-            finished, _ = await asyncio.wait(
-                waiters, timeout=timeout_s, return_when=asyncio.FIRST_COMPLETED
-            )
-            if not finished:
+            finished, _ = await asyncio.wait(waiters, return_when=asyncio.FIRST_COMPLETED)
+            if timer_failed:
+                raise timer_failed[0]
+            if done not in finished and (peer_exit is None or peer_exit not in finished):
                 raise BridgeError(
                     f"no end within {timeout_s:g} s (state {session.state}, "
                     f"{session.stats.samples} samples): is a vehicle at "
@@ -246,6 +298,8 @@ async def run_bridge(
             if peer_exit is not None and peer_exit in finished and not done.done():
                 raise PeerExitedError(peer_exit.result())
         finally:
+            timer.close()
+            deadline.close()
             for task in tasks:
                 task.cancel()
                 with contextlib.suppress(asyncio.CancelledError):
