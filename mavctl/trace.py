@@ -19,64 +19,35 @@ A column reads like the list it replaces: ``len``, indexing, slicing (a list), i
 
 from __future__ import annotations
 
-import os
-import tempfile
-import weakref
+import struct
 from array import array
-from collections.abc import Iterable, Iterator, Sequence
-from typing import IO, Any, overload
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from typing import Any, Final, overload
 
 import numpy as np
 
-CHUNK_ROWS = 4096
+from mavctl.trace_spill import Spill
 
+__all__ = ["CHUNK_ROWS", "Column", "Spill", "column"]
 
-class Spill:
-    """One anonymous temporary file the columns of a trace write full chunks to."""
-
-    def __init__(self, directory: str | None = None) -> None:
-        self._file: IO[bytes] | None = tempfile.TemporaryFile(  # noqa: SIM115 (lives with self)
-            prefix="mavctl-trace-", dir=directory
-        )
-        self._end = 0
-        self.bytes_written = 0
-        self.failed_writes = 0
-        # closed with the trace that uses it (or by ``close``), never left to a warning
-        self._finalizer = weakref.finalize(self, self._file.close)
-
-    def write(self, data: bytes) -> int | None:
-        """Append ``data``; its offset, or None when it could not be written."""
-        f = self._file
-        if f is None:
-            self.failed_writes += 1
-            return None
-        try:
-            n = os.pwrite(f.fileno(), data, self._end)
-            if n != len(data):
-                raise OSError("short write")
-        except OSError:
-            self.failed_writes += 1
-            return None
-        offset = self._end
-        self._end += len(data)
-        self.bytes_written += len(data)
-        return offset
-
-    def read(self, offset: int, size: int) -> bytes:
-        f = self._file
-        if f is None:
-            raise ValueError("the trace's spill file is closed")
-        return os.pread(f.fileno(), size, offset)
-
-    def close(self) -> None:
-        self._finalizer()
-        self._file = None
+CHUNK_ROWS: Final = 4096
 
 
 class Column:
     """Rows of ``width`` numbers (``typecode`` 'd' float64, 'b' flags read as bools)."""
 
-    __slots__ = ("_chunks", "_cur", "_item", "_n", "code", "spill", "width")
+    __slots__ = (
+        "_add",
+        "_chunks",
+        "_cur",
+        "_full",
+        "_item",
+        "_n",
+        "_pack",
+        "code",
+        "spill",
+        "width",
+    )
 
     def __init__(
         self, width: int = 3, code: str = "d", rows: Iterable[Any] = (), spill: Spill | None = None
@@ -85,6 +56,15 @@ class Column:
         self.code = code
         self._item = array(code).itemsize * width  # bytes per row
         self._cur: array[Any] = array(code)
+        self._full = CHUNK_ROWS * width  # values in a full chunk
+        # A float row goes in as its raw bytes (struct in the array's own native layout:
+        # the same float64 values as extend, without converting each number on its own);
+        # numbers and flag rows are appended or extended as they are.
+        self._pack: Callable[..., bytes] | None = (
+            struct.Struct(f"@{width}d").pack if code == "d" and width > 1 else None
+        )
+        # the current chunk's method that takes a row, bound once per chunk
+        self._add: Callable[[Any], None] = self._adder()
         # full chunks: (offset in the spill file, None) or (None, the chunk's array)
         self._chunks: list[tuple[int | None, array[Any] | None]] = []
         self._n = 0
@@ -92,18 +72,26 @@ class Column:
         for r in rows:
             self.append(r)
 
-    def append(self, row: Any) -> None:
+    def _adder(self) -> Callable[[Any], None]:
+        cur = self._cur
         if self.width == 1:
-            self._cur.append(row)
+            return cur.append
+        return cur.extend if self._pack is None else cur.frombytes
+
+    def append(self, row: Any) -> None:
+        pack = self._pack
+        if pack is None:
+            self._add(row)
         else:
-            self._cur.extend(row)
+            self._add(pack(*row))
         self._n += 1
-        if len(self._cur) >= CHUNK_ROWS * self.width:
+        if len(self._cur) >= self._full:
             self._seal()
 
     def _seal(self) -> None:
         cur = self._cur
         self._cur = array(self.code)
+        self._add = self._adder()
         spill = self.spill
         offset = spill.write(cur.tobytes()) if spill is not None else None
         self._chunks.append((offset, None) if offset is not None else (None, cur))

@@ -4,19 +4,26 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import Final
 
 from mavctl.airframe import Airframe, Thrust4
-from sitl_plant.dynamics import PlantInput, PlantState, StateRates, derivative, state_rates
+from sitl_plant.dynamics import (
+    PlantInput,
+    PlantState,
+    StateRates,
+    derivative,
+    rk4_stepper,
+)
 from sitl_plant.params import PlantParams
 
 Derivative = Callable[[float, PlantState, PlantInput, PlantParams], PlantState]
 # PlantState(*fields) without the NamedTuple's Python-level __new__ (same tuple, ~3x cheaper).
-_new = tuple.__new__
+_new: Final = tuple.__new__
 
 # Relative slack when counting sub-steps, so that 0.003 s at 1 kHz is 3 steps (not 4 from
 # 0.003 * 1000 = 3.0000000000000004 rounding up): N = ceil(duration * rate * (1 - slack)).
 # A step may therefore exceed 1 / rate by at most this relative amount.
-_STEP_COUNT_SLACK = 1e-9
+_STEP_COUNT_SLACK: Final = 1e-9
 
 
 def clamp_motor_commands(
@@ -58,7 +65,7 @@ def rk4_step(
 ) -> PlantState:
     """One classical Runge-Kutta step of ``dx/dt = f(t, x, u, params)``; unit quaternion after."""
     if f is derivative:
-        return _rk4(state_rates(params, u), t_s, x, dt_s)
+        return rk4_stepper(params, u)(t_s, x, dt_s)
 
     def rates(t: float, *state: float) -> PlantState:
         return f(t, _new(PlantState, state), u, params)
@@ -169,8 +176,19 @@ def integrate(
     """
     if not (math.isfinite(duration_s) and duration_s >= 0.0):
         raise ValueError(f"duration_s must be finite and >= 0, got {duration_s!r}")
-    isfinite = math.isfinite
-    if not (all(map(isfinite, u.torque_cmd_frd_nm)) and all(map(isfinite, u.disturbance_frd_nm))):
+    # the fields by position (u[0] torque_cmd_frd_nm, u[1] motor_thrust_cmd_n, u[2]
+    # disturbance_frd_nm, u[3] use_motors): compiled, a NamedTuple field by name is a
+    # generic attribute lookup
+    tq = u[0]
+    dist = u[2]
+    # The sum is finite only if every term is (an inf or a NaN carries through it); when it
+    # is not (a NaN, an inf, or finite terms that overflow) the full check says which.
+    if not (
+        len(tq) == 3
+        and len(dist) == 3
+        and math.isfinite(tq[0] + tq[1] + tq[2] + dist[0] + dist[1] + dist[2])
+    ):
+        isfinite = math.isfinite
         for name, vec in (
             ("torque_cmd_frd_nm", u.torque_cmd_frd_nm),
             ("disturbance", u.disturbance_frd_nm),
@@ -178,8 +196,8 @@ def integrate(
             if not all(map(isfinite, vec)):
                 raise ValueError(f"{name} is not finite: {vec!r}")
     n = step_count(duration_s, params.physics_rate_hz)
-    if u.use_motors:
-        cmds, _ = clamp_motor_commands(params.airframe, u.motor_thrust_cmd_n)
+    if u[3]:
+        cmds, _ = clamp_motor_commands(params.airframe, u[1])
         u = _new(PlantInput, (u[0], cmds, u[2], u[3]))  # u._replace(motor_thrust_cmd_n=cmds)
         if not params.motor_lag:
             x = _new(PlantState, (*x[:7], *cmds))  # x._replace(f1=..., f4=cmds[3])
@@ -187,9 +205,9 @@ def integrate(
         return x
     dt = duration_s / n
     if f is derivative:  # the derivative's constants looked up once for all n steps
-        g = state_rates(params, u)
+        step = rk4_stepper(params, u)
         for i in range(n):
-            x = _rk4(g, t_s + i * dt, x, dt)
+            x = step(t_s + i * dt, x, dt)
         return x
     for i in range(n):
         x = rk4_step(f, t_s + i * dt, x, u, params, dt)

@@ -50,7 +50,7 @@ class SensorParams:
         )
 
 
-@dataclass(slots=True)
+@dataclass(slots=True, init=False)
 class SensorReading:
     """One measurement: ZYX Euler angles, body rates and the attitude quaternion."""
 
@@ -59,6 +59,20 @@ class SensorReading:
     yaw_rad: float  # in [-pi, pi]
     rate_frd_rad_s: Vec3
     q_frd2ned: Quat
+
+    def __init__(
+        self,
+        roll_rad: float,
+        pitch_rad: float,
+        yaw_rad: float,
+        rate_frd_rad_s: Vec3,
+        q_frd2ned: Quat,
+    ) -> None:
+        self.roll_rad = roll_rad
+        self.pitch_rad = pitch_rad
+        self.yaw_rad = yaw_rad
+        self.rate_frd_rad_s = rate_frd_rad_s
+        self.q_frd2ned = q_frd2ned
 
 
 class SensorModel:
@@ -80,11 +94,11 @@ class SensorModel:
     def measure(self, state: PlantState) -> SensorReading:
         """Measure ``state``; draws random numbers only for non-zero noise terms."""
         if self._exact:  # the true state, as the branches below give it with no noise
-            q = state.quat
+            q = (state[0], state[1], state[2], state[3])  # = state.quat
             roll, pitch, yaw = euler_zyx_from_quat(q)
             return SensorReading(roll, pitch, yaw, (state[4], state[5], state[6]), q)
         sp = self._params
-        q = state.quat
+        q = (state[0], state[1], state[2], state[3])  # = state.quat
         if self._attitude_noise:
             s = sp.attitude_noise_rad
             g = self._rng.gauss

@@ -29,6 +29,7 @@ import math
 import random
 from collections import deque
 from dataclasses import dataclass, field, replace
+from typing import Final
 
 from mavctl.airframe import (
     SOLO,
@@ -55,9 +56,11 @@ from sitl_plant.scenario import Scenario
 from sitl_plant.sensors import SensorModel, SensorParams
 from sitl_plant.services import GroundServices
 
-LOCKSTEP = "lockstep"
-REALTIME = "realtime"
+LOCKSTEP: Final = "lockstep"
+REALTIME: Final = "realtime"
 ZERO3: Vec3 = (0.0, 0.0, 0.0)
+# PlantInput(*fields) without the NamedTuple's Python-level __new__ (the same tuple)
+_new: Final = tuple.__new__
 
 # Streams the vehicle can send, with their default rates (Hz).
 DEFAULT_RATES_HZ: dict[int, float] = {
@@ -67,22 +70,22 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     codec.message_id(codec.AttitudeQuaternion): 10.0,
     codec.message_id(codec.HighresImu): 50.0,
 }
-ATTITUDE_ID = codec.message_id(codec.Attitude)
-HIGHRES_IMU_ID = codec.message_id(codec.HighresImu)
-HEARTBEAT_ID = codec.message_id(codec.Heartbeat)
-SYSTEM_TIME_ID = codec.message_id(codec.SystemTime)
-ATTITUDE_QUATERNION_ID = codec.message_id(codec.AttitudeQuaternion)
+ATTITUDE_ID: Final = codec.message_id(codec.Attitude)
+HIGHRES_IMU_ID: Final = codec.message_id(codec.HighresImu)
+HEARTBEAT_ID: Final = codec.message_id(codec.Heartbeat)
+SYSTEM_TIME_ID: Final = codec.message_id(codec.SystemTime)
+ATTITUDE_QUATERNION_ID: Final = codec.message_id(codec.AttitudeQuaternion)
 # Ground truth for recordings: not streamed unless ``VehicleConfig.rates_hz`` lists it.
-HIL_STATE_QUATERNION_ID = codec.message_id(codec.HilStateQuaternion)
+HIL_STATE_QUATERNION_ID: Final = codec.message_id(codec.HilStateQuaternion)
 MAX_RATE_HZ = 10_000.0
 # Received setpoints beyond these are corrupted or hostile: rejected and counted, never
 # flown. (Controls slightly beyond +-1 are clipped and reported as saturation.)
-CONTROL_LIMIT = 10.0
-BODY_RATE_LIMIT_RAD_S = contract.BODY_RATE_LIMIT_RAD_S  # both ends refuse beyond it
+CONTROL_LIMIT: Final = 10.0
+BODY_RATE_LIMIT_RAD_S: Final = contract.BODY_RATE_LIMIT_RAD_S  # both ends refuse beyond it
 # Ground-station system ids that may command by default: 255 (the usual GCS id, also the
 # bridge's), 245 (MAVSDK's default). Entries are (system id, component id or None = any).
 DEFAULT_ACCEPT_FROM: frozenset[tuple[int, int | None]] = frozenset({(255, None), (245, None)})
-COMMAND_MESSAGES = (
+COMMAND_MESSAGES: Final = (
     codec.CommandLong,
     codec.SetActuatorControlTarget,
     codec.HilActuatorControls,
@@ -97,7 +100,7 @@ OTHER_STREAM_FLOOR_US = 1000
 STREAM_BUDGET_B_S = 1_500_000
 # The vehicle's own rate loop (SET_ATTITUDE_TARGET, levelling) runs at least this often
 # (1 kHz), whatever the telemetry period.
-INNER_LOOP_US = 1000
+INNER_LOOP_US: Final = 1000
 
 
 @dataclass(frozen=True, slots=True)
@@ -195,6 +198,7 @@ class Vehicle:
         rng: random.Random | None = None,
     ) -> None:
         self.scenario = scenario
+        self._disturbed = bool(scenario.disturbances)
         self.params = params
         self.config = config if config is not None else VehicleConfig()
         self.encoder = codec.Encoder(self.config.system_id, self.config.component_id)
@@ -364,10 +368,14 @@ class Vehicle:
         if not self._may_command(rx):
             return
         self._sender = (rx.sysid, rx.compid)
-        target = getattr(msg, "target_system", None)
+        if isinstance(msg, codec.SetActuatorControlTarget):  # every step's: read directly
+            target: int | None = msg.target_system
+            component = msg.target_component
+        else:
+            target = getattr(msg, "target_system", None)
+            component = getattr(msg, "target_component", 0)
         if target is not None and (
-            target not in (0, cfg.system_id)
-            or getattr(msg, "target_component", 0) not in (0, cfg.component_id)
+            target not in (0, cfg.system_id) or component not in (0, cfg.component_id)
         ):
             self.link.wrong_target += 1
             return
@@ -713,14 +721,15 @@ class Vehicle:
         self.time_us += duration_us
 
     def _plant_input(self, t_s: float) -> PlantInput:
-        disturbance = self.scenario.disturbance_at(t_s)
+        # (no disturbances: the zero vector the sum over none gives, without the call)
+        disturbance = self.scenario.disturbance_at(t_s) if self._disturbed else (0.0, 0.0, 0.0)
         if self.failsafe or (self.services is not None and self.services.holding):
             # Level: roll and pitch to zero, hold yaw, through the motors.
             _, _, yaw = euler_zyx_from_quat(self.state.quat)
             rates = self._rates_for_attitude(quat_from_euler_zyx(0.0, 0.0, yaw))
             return self._motor_input(self._rate_loop(rates), self._hover_thrust_n, disturbance)
         if not self._use_motors:
-            return PlantInput(self._torque_cmd, _hover_split(0.0), disturbance, False)
+            return _new(PlantInput, (self._torque_cmd, _hover_split(0.0), disturbance, False))
         if self._attitude_target is not None:
             rates = self._rates_for_attitude(self._attitude_target)
             return self._motor_input(self._rate_loop(rates), self._thrust_n, disturbance)
@@ -729,7 +738,7 @@ class Vehicle:
                 self._rate_loop(self._rate_target), self._thrust_n, disturbance
             )
         cmds = self._motor_cmd_n
-        return PlantInput(ZERO3, cmds, disturbance, True)
+        return _new(PlantInput, (ZERO3, cmds, disturbance, True))
 
     def _motor_input(self, torque: Vec3, thrust_n: float, disturbance: Vec3) -> PlantInput:
         mix = mix_with_limits(self.params.airframe, torque, thrust_n)
@@ -737,7 +746,7 @@ class Vehicle:
             self.stats.motor_saturated_steps += 1
             self._report_saturation("motor mix saturated")
         m = mix.motor_thrust_n
-        return PlantInput(ZERO3, (m[0], m[1], m[2], m[3]), disturbance, True)
+        return _new(PlantInput, (ZERO3, (m[0], m[1], m[2], m[3]), disturbance, True))
 
     def _rates_for_attitude(self, q_target: tuple[float, float, float, float]) -> Vec3:
         q = self.state.quat
@@ -810,7 +819,9 @@ class Vehicle:
                 self._sample_frames = [frame]
             elif msgid == HIGHRES_IMU_ID:
                 g = self.params.airframe.gravity_m_s2
-                accel = quat_rotate(quat_conjugate(self.state.quat), (0.0, 0.0, -g))
+                st = self.state
+                q = (st[0], st[1], st[2], st[3])  # = st.quat, without the property
+                accel = quat_rotate(quat_conjugate(q), (0.0, 0.0, -g))
                 # = encode(codec.HighresImu(now, accel, reading.rate_frd_rad_s))
                 frame = self.encoder.encode_highres_imu(now, accel, reading.rate_frd_rad_s)
                 out.append(frame)

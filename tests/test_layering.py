@@ -29,6 +29,7 @@ BASE = {
     "mavctl.judge",
     "mavctl.rows",
     "mavctl.trace",
+    "mavctl.trace_spill",  # the trace's spill file (not compiled: weak references)
     "mavctl.calibration",  # the Solo's constants identified from its log (numbers only)
     "mavctl",  # the package itself: its version, nothing else
 }

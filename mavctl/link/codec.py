@@ -15,25 +15,25 @@ import mmap
 import struct
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple, Protocol
+from typing import Any, Final, NamedTuple, Protocol
 
 import fastcrc
 from pymavlink.dialects.v20 import common as _dialect
 
 from mavctl.frames import Quat, Vec3
 
-_crc16 = fastcrc.crc16.mcrf4xx
-_BYTE = tuple(bytes((i,)) for i in range(256))  # the CRC extra byte, prebuilt
+_crc16: Final = fastcrc.crc16.mcrf4xx
+_BYTE: Final = tuple(bytes((i,)) for i in range(256))  # the CRC extra byte, prebuilt
 
-MAGIC_V2 = 0xFD
-MAGIC_V1 = 0xFE
-HEADER_V2_LEN = 10  # magic, len, incompat, compat, seq, sysid, compid, msgid (3)
-SIGNATURE_LEN = 13
-INCOMPAT_SIGNED = 0x01
-MAX_PAYLOAD = 255
+MAGIC_V2: Final = 0xFD
+MAGIC_V1: Final = 0xFE
+HEADER_V2_LEN: Final = 10  # magic, len, incompat, compat, seq, sysid, compid, msgid (3)
+SIGNATURE_LEN: Final = 13
+INCOMPAT_SIGNED: Final = 0x01
+MAX_PAYLOAD: Final = 255
 # Largest datagram a decoder reads (anything longer is dropped and counted): a UDP
 # datagram on a typical link is < 1500 bytes; this leaves room for jumbo frames.
-MAX_DATAGRAM = 16384
+MAX_DATAGRAM: Final = 16384
 
 # Enumerations used by the project (values from the common dialect).
 MAV_TYPE_QUADROTOR = int(_dialect.MAV_TYPE_QUADROTOR)
@@ -66,7 +66,7 @@ ATTITUDE_TARGET_IGNORE_ROLL_RATE = 1
 ATTITUDE_TARGET_IGNORE_PITCH_RATE = 2
 ATTITUDE_TARGET_IGNORE_YAW_RATE = 4
 ATTITUDE_TARGET_IGNORE_THRUST = 64
-ATTITUDE_TARGET_IGNORE_ATTITUDE = 128
+ATTITUDE_TARGET_IGNORE_ATTITUDE: Final = 128
 
 
 class CodecError(Exception):
@@ -96,7 +96,7 @@ class SystemTime:
     time_boot_ms: int
 
 
-@dataclass(slots=True)
+@dataclass(slots=True, init=False)
 class Attitude:
     time_boot_ms: int
     roll_rad: float
@@ -106,23 +106,58 @@ class Attitude:
     pitchspeed_rad_s: float
     yawspeed_rad_s: float
 
+    def __init__(
+        self,
+        time_boot_ms: int,
+        roll_rad: float,
+        pitch_rad: float,
+        yaw_rad: float,
+        rollspeed_rad_s: float,
+        pitchspeed_rad_s: float,
+        yawspeed_rad_s: float,
+    ) -> None:
+        self.time_boot_ms = time_boot_ms
+        self.roll_rad = roll_rad
+        self.pitch_rad = pitch_rad
+        self.yaw_rad = yaw_rad
+        self.rollspeed_rad_s = rollspeed_rad_s
+        self.pitchspeed_rad_s = pitchspeed_rad_s
+        self.yawspeed_rad_s = yawspeed_rad_s
 
-@dataclass(slots=True)
+
+@dataclass(slots=True, init=False)
 class AttitudeQuaternion:
     time_boot_ms: int
     q_frd2ned: Quat
     rate_frd_rad_s: Vec3
 
+    def __init__(self, time_boot_ms: int, q_frd2ned: Quat, rate_frd_rad_s: Vec3) -> None:
+        self.time_boot_ms = time_boot_ms
+        self.q_frd2ned = q_frd2ned
+        self.rate_frd_rad_s = rate_frd_rad_s
 
-@dataclass(slots=True)
+
+@dataclass(slots=True, init=False)
 class HighresImu:
     time_usec: int
     accel_frd_m_s2: Vec3
     gyro_frd_rad_s: Vec3
     fields_updated: int = 0b111111  # accel and gyro valid
 
+    def __init__(
+        self,
+        time_usec: int,
+        accel_frd_m_s2: Vec3,
+        gyro_frd_rad_s: Vec3,
+        fields_updated: int = 0b111111,
+    ) -> None:
+        self.time_usec = time_usec
+        self.accel_frd_m_s2 = accel_frd_m_s2
+        self.gyro_frd_rad_s = gyro_frd_rad_s
+        self.fields_updated = fields_updated
 
-@dataclass(slots=True)
+
+@dataclass(slots=True, init=False)
 class SetActuatorControlTarget:
     """Group 0 controls: roll, pitch, yaw in [-1, 1], throttle in [0, 1]."""
 
@@ -132,16 +167,38 @@ class SetActuatorControlTarget:
     target_system: int = 1
     target_component: int = 1
 
+    def __init__(
+        self,
+        time_usec: int,
+        controls: tuple[float, ...],
+        group_mlx: int = 0,
+        target_system: int = 1,
+        target_component: int = 1,
+    ) -> None:
+        self.time_usec = time_usec
+        self.controls = controls
+        self.group_mlx = group_mlx
+        self.target_system = target_system
+        self.target_component = target_component
 
-@dataclass(slots=True)
+
+@dataclass(slots=True, init=False)
 class HilActuatorControls:
     time_usec: int
     controls: tuple[float, ...]  # 16 values, motors 1..4 in [0, 1]
     mode: int = 0
     flags: int = 0
 
+    def __init__(
+        self, time_usec: int, controls: tuple[float, ...], mode: int = 0, flags: int = 0
+    ) -> None:
+        self.time_usec = time_usec
+        self.controls = controls
+        self.mode = mode
+        self.flags = flags
 
-@dataclass(slots=True)
+
+@dataclass(slots=True, init=False)
 class SetAttitudeTarget:
     time_boot_ms: int
     q_frd2ned: Quat
@@ -150,6 +207,24 @@ class SetAttitudeTarget:
     type_mask: int = 0
     target_system: int = 1
     target_component: int = 1
+
+    def __init__(
+        self,
+        time_boot_ms: int,
+        q_frd2ned: Quat,
+        body_rate_frd_rad_s: Vec3,
+        thrust: float,
+        type_mask: int = 0,
+        target_system: int = 1,
+        target_component: int = 1,
+    ) -> None:
+        self.time_boot_ms = time_boot_ms
+        self.q_frd2ned = q_frd2ned
+        self.body_rate_frd_rad_s = body_rate_frd_rad_s
+        self.thrust = thrust
+        self.type_mask = type_mask
+        self.target_system = target_system
+        self.target_component = target_component
 
 
 @dataclass(slots=True)
@@ -254,7 +329,7 @@ Message = (
 )
 
 
-@dataclass(slots=True)
+@dataclass(slots=True, init=False)
 class Received:
     """A decoded message with the link header it came with."""
 
@@ -265,6 +340,24 @@ class Received:
     msgid: int
     signed: bool
     frame: bytes  # the whole frame as received (for recording)
+
+    def __init__(
+        self,
+        msg: Message,
+        sysid: int,
+        compid: int,
+        seq: int,
+        msgid: int,
+        signed: bool,
+        frame: bytes,
+    ) -> None:
+        self.msg = msg
+        self.sysid = sysid
+        self.compid = compid
+        self.seq = seq
+        self.msgid = msgid
+        self.signed = signed
+        self.frame = frame
 
 
 # ---------------------------------------------------------------------------------------
@@ -279,6 +372,10 @@ class _Spec:
     packer: struct.Struct
     to_wire: Callable[[Any], tuple[Any, ...]]
     from_wire: Callable[[tuple[Any, ...]], Message]
+    # the packer's size and bound methods, looked up once (compiled: no lookup by name)
+    size: int
+    pack: Callable[..., bytes]
+    unpack: Callable[[bytes], tuple[Any, ...]]
 
 
 def _struct_of(name: str) -> tuple[int, int, struct.Struct]:
@@ -300,7 +397,17 @@ def _build_specs() -> dict[type, _Spec]:
         from_wire: Callable[[tuple[Any, ...]], Message],
     ) -> None:
         msgid, extra, packer = _struct_of(name)
-        specs[cls] = _Spec(name.upper(), msgid, extra, packer, to_wire, from_wire)
+        specs[cls] = _Spec(
+            name.upper(),
+            msgid,
+            extra,
+            packer,
+            to_wire,
+            from_wire,
+            packer.size,
+            packer.pack,
+            packer.unpack,
+        )
 
     add(
         Heartbeat,
@@ -326,7 +433,8 @@ def _build_specs() -> dict[type, _Spec]:
             m.pitchspeed_rad_s,
             m.yawspeed_rad_s,
         ),
-        lambda v: Attitude(*v),
+        # arguments written out: compiled, a call with *v goes through the generic call
+        lambda v: Attitude(v[0], v[1], v[2], v[3], v[4], v[5], v[6]),
     )
     add(
         AttitudeQuaternion,
@@ -455,17 +563,21 @@ def _param_id(name: str) -> bytes:
     return raw
 
 
-_SPECS: dict[type, _Spec] = _build_specs()
+_SPECS: Final[dict[type, _Spec]] = _build_specs()
 
 
-_BY_ID: dict[int, _Spec] = {s.msgid: s for s in _SPECS.values()}
+_BY_ID: Final[dict[int, _Spec]] = {s.msgid: s for s in _SPECS.values()}
+# the per-step messages' specifications, without a dict lookup per frame
+_ATTITUDE_SPEC: Final = _SPECS[Attitude]
+_HIGHRES_IMU_SPEC: Final = _SPECS[HighresImu]
+_ACTUATOR_TARGET_SPEC: Final = _SPECS[SetActuatorControlTarget]
 
 
 def _crc_extras() -> dict[int, int]:
     return {int(msgid): int(cls.crc_extra) for msgid, cls in _dialect.mavlink_map.items()}
 
 
-_CRC_EXTRA: dict[int, int] = _crc_extras()
+_CRC_EXTRA: Final[dict[int, int]] = _crc_extras()
 
 
 def message_id(cls: type) -> int:
@@ -589,7 +701,7 @@ class FrameVerifier(Protocol):
     def check(self, frame: bytes, signed: bool, msgid: int, sysid: int, compid: int) -> bool: ...
 
 
-_FLOAT32_MAX = 3.4028234663852886e38
+_FLOAT32_MAX: Final = 3.4028234663852886e38
 
 
 def _float32_or_inf(value: Any) -> Any:
@@ -637,9 +749,9 @@ class Encoder:
         yawspeed_rad_s: float,
     ) -> bytes:
         """``encode(Attitude(...))``."""
-        return self._pack(
-            _SPECS[Attitude],
-            (
+        spec = _ATTITUDE_SPEC
+        try:  # the packer called with the fields themselves (no tuple to unpack)
+            payload = spec.pack(
                 time_boot_ms,
                 roll_rad,
                 pitch_rad,
@@ -647,8 +759,21 @@ class Encoder:
                 rollspeed_rad_s,
                 pitchspeed_rad_s,
                 yawspeed_rad_s,
-            ),
-        )
+            )
+        except (struct.error, OverflowError):  # the general path handles (and names) it
+            return self._pack(
+                spec,
+                (
+                    time_boot_ms,
+                    roll_rad,
+                    pitch_rad,
+                    yaw_rad,
+                    rollspeed_rad_s,
+                    pitchspeed_rad_s,
+                    yawspeed_rad_s,
+                ),
+            )
+        return self._frame(spec.msgid, spec.crc_extra, payload)
 
     def encode_highres_imu(
         self,
@@ -661,10 +786,17 @@ class Encoder:
         ax, ay, az = accel_frd_m_s2
         gx, gy, gz = gyro_frd_rad_s
         z = 0.0
-        return self._pack(
-            _SPECS[HighresImu],
-            (time_usec, ax, ay, az, gx, gy, gz, z, z, z, z, z, z, z, fields_updated, 0),
-        )
+        spec = _HIGHRES_IMU_SPEC
+        try:
+            payload = spec.pack(
+                time_usec, ax, ay, az, gx, gy, gz, z, z, z, z, z, z, z, fields_updated, 0
+            )
+        except (struct.error, OverflowError):
+            return self._pack(
+                spec,
+                (time_usec, ax, ay, az, gx, gy, gz, z, z, z, z, z, z, z, fields_updated, 0),
+            )
+        return self._frame(spec.msgid, spec.crc_extra, payload)
 
     def encode_actuator_control_target(
         self,
@@ -676,13 +808,13 @@ class Encoder:
     ) -> bytes:
         """``encode(SetActuatorControlTarget(...))``."""
         return self._pack(
-            _SPECS[SetActuatorControlTarget],
+            _ACTUATOR_TARGET_SPEC,
             (time_usec, *controls, group_mlx, target_system, target_component),
         )
 
     def _pack(self, spec: _Spec, wire: tuple[Any, ...]) -> bytes:
         try:
-            payload = spec.packer.pack(*wire)
+            payload = spec.pack(*wire)
         except (struct.error, OverflowError):
             # A float beyond float32 (a diverging plant) goes out as +-inf, the wire's
             # own "out of range"; anything else that does not fit is a bug of the caller.
@@ -695,12 +827,13 @@ class Encoder:
 
     def _frame(self, msgid: int, crc_extra: int, payload: bytes) -> bytes:
         # MAVLink 2 truncates trailing zero bytes of the payload (at least one byte stays).
-        payload = payload.rstrip(b"\0") or payload[:1]
+        if not payload or payload[-1] == 0:  # (most payloads end in a non-zero byte)
+            payload = payload.rstrip(b"\0") or payload[:1]
         seq = self._seq
         self._seq = (seq + 1) & 0xFF
         signer = self.signer
         body = (
-            _HEADER.pack(
+            _HEADER_PACK(
                 MAGIC_V2,
                 len(payload),
                 0 if signer is None else INCOMPAT_SIGNED,
@@ -713,7 +846,7 @@ class Encoder:
             )
             + payload
         )
-        frame = body + _CRC.pack(_crc16(_BYTE[crc_extra], _crc16(body[1:])))
+        frame = body + _CRC_PACK(_crc16(_BYTE[crc_extra], _crc16(body[1:])))
         if signer is None:
             return frame
         return frame + signer.signature(frame)
@@ -766,20 +899,26 @@ class DecodeStats:
         }
 
 
-_HEADER = struct.Struct("<BBBBBBBHB")
-_MAGICS = (MAGIC_V2, MAGIC_V1)
-_CRC = struct.Struct("<H")
+_HEADER: Final = struct.Struct("<BBBBBBBHB")
+_MAGICS: Final = (MAGIC_V2, MAGIC_V1)
+_CRC: Final = struct.Struct("<H")
+# bound once: compiled, a method called by name is looked up on every call
+_HEADER_PACK: Final = _HEADER.pack
+_CRC_PACK: Final = _CRC.pack
+
+
+_ZEROS: Final = tuple(bytes(n) for n in range(256))  # zero padding, prebuilt (n < 256)
 
 
 def _from_payload(spec: _Spec, payload: bytes) -> Message:
     """The message in a frame's payload: MAVLink 2 drops trailing zeros, so the payload is
     zero-extended (or cut) to the wire size first. Raises what unpacking raises."""
-    size = spec.packer.size
+    size = spec.size
     if len(payload) < size:
-        payload = payload + bytes(size - len(payload))
+        payload = payload + _ZEROS[size - len(payload)]
     elif len(payload) > size:
         payload = payload[:size]
-    return spec.from_wire(spec.packer.unpack(payload))
+    return spec.from_wire(spec.unpack(payload))
 
 
 class Decoder:
