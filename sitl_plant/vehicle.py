@@ -834,8 +834,9 @@ class Vehicle:
                         )
                     )
                 )
-        out.extend(self.outbox)
-        self.outbox = []
+        if self.outbox:  # (queued while emitting: rare)
+            out.extend(self.outbox)
+            self.outbox = []
         return out
 
     def _heartbeat(self) -> codec.Heartbeat:

@@ -68,11 +68,18 @@ def run_inprocess(
         exchanges += 1
         if exchanges > limit:
             raise LoopStalled(f"no end after {limit} exchanges (state {session.state})")
+        # (each extend only when there is something to add: most answers are empty)
         for d in to_vehicle:
-            to_bridge.extend(vehicle.on_datagram(d, clock))
+            answer = vehicle.on_datagram(d, clock)
+            if answer:
+                to_bridge.extend(answer)
         to_vehicle = []
         if vehicle.lockstep_ready:
-            to_bridge.extend(vehicle.step_lockstep())
+            sample = vehicle.step_lockstep()
+            if to_bridge:
+                to_bridge.extend(sample)
+            else:
+                to_bridge = sample
         if not to_bridge:
             # nothing in flight: the clock jumps to the session's next timer, which resends
             # what is unanswered
@@ -86,7 +93,8 @@ def run_inprocess(
             out = session.on_datagram(d, clock)
             if session.answered:
                 session.record_latency(clock_s() - t_rx)
-            to_vehicle.extend(out)
+            if out:
+                to_vehicle.extend(out)
         to_bridge = []
     for d in to_vehicle:  # deliver the final disarm
         vehicle.on_datagram(d, clock)
