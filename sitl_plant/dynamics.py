@@ -370,11 +370,15 @@ def rk4_stepper(params: PlantParams, u: PlantInput) -> Rk4Step:
     stage; compiled, no float boxed between the stages). The same operations in the same
     order, so the same bits (tests/test_dynamics.py holds the two equal).
     """
+    last = _LAST_STEPPER
+    if last and last[0][0] is params:  # the same plant as the step before (no id, no dict)
+        return last[0][1](u)
     entry = _STEPPER_FOR.get(id(params))
     if entry is None or entry[0] is not params:
         if len(_STEPPER_FOR) >= 32:
             _STEPPER_FOR.clear()
         entry = _STEPPER_FOR[id(params)] = (params, _stepper_for_params(params))
+    last[:] = [entry]
     return entry[1](u)
 
 
@@ -549,3 +553,5 @@ def _stepper_for_params(params: PlantParams) -> Callable[[PlantInput], Rk4Step]:
 
 # id(params) -> (params, its stepper factory), as _RATES_FOR.
 _STEPPER_FOR: dict[int, tuple[PlantParams, Callable[[PlantInput], Rk4Step]]] = {}
+# the latest (params, stepper factory), 0 or 1 entry: the lookup of nearly every step
+_LAST_STEPPER: Final[list[tuple[PlantParams, Callable[[PlantInput], Rk4Step]]]] = []
