@@ -352,6 +352,78 @@ def _judge_health(
     }
 
 
+def _axis_verdict(
+    name: str,
+    env: dict[str, Any],
+    out: _Verdict,
+    th: Thresholds,
+    *,
+    state: str,
+    peak_rate: float,
+    last_excursion: float,
+    inverted: bool,
+    held_last: bool,
+    span: float,
+) -> None:
+    """One axis's part of the verdict, from its envelope ``env`` (which gets its
+    ``state``): divergence, inversion, excursion, following, lag and saturation (the
+    scalar judge's and the batched engine's, ``mavctl.batch.analysis``)."""
+    exc_deg = env["max_excursion_deg"]
+    if peak_rate > math.radians(th.rate_diverged_deg_s):
+        state = "diverged"
+        out.fail(
+            f"{name}: diverged, body rate {math.degrees(peak_rate):.0f} deg/s "
+            f"(limit {th.rate_diverged_deg_s:g})"
+        )
+    elif exc_deg >= th.runaway_deg and math.degrees(last_excursion) >= 0.9 * exc_deg:
+        state = "diverged"
+        out.fail(
+            f"{name}: diverged, {math.degrees(last_excursion):.1f} deg from the "
+            "reference and growing at the end of the run"
+        )
+    if inverted and name in ("roll", "pitch") and state == "ok":
+        state = "inverted"
+    env["state"] = state
+    moved = env["moved_share"]
+    if state == "ok":
+        exc_t = env["max_excursion_t_s"]
+        where = "" if exc_t is None else f"at t = {exc_t:.2f} s"
+        if exc_deg > th.deviation_failed_deg:
+            out.fail(
+                f"{name}: {exc_deg:.1f} deg from the reference {where} "
+                f"(limit {th.deviation_failed_deg:g})"
+            )
+        elif exc_deg > th.deviation_degraded_deg:
+            out.degrade(
+                f"{name}: {exc_deg:.1f} deg from the reference {where} "
+                f"(limit {th.deviation_degraded_deg:g})"
+            )
+        final_deg = env["final_deviation_deg"]
+        if moved is not None and moved < th.follow_share_min:
+            out.fail(
+                f"{name}: did not follow the reference (moved {moved:.0%} of the "
+                f"reference's {math.degrees(span):.1f} deg, at least "
+                f"{th.follow_share_min:.0%})"
+            )
+        elif held_last and final_deg > th.deviation_failed_deg:
+            out.fail(
+                f"{name}: still {final_deg:.1f} deg from the reference at the end of "
+                f"the run (limit {th.deviation_failed_deg:g})"
+            )
+        lag_deg = env["max_lag_deg"]
+        if exc_deg <= th.deviation_degraded_deg and lag_deg > th.deviation_degraded_deg:
+            out.degrade(
+                f"{name}: {lag_deg:.1f} deg short of the reference "
+                f"{th.step_allowance_s:g} s after it changed (t = "
+                f"{env['max_lag_t_s']:.2f} s, limit {th.deviation_degraded_deg:g})"
+            )
+    share = env["saturation_share"]
+    if share is not None and share > th.saturation_degraded:
+        out.degrade(
+            f"{name}: torque saturated {share:.0%} of the time (limit {th.saturation_degraded:.0%})"
+        )
+
+
 def judge_flight(
     time_s: ArrayLike,
     ref_rad: ArrayLike,
@@ -446,7 +518,6 @@ def judge_rows(
             out.fail(f"inverted: roll or pitch past 90 deg at t = {inverted_t:.3f} s")
 
     axes_env: dict[str, dict[str, Any]] = {}
-    rate_limit = math.radians(th.rate_diverged_deg_s)
     allow = th.step_allowance_s
     has_sat, has_alpha, has_dist = src.has("saturated"), src.has("alpha"), src.has("disturbed")
     for i, name in enumerate(AXES):
@@ -531,61 +602,18 @@ def judge_rows(
             assert resp_hi is not None and resp_lo is not None
             moved = (resp_hi - resp_lo) / span
         env["moved_share"] = moved
-        state = "diverged" if name in diverged_axes else "ok"
-        exc_deg = env["max_excursion_deg"]
-        if peak_rate > rate_limit:
-            state = "diverged"
-            out.fail(
-                f"{name}: diverged, body rate {math.degrees(peak_rate):.0f} deg/s "
-                f"(limit {th.rate_diverged_deg_s:g})"
-            )
-        elif exc_deg >= th.runaway_deg and math.degrees(last_excursion) >= 0.9 * exc_deg:
-            state = "diverged"
-            out.fail(
-                f"{name}: diverged, {math.degrees(last_excursion):.1f} deg from the "
-                "reference and growing at the end of the run"
-            )
-        if inverted_t is not None and name in ("roll", "pitch") and state == "ok":
-            state = "inverted"
-        env["state"] = state
-        if state == "ok":
-            exc_t = env["max_excursion_t_s"]
-            where = "" if exc_t is None else f"at t = {exc_t:.2f} s"
-            if exc_deg > th.deviation_failed_deg:
-                out.fail(
-                    f"{name}: {exc_deg:.1f} deg from the reference {where} "
-                    f"(limit {th.deviation_failed_deg:g})"
-                )
-            elif exc_deg > th.deviation_degraded_deg:
-                out.degrade(
-                    f"{name}: {exc_deg:.1f} deg from the reference {where} "
-                    f"(limit {th.deviation_degraded_deg:g})"
-                )
-            final_deg = env["final_deviation_deg"]
-            if moved is not None and moved < th.follow_share_min:
-                out.fail(
-                    f"{name}: did not follow the reference (moved {moved:.0%} of the "
-                    f"reference's {math.degrees(span):.1f} deg, at least "
-                    f"{th.follow_share_min:.0%})"
-                )
-            elif held_last and final_deg > th.deviation_failed_deg:
-                out.fail(
-                    f"{name}: still {final_deg:.1f} deg from the reference at the end of "
-                    f"the run (limit {th.deviation_failed_deg:g})"
-                )
-            lag_deg = env["max_lag_deg"]
-            if exc_deg <= th.deviation_degraded_deg and lag_deg > th.deviation_degraded_deg:
-                out.degrade(
-                    f"{name}: {lag_deg:.1f} deg short of the reference "
-                    f"{th.step_allowance_s:g} s after it changed (t = "
-                    f"{env['max_lag_t_s']:.2f} s, limit {th.deviation_degraded_deg:g})"
-                )
-        share = env["saturation_share"]
-        if share is not None and share > th.saturation_degraded:
-            out.degrade(
-                f"{name}: torque saturated {share:.0%} of the time "
-                f"(limit {th.saturation_degraded:.0%})"
-            )
+        _axis_verdict(
+            name,
+            env,
+            out,
+            th,
+            state="diverged" if name in diverged_axes else "ok",
+            peak_rate=peak_rate,
+            last_excursion=last_excursion,
+            inverted=inverted_t is not None,
+            held_last=held_last,
+            span=span,
+        )
         axes_env[name] = env
 
     envelope: dict[str, Any] = {

@@ -29,6 +29,7 @@ from mavctl.judge import (
     DEFAULT_THRESHOLDS,
     Judgement,
     Thresholds,
+    _axis_verdict,
     _band,
     _held,
     _judge_health,
@@ -370,7 +371,6 @@ def _judge_finite(
             verdicts[v].fail(f"inverted: roll or pitch past 90 deg at t = {inverted[v]:.3f} s")
 
     axes_env: list[dict[str, dict[str, Any]]] = [{} for _ in range(n_veh)]
-    rate_limit = math.radians(th.rate_diverged_deg_s)
     flown = t <= t[-1] - th.step_allowance_s
     for i, name in enumerate(AXES):
         r = _rows(arr["ref_rad"], i, sel)
@@ -435,61 +435,18 @@ def _judge_finite(
                 moved = float(r_max[v] - r_min[v]) / sp
             env["moved_share"] = moved
 
-            state = "ok"
-            exc_deg = env["max_excursion_deg"]
-            if peak_rate > rate_limit:
-                state = "diverged"
-                out.fail(
-                    f"{name}: diverged, body rate {math.degrees(peak_rate):.0f} deg/s "
-                    f"(limit {th.rate_diverged_deg_s:g})"
-                )
-            elif exc_deg >= th.runaway_deg and math.degrees(float(exc_last[v])) >= 0.9 * exc_deg:
-                state = "diverged"
-                out.fail(
-                    f"{name}: diverged, {math.degrees(float(exc_last[v])):.1f} deg from the "
-                    "reference and growing at the end of the run"
-                )
-            if inverted[v] is not None and name in ("roll", "pitch") and state == "ok":
-                state = "inverted"
-            env["state"] = state
-            if state == "ok":
-                exc_t = env["max_excursion_t_s"]
-                where = "" if exc_t is None else f"at t = {exc_t:.2f} s"
-                if exc_deg > th.deviation_failed_deg:
-                    out.fail(
-                        f"{name}: {exc_deg:.1f} deg from the reference {where} "
-                        f"(limit {th.deviation_failed_deg:g})"
-                    )
-                elif exc_deg > th.deviation_degraded_deg:
-                    out.degrade(
-                        f"{name}: {exc_deg:.1f} deg from the reference {where} "
-                        f"(limit {th.deviation_degraded_deg:g})"
-                    )
-                final_deg = env["final_deviation_deg"]
-                if moved is not None and moved < th.follow_share_min:
-                    out.fail(
-                        f"{name}: did not follow the reference (moved {moved:.0%} of the "
-                        f"reference's {math.degrees(sp):.1f} deg, at least "
-                        f"{th.follow_share_min:.0%})"
-                    )
-                elif held[v, -1] and final_deg > th.deviation_failed_deg:
-                    out.fail(
-                        f"{name}: still {final_deg:.1f} deg from the reference at the end of "
-                        f"the run (limit {th.deviation_failed_deg:g})"
-                    )
-                lag_deg = env["max_lag_deg"]
-                if exc_deg <= th.deviation_degraded_deg and lag_deg > th.deviation_degraded_deg:
-                    out.degrade(
-                        f"{name}: {lag_deg:.1f} deg short of the reference "
-                        f"{th.step_allowance_s:g} s after it changed (t = "
-                        f"{env['max_lag_t_s']:.2f} s, limit {th.deviation_degraded_deg:g})"
-                    )
-            share = env["saturation_share"]
-            if share > th.saturation_degraded:
-                out.degrade(
-                    f"{name}: torque saturated {share:.0%} of the time "
-                    f"(limit {th.saturation_degraded:.0%})"
-                )
+            _axis_verdict(
+                name,
+                env,
+                out,
+                th,
+                state="ok",
+                peak_rate=peak_rate,
+                last_excursion=float(exc_last[v]),
+                inverted=inverted[v] is not None,
+                held_last=bool(held[v, -1]),
+                span=sp,
+            )
             axes_env[v][name] = env
 
     judgements = []
