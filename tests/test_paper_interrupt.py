@@ -3,6 +3,11 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import multiprocessing
+import os
+import struct
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -62,6 +67,26 @@ def test_a_second_interrupt_ends_the_runs_in_flight(monkeypatch: pytest.MonkeyPa
     with pytest.raises(asyncio.CancelledError):
         asyncio.run(go())
     assert ended == [2]  # both workers ended, not waited for
+
+
+def test_ending_the_workers_frees_a_manager_waiting_on_a_half_written_result() -> None:
+    """A worker ended while it writes a result leaves the pool's manager thread reading the
+    rest of that message; this process holding the pipe's write end made that read endless,
+    and the interpreter hung at exit joining the thread (seen once at the end of a whole
+    suite run, after the test above). Here the half-written result is made by hand."""
+    pool: Any = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
+    assert pool.submit(int, 1).result() == 1  # the worker and the manager thread are up
+    manager = pool._executor_manager_thread
+    results = pool._result_queue
+    # the length of a 1,000-byte message, then only 10 bytes of it
+    os.write(results._writer.fileno(), struct.pack("!i", 1000) + b"x" * 10)
+    try:
+        paper.terminate_workers(pool)
+        manager.join(60.0)
+        assert not manager.is_alive()
+    finally:
+        with contextlib.suppress(OSError):  # never leave the suite hanging on it
+            results._writer.close()
 
 
 def test_the_study_folder_refuses_an_earlier_study(tmp_path: Path, capsys: Any) -> None:

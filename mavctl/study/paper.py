@@ -18,6 +18,7 @@ the verdicts use as the "holds without deviation" test.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import multiprocessing
 import sys
@@ -564,12 +565,33 @@ def _run_one_blocking(scenario: Scenario, entry: Entry, control_rate_hz: float) 
     return asyncio.run(run_one(scenario, entry, control_rate_hz))
 
 
+WORKER_END_TIMEOUT_S = 10.0  # for a terminated worker to end before it is killed
+
+
 def terminate_workers(pool: Executor) -> None:
-    """End a pool's worker processes now (their plants exit when their stdin closes)."""
+    """End a pool's worker processes now (their plants exit when their stdin closes).
+
+    A worker ended while it writes a result leaves the pool's manager thread waiting for the
+    rest of that message. This process holds the result pipe's write end too, so that wait
+    would never end, and the interpreter would hang at exit joining the thread. Once the
+    workers are gone, that end is closed here: the wait ends as an end of file, and the pool
+    is broken (it is being ended anyway).
+    """
     processes: dict[int, Any] = getattr(pool, "_processes", None) or {}
-    for proc in list(processes.values()):
+    workers = list(processes.values())
+    results = getattr(pool, "_result_queue", None)
+    for proc in workers:
         proc.terminate()
+    for proc in workers:
+        proc.join(WORKER_END_TIMEOUT_S)
+        if proc.is_alive():
+            proc.kill()
+            proc.join(WORKER_END_TIMEOUT_S)
     pool.shutdown(wait=False, cancel_futures=True)
+    writer = getattr(results, "_writer", None)
+    if writer is not None:
+        with contextlib.suppress(OSError):
+            writer.close()
 
 
 # The batched engine steps N vehicles with numpy at a cost per step that grows slowly with
